@@ -10,7 +10,7 @@ A policy file is one ``.npz`` (read with ``allow_pickle=False``) holding two arr
 
 :func:`load_policy` checks all of it and says exactly what does not match. The greedy action
 (:meth:`Policy.greedy_action`) is the inference rule used onboard; it gives bit-identical
-actions to the compiled evaluation in ``mav_sat.qlearning.greedy_episodes``.
+actions to the compiled evaluation in ``mav_sat.learning.qlearning.greedy_episodes``.
 
 numpy only (plus the project's numpy-only modules): it runs on a companion computer.
 """
@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.features import N_FEATURES, team_features
-from mav_sat.fileio import atomic_write_bytes
-from mav_sat.scenario import ENV_ID, Scenario
-from mav_sat.tiles import TileCoder, TileCoderConfig, tile_rows
+from mav_sat._util.fileio import atomic_write_bytes
+from mav_sat.learning.features import N_FEATURES, team_features
+from mav_sat.learning.scenario import ENV_ID, Scenario
+from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows
 
 FORMAT_VERSION = 1
 _REQUIRED_META = ("format_version", "env_id", "scenario", "tile_coder", "features", "actions",

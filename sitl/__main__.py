@@ -18,9 +18,9 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from mav_sat.config import add_dataclass_options, overrides_from_args
-from mav_sat.episodes import EpisodesFileError, load_episodes_file, sample_episodes
-from mav_sat.scenario import Scenario
+from mav_sat._util.cli_options import add_dataclass_options, overrides_from_args
+from mav_sat.learning.episodes import EpisodesFileError, load_episodes_file, sample_episodes
+from mav_sat.learning.scenario import Scenario
 from mav_sat.viz import VizUnavailable
 from mav_sat.viz.options import add_recording_args, options_from_args, start
 from sitl.config import (
@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-v info, -vv debug)")
     g = p.add_argument_group("sitl")
     names = add_dataclass_options(g, SitlConfig)
-    sc = p.add_argument_group("scenario (mav_sat.scenario.Scenario; N = --vehicles, M = --targets)")
+    sc = p.add_argument_group("scenario (mav_sat.learning.scenario.Scenario; N = --vehicles, M = --targets)")
     sc_names = add_dataclass_options(sc, Scenario, include=SCENARIO_OPTIONS)
     lim = p.add_argument_group("vehicle dynamics")
     lim_names = add_dataclass_options(lim, VehicleLimits)

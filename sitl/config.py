@@ -1,11 +1,11 @@
 """Configuration of the sitl: frozen dataclasses, every field documented once.
 
 The argparse options of ``python -m sitl`` are generated from these dataclasses (through
-``mav_sat.config.add_dataclass_options``), so help text and defaults cannot drift from the
+``mav_sat._util.cli_options.add_dataclass_options``), so help text and defaults cannot drift from the
 code. Parsing helpers for the few structured options (faults, area origin, fault events)
 live here too, and raise ``ValueError`` naming what was expected and what came.
 
-Imports: the standard library only (``mav_sat.config`` is used by ``__main__``, not here).
+Imports: the standard library only (``mav_sat._util.cli_options`` is used by ``__main__``, not here).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ class SitlConfig:
         speedup: Simulated seconds per wall second; 0 (or "max") runs as fast as possible.
         seed: Seed of the sampled episodes (sample_episodes(scenario, episodes, seed)).
         episodes: Number of episodes to sample from the seed.
-        episodes_file: Episodes file to load instead of sampling (see mav_sat.episodes).
+        episodes_file: Episodes file to load instead of sampling (see mav_sat.learning.episodes).
         targets: Number of rogue drones M (the scenario's n_targets).
         truth: File to which ground truth is written as JSON lines (one per step plus one
             summary per episode); empty for none.

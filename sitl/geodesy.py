@@ -13,7 +13,7 @@ Conventions (docs/sitl.md):
       R_N = a / sqrt(1 - e2 sin^2 phi0),   R_M = a (1 - e2) / (1 - e2 sin^2 phi0)^1.5
       lat = lat0 + deg(y / R_M),   lon = lon0 + deg(x / (R_N cos phi0)),   alt = alt0 + altitude
 
-This module must not import ``mav_sat.frames`` or any controller code: an independent
+This module must not import ``mav_sat.onboard.frames`` or any controller code: an independent
 implementation means a frame bug cannot cancel itself out on both sides.
 """
 

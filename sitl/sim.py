@@ -12,7 +12,7 @@ and to any address that sent it valid MAVLink; one shared ground-station socket 
 swarm hub binds ``swarm_hub_port`` (14699) and sends companion ``i`` on
 ``swarm_port_base + i`` (14700 + i).
 
-Imports: numpy, ``mav_sat.scenario`` / ``mav_sat.episodes``, ``sitl.*``; never the controller.
+Imports: numpy, ``mav_sat.learning.scenario`` / ``mav_sat.learning.episodes``, ``sitl.*``; never the controller.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from mav_sat.episodes import Episodes
-from mav_sat.scenario import Scenario
-from mav_sat.signing import load_signing_key
+from mav_sat.learning.episodes import Episodes
+from mav_sat.learning.scenario import Scenario
+from mav_sat.onboard.signing import load_signing_key
 from sitl.autopilot import Autopilot, make_persona
 from sitl.clock import SimClock
 from sitl.config import RANGING_COMPID, WORLD_COMPID, SitlConfig, parse_area_origin

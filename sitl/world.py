@@ -1,11 +1,11 @@
 """The world: rogue drones, ground-truth scoring and the episode protocol.
 
-Targets move by ``mav_sat.scenario.target_positions(scenario, starts, pois, t)`` continuously
+Targets move by ``mav_sat.learning.scenario.target_positions(scenario, starts, pois, t)`` continuously
 in simulated time, ``t`` counted from the episode start (targets wait at their start points
 before it, and are reset to the next episode's starts after it).
 
 Scoring is the learning env's, unchanged: at step ``k = 1..T``, at simulated time
-``start + k dt_s``, ``det = mav_sat.rewards.detection_matrix(vehicles_xy, targets_xy, R0)``
+``start + k dt_s``, ``det = mav_sat.learning.rewards.detection_matrix(vehicles_xy, targets_xy, R0)``
 on the vehicles' true horizontal positions and ``F_k = global_reward(det)``.
 
 Episode protocol (docs/sitl.md): episode ``e`` is scheduled when every vehicle is ready
@@ -17,7 +17,7 @@ next episode is scheduled; after the last one ``EP_END`` with value -1 at 1 Hz (
 
 The world never tells the controller the truth: it only writes it to the ``--truth`` file
 and, with ``--save`` / ``--connect``, to the flight recording (``Recorder.log_truth_record``).
-Imports: numpy, ``mav_sat.scenario`` / ``mav_sat.rewards``, ``sitl.*``; never the controller.
+Imports: numpy, ``mav_sat.learning.scenario`` / ``mav_sat.learning.rewards``, ``sitl.*``; never the controller.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from mav_sat.episodes import Episodes
-from mav_sat.rewards import detection_matrix, global_reward
-from mav_sat.scenario import Scenario, target_positions
+from mav_sat.learning.episodes import Episodes
+from mav_sat.learning.rewards import detection_matrix, global_reward
+from mav_sat.learning.scenario import Scenario, target_positions
 from sitl.autopilot import Autopilot
 from sitl.clock import SimClock
 from sitl.config import SitlConfig

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mav_sat.scenario import Scenario
+from mav_sat.learning.scenario import Scenario
 
 
 @pytest.fixture

@@ -17,12 +17,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mav_sat.controller import ControllerConfig, DecisionMaker, Failsafe, LatticeCell, load_toml, snap
-from mav_sat.controller.failsafe import FAILSAFE, HOLD, OK
-from mav_sat.controller.loop import placement_for_home
-from mav_sat.geofence import Geofence
+from mav_sat.onboard.controller import ControllerConfig, DecisionMaker, Failsafe, LatticeCell, load_toml, snap
+from mav_sat.onboard.controller.failsafe import FAILSAFE, HOLD, OK
+from mav_sat.onboard.controller.loop import placement_for_home
+from mav_sat.onboard.geofence import Geofence
+from mav_sat.onboard.swarm import PeerTable, icao_address, merge_points, report_key
 from mav_sat.policy import PolicyError, load_policy
-from mav_sat.swarm import PeerTable, icao_address, merge_points, report_key
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = ROOT / "policies" / "n4_d.npz"
@@ -291,7 +291,7 @@ class _FakeLink:
     """Just enough of a VehicleLink: a state the test sets, a record of what was sent."""
 
     def __init__(self):
-        from mav_sat.link.base import VehicleState
+        from mav_sat.onboard.link.base import VehicleState
 
         self.state = VehicleState(sysid=1)
         self.flavour = "px4"
@@ -323,7 +323,7 @@ class _FakeLink:
 
 
 def _controller(policy, agent=0):
-    from mav_sat.controller.loop import FlightController
+    from mav_sat.onboard.controller.loop import FlightController
 
     cfg = ControllerConfig(policy=str(N4), agent=agent, swarm="none")
     link = _FakeLink()
@@ -333,8 +333,8 @@ def _controller(policy, agent=0):
 
 
 def test_loop_decides_on_the_autopilot_clock_after_the_scan(policy):
-    from mav_sat.controller.loop import EPISODE, READY
-    from mav_sat.link.base import Scan
+    from mav_sat.onboard.controller.loop import EPISODE, READY
+    from mav_sat.onboard.link.base import Scan
 
     ctl, link = _controller(policy)
     link.state.ned, link.state.time_s = (0.0, 0.0, -10.0), 99.0  # at the start cell, 10 m
@@ -357,7 +357,7 @@ def test_loop_decides_on_the_autopilot_clock_after_the_scan(policy):
 
 
 def test_loop_rejoins_a_running_episode_on_the_nearest_cell(policy):
-    from mav_sat.controller.loop import EPISODE, TO_START
+    from mav_sat.onboard.controller.loop import EPISODE, TO_START
 
     ctl, link = _controller(policy)
     link.state.ned, link.state.time_s = (3.2, -6.9, -10.0), 112.4  # restarted mid-episode
@@ -371,7 +371,7 @@ def test_loop_rejoins_a_running_episode_on_the_nearest_cell(policy):
 
 
 def test_loop_ends_the_episode_on_time_and_heads_back(policy):
-    from mav_sat.controller.loop import EPISODE, READY, TO_START
+    from mav_sat.onboard.controller.loop import EPISODE, READY, TO_START
 
     ctl, link = _controller(policy)
     link.state.ned, link.state.time_s = (0.0, 0.0, -10.0), 99.0
@@ -400,10 +400,10 @@ importlib.util.find_spec = lambda name, *a, **k: None if name.split(".")[0] in B
 import numpy as np
 from mav_sat.cli import build_parser
 from mav_sat.commands.fly import load_checked_policy
-from mav_sat.controller import ControllerConfig, DecisionMaker
-from mav_sat.controller.loop import FlightController
-from mav_sat.geofence import Geofence
-import mav_sat.link.pymavlink_link, mav_sat.swarm, mav_sat.tracker
+from mav_sat.onboard.controller import ControllerConfig, DecisionMaker
+from mav_sat.onboard.controller.loop import FlightController
+from mav_sat.onboard.geofence import Geofence
+import mav_sat.onboard.link.pymavlink_link, mav_sat.onboard.swarm, mav_sat.onboard.tracker
 build_parser().parse_args(["fly", "--policy", sys.argv[1]])
 pol = load_checked_policy(ControllerConfig(policy=sys.argv[1], vehicles=4))
 d = DecisionMaker(pol, 0, Geofence.from_scenario(pol.scenario, 2.0, 30.0), 10.0).decide((25.0, 25.0), [], [])

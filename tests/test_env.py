@@ -1,4 +1,4 @@
-"""Tests of mav_sat.env: PettingZoo conformance, determinism, G/D by hand, equivalence with the
+"""Tests of mav_sat.learning.env: PettingZoo conformance, determinism, G/D by hand, equivalence with the
 compiled kernel, masks and scaling."""
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ pytest.importorskip("pettingzoo", reason="the env adapter tests need the dev ext
 from gymnasium.utils.env_checker import data_equivalence  # noqa: E402
 from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
 
-from mav_sat import qlearning  # noqa: E402
-from mav_sat.env import SearchTrackParallelEnv, SearchTrackSim, batch_features, parallel_env  # noqa: E402
-from mav_sat.episodes import Episodes, fig3_episode, sample_episodes  # noqa: E402
-from mav_sat.features import N_FEATURES, known_targets, team_features  # noqa: E402
-from mav_sat.qlearning_reference import greedy, legal_actions, q_values  # noqa: E402
-from mav_sat.scenario import ENV_ID, Scenario, target_positions  # noqa: E402
-from mav_sat.tiles import TileCoder, TileCoderConfig, tile_rows  # noqa: E402
+from mav_sat.learning import qlearning  # noqa: E402
+from mav_sat.learning.engine import SearchTrackSim, batch_features  # noqa: E402
+from mav_sat.learning.env import SearchTrackParallelEnv, parallel_env  # noqa: E402
+from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes  # noqa: E402
+from mav_sat.learning.features import N_FEATURES, known_targets, team_features  # noqa: E402
+from mav_sat.learning.qlearning_reference import greedy, legal_actions, q_values  # noqa: E402
+from mav_sat.learning.scenario import ENV_ID, Scenario, target_positions  # noqa: E402
+from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows  # noqa: E402
 
 CONFIGS = {
     "paper_n2": dict(n_agents=2),
@@ -457,9 +458,9 @@ def test_engine_imports_without_pettingzoo() -> None:
     code = textwrap.dedent("""
         import sys
         sys.modules["pettingzoo"] = None  # make `import pettingzoo` fail
-        from mav_sat.env import SearchTrackSim, parallel_env
-        from mav_sat.episodes import sample_episodes
-        from mav_sat.scenario import Scenario
+        from mav_sat.learning.env import SearchTrackSim, parallel_env
+        from mav_sat.learning.episodes import sample_episodes
+        from mav_sat.learning.scenario import Scenario
         sim = SearchTrackSim(Scenario())
         assert sim.reset(sample_episodes(Scenario(), 2, 0)).shape == (2, 4, 18)
         try:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mav_sat.frames import (
+from mav_sat.onboard.frames import (
     AreaPlacement,
     GeodeticOrigin,
     area_to_geodetic,

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mav_sat.geofence import Geofence
-from mav_sat.scenario import Scenario
+from mav_sat.learning.scenario import Scenario
+from mav_sat.onboard.geofence import Geofence
 
 FENCE = Geofence(50.0, 50.0, 5.0, 20.0, margin_m=0.5)
 any_float = st.floats(allow_nan=True, allow_infinity=True)

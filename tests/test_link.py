@@ -10,11 +10,11 @@ import time
 
 import pytest
 
-from mav_sat.controller.loop import placement_for_home
-from mav_sat.link.base import VehicleState, check_message
-from mav_sat.link.mavsdk_link import DirectMessage, to_mavsdk_url
-from mav_sat.link.pymavlink_link import PymavlinkLink, mavlink2_connection
-from mav_sat.swarm import PeerTable, SwarmLink, icao_address
+from mav_sat.onboard.controller.loop import placement_for_home
+from mav_sat.onboard.link.base import VehicleState, check_message
+from mav_sat.onboard.link.mavsdk_link import DirectMessage, to_mavsdk_url
+from mav_sat.onboard.link.pymavlink_link import PymavlinkLink, mavlink2_connection
+from mav_sat.onboard.swarm import PeerTable, SwarmLink, icao_address
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))

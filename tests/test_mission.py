@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mav_sat.mission import Faults, MissionConfig, run_mission
+from mav_sat.experiments.mission import Faults, MissionConfig, run_mission
 from mav_sat.policy import Policy, load_policy, save_policy
 from sitl.testing import SitlProcess, port_block
 

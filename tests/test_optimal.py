@@ -15,11 +15,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mav_sat.cli import main
-from mav_sat.episodes import fig3_episode, sample_episodes, save_episodes_file
+from mav_sat.learning.episodes import fig3_episode, sample_episodes, save_episodes_file
+from mav_sat.learning.rewards import detection_matrix, global_reward
+from mav_sat.learning.scenario import Scenario, paper_scenario
 from mav_sat.optimal import brute_force_one, score_trajectories, solve_episodes, solve_one
 from mav_sat.optimal.lattice import build_lattice
-from mav_sat.rewards import detection_matrix, global_reward
-from mav_sat.scenario import Scenario, paper_scenario
 
 #: Tests that run a MILP; the rest must pass on a core install (no highspy, no numba).
 needs_highs = pytest.mark.skipif(importlib.util.find_spec("highspy") is None,

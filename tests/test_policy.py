@@ -8,13 +8,13 @@ import zipfile
 import numpy as np
 import pytest
 
-from mav_sat.episodes import sample_episodes
-from mav_sat.features import known_targets, team_features
+from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.features import known_targets, team_features
+from mav_sat.learning.rewards import detection_matrix
+from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.tiles import TileCoderConfig
+from mav_sat.learning.training import greedy_scores
 from mav_sat.policy import FORMAT_VERSION, Policy, PolicyError, load_policy, save_policy
-from mav_sat.rewards import detection_matrix
-from mav_sat.scenario import Scenario
-from mav_sat.tiles import TileCoderConfig
-from mav_sat.training import greedy_scores
 
 
 def make_policy(n=2, bits=5, seed=0) -> Policy:

@@ -10,17 +10,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mav_sat.ranging import (
+from mav_sat.onboard.ranging import (
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_LOCAL_NED,
     N_SECTORS,
     UINT16_MAX,
-    RangingSensorModel,
     decode_obstacle_distance,
     return_to_area,
     returns_to_points,
     sector_sigma_bearing_rad,
 )
+from sitl.sensor_model import RangingSensorModel
 
 R0_CM = 500
 

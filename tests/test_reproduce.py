@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from mav_sat.reproduce import ReproduceConfig, reproduce
-from mav_sat.sweep import LocalBackend, parse_overrides
+from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
+from mav_sat.experiments.sweep import LocalBackend, parse_overrides
 
 TINY_SET = ["chunk_episodes=250", "eval_every=250", "eval_episodes=40"]
 TINY = ReproduceConfig(runs=2, episodes=1000, eval_episodes=60, base_seed=3, filter_size=3,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mav_sat.features import N_FEATURES, known_targets, team_features
-from mav_sat.rewards import agent_rewards, detection_matrix, difference_rewards, global_reward
+from mav_sat.learning.features import N_FEATURES, known_targets, team_features
+from mav_sat.learning.rewards import agent_rewards, detection_matrix, difference_rewards, global_reward
 
 
 def rewards_for(agents, targets, r0=5.0):

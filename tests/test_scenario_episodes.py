@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mav_sat.episodes import (
+from mav_sat.learning.episodes import (
     EpisodesFileError,
     fig3_episode,
     load_episodes_file,
@@ -15,7 +15,7 @@ from mav_sat.episodes import (
     sample_episodes,
     save_episodes_file,
 )
-from mav_sat.scenario import ENV_ID, Scenario, target_positions
+from mav_sat.learning.scenario import ENV_ID, Scenario, target_positions
 
 
 def test_paper_defaults():

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mav_sat.episodes import sample_episodes
-from mav_sat.scenario import Scenario, target_positions
-from mav_sat.signing import load_signing_key
+from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.scenario import Scenario, target_positions
+from mav_sat.onboard.signing import load_signing_key
 from sitl.__main__ import main
 from sitl.config import FaultSpec, SitlConfig, VehicleLimits, parse_fault
 from sitl.geodesy import AreaGeodesy, area_to_ned, ned_to_area

@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from mav_sat.episodes import load_episodes_file
-from mav_sat.rewards import detection_matrix, global_reward
-from mav_sat.scenario import Scenario, target_positions
+from mav_sat.learning.episodes import load_episodes_file
+from mav_sat.learning.rewards import detection_matrix, global_reward
+from mav_sat.learning.scenario import Scenario, target_positions
 from sitl.testing import MavClient, SitlProcess
 
 pytestmark = pytest.mark.integration
@@ -102,7 +102,7 @@ def test_episode_protocol_truth_ranging_and_swarm(tmp_path):
 
 
 def _check_truth(lines: list[dict], e: int, start_s: float, sc: Scenario, eps) -> int:
-    """Recompute episode ``e``'s score from the logged positions with mav_sat.rewards."""
+    """Recompute episode ``e``'s score from the logged positions with mav_sat.learning.rewards."""
     steps = [x for x in lines if x["type"] == "step" and x["episode"] == e]
     summary = [x for x in lines if x["type"] == "episode" and x["episode"] == e]
     assert [x["step"] for x in steps] == list(range(1, sc.horizon_steps + 1))

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from mav_sat.cli import main
-from mav_sat.policy import load_policy
-from mav_sat.sweep import (
+from mav_sat.experiments.sweep import (
     Grid,
     LocalBackend,
     RayBackend,
@@ -24,6 +23,7 @@ from mav_sat.sweep import (
     result_path,
     run_tasks,
 )
+from mav_sat.policy import load_policy
 
 TINY = ["--set", "chunk_episodes=100", "--set", "eval_every=100", "--set", "eval_episodes=20"]
 

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from mav_sat.features import N_FEATURES
-from mav_sat.tiles import TileCoder, TileCoderConfig, tile_rows, tile_rows_into
+from mav_sat.learning.features import N_FEATURES
+from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows, tile_rows_into
 
 
 def random_state(rng):
@@ -63,7 +63,7 @@ def test_loop_and_vectorised_paths_agree(rng):
 
 
 def test_hash_is_the_same_in_another_process():
-    code = ("import numpy as np; from mav_sat.tiles import TileCoder, tile_rows; "
+    code = ("import numpy as np; from mav_sat.learning.tiles import TileCoder, tile_rows; "
             "print(tile_rows(TileCoder.build(), np.arange(18.0) * 1.7).tolist())")
     env = {"PYTHONHASHSEED": "123"}
     import os

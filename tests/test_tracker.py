@@ -1,6 +1,6 @@
 """Tracker: closed-form KF steps, gating and GNN, then simulated tracks on the paper's lines.
 
-Simulated figures come from ``mav_sat.tracker.evaluation.simulate``: 20 seeded runs per
+Simulated figures come from ``mav_sat.experiments.tracker_eval.simulate``: 20 seeded runs per
 case, sensor model with range sigma 0.5 m, 5 deg sectors, 10 % dropouts, 0.2 false
 returns per scan, R0 = 5 m.
 Measured on three disjoint seed batches (the tests run the first; ``python
@@ -30,12 +30,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mav_sat.metrics import gospa, ospa, position_rmse
-from mav_sat.ranging import RangingSensorModel, returns_to_points
-from mav_sat.scenario import Scenario
-from mav_sat.tracker import Tracker, TrackerConfig, gnn_associate
-from mav_sat.tracker.evaluation import SimResult, simulate, summary
-from mav_sat.tracker.models import H
+from mav_sat.experiments.tracker_eval import SimResult, simulate, summary
+from mav_sat.learning.scenario import Scenario
+from mav_sat.onboard.ranging import returns_to_points
+from mav_sat.onboard.tracker import Tracker, TrackerConfig, gnn_associate
+from mav_sat.onboard.tracker.metrics import gospa, ospa, position_rmse
+from mav_sat.onboard.tracker.models import H
+from sitl.sensor_model import RangingSensorModel
 
 
 # -- closed form ----------------------------------------------------------------------------
@@ -138,7 +139,7 @@ def _brute_force_gnn(in_gate: np.ndarray, cost: np.ndarray) -> set[tuple[int, in
 
 
 def test_gnn_matches_brute_force_on_random_instances() -> None:
-    from mav_sat.tracker.associator import mahalanobis_d2
+    from mav_sat.onboard.tracker.associator import mahalanobis_d2
 
     rng = np.random.default_rng(5)
     for _ in range(300):
@@ -198,7 +199,7 @@ def test_confirmed_track_deleted_after_k_misses_only_when_visible() -> None:
 
 
 def test_no_miss_where_the_sensor_did_not_look() -> None:
-    from mav_sat.ranging import UINT16_MAX, decode_obstacle_distance
+    from mav_sat.onboard.ranging import UINT16_MAX, decode_obstacle_distance
 
     def scan(sector_cm: dict[int, int], default: int) -> object:
         d = [default] * 72
@@ -470,7 +471,8 @@ def test_onboard_modules_import_no_heavy_or_mavlink_packages() -> None:
 
     code = (
         "import sys\n"
-        "import mav_sat.frames, mav_sat.geofence, mav_sat.ranging, mav_sat.metrics, mav_sat.tracker\n"
+        "import mav_sat.onboard.frames, mav_sat.onboard.geofence, mav_sat.onboard.ranging\n"
+        "import mav_sat.onboard.tracker.metrics, mav_sat.onboard.tracker\n"
         "bad = sorted({m.split('.')[0] for m in sys.modules} & "
         "{'pymavlink', 'numba', 'rerun', 'highspy', 'mavsdk', 'ray', 'torch', 'pettingzoo'})\n"
         "print(','.join(bad))\n"

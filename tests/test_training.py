@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from mav_sat.cli import main
+from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.tiles import TileCoderConfig
+from mav_sat.learning.training import TrainConfig, Trainer
 from mav_sat.policy import load_policy
-from mav_sat.scenario import Scenario
-from mav_sat.tiles import TileCoderConfig
-from mav_sat.training import TrainConfig, Trainer
 
 SMALL = dict(episodes=3000, chunk_episodes=500, eval_every=1000, eval_episodes=20)
 

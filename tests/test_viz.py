@@ -16,8 +16,8 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from mav_sat.episodes import fig3_episode, save_episodes_file  # noqa: E402
-from mav_sat.features import known_targets, team_features  # noqa: E402
+from mav_sat.learning.episodes import fig3_episode, save_episodes_file  # noqa: E402
+from mav_sat.learning.features import known_targets, team_features  # noqa: E402
 from mav_sat.policy import load_policy  # noqa: E402
 from mav_sat.viz import (  # noqa: E402
     RecordingOptions,
@@ -42,7 +42,7 @@ SCALAR = "Scalars:scalars"
 @pytest.fixture(scope="module")
 def fig3(tmp_path_factory):
     """The Fig. 3 episode recorded from the simulator (N=4 D policy) and P1, in one .rrd."""
-    from mav_sat.training import greedy_scores
+    from mav_sat.learning.training import greedy_scores
 
     policy = load_policy(POLICY)
     sc = policy.scenario
@@ -167,7 +167,7 @@ _PART = textwrap.dedent("""
     import sys
     from pathlib import Path
     import numpy as np
-    from mav_sat.scenario import Scenario
+    from mav_sat.learning.scenario import Scenario
     from mav_sat.viz import RecordingOptions, start
     role, rid, out = sys.argv[1], sys.argv[2], Path(sys.argv[3])
     sc = Scenario(n_agents=2)
@@ -224,8 +224,8 @@ def test_nothing_is_recorded_unless_asked(tmp_path, monkeypatch):
     assert start(options_from_args(p.parse_args(["--headless"]))) is None
     assert list(tmp_path.iterdir()) == []
     # Importing the hooks costs nothing on a companion computer: rerun stays unimported.
-    code = ("import sys, mav_sat.viz, mav_sat.controller; assert 'rerun' not in sys.modules, 'rerun imported'; "
-            "assert 'mav_sat.training' not in sys.modules and 'mav_sat.viz.simulated' not in sys.modules")
+    code = ("import sys, mav_sat.viz, mav_sat.onboard.controller; assert 'rerun' not in sys.modules, 'rerun imported'; "
+            "assert 'mav_sat.learning.training' not in sys.modules and 'mav_sat.viz.simulated' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60, cwd=ROOT)
 
 

@@ -40,10 +40,10 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
 
 
 def run_one(name: str, n: int, reward: str, seed: int) -> dict[str, Any]:
-    from mav_sat.episodes import sample_episodes
-    from mav_sat.scenario import Scenario
-    from mav_sat.tiles import TileCoderConfig
-    from mav_sat.training import TrainConfig, Trainer, evaluate_policy
+    from mav_sat.learning.episodes import sample_episodes
+    from mav_sat.learning.scenario import Scenario
+    from mav_sat.learning.tiles import TileCoderConfig
+    from mav_sat.learning.training import TrainConfig, Trainer, evaluate_policy
 
     tr, tc, sc = VARIANTS[name]
     scenario = Scenario(n_agents=n, **sc)

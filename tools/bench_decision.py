@@ -40,12 +40,13 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mav_sat.frames import AreaPlacement, GeodeticOrigin
-from mav_sat.geofence import Geofence
-from mav_sat.ranging import RANGING_COMPONENT_ID, RangingSensorModel, decode_obstacle_distance
-from mav_sat.scenario import Scenario
-from mav_sat.tracker import Track, Tracker, TrackerConfig
-from mav_sat.tracker.evaluation import PAPER_POIS, simulate, summary
+from mav_sat.experiments.tracker_eval import PAPER_POIS, simulate, summary
+from mav_sat.learning.scenario import Scenario
+from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin
+from mav_sat.onboard.geofence import Geofence
+from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance
+from mav_sat.onboard.tracker import Track, Tracker, TrackerConfig
+from sitl.sensor_model import RangingSensorModel
 
 DecisionHook = Callable[[np.ndarray, list[Track], np.ndarray], int]
 """``hook(own_pos_area, tracks, peers_area) -> action index``: features + policy."""

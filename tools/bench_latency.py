@@ -1,6 +1,6 @@
 """Full onboard decision latency, p50 / p99, on the controller's own code path.
 
-One decision as ``mav_sat.controller.loop.FlightController`` makes it at each step:
+One decision as ``mav_sat.onboard.controller.loop.FlightController`` makes it at each step:
 
     tracker   ``Tracker.step`` on the latest decoded scan (the scan of the decision time, which
               the decision waits for)
@@ -37,14 +37,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mav_sat.controller.decision import DecisionMaker  # noqa: E402
-from mav_sat.controller.lattice import LatticeCell  # noqa: E402
-from mav_sat.controller.loop import PEER_POINT_COV, placement_for_home  # noqa: E402
-from mav_sat.geofence import Geofence  # noqa: E402
+from mav_sat.onboard.controller.decision import DecisionMaker  # noqa: E402
+from mav_sat.onboard.controller.lattice import LatticeCell  # noqa: E402
+from mav_sat.onboard.controller.loop import PEER_POINT_COV, placement_for_home  # noqa: E402
+from mav_sat.onboard.geofence import Geofence  # noqa: E402
+from mav_sat.onboard.ranging import decode_obstacle_distance  # noqa: E402
+from mav_sat.onboard.swarm import merge_points  # noqa: E402
+from mav_sat.onboard.tracker import Tracker, TrackerConfig  # noqa: E402
 from mav_sat.policy import load_policy  # noqa: E402
-from mav_sat.ranging import RangingSensorModel, decode_obstacle_distance  # noqa: E402
-from mav_sat.swarm import merge_points  # noqa: E402
-from mav_sat.tracker import Tracker, TrackerConfig  # noqa: E402
+from sitl.sensor_model import RangingSensorModel  # noqa: E402
 
 PIECES = ("tracker", "decide", "setpoint", "total", "total_cpu")
 

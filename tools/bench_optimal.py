@@ -24,9 +24,9 @@ import time
 
 import numpy as np
 
-from mav_sat.episodes import sample_episodes
+from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.scenario import Scenario, paper_scenario
 from mav_sat.optimal import solve_episodes
-from mav_sat.scenario import Scenario, paper_scenario
 
 
 def per_episode_times(sc, eps, **kw) -> tuple[np.ndarray, np.ndarray, list[str], float]:

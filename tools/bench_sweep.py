@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from mav_sat.sweep import Grid, LocalBackend, default_workers, run_tasks
+from mav_sat.experiments.sweep import Grid, LocalBackend, default_workers, run_tasks
 
 
 def timed_sweep(grid: Grid, workers: int, out: Path) -> tuple[float, float]:

@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
-from mav_sat import qlearning as ql
-from mav_sat import qlearning_reference as ref
-from mav_sat.episodes import sample_episodes
-from mav_sat.scenario import Scenario
-from mav_sat.tiles import TileCoder, TileCoderConfig
+from mav_sat.learning import qlearning as ql
+from mav_sat.learning import qlearning_reference as ref
+from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 
 
 def main() -> None:

@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mav_sat.mission import Faults, MissionConfig, run_mission  # noqa: E402
+from mav_sat.experiments.mission import Faults, MissionConfig, run_mission  # noqa: E402
 
 CHECKS = (("no faults", Faults(), 0.95),
           ("noise 0.5 m, 20 % loss, 100 ms delay", Faults(noise_m=0.5, loss=0.2, delay_ms=100.0), 0.85))

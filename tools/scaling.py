@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.episodes import sample_episodes
-from mav_sat.scenario import Scenario
-from mav_sat.tiles import TileCoderConfig
+from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.tiles import TileCoderConfig
 
 EVAL_SEED = 12345
 
@@ -99,7 +99,7 @@ COST_MS = (2, 4, 8)
 # -- units of work ------------------------------------------------------------------------
 def train_and_score(cfg: Config, reward: str, seed: int, eval_episodes: int | None = None) -> dict[str, Any]:
     """Train one seed of ``cfg`` with ``reward``; greedy F on the evaluation episodes."""
-    from mav_sat.training import TrainConfig, Trainer, evaluate_policy
+    from mav_sat.learning.training import TrainConfig, Trainer, evaluate_policy
 
     sc = cfg.scenario()
     n_eval = eval_episodes or cfg.eval_episodes
@@ -138,9 +138,9 @@ def solve_p1(cfg: Config, eval_episodes: int | None = None) -> dict[str, Any]:
 def measure_costs(n: int, m: int, batch: int = 256, train_episodes: int = 400) -> dict[str, Any]:
     """Seconds per agent-step of ``SearchTrackSim.step`` (batch of ``batch`` episodes, random
     legal actions) and of the training kernel (``train_chunk``, CPU time), paper area."""
-    from mav_sat import qlearning
-    from mav_sat.env import SearchTrackSim
-    from mav_sat.tiles import TileCoder
+    from mav_sat.learning import qlearning
+    from mav_sat.learning.engine import SearchTrackSim
+    from mav_sat.learning.tiles import TileCoder
 
     sc = Config("cost", n, m).scenario()
     rng = np.random.default_rng(0)
@@ -244,7 +244,7 @@ def run_all(units: list[tuple[str, tuple]], path: Path, jobs: int) -> dict[str, 
 
 def stay_baseline(cfg: Config) -> float:
     """Mean F when every agent stays at the start (the centre), on the evaluation episodes."""
-    from mav_sat.env import SearchTrackSim
+    from mav_sat.learning.engine import SearchTrackSim
 
     sc = cfg.scenario()
     f = SearchTrackSim(sc).run(sample_episodes(sc, cfg.eval_episodes, EVAL_SEED),
@@ -419,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
     timing.write_text(json.dumps({"wall_s": wall, "cpu_s": cpu}))
     rows = summarise(CONFIGS, recs)
     costs = [r for r in recs.values() if r["kind"] == "cost"]
-    from mav_sat.training import git_commit
+    from mav_sat.learning.training import git_commit
 
     args.results.mkdir(parents=True, exist_ok=True)
     plot_f(rows, args.results / "scaling_f.png")

@@ -35,9 +35,9 @@ log = logging.getLogger("screenshot")
 
 
 def fly_fig3(workdir: Path, policy_path: Path, port_base: int) -> Path:
-    """Fly the Fig. 3 episode: sitl + 4 controller processes (``mav_sat.mission``); its truth file."""
-    from mav_sat.episodes import fig3_episode, save_episodes_file
-    from mav_sat.mission import MissionConfig, run_mission
+    """Fly the Fig. 3 episode: sitl + 4 controller processes (``mav_sat.experiments.mission``); its truth file."""
+    from mav_sat.experiments.mission import MissionConfig, run_mission
+    from mav_sat.learning.episodes import fig3_episode, save_episodes_file
 
     ep_file = workdir / "fig3.json"
     save_episodes_file(ep_file, fig3_episode())
@@ -48,7 +48,7 @@ def fly_fig3(workdir: Path, policy_path: Path, port_base: int) -> Path:
 
 
 def record_fig3(path: Path, policy_path: Path, with_p1: bool = True, truth: Path | None = None) -> None:
-    from mav_sat.episodes import fig3_episode
+    from mav_sat.learning.episodes import fig3_episode
     from mav_sat.policy import load_policy
     from mav_sat.viz import RecordingOptions, record_greedy_episodes, record_optimal_episodes, record_truth_jsonl, start
 

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from mav_sat.cli import main as cli
-from mav_sat.episodes import sample_episodes
+from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.training import evaluate_policy, sidecar_paths
 from mav_sat.policy import load_policy
-from mav_sat.training import evaluate_policy, sidecar_paths
 
 CONFIGS = [(2, "G"), (2, "D"), (4, "G"), (4, "D")]
 VALIDATION_SEED = 777

@@ -30,10 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mav_sat.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
-    from mav_sat.mission import MissionConfig, run_mission
+    from mav_sat.experiments.mission import MissionConfig, run_mission
+    from mav_sat.experiments.paper import paper_value
+    from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
     from mav_sat.optimal import solve_episodes
-    from mav_sat.paper import paper_value
     from mav_sat.policy import load_policy
 
     if args.seeded < 0:

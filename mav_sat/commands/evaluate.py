@@ -34,10 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mav_sat.episodes import resolve_episodes
-    from mav_sat.paper import paper_value
+    from mav_sat.experiments.paper import paper_value
+    from mav_sat.learning.episodes import resolve_episodes
+    from mav_sat.learning.training import evaluate_policy
     from mav_sat.policy import load_policy
-    from mav_sat.training import evaluate_policy
 
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")

@@ -1,6 +1,6 @@
 """``mav-sat fly``: the onboard controller of one companion computer.
 
-Options are generated from :class:`mav_sat.controller.ControllerConfig`; ``--config FILE``
+Options are generated from :class:`mav_sat.onboard.controller.ControllerConfig`; ``--config FILE``
 reads a TOML file first and flags override it. The policy must match the controller's
 configuration (team size, targets, action set) or the controller refuses to fly and says why.
 SIGINT / SIGTERM make it return home and land before it exits.
@@ -21,8 +21,8 @@ log = logging.getLogger("mav_sat.fly")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from mav_sat.config import add_dataclass_options
-    from mav_sat.controller.config import ControllerConfig
+    from mav_sat._util.cli_options import add_dataclass_options
+    from mav_sat.onboard.controller.config import ControllerConfig
 
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="TOML file of controller settings (field names; flags override it)")
@@ -34,14 +34,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def load_key(path: str) -> bytes:
-    from mav_sat.signing import load_signing_key
+    from mav_sat.onboard.signing import load_signing_key
 
     return load_signing_key(path)
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    from mav_sat.config import overrides_from_args
-    from mav_sat.controller.config import ControllerConfig, load_toml
+    from mav_sat._util.cli_options import overrides_from_args
+    from mav_sat.onboard.controller.config import ControllerConfig, load_toml
 
     base: dict[str, Any] = load_toml(args.config) if args.config else {}
     cfg = ControllerConfig.from_mapping(base, source=str(args.config or "defaults"))
@@ -53,8 +53,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
 
 def load_checked_policy(cfg: Any) -> Any:
     """The policy, refused (PolicyError, a ValueError) unless it fits the configuration."""
+    from mav_sat.learning.scenario import Scenario
     from mav_sat.policy import PolicyError, load_policy
-    from mav_sat.scenario import Scenario
 
     actions = tuple(a.strip() for a in cfg.actions.split(",") if a.strip()) or Scenario().action_names
     expect = None
@@ -71,8 +71,8 @@ def load_checked_policy(cfg: Any) -> Any:
 
 
 def build_controller(cfg: Any, recorder: Any = None) -> Any:
-    from mav_sat.controller.loop import FlightController
-    from mav_sat.link import open_link
+    from mav_sat.onboard.controller.loop import FlightController
+    from mav_sat.onboard.link import open_link
 
     policy = load_checked_policy(cfg)
     key = load_key(cfg.signing_key) if cfg.signing_key else None
@@ -80,14 +80,14 @@ def build_controller(cfg: Any, recorder: Any = None) -> Any:
                      signing_key=key)
     ranging = None
     if cfg.ranging_url:  # a separate ranging link
-        from mav_sat.link.pymavlink_link import PymavlinkLink
+        from mav_sat.onboard.link.pymavlink_link import PymavlinkLink
 
         ranging = PymavlinkLink(cfg.ranging_url, cfg.sysid, signing_key=key)
     return FlightController(cfg, policy, link, ranging_link=ranging, signing_key=key, recorder=recorder)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mav_sat.link.base import LinkError
+    from mav_sat.onboard.link.base import LinkError
     from mav_sat.viz import options_from_args, start
 
     cfg = config_from_args(args)

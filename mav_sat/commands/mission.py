@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mav_sat.mission import MissionConfig, parse_faults, run_mission
+    from mav_sat.experiments.mission import MissionConfig, parse_faults, run_mission
 
     if args.vehicles < 1:
         raise ValueError(f"--vehicles must be >= 1, got {args.vehicles}")

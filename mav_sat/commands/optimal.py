@@ -2,7 +2,7 @@
 
 Prints mean F +- std over episodes, the method used and the time; ``--json`` prints one JSON
 object instead. Episodes come from ``--episodes K --seed S`` or ``--episodes-file F``
-(:func:`mav_sat.episodes.resolve_episodes`, the rule every tool shares).
+(:func:`mav_sat.learning.episodes.resolve_episodes`, the rule every tool shares).
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ def _positive_seconds(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from mav_sat.config import add_dataclass_options
+    from mav_sat._util.cli_options import add_dataclass_options
+    from mav_sat.learning.scenario import Scenario
     from mav_sat.optimal import METHODS
-    from mav_sat.scenario import Scenario
 
     parser.add_argument("--agents", type=_int_at_least(1, "--agents"), required=True, metavar="N",
                         help="number of pursuers N")
@@ -73,10 +73,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from mav_sat.config import overrides_from_args
-    from mav_sat.episodes import resolve_episodes
+    from mav_sat._util.cli_options import overrides_from_args
+    from mav_sat.learning.episodes import resolve_episodes
+    from mav_sat.learning.scenario import Scenario
     from mav_sat.optimal import solve_episodes
-    from mav_sat.scenario import Scenario
 
     overrides = overrides_from_args(args, args._scenario_fields)
     overrides["n_agents"] = args.agents

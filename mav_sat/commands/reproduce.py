@@ -14,7 +14,7 @@ HELP = ("reproduce the paper's evaluation (20 runs x N in {2, 4} x reward in {G,
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from mav_sat.reproduce import ReproduceConfig
+    from mav_sat.experiments.reproduce import ReproduceConfig
 
     d = ReproduceConfig()
     p.add_argument("--runs", type=int, default=d.runs, help="independent runs per N and reward")
@@ -35,8 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mav_sat.reproduce import ReproduceConfig, reproduce
-    from mav_sat.sweep import make_backend, parse_overrides
+    from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
+    from mav_sat.experiments.sweep import make_backend, parse_overrides
 
     cfg = ReproduceConfig(runs=args.runs, episodes=args.episodes, agents=tuple(args.agents),
                           eval_episodes=args.eval_episodes, base_seed=args.seed,

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from mav_sat.fileio import atomic_write_text
+from mav_sat._util.fileio import atomic_write_text
 
 HELP = ("train every (agents, reward) pair RUNS times on a local process pool or a Ray cluster; "
         "resumable, each run's policy and metrics written atomically under --out")
@@ -58,8 +58,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mav_sat.sweep import Grid, make_backend, parse_overrides, run_tasks
-    from mav_sat.sweep.grid import cell_summary
+    from mav_sat.experiments.sweep import Grid, make_backend, parse_overrides, run_tasks
+    from mav_sat.experiments.sweep.grid import cell_summary
 
     grid = Grid(agents=tuple(args.agents), rewards=tuple(args.reward), runs=args.runs,
                 episodes=args.episodes, targets=args.targets, base_seed=args.seed,

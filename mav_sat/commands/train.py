@@ -7,10 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from mav_sat.config import add_dataclass_options, overrides_from_args
-from mav_sat.scenario import Scenario
-from mav_sat.tiles import TileCoderConfig
-from mav_sat.training import TrainConfig
+from mav_sat._util.cli_options import add_dataclass_options, overrides_from_args
+from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.tiles import TileCoderConfig
+from mav_sat.learning.training import TrainConfig
 
 HELP = "train independent Q-learners (tile coding, reward G or D) and write a policy file"
 
@@ -40,9 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mav_sat.episodes import sample_episodes
+    from mav_sat.learning.episodes import sample_episodes
+    from mav_sat.learning.training import Trainer, evaluate_policy, remove_quietly, sidecar_paths, write_curve
     from mav_sat.policy import save_policy
-    from mav_sat.training import Trainer, evaluate_policy, remove_quietly, sidecar_paths, write_curve
 
     scenario = Scenario(n_agents=args.agents, n_targets=args.targets,
                         **overrides_from_args(args, _SCENARIO_FIELDS))

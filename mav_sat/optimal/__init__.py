@@ -1,7 +1,7 @@
 """P1: the best team score when the target trajectories are known in advance.
 
 ``P1 = max over the agents' joint trajectories of F = sum_{t=1..T} sum_i N_t^i``, scored with
-:mod:`mav_sat.rewards` (the single definition of scoring). Agents start at
+:mod:`mav_sat.learning.rewards` (the single definition of scoring). Agents start at
 ``scenario.agent_start_m`` at step 0 and take one action of ``scenario.action_deltas_m`` per
 step, never leaving the area, so they live on a lattice (:mod:`.lattice`; the integers
 0..50 for the paper).
@@ -23,7 +23,7 @@ Methods (``method=`` of :func:`solve_episodes`):
   its best solution, its bound and gap.
 * ``"auto"`` (default): the DP where it is certified, the MILP for every other episode.
 
-Every returned trajectory is legal and re-scored with :mod:`mav_sat.rewards`; the reported F
+Every returned trajectory is legal and re-scored with :mod:`mav_sat.learning.rewards`; the reported F
 is that score. numpy only, except the MILP (highspy, imported when needed).
 """
 
@@ -36,12 +36,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mav_sat.episodes import Episodes
+from mav_sat.learning.episodes import Episodes
+from mav_sat.learning.rewards import detection_matrix, global_reward
+from mav_sat.learning.scenario import Scenario
 from mav_sat.optimal.brute import brute_force_one
 from mav_sat.optimal.dp import target_dp, team_of_one
 from mav_sat.optimal.lattice import Lattice, build_lattice, coverage_masks, reach_masks
-from mav_sat.rewards import detection_matrix, global_reward
-from mav_sat.scenario import Scenario
 
 __all__ = ["METHODS", "OptimalResults", "brute_force_one", "score_trajectories", "solve_episodes",
            "solve_one"]
@@ -100,7 +100,7 @@ class OptimalResults:
 
 
 def score_trajectories(scenario: Scenario, targets_m: np.ndarray, agents_m: np.ndarray) -> np.ndarray:
-    """F of agent trajectories, with :mod:`mav_sat.rewards`.
+    """F of agent trajectories, with :mod:`mav_sat.learning.rewards`.
 
     Args:
         targets_m: ``(E, T + 1, M, 2)`` target positions.

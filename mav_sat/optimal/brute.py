@@ -3,7 +3,7 @@
 It shares no code with the lattice, DP or MILP: it enumerates every legal single-agent
 trajectory in area-frame metres straight from ``scenario.action_deltas_m`` (a move leaving
 ``[0, area_x_m] x [0, area_y_m]`` is dropped), scores each with
-:func:`mav_sat.rewards.detection_matrix`, and tries every multiset of ``N`` trajectories.
+:func:`mav_sat.learning.rewards.detection_matrix`, and tries every multiset of ``N`` trajectories.
 Agents only interact through ``N_t^i = any agent detects i``, so a trajectory matters only
 through its set of detected ``(t, i)``; the search runs over the distinct sets. numpy only.
 """
@@ -14,8 +14,8 @@ import itertools
 
 import numpy as np
 
-from mav_sat.rewards import detection_matrix
-from mav_sat.scenario import Scenario
+from mav_sat.learning.rewards import detection_matrix
+from mav_sat.learning.scenario import Scenario
 
 MAX_PATHS = 500_000
 

@@ -6,9 +6,9 @@ Agents start at ``scenario.agent_start_m`` and every action moves by one of
 step length. Only the cells inside the area ``[0, area_x_m] x [0, area_y_m]`` exist: a move
 that would leave the area is illegal, exactly as in the learning simulator.
 
-Coverage uses the scoring definition of :mod:`mav_sat.rewards` bit for bit: cell ``p``
+Coverage uses the scoring definition of :mod:`mav_sat.learning.rewards` bit for bit: cell ``p``
 covers target ``i`` at step ``t`` when ``(x_p - x_i)^2 + (y_p - y_i)^2 <= R0 * R0`` in
-float64, the same operations in the same order as :func:`mav_sat.rewards.detection_matrix`.
+float64, the same operations in the same order as :func:`mav_sat.learning.rewards.detection_matrix`.
 
 numpy only.
 """
@@ -21,7 +21,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from mav_sat.scenario import Scenario
+from mav_sat.learning.scenario import Scenario
 
 #: Largest lattice (cells) the optimum planner accepts; a finer one is almost surely a typo.
 MAX_CELLS = 1_000_000
@@ -145,7 +145,7 @@ def coverage_masks(lattice: Lattice, targets_m: np.ndarray, radius_m: float) -> 
     Args:
         targets_m: ``(..., T + 1, M, 2)`` target positions (area frame, m).
 
-    The test is the one of :func:`mav_sat.rewards.detection_matrix`, evaluated with the same
+    The test is the one of :func:`mav_sat.learning.rewards.detection_matrix`, evaluated with the same
     float64 operations so that re-scoring a returned trajectory gives exactly the same F.
     """
     tg = np.asarray(targets_m, dtype=np.float64)

@@ -248,11 +248,11 @@ class Recorder:
         The sitl's hook: pass every record the world writes. ``header`` -> :meth:`log_scene`;
         ``step`` -> :meth:`log_world_step` at its ``sim_time_s`` and
         ``step = global_step(episode, k, T)``, per-agent detections recomputed from
-        ``vehicles_xy`` / ``targets_xy`` with :mod:`mav_sat.rewards` (as the sitl scores them),
+        ``vehicles_xy`` / ``targets_xy`` with :mod:`mav_sat.learning.rewards` (as the sitl scores them),
         ``F_k`` and ``F`` as written; ``episode`` -> an event line with the episode's F.
         """
-        from mav_sat.rewards import detection_matrix
-        from mav_sat.scenario import Scenario
+        from mav_sat.learning.rewards import detection_matrix
+        from mav_sat.learning.scenario import Scenario
 
         lab = self._lab(label)
         kind = obj.get("type")

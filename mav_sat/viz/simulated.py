@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.episodes import Episodes
-from mav_sat.features import known_targets, team_features
-from mav_sat.rewards import detection_matrix
-from mav_sat.scenario import Scenario
+from mav_sat.learning.episodes import Episodes
+from mav_sat.learning.features import known_targets, team_features
+from mav_sat.learning.rewards import detection_matrix
+from mav_sat.learning.scenario import Scenario
 from mav_sat.viz.paths import global_step
 from mav_sat.viz.recorder import Recorder
 
@@ -57,7 +57,7 @@ def record_simulated_episodes(
             logged), or None (P1: moves only).
         positions_m: ``(E, T + 1, N, 2)`` agent positions (``greedy_scores(..., record=True)``
             order; for P1's ``(E, N, T + 1, 2)`` use :func:`record_optimal_episodes`).
-        detections: ``(E, T + 1, N, M)``; computed with :mod:`mav_sat.rewards` when None.
+        detections: ``(E, T + 1, N, M)``; computed with :mod:`mav_sat.learning.rewards` when None.
         actions: ``(E, T, N)`` action indices; inferred from the moves when None.
         blueprint: send the layout (with every label recorded so far) at the start.
 
@@ -110,7 +110,7 @@ def record_greedy_episodes(recorder: Recorder, policy: Any, episodes: Episodes, 
                            blueprint: bool = True, max_episodes: int | None = None) -> np.ndarray:
     """Fly ``policy``'s greedy team in the simulator on ``episodes`` (the first
     ``max_episodes`` of them) and record it; returns their F."""
-    from mav_sat.training import greedy_scores
+    from mav_sat.learning.training import greedy_scores
 
     if max_episodes is not None:
         episodes = episodes[: max(0, int(max_episodes))]

@@ -1,0 +1,391 @@
+"""The mission runner: the sitl plus N controller processes, episodes flown, ground truth
+scored against the learning simulator.
+
+``run_mission(MissionConfig(...))`` starts ``python -m sitl`` and one ``mav-sat fly``
+process per vehicle (each its own process, as on real companion computers), waits for every
+episode to be flown (bounded), stops everything it started (by PID: SIGTERM, a bounded
+wait, SIGKILL), and returns the sitl's ground-truth F per episode beside the simulator's
+F for the same episodes and policy (``mav_sat.learning.training.evaluate_policy``). The episodes are
+written to an episodes file that both sides read, so they are the same by construction.
+
+Faults (``--faults``): ``noise=SIGMA_M`` (range noise), ``loss=P`` and ``delay_ms=D`` (on
+every vehicle's offboard, ranging and swarm links, simulated ms), ``dup=P``, ``corrupt=P``,
+``dropout=P`` (missed returns), ``false=P`` (false returns per sector),
+``kill=AGENT@EPISODE`` (SIGKILL that controller mid-episode, restart it shortly after).
+
+Imports: the standard library, numpy and ``mav_sat`` (never ``sitl``: it is a process here).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults of a mission (see module docstring)."""
+
+    noise_m: float = 0.0
+    loss: float = 0.0
+    delay_ms: float = 0.0
+    dup: float = 0.0
+    corrupt: float = 0.0
+    dropout: float = 0.0
+    false_rate: float = 0.0
+    kill: tuple[int, int] | None = None
+
+    def sitl_args(self) -> list[str]:
+        out: list[str] = []
+        if self.noise_m:
+            out += ["--range-noise-m", str(self.noise_m)]
+        if self.dropout:
+            out += ["--range-dropout", str(self.dropout)]
+        if self.false_rate:
+            out += ["--range-false-rate", str(self.false_rate)]
+        spec = ",".join(f"{k}={v}" for k, v in (("loss", self.loss), ("delay_ms", self.delay_ms),
+                                                 ("dup", self.dup), ("corrupt", self.corrupt)) if v)
+        if spec:
+            for kind in ("offboard", "ranging", "swarm"):
+                out += ["--fault", f"{kind}:{spec}"]
+        return out
+
+
+def parse_faults(text: str) -> Faults:
+    """``noise=0.5,loss=0.2,delay_ms=100,kill=1@2`` -> :class:`Faults` (ValueError if bad)."""
+    names = {"noise": "noise_m", "loss": "loss", "delay_ms": "delay_ms", "dup": "dup", "corrupt": "corrupt",
+             "dropout": "dropout", "false": "false_rate"}
+    kw: dict[str, Any] = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, _, val = item.partition("=")
+        if key == "kill":
+            a, _, e = val.partition("@")
+            try:
+                kw["kill"] = (int(a), int(e))
+            except ValueError:
+                raise ValueError(f"--faults kill must be AGENT@EPISODE, got {val!r}") from None
+            continue
+        if key not in names:
+            raise ValueError(f"--faults: unknown key {key!r}; known: {sorted(names) + ['kill']}")
+        try:
+            v = float(val)
+        except ValueError:
+            raise ValueError(f"--faults {key} needs a number, got {val!r}") from None
+        if not math.isfinite(v) or v < 0 or (key in ("loss", "dup", "corrupt", "dropout", "false") and v > 1):
+            raise ValueError(f"--faults {key}={val}: out of range")
+        kw[names[key]] = v
+    return Faults(**kw)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """One mission.
+
+    Attributes:
+        vehicles: number of vehicles N (the policy's team size).
+        policy: policy file.
+        episodes: number of episodes sampled from ``seed`` (or None with ``episodes_file``).
+        seed: seed of the sampled episodes.
+        episodes_file: episodes file instead.
+        speedup: sitl speed-up (simulated s per wall s).
+        autopilot: sitl persona, px4 or ardupilot.
+        backend: controllers' link backend, pymavlink or mavsdk.
+        faults: injected faults.
+        port_base: first of a block of 50 UDP ports used by this mission (0: PX4 defaults).
+        signing_key: key file for the sitl and the controllers (MAVLink 2 signing).
+        controller_signing_key: key file for the controllers only (default: signing_key);
+            a different one makes them refuse to fly.
+        workdir: where logs, truth and the episodes file go (default: a temporary folder).
+        extra_fly_args: more ``mav-sat fly`` arguments for every controller.
+        extra_sitl_args: more ``python -m sitl`` arguments.
+    """
+
+    vehicles: int
+    policy: str
+    episodes: int | None = 5
+    seed: int | None = 12345
+    episodes_file: str | None = None
+    speedup: float = 5.0
+    autopilot: str = "px4"
+    backend: str = "pymavlink"
+    faults: Faults = field(default_factory=Faults)
+    port_base: int = 0
+    signing_key: str = ""
+    controller_signing_key: str | None = None
+    workdir: str | None = None
+    extra_fly_args: tuple[str, ...] = ()
+    extra_sitl_args: tuple[str, ...] = ()
+    record: str | None = None
+    """Rerun recording to write (``.rrd``): the sitl's ground truth, every controller's beliefs,
+    and the simulator and P1 on the same episodes, merged into one recording."""
+
+
+def _ports(base: int, n: int) -> dict[str, int]:
+    if base == 0:
+        return {"offboard": 14540, "autopilot": 14580, "gcs": 14550, "gcs_local": 18570, "hub": 14699,
+                "swarm": 14700}
+    if n > 10:
+        raise ValueError("--port-base layouts hold at most 10 vehicles; use the PX4 defaults (0)")
+    return {"offboard": base, "autopilot": base + 10, "gcs": base + 20, "gcs_local": base + 21,
+            "hub": base + 29, "swarm": base + 30}
+
+
+class _Proc:
+    """A child process we started, stopped by its own PID."""
+
+    def __init__(self, name: str, cmd: list[str], out_path: Path, err_path: Path) -> None:
+        self.name = name
+        self.cmd = cmd
+        self.out_path = out_path
+        self._out: IO[str] = open(out_path, "w")
+        self._err: IO[str] = open(err_path, "a")
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=self._out, stderr=self._err, text=True)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            try:
+                os.kill(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.kill(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        self._out.close()
+        self._err.close()
+        return int(self.proc.returncode)
+
+    def last_json(self) -> dict[str, Any] | None:
+        try:
+            lines = [ln for ln in self.out_path.read_text().splitlines() if ln.startswith("{")]
+        except OSError:
+            return None
+        try:
+            return json.loads(lines[-1]) if lines else None
+        except json.JSONDecodeError:
+            return None
+
+
+def _truth_episodes(path: Path) -> list[dict[str, Any]]:
+    out = []
+    try:
+        with open(path) as fh:
+            for line in fh:
+                if line.startswith('{"type":"episode"'):
+                    try:
+                        out.append(json.loads(line))
+                    except json.JSONDecodeError:
+                        pass
+    except OSError:
+        pass
+    return out
+
+
+def _truth_current_episode(path: Path) -> tuple[int, int] | None:
+    """(episode, step) of the last scored step in the truth file, or None."""
+    last = None
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(max(0, os.path.getsize(path) - 4096))
+            for line in fh.read().decode("utf-8", "replace").splitlines():
+                if line.startswith('{"type":"step"'):
+                    last = line
+    except OSError:
+        return None
+    if last is None:
+        return None
+    try:
+        d = json.loads(last)
+    except json.JSONDecodeError:
+        return None
+    return int(d["episode"]), int(d["step"])
+
+
+def run_mission(cfg: MissionConfig) -> dict[str, Any]:
+    """Fly the mission; returns the result (see module docstring)."""
+    from mav_sat.learning.episodes import resolve_episodes, save_episodes_file
+    from mav_sat.learning.scenario import Scenario
+    from mav_sat.learning.training import evaluate_policy
+    from mav_sat.policy import load_policy
+
+    if cfg.autopilot not in ("px4", "ardupilot"):
+        raise ValueError(f"--autopilot must be px4 or ardupilot, got {cfg.autopilot!r}")
+    if not (cfg.speedup > 0 and math.isfinite(cfg.speedup)):
+        raise ValueError(f"--speedup must be > 0, got {cfg.speedup}")
+    policy = load_policy(cfg.policy, expect_scenario=Scenario(n_agents=cfg.vehicles))
+    sc = policy.scenario
+    episodes = resolve_episodes(sc, cfg.episodes, cfg.seed, cfg.episodes_file)
+    sim_f = evaluate_policy(policy, episodes)
+    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_mission_"))
+    work.mkdir(parents=True, exist_ok=True)
+    ep_file = work / "episodes.json"
+    save_episodes_file(ep_file, episodes)
+    truth = work / "truth.jsonl"
+    p = _ports(cfg.port_base, cfg.vehicles)
+    sitl_cmd = [sys.executable, "-m", "sitl", "--vehicles", str(cfg.vehicles), "--autopilot", cfg.autopilot,
+                "--speedup", str(cfg.speedup), "--episodes-file", str(ep_file), "--truth", str(truth),
+                "--targets", str(sc.n_targets), "--json",
+                "--offboard-port-base", str(p["offboard"]), "--autopilot-port-base", str(p["autopilot"]),
+                "--gcs-port", str(p["gcs"]), "--gcs-local-port", str(p["gcs_local"]),
+                "--swarm-hub-port", str(p["hub"]), "--swarm-port-base", str(p["swarm"]),
+                *cfg.faults.sitl_args(), *cfg.extra_sitl_args]
+    if cfg.signing_key:
+        sitl_cmd += ["--signing-key", cfg.signing_key]
+    ctl_key = cfg.signing_key if cfg.controller_signing_key is None else cfg.controller_signing_key
+
+    rec_parts: list[Path] = []
+    rec_args: dict[str, list[str]] = {}
+    rid = ""
+    if cfg.record:
+        from mav_sat.viz import RecordingOptions
+
+        # Each process saves its own part under one recording id; the runner merges them. The
+        # runner sends the only layout (flight + simulator + P1), so no part carries one.
+        parts_dir = work / "rrd"
+        base = RecordingOptions(save_path=Path(cfg.record), headless=True, blueprint=False)
+        sitl_part = base.for_part("sitl", parts_dir)
+        rid = sitl_part.recording_id or ""
+        base = RecordingOptions(save_path=Path(cfg.record), headless=True, recording_id=rid, blueprint=False)
+        sitl_cmd += sitl_part.cli_args()
+        rec_parts = [parts_dir / "sitl.rrd"]
+        for i in range(cfg.vehicles):
+            rec_args[f"uav_{i}"] = base.for_part(f"uav_{i}", parts_dir).cli_args()
+            rec_parts.append(parts_dir / f"uav_{i}.rrd")
+
+    def fly_cmd(i: int) -> list[str]:
+        c = [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", str(cfg.policy), "--agent", str(i),
+             "--backend", cfg.backend, "--flavour", cfg.autopilot, "--vehicles", str(cfg.vehicles),
+             "--targets", str(sc.n_targets), "--offboard-port-base", str(p["offboard"]),
+             "--swarm-port-base", str(p["swarm"]), "--json", *cfg.extra_fly_args]
+        if ctl_key:
+            c += ["--signing-key", ctl_key]
+        return c + rec_args.get(f"uav_{i}", [])
+
+    n_ep = len(episodes)
+    t_ep_wall = (sc.horizon_steps * sc.dt_s + 15.0) / cfg.speedup + 5.0
+    deadline = time.monotonic() + 60.0 + n_ep * t_ep_wall
+    procs: list[_Proc] = []
+    ctls: list[_Proc] = []
+    restarted: list[dict[str, Any]] = []
+    wall0 = time.monotonic()
+    sitl = _Proc("sitl", sitl_cmd, work / "sitl.out", work / "sitl.log")
+    procs.append(sitl)
+    try:
+        time.sleep(0.5)
+        if not sitl.alive():  # e.g. a port already taken: say so instead of waiting for nothing
+            sitl.stop()
+            tail = (work / "sitl.log").read_text(errors="replace")[-800:]
+            raise RuntimeError(f"the sitl exited at once (code {sitl.proc.returncode}): {tail}")
+        for i in range(cfg.vehicles):
+            c = _Proc(f"fly{i}", fly_cmd(i), work / f"fly{i}.out", work / f"fly{i}.log")
+            ctls.append(c)
+            procs.append(c)
+        killed = False
+        while time.monotonic() < deadline:
+            done = _truth_episodes(truth)
+            if len(done) >= n_ep:
+                break
+            if not sitl.alive():
+                break
+            if cfg.faults.kill is not None and not killed:
+                agent, ep = cfg.faults.kill
+                cur = _truth_current_episode(truth)
+                if cur is not None and cur[0] == ep and cur[1] >= sc.horizon_steps // 3:
+                    log.info("killing controller %d in episode %d step %d", agent, *cur)
+                    ctls[agent].stop(signal.SIGKILL)
+                    restarted.append({"agent": agent, "killed_in": list(cur),
+                                      "summary_before": None})
+                    time.sleep(min(2.0, 3.0 / cfg.speedup + 0.3))
+                    c = _Proc(f"fly{agent}b", fly_cmd(agent), work / f"fly{agent}b.out", work / f"fly{agent}.log")
+                    ctls[agent] = c
+                    procs.append(c)
+                    killed = True
+            if any(not c.alive() for c in ctls):
+                log.warning("a controller exited before the mission was done: %s",
+                            [c.name for c in ctls if not c.alive()])
+                break
+            time.sleep(0.2)
+        # the controllers land and exit by themselves after the sitl's "all done"
+        land_deadline = time.monotonic() + 30.0 / cfg.speedup + 15.0
+        while time.monotonic() < land_deadline and any(c.alive() for c in ctls):
+            time.sleep(0.1)
+    finally:
+        codes = {}
+        for c in reversed(procs):
+            codes[c.name] = c.stop(signal.SIGTERM, 15.0)
+    wall = time.monotonic() - wall0
+    if rec_parts and cfg.record:
+        _record_sim_and_p1(cfg, policy, episodes, truth, work / "rrd" / "zz_sim_p1.rrd", rid)
+        from mav_sat.viz import merge_recordings
+
+        merge_recordings([p for p in rec_parts if p.exists()] + [work / "rrd" / "zz_sim_p1.rrd"], cfg.record)
+    sitl_summary = sitl.last_json() or {}
+    done = _truth_episodes(truth)
+    by_ep = {d["episode"]: d["F"] for d in done}
+    per_episode = [{"episode": e, "sitl_f": by_ep.get(e), "sim_f": float(sim_f[e])} for e in range(n_ep)]
+    flown = [r for r in per_episode if r["sitl_f"] is not None]
+    sitl_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
+    sim_mean_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
+    ctl_summaries = [c.last_json() for c in ctls]
+    outside = sum((s or {}).get("setpoints_outside_fence", 0) for s in ctl_summaries)
+    rejected: dict[str, int] = {}
+    for v in sitl_summary.get("vehicles", []):
+        for k, n in v.get("rejected", {}).items():
+            rejected[k] = rejected.get(k, 0) + n
+    return {
+        "vehicles": cfg.vehicles, "policy": str(cfg.policy), "autopilot": cfg.autopilot,
+        "backend": cfg.backend, "speedup": cfg.speedup, "faults": cfg.faults.__dict__,
+        "episodes": n_ep, "episodes_flown": len(flown),
+        "sitl_mean_f": sitl_mean, "sim_mean_f": float(np.mean(sim_f)),
+        "sim_mean_f_flown": sim_mean_flown,
+        "ratio": (sitl_mean / sim_mean_flown) if sitl_mean is not None and sim_mean_flown else None,
+        "per_episode": per_episode, "setpoints_outside_fence": outside,
+        "sitl_rejected": rejected, "sitl_signature_rejected": sitl_summary.get("signature_rejected"),
+        "sitl_vehicles": sitl_summary.get("vehicles"),
+        "controllers": ctl_summaries, "restarted": restarted, "exit_codes": codes,
+        "wall_time_s": round(wall, 2), "workdir": str(work),
+    }
+
+
+def _record_sim_and_p1(cfg: MissionConfig, policy: Any, episodes: Any, truth: Path, part: Path, rid: str) -> None:
+    """The simulator's and P1's runs of the same episodes, as one more part of the recording,
+    with the recording's only layout (flight, simulator and P1 side by side)."""
+    from mav_sat.viz import RecordingOptions, record_greedy_episodes, record_optimal_episodes, start
+
+    def fmt(values: Any) -> str:
+        return ", ".join(f"{float(x):g}" for x in values)
+
+    rec = start(RecordingOptions(save_path=part, recording_id=rid))
+    if rec is None:
+        return
+    with rec:
+        f_sim = record_greedy_episodes(rec, policy, episodes, blueprint=False)
+        res = record_optimal_episodes(rec, policy.scenario, episodes, blueprint=False)
+        f_fly = [d["F"] for d in _truth_episodes(truth)]
+        n, reward = cfg.vehicles, policy.reward
+        rec.send_blueprint(["", "sim", "p1"], q_label="", titles={
+            "": f"flight: sitl truth + {n} controllers' tracks and Q-values, F = {fmt(f_fly)}",
+            "sim": f"simulator: greedy N={n} {reward} policy, F = {fmt(f_sim)}",
+            "p1": f"P1: optimum, known trajectories, F = {fmt(res.per_episode_f)}"})

@@ -1,0 +1,214 @@
+"""``ControllerConfig``: every number and switch of the onboard controller, documented once.
+
+Used three ways: built in tests, read from a TOML file (``mav-sat fly --config
+companion.toml``; keys are the field names, at the top level or in a ``[controller]``
+table), and overridden by ``mav-sat fly`` flags generated from this docstring
+(``mav_sat._util.cli_options.add_dataclass_options``), so help text and defaults cannot drift.
+
+Imports: the standard library only (``tomllib``, or ``tomli`` on Python 3.10).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ControllerConfig", "load_toml", "FAILSAFES", "RECOVERIES"]
+
+FAILSAFES = ("rtl", "land")
+RECOVERIES = ("resume", "stay")
+FLAVOURS = ("", "px4", "ardupilot")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Configuration of one companion computer's controller (times in the autopilot's clock
+    unless the name says wall).
+
+    Attributes:
+        policy: Policy file (.npz) to fly.
+        agent: This vehicle's index K in the team, from 0 (MAVLink sysid K+1).
+        autopilot: pymavlink connection string of the autopilot link (mavsdk backend: a mavsdk
+            URL or the same pymavlink-style string); empty for udpin:127.0.0.1:(offboard_port_base+K).
+        swarm: Connection string of the swarm link; empty for udpin:127.0.0.1:(swarm_port_base+K);
+            none for no swarm (peers unknown).
+        ranging: Connection string of the ranging sensor's link; empty for the autopilot link;
+            none to fly search-only (no detections).
+        backend: MAVLink library of the autopilot link: pymavlink or mavsdk.
+        flavour: Autopilot flavour px4 or ardupilot; empty to take it from the HEARTBEAT.
+        area_origin: Geodetic position LAT,LON,ALT of the area corner (0, 0); empty places the
+            area so that the vehicle's home is the scenario's agent start.
+        altitude: Flight altitude above home (m).
+        alt_min_m: Lowest altitude the geofence allows (m).
+        alt_max_m: Highest altitude the geofence allows (m).
+        fence_margin_m: Keep-out distance from the area's sides (m).
+        steps: Stop after this many decisions in all (0: fly until the sitl says all done or
+            a signal comes).
+        signing_key: MAVLink 2 signing key file (32 raw bytes or 64 hex digits); empty: no
+            signing.
+        setpoint_period_s: Re-send the current setpoint at least this often in autopilot time (s).
+        setpoint_wall_period_s: ... and at least this often in wall-clock time (s).
+        scan_wait_s: A decision waits at most this long after its time for the ranging scan
+            of that time (s); the scan comes with the position of that time, so one missing
+            by then was lost and the previous scan stands in.
+        report_wait_s: A decision waits at most this long after its time for the peers'
+            reports of that time (s); a peer whose report is not in by then counts with its
+            report of the previous decision.
+        arrival_tol_m: The vehicle has arrived at its cell when within this distance (m).
+        resnap_dist_m: Farther than this from its cell at a decision, the vehicle's lattice
+            cell is re-taken as the nearest lattice point of where it is (m).
+        merge_radius_m: Known targets closer than this are one target (m).
+        detect_tentative: Count a not yet confirmed track that has a return in the latest scan
+            as detected, as the simulator detects a target the moment it is in range (the
+            M-of-N confirmation would lag a few scans); turn off with a cluttered sensor.
+        peer_stale_s: A peer (or its report) not heard for this long is ignored (s).
+        heartbeat_timeout_s: The autopilot is lost when no HEARTBEAT came for this long in
+            autopilot time (or, when nothing at all comes, in wall time) ...
+        heartbeat_timeout_wall_s: ... and for at least this long in wall-clock time (s).
+        failsafe: What to command after holding: rtl or land.
+        failsafe_delay_s: Hold this long (autopilot or wall time, whichever comes first) before
+            the failsafe (s).
+        on_recovery: When the autopilot comes back after a failsafe: resume (take over again
+            and fly on) or stay (leave the vehicle to its failsafe and exit).
+        connect_timeout_s: Wait at most this long (wall s) for the first HEARTBEAT.
+        healthy_timeout_s: Wait at most this long (wall s) for telemetry and home.
+        offboard_port_base: Port base of default autopilot URLs (PX4 convention 14540).
+        swarm_port_base: Port base of default swarm URLs.
+        vehicles: The policy's team must have this many agents (0: any).
+        targets: The policy's scenario must have this many targets (0: any).
+        actions: Comma-separated action names the controller may fly; empty for the paper's
+            lattice moves (stay, +x1, +x3, +y1, +y3, -x1, -x3, -y1, -y3).
+        json: End with a JSON summary of the flight on stdout.
+    """
+
+    policy: str = ""
+    agent: int = 0
+    autopilot: str = ""
+    swarm: str = ""
+    ranging: str = ""
+    backend: str = "pymavlink"
+    flavour: str = ""
+    area_origin: str = ""
+    altitude: float = 10.0
+    alt_min_m: float = 2.0
+    alt_max_m: float = 30.0
+    fence_margin_m: float = 0.0
+    steps: int = 0
+    signing_key: str = ""
+    setpoint_period_s: float = 0.1
+    setpoint_wall_period_s: float = 0.1
+    scan_wait_s: float = 0.04
+    report_wait_s: float = 0.1
+    arrival_tol_m: float = 0.5
+    resnap_dist_m: float = 2.0
+    merge_radius_m: float = 2.0
+    detect_tentative: bool = True
+    peer_stale_s: float = 2.0
+    heartbeat_timeout_s: float = 8.0
+    heartbeat_timeout_wall_s: float = 1.0
+    failsafe: str = "rtl"
+    failsafe_delay_s: float = 3.0
+    on_recovery: str = "resume"
+    connect_timeout_s: float = 30.0
+    healthy_timeout_s: float = 60.0
+    offboard_port_base: int = 14540
+    swarm_port_base: int = 14700
+    vehicles: int = 0
+    targets: int = 0
+    actions: str = ""
+    json: bool = False
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, what: str) -> None:
+            if not cond:
+                raise ValueError(f"invalid controller configuration: {what}")
+
+        need(isinstance(self.agent, int) and 0 <= self.agent <= 254,
+             f"agent must be an integer in 0..254, got {self.agent!r}")
+        need(self.backend in ("pymavlink", "mavsdk"), f"backend must be pymavlink or mavsdk, got {self.backend!r}")
+        need(self.flavour in FLAVOURS, f"flavour must be px4, ardupilot or empty, got {self.flavour!r}")
+        need(self.failsafe in FAILSAFES, f"failsafe must be one of {FAILSAFES}, got {self.failsafe!r}")
+        need(self.on_recovery in RECOVERIES, f"on_recovery must be one of {RECOVERIES}, got {self.on_recovery!r}")
+        for name in ("altitude", "alt_min_m", "alt_max_m", "fence_margin_m", "setpoint_period_s",
+                     "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
+                     "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
+                     "heartbeat_timeout_wall_s", "failsafe_delay_s", "connect_timeout_s",
+                     "healthy_timeout_s"):
+            v = getattr(self, name)
+            need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0,
+                 f"{name} must be a finite number >= 0, got {v!r}")
+        need(self.altitude > 0, f"altitude must be > 0 m, got {self.altitude!r}")
+        need(self.alt_min_m <= self.altitude <= self.alt_max_m,
+             f"altitude {self.altitude} m must be inside the geofence band [{self.alt_min_m}, {self.alt_max_m}] m")
+        need(self.setpoint_period_s > 0 and self.setpoint_wall_period_s > 0, "setpoint periods must be > 0")
+        need(self.resnap_dist_m >= self.arrival_tol_m,
+             f"resnap_dist_m {self.resnap_dist_m} must be >= arrival_tol_m {self.arrival_tol_m}")
+        need(isinstance(self.steps, int) and self.steps >= 0, f"steps must be an integer >= 0, got {self.steps!r}")
+        for name in ("offboard_port_base", "swarm_port_base"):
+            p = getattr(self, name)
+            need(isinstance(p, int) and 1024 <= p + self.agent <= 65535, f"{name} {p} + agent is not a port")
+
+    # -- derived -----------------------------------------------------------------------------
+    @property
+    def sysid(self) -> int:
+        return self.agent + 1
+
+    @property
+    def autopilot_url(self) -> str:
+        return self.autopilot or f"udpin:127.0.0.1:{self.offboard_port_base + self.agent}"
+
+    @property
+    def swarm_url(self) -> str | None:
+        if self.swarm.lower() == "none":
+            return None
+        return self.swarm or f"udpin:127.0.0.1:{self.swarm_port_base + self.agent}"
+
+    @property
+    def ranging_url(self) -> str | None:
+        """None: search-only; "": the autopilot link; else a separate link."""
+        if self.ranging.lower() == "none":
+            return None
+        return self.ranging
+
+    def replace(self, **changes: Any) -> ControllerConfig:
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, d: dict[str, Any], source: str = "configuration") -> ControllerConfig:
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise ValueError(f"{source}: unknown controller setting(s) {unknown}; known: {sorted(known)}")
+        kw: dict[str, Any] = {}
+        for k, v in d.items():
+            typ = type(known[k].default)
+            if typ is float and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            if not isinstance(v, typ) or (typ is int and isinstance(v, bool)):
+                raise ValueError(f"{source}: {k} must be {typ.__name__}, got {v!r}")
+            kw[k] = v
+        return cls(**kw)
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """The controller settings of a TOML file: its ``[controller]`` table, or its top level."""
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"controller config {p} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"controller config {p} is not valid TOML: {exc}") from exc
+    table = data.get("controller", data)
+    if not isinstance(table, dict):
+        raise ValueError(f"controller config {p}: [controller] must be a table")
+    return dict(table)

@@ -1,0 +1,151 @@
+"""One decision: state features, the policy's greedy legal action, the lattice setpoint, the
+geofence. Pure computation, no I/O: the loop (``controller.loop``) feeds it, the latency
+benchmark (``tools/bench_latency.py``) times it, the property test attacks it.
+
+State, exactly as in training (``mav_sat.learning.features``: ``agent_features``, the row of
+``team_features`` for this agent), float64:
+
+* own position = the controller's own lattice cell (exact lattice);
+* other agents = peers' reported positions snapped to the nearest lattice point;
+* known targets = own confirmed tracks detected in the latest scan plus the peers' reports
+  for this decision, merged when closer than ``merge_radius_m``; positions = estimates.
+
+The setpoint is ``cell + delta(action)`` and then passes :meth:`mav_sat.onboard.geofence.Geofence.clamp`
+(area box and altitude band) whatever came in: a non-finite cell, an out-of-range action or
+a policy error gives "stay" at the last safe setpoint, never a point outside the fence.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mav_sat.learning.features import N_FEATURES, agent_features
+from mav_sat.onboard.controller.lattice import snap
+from mav_sat.onboard.geofence import ClampResult, Geofence
+from mav_sat.onboard.swarm import merge_points
+from mav_sat.policy import Policy
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Decision", "DecisionMaker"]
+
+#: Points farther than this from the area origin are garbage, not positions (m).
+MAX_ABS_COORD_M = 1.0e6
+
+
+@dataclass(frozen=True)
+class Decision:
+    """Attributes:
+        action: index into the scenario's actions (0 = stay).
+        cell: the new lattice cell (area frame, m) before the fence.
+        setpoint: the fenced setpoint (area frame, m), always finite and inside.
+        features: the 18 state features used.
+        n_known: known targets in the state.
+        n_peers: peers in the state.
+    """
+
+    action: int
+    cell: tuple[float, float]
+    setpoint: ClampResult
+    features: np.ndarray
+    n_known: int
+    n_peers: int
+
+
+def _finite_points(points: object) -> np.ndarray:
+    try:
+        a = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    except (TypeError, ValueError):
+        return np.zeros((0, 2))
+    with np.errstate(invalid="ignore"):
+        ok = np.all(np.isfinite(a) & (np.abs(a) <= MAX_ABS_COORD_M), axis=1)
+    return a[ok]
+
+
+class DecisionMaker:
+    """Features -> policy -> lattice setpoint -> geofence, for agent ``agent`` of ``policy``.
+
+    Args:
+        policy: the team policy (agent ``agent``'s weights are used).
+        agent: index of this agent in the team.
+        fence: the geofence every setpoint passes.
+        altitude_m: flight altitude (area frame, above home ground).
+        merge_radius_m: known targets closer than this are merged.
+    """
+
+    def __init__(self, policy: Policy, agent: int, fence: Geofence, altitude_m: float,
+                 merge_radius_m: float = 2.0) -> None:
+        if not 0 <= agent < policy.n_agents:
+            raise ValueError(f"agent {agent} is not in the policy's team 0..{policy.n_agents - 1}")
+        self.policy = policy
+        self.agent = agent
+        self.fence = fence
+        self.altitude_m = float(altitude_m)
+        self.merge_radius_m = merge_radius_m
+        sc = policy.scenario
+        self.anchor = (float(sc.agent_start_m[0]), float(sc.agent_start_m[1]))
+        self.deltas = sc.action_deltas_m
+        self.n_actions = sc.n_actions
+        c = fence.clamp(self.anchor[0], self.anchor[1], self.altitude_m)
+        self.last_safe: tuple[float, float, float] = (c.x_m, c.y_m, c.altitude_m)
+        self.errors = 0
+        # warm-up: with numba installed the first call compiles; never during a flight
+        self._own_features(np.array([self.anchor, self.anchor]), np.array([self.anchor]))
+
+    def _own_features(self, agents: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Row 0 of ``team_features(agents, targets, all known)``: only our own row is needed,
+        so only it is computed (``agent_features`` is the one definition both use)."""
+        out = np.empty(N_FEATURES)
+        agent_features(0, np.ascontiguousarray(agents, dtype=np.float64),
+                       np.ascontiguousarray(targets, dtype=np.float64).reshape(-1, 2),
+                       np.ones(targets.shape[0], dtype=np.bool_), float(self.policy.empty_distance_m), out)
+        return out
+
+    def known_targets(self, own_points: object, peer_points: object) -> np.ndarray:
+        """Merge own detected track positions with the peers' reported ones, ``(K, 2)``."""
+        pts = [tuple(p) for p in _finite_points(own_points)] + [tuple(p) for p in _finite_points(peer_points)]
+        return merge_points(pts, self.merge_radius_m)
+
+    def fence_point(self, x_m: float, y_m: float) -> ClampResult:
+        """The fenced setpoint at the flight altitude; remembers it as the last safe one."""
+        c = self.fence.clamp(x_m, y_m, self.altitude_m, fallback=self.last_safe)
+        self.last_safe = (c.x_m, c.y_m, c.altitude_m)
+        return c
+
+    def decide(self, own_cell: Sequence[float], peers_xy: object, targets_xy: object) -> Decision:
+        """The decision at the current state (see module docstring)."""
+        try:
+            cx, cy = (float(own_cell[0]), float(own_cell[1]))
+        except (TypeError, ValueError, IndexError):
+            cx = cy = math.nan
+        if not (abs(cx) <= MAX_ABS_COORD_M and abs(cy) <= MAX_ABS_COORD_M):
+            cx = cy = math.nan
+        peers = _finite_points(peers_xy)
+        peers = np.array([snap(px, py, self.anchor) for px, py in peers], dtype=np.float64).reshape(-1, 2)
+        targets = _finite_points(targets_xy)
+        action = 0
+        feats = np.zeros(18)
+        if math.isfinite(cx) and math.isfinite(cy):
+            agents = np.vstack([[cx, cy], peers])
+            try:
+                feats = self._own_features(agents, targets)
+                legal = self.policy.legal_mask(np.array([cx, cy]))
+                action = int(self.policy.greedy_action(self.agent, feats, legal))
+            except (ValueError, FloatingPointError, IndexError) as exc:
+                self.errors += 1
+                log.warning("decision failed (%s): staying", exc)
+                action = 0
+        if not 0 <= action < self.n_actions:
+            self.errors += 1
+            action = 0
+        if math.isfinite(cx) and math.isfinite(cy):
+            new = (cx + float(self.deltas[action, 0]), cy + float(self.deltas[action, 1]))
+        else:
+            new = (self.last_safe[0], self.last_safe[1])
+        sp = self.fence_point(new[0], new[1])
+        return Decision(action, new, sp, feats, int(targets.shape[0]), int(peers.shape[0]))

@@ -1,0 +1,266 @@
+"""The mavsdk backend of :class:`~mav_sat.onboard.link.base.VehicleLink` (the ``mavsdk`` extra, 4.x).
+
+mavsdk's asyncio API runs on its own event loop in a background thread; the controller's
+synchronous loop calls into it with bounded waits (``run_coroutine_threadsafe(...).result``).
+Commands go through the Action plugin (arm, takeoff with ``set_takeoff_altitude``, land,
+return_to_launch, hold) and setpoints through Offboard (``set_position_ned`` before
+``start()``, as mavsdk requires; mavsdk then streams the setpoint itself). Telemetry rates
+are asked for with the Telemetry plugin's ``set_rate_*``.
+
+What the controller must see raw (positions with their ``time_boot_ms`` -- the decision
+clock --, the ranging sensor's OBSTACLE_DISTANCE, the world's NAMED_VALUE_INT, HEARTBEAT)
+comes from ``MavlinkDirect.subscribe_message`` as JSON fields, wrapped into objects with
+pymavlink's attribute names so that the same validation (``base.check_message``) applies.
+A self-pipe makes arrivals visible to ``select`` like a socket.
+
+MAVLink 2 signing is not offered by mavsdk's Python API: with a key this backend refuses
+to start (use the pymavlink backend).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from typing import Any
+
+from mav_sat.onboard.link.base import TELEMETRY_RATES_HZ, Announcement, LinkError, Scan, VehicleLink
+
+log = logging.getLogger(__name__)
+
+#: Raw messages the controller reads through MavlinkDirect.
+SUBSCRIBED = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION",
+              "EXTENDED_SYS_STATE", "OBSTACLE_DISTANCE", "NAMED_VALUE_INT")
+MAX_QUEUE = 5000
+
+
+class DirectMessage:
+    """A MavlinkDirect message with pymavlink's interface (attributes = MAVLink fields)."""
+
+    def __init__(self, name: str, sysid: int, compid: int, fields: dict[str, Any]) -> None:
+        self.__dict__.update(fields)
+        self._type, self._sys, self._comp = name, sysid, compid
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._sys
+
+    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._comp
+
+
+def to_mavsdk_url(url: str) -> str:
+    """``udpin:127.0.0.1:14540`` (pymavlink style) -> ``udpin://127.0.0.1:14540``."""
+    if "://" in url:
+        return url
+    for scheme in ("udpin", "udpout", "tcpin", "tcpout", "serial"):
+        if url.startswith(scheme + ":"):
+            return f"{scheme}://{url[len(scheme) + 1:]}"
+    if url.startswith("tcp:"):
+        return "tcpout://" + url[4:]
+    if url.startswith("/dev/"):
+        return "serial://" + url.replace(",", ":")
+    return url
+
+
+class MavsdkLink(VehicleLink):
+    """mavsdk link to one autopilot (see module docstring)."""
+
+    def __init__(self, url: str, sysid: int, flavour: str | None = None,
+                 signing_key: bytes | None = None) -> None:
+        super().__init__(url, sysid, flavour, signing_key)
+        if signing_key is not None:
+            raise LinkError("the mavsdk backend cannot sign MAVLink 2 traffic; use --backend pymavlink "
+                            "with --signing-key")
+        try:
+            import mavsdk  # noqa: F401
+        except ImportError as exc:
+            raise LinkError("the mavsdk backend needs the mavsdk extra: pip install 'mav_sat[mavsdk]'") from exc
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="mavsdk", daemon=True)
+        self._thread.start()
+        self._queue: queue.Queue[DirectMessage] = queue.Queue(MAX_QUEUE)
+        self._rfd, self._wfd = os.pipe()
+        os.set_blocking(self._rfd, False)
+        os.set_blocking(self._wfd, False)
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._tasks: list[Any] = []
+        self.overflow = 0
+
+    # -- plumbing --------------------------------------------------------------------------
+    def _call(self, coro: Any, timeout_s: float) -> Any:
+        fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
+        try:
+            return fut.result(timeout_s)
+        except TimeoutError as exc:
+            fut.cancel()
+            raise LinkError(f"mavsdk call timed out after {timeout_s} s on {self.url}") from exc
+
+    def _fire(self, coro: Any, what: str) -> None:
+        fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
+
+        def done(f: Any) -> None:
+            if not f.cancelled() and f.exception() is not None:
+                log.warning("mavsdk %s failed: %s", what, f.exception())
+        fut.add_done_callback(done)
+
+    async def _subscribe(self, direct: Any, name: str) -> None:
+        async for m in direct.subscribe_message(name):
+            try:
+                fields = json.loads(m.fields_json)
+            except (ValueError, TypeError):
+                self.state.dropped["bad_json"] += 1
+                continue
+            msg = DirectMessage(m.message_name, int(m.system_id), int(m.component_id), fields)
+            try:
+                self._queue.put_nowait(msg)
+            except queue.Full:
+                self.overflow += 1
+                continue
+            try:
+                os.write(self._wfd, b"x")
+            except BlockingIOError:
+                pass
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def connect(self, timeout_s: float) -> None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        async def setup() -> None:
+            self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+            await self._mavsdk.add_any_connection(to_mavsdk_url(self.url))
+            system = await self._mavsdk.first_autopilot(timeout_s)
+            if system is None:
+                raise LinkError(f"no autopilot on {to_mavsdk_url(self.url)} within {timeout_s} s; "
+                                "is the autopilot (sitl) running?")
+            got = await system.get_system_id()
+            if got != self.state.sysid:
+                raise LinkError(f"autopilot on {self.url} is system {got}, expected {self.state.sysid}")
+            self._system = system
+            self.action, self.offboard = ActionAsync(system), OffboardAsync(system)
+            self.telemetry, self.direct = TelemetryAsync(system), MavlinkDirectAsync(system)
+            for name in SUBSCRIBED:
+                self._tasks.append(asyncio.ensure_future(self._subscribe(self.direct, name)))
+
+        self._call(setup(), timeout_s + 5.0)
+        deadline = time.monotonic() + timeout_s
+        while self.state.heartbeat_wall_s is None:
+            if time.monotonic() >= deadline:
+                raise LinkError(f"no HEARTBEAT from system {self.state.sysid} on {self.url} within {timeout_s} s")
+            self.poll(0.1)
+        fl = self.state.flavour
+        if self.flavour is not None and fl is not None and fl != self.flavour:
+            raise LinkError(f"vehicle on {self.url} is a {fl} autopilot, configured for {self.flavour}")
+        self.flavour = self.flavour or fl
+
+    def close(self) -> None:
+        if not self._thread.is_alive():
+            return
+
+        async def shutdown() -> None:
+            for t in self._tasks:
+                t.cancel()
+            if self._mavsdk is not None:
+                self._mavsdk.destroy()
+        try:
+            self._call(shutdown(), 5.0)
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            pass
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(5.0)
+        for fd in (self._rfd, self._wfd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def fileno(self) -> int:
+        return self._rfd
+
+    def poll(self, timeout_s: float) -> list[Scan | Announcement]:
+        events: list[Scan | Announcement] = []
+        try:
+            first = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            return events
+        try:
+            os.read(self._rfd, 65536)
+        except BlockingIOError:
+            pass
+        msgs = [first]
+        while True:
+            try:
+                msgs.append(self._queue.get_nowait())
+            except queue.Empty:
+                break
+        for m in msgs:
+            ev = self._accept(m)
+            if ev is not None:
+                events.append(ev)
+        return events
+
+    # -- telemetry and commands ------------------------------------------------------------
+    def request_telemetry(self, rates_hz: dict[str, float] = TELEMETRY_RATES_HZ) -> None:
+        tel = self.telemetry
+        self._fire(tel.set_rate_position_velocity_ned(rates_hz.get("LOCAL_POSITION_NED", 10.0)), "rate ned")
+        self._fire(tel.set_rate_position(rates_hz.get("GLOBAL_POSITION_INT", 5.0)), "rate position")
+        self._fire(tel.set_rate_landed_state(rates_hz.get("EXTENDED_SYS_STATE", 2.0)), "rate landed")
+
+    def _action(self, coro: Any, what: str, timeout_s: float) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        async def run() -> None:
+            try:
+                await coro
+            except ActionError as exc:
+                raise LinkError(f"{what} refused by system {self.state.sysid}: {exc}") from exc
+        self._call(run(), timeout_s)
+
+    def arm(self, timeout_s: float = 5.0) -> None:
+        if not self.state.armed:
+            self._action(self.action.arm(), "arming", timeout_s)
+
+    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise ValueError(f"takeoff altitude must be > 0 m, got {altitude_m!r}")
+        self._action(self.action.set_takeoff_altitude(float(altitude_m)), "set takeoff altitude", timeout_s)
+        self._action(self.action.takeoff(), "takeoff", timeout_s)
+
+    def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError, PositionNedYaw
+
+        async def run() -> None:
+            await self.offboard.set_position_ned(PositionNedYaw(north_m, east_m, down_m, 0.0))
+            try:
+                await self.offboard.start()
+            except OffboardError as exc:
+                raise LinkError(f"offboard refused by system {self.state.sysid}: {exc}") from exc
+        self._call(run(), timeout_s)
+
+    def send_position_ned(self, north_m: float, east_m: float, down_m: float) -> None:
+        from mavsdk.asyncio.plugins.offboard import PositionNedYaw
+
+        self._call(self.offboard.set_position_ned(PositionNedYaw(float(north_m), float(east_m),
+                                                                 float(down_m), 0.0)), 2.0)
+        self.sent["SET_POSITION_TARGET_LOCAL_NED"] += 1
+
+    def hold(self) -> None:
+        self._fire(self.action.hold(), "hold")
+
+    def return_to_launch(self) -> None:
+        self._fire(self.action.return_to_launch(), "return to launch")
+
+    def land(self) -> None:
+        self._fire(self.action.land(), "land")

@@ -1,0 +1,301 @@
+"""The pymavlink backend of :class:`~mav_sat.onboard.link.base.VehicleLink` (core install).
+
+Any pymavlink connection string works: ``udpin:127.0.0.1:14540`` (the autopilot sends to
+us; PX4 SITL's offboard link), ``udpout:host:port``, ``tcp:host:port``, or a serial device
+``/dev/ttyAMA0,921600``. Every message leaves through pymavlink's generated ``*_send``
+methods; nothing here packs bytes.
+
+Commands are COMMAND_LONG, re-sent every 0.5 s until a COMMAND_ACK for that command comes
+or the timeout passes. Setpoints are SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED
+with type_mask 0x0DF8 (position only). Mode changes are MAV_CMD_DO_SET_MODE with
+``param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` and the flavour's mode numbers.
+
+Signing: with a key, ``setup_signing(key, sign_outgoing=True)`` and an
+``allow_unsigned_callback`` that refuses everything, so unsigned or wrongly signed frames
+never reach the controller (pymavlink's robust parser turns them into BAD_DATA, counted).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import time
+from typing import Any
+
+from mav_sat.onboard.link.base import (
+    APM_BRAKE,
+    APM_GUIDED,
+    ARDUPILOT,
+    PX4,
+    TELEMETRY_RATES_HZ,
+    Announcement,
+    LinkError,
+    Scan,
+    VehicleLink,
+)
+
+log = logging.getLogger(__name__)
+
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_RESULT_ACCEPTED = 0
+MAV_FRAME_LOCAL_NED = 1
+POSITION_ONLY_MASK = 0x0DF8
+CUSTOM_MODE_ENABLED = 1
+#: Message ids of the streams we ask for.
+MESSAGE_IDS = {"HEARTBEAT": 0, "SYS_STATUS": 1, "GPS_RAW_INT": 24, "ATTITUDE": 30, "LOCAL_POSITION_NED": 32,
+               "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 242, "EXTENDED_SYS_STATE": 245}
+#: ArduPilot REQUEST_DATA_STREAM groups: MAV_DATA_STREAM_POSITION (6), EXTENDED_STATUS (2).
+APM_STREAMS = ((6, "LOCAL_POSITION_NED"), (2, "SYS_STATUS"))
+MAX_MESSAGES_PER_POLL = 2000
+
+
+def _reject_unsigned(_mav: Any, _msg_id: int) -> bool:
+    return False
+
+
+def mavlink2_connection(url: str, source_system: int, source_component: int,
+                        signing_key: bytes | None = None, **kwargs: Any) -> Any:
+    """A pymavlink connection that speaks MAVLink 2 from the first byte, optionally signed.
+
+    ``mavlink_connection`` starts in MAVLink 1 unless the ``MAVLINK20`` environment variable is
+    set, and its automatic switch on the first MAVLink 2 frame builds a new encoder that has
+    lost the signing key; so the MAVLink 2 encoder is installed here, before anything is read.
+    """
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
+                                      dialect="ardupilotmega", **kwargs)
+    conn.mav = mavlink2.MAVLink(conn, srcSystem=source_system, srcComponent=source_component)
+    conn.WIRE_PROTOCOL_VERSION = "2.0"
+    conn.first_byte = False  # no automatic protocol switch: it would drop the signing setup
+    conn.mav.robust_parsing = True
+    if signing_key is not None:
+        conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=_reject_unsigned)
+    return conn
+
+
+class PymavlinkLink(VehicleLink):
+    """pymavlink link to one autopilot.
+
+    Args (beyond :class:`VehicleLink`'s):
+        source_system, source_component: our own ids (default: the vehicle's sysid and
+            MAV_COMP_ID_ONBOARD_COMPUTER2, 192 -- a companion computer on the vehicle).
+        baud: serial speed when ``url`` is a serial device without ``,BAUD``.
+    """
+
+    def __init__(self, url: str, sysid: int, flavour: str | None = None,
+                 signing_key: bytes | None = None, source_system: int | None = None,
+                 source_component: int = 192, baud: int = 921600) -> None:
+        super().__init__(url, sysid, flavour, signing_key)
+        self.source_system = sysid if source_system is None else source_system
+        self.source_component = source_component
+        self.baud = baud
+        self.conn: Any = None
+        self._t0 = time.monotonic()
+        self.bad_data = 0
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the connection without waiting for anything (for listen-only links)."""
+        if self.conn is not None:
+            return
+        try:
+            self.conn = mavlink2_connection(self.url, self.source_system, self.source_component,
+                                            self.signing_key, baud=self.baud, autoreconnect=True)
+        except Exception as exc:  # pymavlink raises many kinds for a bad URL / busy port
+            raise LinkError(f"cannot open MAVLink connection {self.url!r}: {exc}") from exc
+
+    def connect(self, timeout_s: float) -> None:
+        self.open()
+        deadline = time.monotonic() + timeout_s
+        while self.state.heartbeat_wall_s is None:
+            if time.monotonic() >= deadline:
+                raise LinkError(f"no HEARTBEAT from system {self.state.sysid} component 1 on "
+                                f"{self.url} within {timeout_s} s; is the autopilot (sitl) running, "
+                                "and is the port / signing key right?")
+            self.poll(0.1)
+        fl = self.state.flavour
+        if self.flavour is not None and fl is not None and fl != self.flavour:
+            raise LinkError(f"vehicle {self.state.sysid} on {self.url} is a {fl} autopilot but the "
+                            f"controller is configured for {self.flavour} (--flavour)")
+        if self.flavour is None:
+            self.flavour = fl or PX4
+        log.info("connected to system %d (%s) on %s", self.state.sysid, self.flavour, self.url)
+
+    def close(self) -> None:
+        if self.conn is not None:
+            try:
+                self.conn.close()
+            finally:
+                self.conn = None
+
+    def fileno(self) -> int:
+        return int(self.conn.fd)
+
+    def poll(self, timeout_s: float) -> list[Scan | Announcement]:
+        if self.conn is None:
+            raise LinkError("link not open; call connect() first")
+        events: list[Scan | Announcement] = []
+        if timeout_s > 0:
+            try:
+                select.select([self.conn.fd], [], [], timeout_s)
+            except (OSError, ValueError):
+                time.sleep(min(timeout_s, 0.01))
+        udpin = isinstance(getattr(self.conn, "clients", None), set)
+        for _ in range(MAX_MESSAGES_PER_POLL):
+            before = sum(self.state.dropped.values())
+            known = set(self.conn.clients) if udpin else None
+            try:
+                msg = self.conn.recv_msg()
+            except Exception as exc:  # noqa: BLE001 - a hostile frame must not kill the loop
+                self.state.dropped["parse_error"] += 1
+                log.debug("parse error on %s: %r", self.url, exc)
+                msg = None
+            ev = self._accept(msg) if msg is not None else None
+            if known is not None and (msg is None or sum(self.state.dropped.values()) != before):
+                self._forget_new_senders(known)
+            if msg is None:
+                break
+            if ev is not None:
+                events.append(ev)
+        return events
+
+    def _forget_new_senders(self, known: set[Any]) -> None:
+        """pymavlink's udpin sends to every address it ever heard from: an address whose
+        first datagram we did not accept is not a client, so it gets none of our traffic."""
+        for addr in self.conn.clients - known:
+            self.conn.clients.discard(addr)
+            self.conn.clients_last_alive.pop(addr, None)
+
+    # -- sending ---------------------------------------------------------------------------
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    def _command(self, cmd: int, *params: float) -> None:
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(self.state.sysid, 1, cmd, 0, *p)
+        self.sent["COMMAND_LONG"] += 1
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
+        """COMMAND_LONG until acknowledged; returns MAV_RESULT (raises LinkError on timeout)."""
+        self.state.ack.pop(cmd, None)
+        deadline = time.monotonic() + timeout_s
+        next_send = 0.0
+        while True:
+            now = time.monotonic()
+            if cmd in self.state.ack:
+                return self.state.ack[cmd]
+            if now >= deadline:
+                raise LinkError(f"no COMMAND_ACK for command {cmd} from system {self.state.sysid} "
+                                f"within {timeout_s} s")
+            if now >= next_send:
+                self._command(cmd, *params)
+                next_send = now + 0.5
+            self.poll(0.02)
+
+    def _checked(self, what: str, cmd: int, *params: float, timeout_s: float) -> None:
+        result = self.command(cmd, *params, timeout_s=timeout_s)
+        if result != MAV_RESULT_ACCEPTED:
+            raise LinkError(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result}")
+
+    def request_telemetry(self, rates_hz: dict[str, float] = TELEMETRY_RATES_HZ) -> None:
+        for name, hz in rates_hz.items():
+            mid = MESSAGE_IDS.get(name)
+            if mid is None or hz < 0:
+                continue
+            # interval -1 switches a stream off
+            self._command(MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz if hz > 0 else -1)
+        if self.flavour == ARDUPILOT:
+            for stream_id, name in APM_STREAMS:
+                hz = max(1, int(round(rates_hz.get(name, 4.0))))
+                self.conn.mav.request_data_stream_send(self.state.sysid, 1, stream_id, hz, 1)
+                self.sent["REQUEST_DATA_STREAM"] += 1
+        self._command(MAV_CMD_REQUEST_MESSAGE, MESSAGE_IDS["HOME_POSITION"])
+
+    def set_mode(self, px4_main: int, px4_sub: int, apm_mode: int, timeout_s: float = 3.0) -> None:
+        if self.flavour == ARDUPILOT:
+            self._checked(f"mode {apm_mode}", MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, apm_mode,
+                          timeout_s=timeout_s)
+        else:
+            self._checked(f"mode {px4_main}/{px4_sub}", MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED,
+                          px4_main, px4_sub, timeout_s=timeout_s)
+
+    def arm(self, timeout_s: float = 5.0) -> None:
+        if self.state.armed:
+            return
+        self._checked("arming", MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout_s=timeout_s)
+
+    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise ValueError(f"takeoff altitude must be > 0 m, got {altitude_m!r}")
+        if self.flavour == ARDUPILOT:
+            self.set_mode(4, 3, APM_GUIDED, timeout_s)
+            result = self.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m, timeout_s=timeout_s)
+            if result != MAV_RESULT_ACCEPTED and not self._taking_off():
+                raise LinkError(f"takeoff refused by system {self.state.sysid}: MAV_RESULT {result}")
+            return
+        home = self.state.home or self.state.geodetic
+        if home is None:
+            raise LinkError("PX4 takeoff needs the home altitude (no HOME_POSITION yet)")
+        result = self.command(MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
+                              home[2] + altitude_m, timeout_s=timeout_s)
+        if result != MAV_RESULT_ACCEPTED and not self._taking_off():
+            raise LinkError(f"takeoff refused by system {self.state.sysid}: MAV_RESULT {result}")
+
+    def _taking_off(self, wait_s: float = 1.0) -> bool:
+        """Whether the vehicle is climbing or in the air: a command re-sent after a lost
+        acknowledgement is refused although the first copy was accepted."""
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            if self.state.landed_state in (2, 3) or (self.state.ned is not None and -self.state.ned[2] > 0.3):
+                return True
+            self.poll(0.05)
+        return False
+
+    def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
+        if self.flavour == ARDUPILOT:
+            self.set_mode(6, 0, APM_GUIDED, timeout_s)
+            self.send_position_ned(north_m, east_m, down_m)
+            return
+        t_end = time.monotonic() + 0.3  # PX4: a setpoint stream before switching
+        while time.monotonic() < t_end:
+            self.send_position_ned(north_m, east_m, down_m)
+            self.poll(0.05)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.send_position_ned(north_m, east_m, down_m)
+            try:
+                self.set_mode(6, 0, APM_GUIDED, timeout_s=1.0)
+                return
+            except LinkError:
+                if time.monotonic() >= deadline:
+                    raise
+
+    def send_position_ned(self, north_m: float, east_m: float, down_m: float) -> None:
+        self.conn.mav.set_position_target_local_ned_send(
+            self._boot_ms(), self.state.sysid, 1, MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK,
+            float(north_m), float(east_m), float(down_m), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.sent["SET_POSITION_TARGET_LOCAL_NED"] += 1
+
+    def hold(self) -> None:
+        if self.flavour == ARDUPILOT:
+            self._command(MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, APM_BRAKE)
+        else:
+            self._command(MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, 4, 3)
+
+    def return_to_launch(self) -> None:
+        self._command(MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def land(self) -> None:
+        if self.flavour == ARDUPILOT:
+            self._command(MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0)
+        else:
+            self._command(MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)

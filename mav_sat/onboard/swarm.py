@@ -1,0 +1,308 @@
+"""The swarm: peers' positions and the targets they share, with staleness.
+
+What comes over the swarm link (a mesh radio, or the sitl's hub on loopback):
+
+* every other vehicle's ``GLOBAL_POSITION_INT`` under that vehicle's sysid, component 1;
+* the world's ``EP_START`` / ``EP_END`` (``NAMED_VALUE_INT``, component 191);
+* what the other companions send: one ``ADSB_VEHICLE`` per confirmed, currently detected
+  track (emitter type UAV; ICAO address ``sysid << 16 | track_id & 0xFFFF``; lat/lon of the
+  estimate; horizontal velocity and heading; no altitude: the ranging sensor is 2-D, so
+  ``ADSB_FLAGS_VALID_ALTITUDE`` is clear), then a ``NAMED_VALUE_INT "MS_RPT"`` whose value
+  ``episode * 1000 + k`` says "my reports for decision k are complete".
+
+:class:`PeerTable` is the logic (no sockets; unit-tested): it stamps everything with the
+receiver's own autopilot time on arrival (peers' clocks are not trusted), so a sped-up sitl
+and a real swarm age entries the same way. Peers silent for ``stale_s`` drop out of the
+features; pending reports older than ``stale_s`` are forgotten. :class:`SwarmLink` is the
+pymavlink socket, validating every message where it enters and counting what it drops.
+
+Imports: numpy, pymavlink (inside :class:`SwarmLink`), ``mav_sat.onboard.frames``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import time
+from collections import Counter
+from collections.abc import Set as AbstractSet
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mav_sat.onboard.frames import AreaPlacement
+
+log = logging.getLogger(__name__)
+
+REPORT_NAME = "MS_RPT"
+ADSB_EMITTER_TYPE_UAV = 14
+ADSB_ALTITUDE_TYPE_GEOMETRIC = 1
+ADSB_FLAGS_VALID_COORDS = 1
+ADSB_FLAGS_VALID_HEADING = 4
+ADSB_FLAGS_VALID_VELOCITY = 8
+ADSB_FLAGS_VALID_CALLSIGN = 16
+ADSB_FLAGS_SIMULATED = 64
+WORLD_COMPONENT_ID = 191
+
+
+def icao_address(sysid: int, track_id: int) -> int:
+    """24-bit ICAO address of a shared track: ``sysid << 16 | (track_id & 0xFFFF)``."""
+    return ((int(sysid) & 0xFF) << 16) | (int(track_id) & 0xFFFF)
+
+
+def report_key(episode: int, k: int) -> int:
+    """The MS_RPT value of decision ``k`` of ``episode``."""
+    return int(episode) * 1000 + int(k)
+
+
+@dataclass
+class Peer:
+    """One other vehicle as seen over the swarm link.
+
+    Attributes:
+        sysid: its MAVLink system id.
+        pos_area: last reported ``(x_m, y_m, alt_m)``, area frame.
+        pos_time_s: own autopilot time when it came (s).
+        report_time_s: own autopilot time of its last MS_RPT marker (s), or None.
+        report_key: the decision key of that marker.
+        pending: ``(icao, x_m, y_m, time_s)`` reports since its last marker.
+        reports: marker key -> the ``(x_m, y_m)`` points it reported for that decision.
+    """
+
+    sysid: int
+    pos_area: tuple[float, float, float] | None = None
+    pos_time_s: float = -math.inf
+    report_time_s: float | None = None
+    report_key: int | None = None
+    pending: list[tuple[int, float, float, float]] = field(default_factory=list)
+    reports: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
+
+
+class PeerTable:
+    """Peers' positions and target reports, aged by the receiver's autopilot clock.
+
+    Args:
+        own_sysid: this vehicle's sysid (its own traffic is not a peer's).
+        n_agents: team size; sysids ``1..n_agents`` are the team.
+        stale_s: a peer position or report older than this (own autopilot s) is ignored.
+    """
+
+    def __init__(self, own_sysid: int, n_agents: int, stale_s: float = 2.0) -> None:
+        if not (1 <= own_sysid <= n_agents):
+            raise ValueError(f"own sysid {own_sysid} is not in the team 1..{n_agents}")
+        if not (math.isfinite(stale_s) and stale_s > 0):
+            raise ValueError(f"stale_s must be > 0, got {stale_s!r}")
+        self.own_sysid = own_sysid
+        self.n_agents = n_agents
+        self.stale_s = stale_s
+        self.peers: dict[int, Peer] = {s: Peer(s) for s in range(1, n_agents + 1) if s != own_sysid}
+
+    def is_peer(self, sysid: int) -> bool:
+        return sysid in self.peers
+
+    def update_position(self, sysid: int, pos_area: tuple[float, float, float], now_s: float) -> bool:
+        p = self.peers.get(sysid)
+        if p is None or not all(math.isfinite(v) for v in pos_area):
+            return False
+        p.pos_area = (float(pos_area[0]), float(pos_area[1]), float(pos_area[2]))
+        p.pos_time_s = now_s
+        return True
+
+    def add_report(self, sysid: int, icao: int, x_m: float, y_m: float, now_s: float) -> bool:
+        p = self.peers.get(sysid)
+        if p is None or not (math.isfinite(x_m) and math.isfinite(y_m)) or (icao >> 16) != sysid:
+            return False
+        p.pending.append((icao, float(x_m), float(y_m), now_s))
+        return True
+
+    def mark(self, sysid: int, key: int, now_s: float) -> bool:
+        """Peer ``sysid`` finished its reports for decision ``key``."""
+        p = self.peers.get(sysid)
+        if p is None:
+            return False
+        fresh = [(x, y) for _, x, y, t in p.pending if now_s - t <= self.stale_s]
+        p.reports[key] = fresh
+        p.pending.clear()
+        p.report_time_s = now_s
+        p.report_key = key
+        for old in [k for k in p.reports if k < key - 5]:
+            del p.reports[old]
+        return True
+
+    # -- queries ---------------------------------------------------------------------------
+    def fresh_positions(self, now_s: float) -> dict[int, tuple[float, float, float]]:
+        """Positions of peers heard within ``stale_s`` (sysid -> area frame point)."""
+        return {s: p.pos_area for s, p in self.peers.items()
+                if p.pos_area is not None and now_s - p.pos_time_s <= self.stale_s}
+
+    def reporting_peers(self, now_s: float) -> set[int]:
+        """Peers whose controllers sent a marker within ``3 * stale_s``: those a decision
+        waits for (a dead companion stops being waited for)."""
+        return {s for s, p in self.peers.items()
+                if p.report_time_s is not None and now_s - p.report_time_s <= 3 * self.stale_s}
+
+    def reports_complete(self, key: int, now_s: float, skip: AbstractSet[int] = frozenset()) -> bool:
+        """Every reporting peer (except those in ``skip``) has reported for ``key``."""
+        return all(key in self.peers[s].reports for s in self.reporting_peers(now_s) - skip)
+
+    def reports(self, key: int, fallback: bool = True) -> tuple[list[tuple[float, float]], int]:
+        """Every peer's points for decision ``key`` (area frame), and how many peers' came
+        from the previous decision instead (``fallback``: a peer whose report for ``key`` is
+        not in yet contributes its report for ``key - 1``)."""
+        out: list[tuple[float, float]] = []
+        stale = 0
+        for p in self.peers.values():
+            pts = p.reports.get(key)
+            if pts is None and fallback:
+                pts = p.reports.get(key - 1)
+                stale += pts is not None
+            out.extend(pts or ())
+        return out, stale
+
+    def forget_reports(self) -> None:
+        for p in self.peers.values():
+            p.pending.clear()
+            p.reports.clear()
+
+
+def merge_points(points: list[tuple[float, float]], radius_m: float = 2.0) -> np.ndarray:
+    """Greedy merge of points closer than ``radius_m`` (first point of a cluster keeps its
+    place, later ones average in). Returns ``(K, 2)`` float64."""
+    clusters: list[list[float]] = []  # [sum_x, sum_y, n]
+    r2 = radius_m * radius_m
+    for x, y in points:
+        for c in clusters:
+            cx, cy = c[0] / c[2], c[1] / c[2]
+            if (cx - x) ** 2 + (cy - y) ** 2 < r2:
+                c[0] += x
+                c[1] += y
+                c[2] += 1
+                break
+        else:
+            clusters.append([x, y, 1.0])
+    if not clusters:
+        return np.zeros((0, 2))
+    return np.array([[c[0] / c[2], c[1] / c[2]] for c in clusters], dtype=np.float64)
+
+
+class SwarmLink:
+    """The companion's swarm socket (pymavlink), feeding a :class:`PeerTable`.
+
+    Args:
+        url: pymavlink connection string (``udpin:127.0.0.1:14700+i``).
+        own_sysid: our sysid (messages go out as ``own_sysid`` / ``compid``).
+        table: the peer table to update.
+        placement: area placement for geodetic <-> area conversions.
+        signing_key: sign all sent, accept only correctly signed.
+    """
+
+    def __init__(self, url: str, own_sysid: int, table: PeerTable, placement: AreaPlacement,
+                 signing_key: bytes | None = None, compid: int = 192) -> None:
+        from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
+
+        self.url = url
+        self.table = table
+        self.placement = placement
+        self.own_sysid = own_sysid
+        try:
+            self.conn = mavlink2_connection(url, own_sysid, compid, signing_key)
+        except Exception as exc:  # noqa: BLE001 - bad URL or busy port
+            raise ValueError(f"cannot open swarm link {url!r}: {exc}") from exc
+        self.received: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
+        self.sent: Counter[str] = Counter()
+        self.announcements: list[tuple[str, int, float]] = []
+        self.last_rx_wall_s: float | None = None
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def poll(self, now_s: float, timeout_s: float = 0.0) -> list[tuple[str, int, float]]:
+        """Read what arrived; returns the world's announcements ``(name, value, time_s)``."""
+        out: list[tuple[str, int, float]] = []
+        if timeout_s > 0:
+            try:
+                select.select([self.conn.fd], [], [], timeout_s)
+            except (OSError, ValueError):
+                pass
+        clients = getattr(self.conn, "clients", None)
+        for _ in range(2000):
+            known = set(clients) if isinstance(clients, set) else None
+            try:
+                msg = self.conn.recv_msg()
+            except Exception:  # noqa: BLE001 - hostile input must not kill the loop
+                self.dropped["parse_error"] += 1
+                msg = None
+            why = "no_message" if msg is None else self._handle(msg, now_s, out)
+            if why and known is not None:  # pymavlink's udpin sends to every sender: not to this one
+                for addr in clients - known:  # type: ignore[operator]
+                    clients.discard(addr)  # type: ignore[union-attr]
+                    self.conn.clients_last_alive.pop(addr, None)
+            if msg is None:
+                break
+            if why:
+                self.dropped[why] += 1
+            else:
+                self.received[msg.get_type()] += 1
+                self.last_rx_wall_s = time.monotonic()
+        return out
+
+    def _handle(self, msg: Any, now_s: float, out: list[tuple[str, int, float]]) -> str:
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            return "bad_data"
+        sysid, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if t == "NAMED_VALUE_INT":
+            name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else str(msg.name)
+            name = name.rstrip("\x00")
+            if comp == WORLD_COMPONENT_ID and sysid == self.own_sysid:
+                out.append((name, int(msg.value), msg.time_boot_ms / 1000.0))
+                return ""
+            if name == REPORT_NAME and self.table.is_peer(sysid):
+                self.table.mark(sysid, int(msg.value), now_s)
+                return ""
+            return "unexpected_named_value"
+        if not self.table.is_peer(sysid):
+            return "wrong_sysid"
+        if t == "GLOBAL_POSITION_INT":
+            if comp != 1:
+                return "wrong_compid"
+            if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
+                return "absurd"
+            x, y, _ = self.placement.geodetic_to_area(msg.lat / 1e7, msg.lon / 1e7, 0.0)
+            alt = msg.relative_alt / 1000.0
+            if not self.table.update_position(sysid, (float(x), float(y), alt), now_s):
+                return "non_finite"
+            return ""
+        if t == "ADSB_VEHICLE":
+            if msg.emitter_type != ADSB_EMITTER_TYPE_UAV or not (msg.flags & ADSB_FLAGS_VALID_COORDS):
+                return "adsb_not_a_track"
+            if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
+                return "absurd"
+            x, y, _ = self.placement.geodetic_to_area(msg.lat / 1e7, msg.lon / 1e7, 0.0)
+            if not self.table.add_report(sysid, int(msg.ICAO_address), float(x), float(y), now_s):
+                return "bad_report"
+            return ""
+        return "ignored_type"
+
+    # -- sending ---------------------------------------------------------------------------
+    def send_reports(self, tracks: list[tuple[int, float, float, float, float]], key: int,
+                     time_ms: int) -> None:
+        """One ADSB_VEHICLE per ``(track_id, x_m, y_m, vx_m_s, vy_m_s)``, then the marker."""
+        for tid, x, y, vx, vy in tracks:
+            lat, lon, _ = self.placement.area_to_geodetic(x, y, 0.0)
+            speed = math.hypot(vx, vy)
+            heading = (math.degrees(math.atan2(vx, vy)) % 360.0) if speed > 0.05 else 0.0
+            flags = ADSB_FLAGS_VALID_COORDS | ADSB_FLAGS_VALID_CALLSIGN | ADSB_FLAGS_SIMULATED
+            if speed > 0.05:
+                flags |= ADSB_FLAGS_VALID_HEADING | ADSB_FLAGS_VALID_VELOCITY
+            callsign = f"T{self.own_sysid:02d}{tid & 0xFFFF:04X}"[:8].encode("ascii")
+            self.conn.mav.adsb_vehicle_send(
+                icao_address(self.own_sysid, tid), int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
+                ADSB_ALTITUDE_TYPE_GEOMETRIC, 0, int(round(heading * 100)) % 36000,
+                min(65535, int(round(speed * 100))), 0, callsign, ADSB_EMITTER_TYPE_UAV, 0, flags, 0)
+            self.sent["ADSB_VEHICLE"] += 1
+        self.conn.mav.named_value_int_send(int(time_ms) & 0xFFFFFFFF, REPORT_NAME.encode("ascii"), int(key))
+        self.sent["NAMED_VALUE_INT"] += 1
