@@ -1,98 +1,54 @@
+#!/usr/bin/env python3
 """Ablation study of the learning core: what each change does to greedy F, over seeds.
 
-Each row trains ``--seeds`` independent runs of one configuration (the paper's defaults with
-one change) for N in ``--agents`` with reward D (and G where asked), scores every run's
-greedy team on the same 1000 fixed evaluation episodes (seed 12345) and prints mean ± std
-over runs as a Markdown table (also written to ``--out`` as JSON lines, one per run, so an
-interrupted study resumes where it stopped).
+The command line of :mod:`mav_sat.experiments.ablation`: each row trains ``--seeds``
+independent runs of one variant (the paper's defaults with one change) for N in ``--agents``
+with the rewards asked, scores every run's greedy team on the same 1000 evaluation episodes
+(seed 12345) and prints mean ± std over runs as a Markdown table. Each run is a sweep task
+under ``--work`` (resume; a code change recomputes).
 
-    python tools/ablation.py --agents 2,4 --seeds 4 --out runs/ablation.jsonl
+    python tools/ablation.py --agents 2,4 --seeds 4 --work runs/ablation
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import logging
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-
-#: name -> (TrainConfig overrides, TileCoderConfig overrides, Scenario overrides)
-VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
-    "paper defaults, 2^6 rows per tiling": ({}, {}, {}),
-    "table 2^4 rows per tiling": ({}, {"bits": 4}, {}),
-    "table 2^5 rows per tiling": ({}, {"bits": 5}, {}),
-    "table 2^8 rows per tiling": ({}, {"bits": 8}, {}),
-    "table 2^14 rows (few collisions)": ({}, {"bits": 14}, {}),
-    "step size 0.5 (0.5/64 per weight)": ({"alpha0": 0.5}, {}, {}),
-    "no decay of alpha and epsilon": ({"alpha_decay": 1.0, "epsilon_decay": 1.0}, {}, {}),
-    "optimistic init Q = 2": ({"q_init": 2.0}, {}, {}),
-    "gamma 0.95": ({"gamma": 0.95}, {}, {}),
-    "empty quadrant distance 70 m": ({"empty_distance_m": 70.0}, {}, {}),
-    "own detections only (no sharing)": ({}, {}, {"share_detections": False}),
-    "3e5 episodes, decays 0.99999": ({"episodes": 300_000, "alpha_decay": 0.99999, "epsilon_decay": 0.99999},
-                                     {}, {}),
-}
+from mav_sat.experiments.ablation import VARIANTS, run_ablation, table_markdown, tasks_for
+from mav_sat.experiments.sweep import default_workers
 
 
-def run_one(name: str, n: int, reward: str, seed: int) -> dict[str, Any]:
-    from mav_sat.learning.episodes import sample_episodes
-    from mav_sat.learning.scenario import Scenario
-    from mav_sat.learning.tiles import TileCoderConfig
-    from mav_sat.learning.training import TrainConfig, Trainer, evaluate_policy
-
-    tr, tc, sc = VARIANTS[name]
-    scenario = Scenario(n_agents=n, **sc)
-    trainer = Trainer(scenario, TrainConfig(reward=reward, seed=seed, eval_every=10**9, **tr),
-                      TileCoderConfig(**tc))
-    t0 = time.process_time()
-    state = trainer.run()
-    cpu = time.process_time() - t0
-    f = evaluate_policy(trainer.policy(state), sample_episodes(scenario, 1000, 12345))
-    return {"variant": name, "agents": n, "reward": reward, "seed": seed, "mean_f": float(f.mean()),
-            "cpu_s": round(cpu, 1)}
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--agents", default="2,4")
-    ap.add_argument("--rewards", default="D")
-    ap.add_argument("--seeds", type=int, default=4)
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--agents", default="2,4", help="comma-separated team sizes N")
+    ap.add_argument("--rewards", default="D", help="comma-separated rewards (D, G)")
+    ap.add_argument("--seeds", type=int, default=4, help="runs per variant, N and reward")
     ap.add_argument("--variants", default="all", help="comma-separated variant numbers (1-based) or 'all'")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--out", type=Path, default=Path("runs/ablation.jsonl"))
-    args = ap.parse_args()
+    ap.add_argument("--workers", type=int, default=default_workers(), help="worker processes")
+    ap.add_argument("--work", type=Path, default=Path("runs/ablation"), help="task results (resume from here)")
+    args = ap.parse_args(argv)
     names = list(VARIANTS)
-    if args.variants != "all":
-        names = [names[int(i) - 1] for i in args.variants.split(",")]
-    done: list[dict[str, Any]] = []
-    if args.out.exists():
-        done = [json.loads(line) for line in args.out.read_text().splitlines() if line.strip()]
-    have = {(r["variant"], r["agents"], r["reward"], r["seed"]) for r in done}
-    jobs = [(v, int(n), r, 1000 + s) for v in names for n in args.agents.split(",")
-            for r in args.rewards.split(",") for s in range(args.seeds)]
-    todo = [j for j in jobs if j not in have]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with ProcessPoolExecutor(args.workers) as pool, args.out.open("a") as fh:
-        futs = [pool.submit(run_one, *j) for j in todo]
-        for i, fut in enumerate(as_completed(futs), 1):
-            row = fut.result()
-            fh.write(json.dumps(row) + "\n")
-            fh.flush()
-            done.append(row)
-            print(f"[{i}/{len(todo)}] {row}", flush=True)
-    print("\n| change | N | reward | F (mean ± std over seeds) | seeds |\n|---|---|---|---|---|")
-    for v in names:
-        for n in args.agents.split(","):
-            for r in args.rewards.split(","):
-                f = [x["mean_f"] for x in done if (x["variant"], x["agents"], x["reward"]) == (v, int(n), r)]
-                if f:
-                    print(f"| {v} | {n} | {r} | {np.mean(f):.2f} ± {np.std(f):.2f} | {len(f)} |")
+    try:
+        agents = [int(n) for n in args.agents.split(",")]
+        if args.variants != "all":
+            idx = [int(i) for i in args.variants.split(",")]
+            if any(not 1 <= i <= len(names) for i in idx):
+                raise ValueError(f"variant numbers are 1..{len(names)}")
+            names = [names[i - 1] for i in idx]
+    except ValueError as exc:
+        ap.error(f"bad --agents or --variants: {exc}")
+    rewards = args.rewards.split(",")
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        tasks = tasks_for(names, agents, rewards, args.seeds)
+    except ValueError as exc:
+        ap.error(str(exc))
+    rows = run_ablation(tasks, args.work, args.workers)
+    print("\n" + table_markdown(rows, names, agents, rewards), end="")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -10,8 +10,9 @@ remote Ray node has its own)::
     DIR/<key>.json       then the result: payload, metrics, sha256 of every file
 
 The result JSON is the commit marker: a task is finished when its JSON exists, parses, has
-the same payload and every file it lists has the recorded sha256. :func:`run_tasks` skips
-finished tasks (resume), re-runs unreadable ones, refuses a result made with another payload
+the same payload and code version (:attr:`Task.code_version`) and every file it lists has the
+recorded sha256. :func:`run_tasks` skips finished tasks (resume), re-runs unreadable ones and
+ones made by another code version, refuses a result made with another payload
 (another sweep in the same directory), retries a failed task ``retries`` times, and reports
 every task that still fails (log, ``DIR/failed.json``, :attr:`SweepReport.failed`) instead of
 losing it.
@@ -65,12 +66,16 @@ class Task:
         fn: Module-level function ``fn(payload) -> TaskOutput`` (pickled by reference).
         payload: JSON-able arguments; the task's identity for resume.
         cost: Relative expected run time; larger tasks are submitted first.
+        code_version: Which code computes the result (see
+            :mod:`mav_sat.experiments.sweep.codeversion`); a stored result of another code
+            version is run again, never reused.
     """
 
     key: str
     fn: TaskFn
     payload: dict[str, Any]
     cost: float = 1.0
+    code_version: str = ""
 
 
 class SweepMismatchError(ValueError):
@@ -136,7 +141,8 @@ def write_result(out_dir: Path, task: Task, done: dict[str, Any], attempts: int,
         atomic_write_bytes(p, data)
         files[name] = {"path": p.name, "sha256": _sha256(data), "bytes": len(data)}
     result = {
-        "result_version": RESULT_VERSION, "key": task.key, "payload": _jsonable(task.payload),
+        "result_version": RESULT_VERSION, "key": task.key, "code_version": task.code_version,
+        "payload": _jsonable(task.payload),
         "metrics": _jsonable(output.metrics), "files": files,
         "run": {"wall_s": round(done["wall_s"], 3), "cpu_s": round(done["cpu_s"], 3),
                 "host": done["host"], "pid": done["pid"], "attempts": attempts, "backend": backend,
@@ -169,6 +175,10 @@ def read_result(out_dir: Path, task: Task) -> dict[str, Any] | None:
         raise SweepMismatchError(
             f"{p} was made by a different sweep (payload differs in {diff}); use another output "
             f"directory, or delete {p} to recompute it")
+    if result.get("code_version", "") != task.code_version:
+        log.warning("%s was made by code version %r, this is %r; task %s runs again",
+                    p, result.get("code_version", ""), task.code_version, task.key)
+        return None
     for name, info in result.get("files", {}).items():
         fp = file_path(out_dir, task.key, name)
         try:

@@ -14,7 +14,9 @@ qualified: ``train.gamma``, ``scenario.detection_radius_m``, ``coder.n_tilings``
 parsed by the field's type and validated by building the configs before anything runs.
 
 Task functions (:func:`train_task`, :func:`p1_task`) run in workers; they return bytes and
-JSON and write nothing themselves (see :mod:`mav_sat.experiments.sweep.engine`).
+JSON and write nothing themselves (see :mod:`mav_sat.experiments.sweep.engine`). Every task
+carries the code version of its function (:mod:`mav_sat.experiments.sweep.codeversion`), so a
+result made by other code runs again.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from mav_sat.experiments.sweep.codeversion import code_version
 from mav_sat.experiments.sweep.engine import Task, TaskOutput
 from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import Scenario
@@ -213,7 +216,8 @@ class Grid:
                                "final_eval": {"episodes": self.final_eval_episodes,
                                               "seed": self.eval_seed(r)}}
                     cost = self.episodes * (1e-5 + 2e-5 * n) + 1e-3 * self.final_eval_episodes
-                    tasks.append(Task(self.train_key(n, reward, r), train_task, payload, cost))
+                    tasks.append(Task(self.train_key(n, reward, r), train_task, payload, cost,
+                                      code_version(train_task)))
         return tasks
 
     def p1_tasks(self, curve: bool = True) -> list[Task]:
@@ -225,13 +229,15 @@ class Grid:
                 payload = {"kind": "p1", "agents": n, "targets": self.targets, "run": r,
                            "scenario": sc.to_dict(),
                            "episodes": {"n": self.final_eval_episodes, "seed": self.eval_seed(r)}}
-                tasks.append(Task(self.p1_key(n, r), p1_task, payload, 1.5e-3 * self.final_eval_episodes))
+                tasks.append(Task(self.p1_key(n, r), p1_task, payload, 1.5e-3 * self.final_eval_episodes,
+                                  code_version(p1_task)))
             if curve:
                 cfg = self.train_config(self.rewards[0], 0)
                 payload = {"kind": "p1", "agents": n, "targets": self.targets, "run": None,
                            "scenario": sc.to_dict(),
                            "episodes": {"n": cfg.eval_episodes, "seed": cfg.eval_seed}}
-                tasks.append(Task(self.p1_key(n, None), p1_task, payload, 1.5e-3 * cfg.eval_episodes))
+                tasks.append(Task(self.p1_key(n, None), p1_task, payload, 1.5e-3 * cfg.eval_episodes,
+                                  code_version(p1_task)))
         return tasks
 
 

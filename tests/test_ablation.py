@@ -1,0 +1,42 @@
+"""The ablation study (mav_sat.experiments.ablation): its tasks, one tiny run, its table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mav_sat.experiments import ablation
+from mav_sat.experiments.sweep import Task
+
+
+def test_tasks_name_every_variant_seed_and_carry_the_code_version() -> None:
+    names = list(ablation.VARIANTS)[:2]
+    tasks = ablation.tasks_for(names, [2, 4], ["D", "G"], 3)
+    assert len(tasks) == 2 * 2 * 2 * 3 and len({t.key for t in tasks}) == len(tasks)
+    assert tasks[0].key == "paper_defaults_2_6_rows_per_tiling/N2_D/seed1000"
+    assert {t.payload["coder"].get("bits") for t in tasks} == {None, 4}
+    assert len({t.code_version for t in tasks}) == 1 and tasks[0].code_version.startswith("mav_sat ")
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    ((["nope"], [2], ["D"], 1), "unknown ablation variant"),
+    ((["gamma 0.95"], [2], ["X"], 1), "rewards must be"),
+    ((["gamma 0.95"], [0], ["D"], 1), "agents and seeds"),
+])
+def test_bad_arguments_are_refused(args: tuple, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        ablation.tasks_for(*args)
+
+
+def test_tiny_run_and_table(tmp_path: Path) -> None:
+    pytest.importorskip("numba")
+    t = ablation.tasks_for(["gamma 0.95"], [2], ["D"], 1, eval_episodes=20)[0]
+    tiny = Task(t.key, t.fn, {**t.payload, "train": {**t.payload["train"], "episodes": 200,
+                                                       "chunk_episodes": 100}}, t.cost, t.code_version)
+    rows = ablation.run_ablation([tiny], tmp_path, workers=1, progress=False)
+    assert len(rows) == 1 and rows[0]["variant"] == "gamma 0.95" and 0 <= rows[0]["mean_f"] <= 60
+    again = ablation.run_ablation([tiny], tmp_path, workers=1, progress=False)
+    assert again == rows
+    md = ablation.table_markdown(rows, ["gamma 0.95"], [2], ["D"])
+    assert f"| gamma 0.95 | 2 | D | {rows[0]['mean_f']:.2f} ± 0.00 | 1 |" in md
