@@ -13,6 +13,8 @@ and prints each figure also as a ratio to the fast path's per-episode time, so n
 machines of different speed can be compared. Every run also checks that the methods agree.
 
     .venv/bin/python tools/bench_optimal.py [--one-core] [--episodes 1000] [--milp-episodes 30]
+
+Writes results/bench_optimal.json and .md (mav_sat.experiments.provenance).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import time
 
 import numpy as np
 
+from mav_sat.experiments import provenance
 from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.scenario import Scenario, paper_scenario
 from mav_sat.optimal import solve_episodes
@@ -42,6 +45,13 @@ def per_episode_times(sc, eps, **kw) -> tuple[np.ndarray, np.ndarray, list[str],
     return np.array(times), np.array(fs), status, time.process_time() - c0
 
 
+def timing(t: np.ndarray, ref_s: float) -> dict[str, float]:
+    """Median, p90 and max per-episode wall time (s) and each as a ratio to ``ref_s``."""
+    med, p90, mx = float(np.median(t)), float(np.percentile(t, 90)), float(t.max())
+    return {"median_s": med, "p90_s": p90, "max_s": mx, "median_to_dp": med / ref_s, "p90_to_dp": p90 / ref_s,
+            "max_to_dp": mx / ref_s}
+
+
 def summary(name: str, t: np.ndarray, ref_s: float) -> str:
     med, p90, mx = np.median(t), np.percentile(t, 90), t.max()
     return (f"{name:<34} median {med * 1e3:8.1f} ms  p90 {p90 * 1e3:8.1f} ms  max {mx * 1e3:8.1f} ms"
@@ -58,11 +68,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--one-core", action="store_true", help="pin this process to one CPU")
     ap.add_argument("--threads", type=int, default=1, help="HiGHS threads")
+    provenance.add_result_options(ap)
     args = ap.parse_args(argv)
+    run = provenance.start_cli("bench_optimal", args, argv)
+    figures: dict[str, dict[str, object]] = {}
+    lines: list[str] = []
     if args.one_core and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    print(f"cpus available to this process: {len(os.sched_getaffinity(0))}; HiGHS threads {args.threads}; "
-          f"load average {os.getloadavg()[0]:.1f} (other processes slow wall times; CPU time is not)")
+    lines.append(f"cpus available to this process: {len(os.sched_getaffinity(0))}; HiGHS threads {args.threads}; "
+                 f"load average {os.getloadavg()[0]:.1f} (other processes slow wall times; CPU time is not)")
+    print(lines[-1])
 
     ref = {}
     for n, paper in ((2, 46.67), (4, 46.65)):
@@ -72,10 +87,15 @@ def main(argv: list[str] | None = None) -> int:
         res = solve_episodes(sc, eps, method="dp")
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         ref[n] = (res, dt)
-        print(f"fast path N={n}: {args.episodes} episodes in {dt:.2f} s wall, {cpu:.2f} s CPU "
+        figures[f"dp_n{n}"] = {"episodes": args.episodes, "wall_s": dt, "cpu_s": cpu,
+                               "per_episode_s": dt / args.episodes, "p1_mean_f": res.mean_f,
+                               "p1_std_f": res.std_f, "paper_p1_mean_f": paper,
+                               "certified_optimal": sum(s == "optimal" for s in res.status)}
+        lines.append(f"fast path N={n}: {args.episodes} episodes in {dt:.2f} s wall, {cpu:.2f} s CPU "
               f"({dt / args.episodes * 1e3:.2f} ms per episode); P1 mean {res.mean_f:.3f} "
               f"+- {res.std_f:.3f} (std over episodes; paper {paper}); certified optimal: "
               f"{sum(s == 'optimal' for s in res.status)}/{len(eps)}")
+        print(lines[-1])
     n = 4
     sc = paper_scenario(n)
     dp_res, dp_s = ref[n]
@@ -88,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
             t, f, st, cpu = per_episode_times(paper_scenario(n_m), eps, method="milp", threads=args.threads,
                                               **kw)
             agree = np.array_equal(f, ref[n_m][0].per_episode_f[:k]) and all(s == "optimal" for s in st)
+            key = f"milp_{'warm' if 'warm_start' not in kw else 'cold'}_n{n_m}"
+            figures[key] = {"episodes": k, **timing(t, per_ep), "mean_cpu_s": cpu / k, "agrees_with_dp": agree}
             rows.append(summary(f"{name} (N={n_m}, {k} ep)", t, per_ep)
                         + f"  mean CPU {cpu / k * 1e3:.1f} ms" + ("" if agree else "  DISAGREES WITH DP"))
     ka = min(args.arcs_episodes, k)
@@ -95,12 +117,14 @@ def main(argv: list[str] | None = None) -> int:
         t, f, st, cpu = per_episode_times(sc, eps[:ka], method="milp", milp_model="arcs",
                                           warm_start=False, threads=args.threads)
         agree = np.array_equal(f, dp_res.per_episode_f[:ka]) and all(s == "optimal" for s in st)
+        figures[f"arcs_cold_n{n}"] = {"episodes": ka, **timing(t, per_ep), "mean_cpu_s": cpu / ka,
+                                      "agrees_with_dp": agree}
         rows.append(summary(f"arc-flow MILP, cold (N={n}, {ka} ep)", t, per_ep)
                     + f"  mean CPU {cpu / ka * 1e3:.1f} ms"
                     + ("" if agree else "  DISAGREES WITH DP"))
-    print(f"reference: fast path N={n}, {per_ep * 1e3:.2f} ms per episode")
-    for r in rows:
-        print(r)
+    lines.append(f"reference: fast path N={n}, {per_ep * 1e3:.2f} ms per episode (ratios below: x this)")
+    lines += rows
+    print("\n".join(lines[-1 - len(rows):]))
     # fewer agents than targets: the per-target DP does not apply, the MILP route must work
     for n_h, m_h in ((2, 3), (3, 4)):
         if not args.hard_episodes:
@@ -111,9 +135,16 @@ def main(argv: list[str] | None = None) -> int:
         res = solve_episodes(sc_h, eps_h, method="milp", threads=args.threads)
         dt = time.perf_counter() - t0
         models = {k: res.milp_model.count(k) for k in sorted(set(res.milp_model))}
-        print(summary(f"MILP route N={n_h} M={m_h} ({len(eps_h)} ep)", res.solve_s, per_ep)
+        figures[f"milp_route_n{n_h}_m{m_h}"] = {"episodes": len(eps_h), **timing(np.asarray(res.solve_s), per_ep),
+                                                "total_s": dt, "models": models, "p1_mean_f": res.mean_f,
+                                                "optimal": sum(s == "optimal" for s in res.status)}
+        lines.append(summary(f"MILP route N={n_h} M={m_h} ({len(eps_h)} ep)", res.solve_s, per_ep)
               + f"\n{'':<34} total {dt:.2f} s; optimal {sum(s == 'optimal' for s in res.status)}/"
               f"{len(eps_h)}; settled by {models}; mean P1 {res.mean_f:.2f}")
+        print(lines[-1])
+    config = {k: getattr(args, k) for k in ("episodes", "milp_episodes", "arcs_episodes", "hard_episodes", "seed",
+                                            "one_core", "threads")}
+    print(f"-> {provenance.write_result(run, figures, lines, args.results, config)}")
     return 0
 
 

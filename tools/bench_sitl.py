@@ -10,6 +10,8 @@ one requested, the sitl's CPU use (and so the speed-up one free core would allow
 machine's load, and the episodes scored.
 
     .venv/bin/python tools/bench_sitl.py --speedup 50 --duration-s 300
+
+Writes results/bench_sitl.json and .md (mav_sat.experiments.provenance).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from mav_sat.experiments import provenance  # noqa: E402
 from sitl.testing import MavClient, SitlProcess  # noqa: E402
 
 START_XY = (25.0, 25.0)  # the scenario's agent start = every home (sitl default)
@@ -45,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pin", action="store_true",
                     help="pin the sitl to the first CPU and this client to the others (on a busy host the "
                     "sitl then competes for that one core)")
+    provenance.add_result_options(ap)
     args = ap.parse_args(argv)
+    run = provenance.start_cli("bench_sitl", args, argv)
 
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     before = resource.getrusage(resource.RUSAGE_CHILDREN)  # the sitl is our only child
@@ -84,18 +89,22 @@ def main(argv: list[str] | None = None) -> int:
         "episode_F": [e["F"] for e in summary["episodes"]],
         "datagrams_sent": sum(v["tx_datagrams"] for v in summary["links"].values()),
     }
+    lines = [f"sitl benchmark: {args.vehicles} {args.autopilot} vehicles + world, requested x{args.speedup:g}",
+             f"achieved real-time factor: x{result['speedup_achieved']} "
+             f"(ratio to requested: {result['ratio_achieved_to_requested']})",
+             f"simulated {result['sim_time_s']} s in {wall} s wall; sitl CPU {result['sitl_cpu_s']} s "
+             f"= {result['sitl_cpu_fraction_of_one_core']} of one core; "
+             f"{result['sim_s_per_cpu_s']} simulated s per CPU s (the speed-up one free core allows)",
+             f"machine load average (1 min): {result['load_average_1min']} on {os.cpu_count()} CPUs",
+             f"episodes scored: {result['episodes_scored']} (F = {result['episode_F']}); "
+             f"datagrams sent: {result['datagrams_sent']}"]
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"sitl benchmark: {args.vehicles} {args.autopilot} vehicles + world, requested x{args.speedup:g}")
-        print(f"  achieved real-time factor: x{result['speedup_achieved']} "
-              f"(ratio to requested: {result['ratio_achieved_to_requested']})")
-        print(f"  simulated {result['sim_time_s']} s in {wall} s wall; sitl CPU {result['sitl_cpu_s']} s "
-              f"= {result['sitl_cpu_fraction_of_one_core']} of one core; "
-              f"{result['sim_s_per_cpu_s']} simulated s per CPU s (the speed-up one free core allows)")
-        print(f"  machine load average (1 min): {result['load_average_1min']} on {os.cpu_count()} CPUs")
-        print(f"  episodes scored: {result['episodes_scored']} (F = {result['episode_F']}); "
-              f"datagrams sent: {result['datagrams_sent']}")
+        print("\n  ".join(lines))
+    config = {k: getattr(args, k) for k in ("vehicles", "speedup", "duration_s", "autopilot", "seed", "pin")}
+    path = provenance.write_result(run, result, lines, args.results, config)
+    print(f"-> {path}", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 

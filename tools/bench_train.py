@@ -6,15 +6,19 @@ hyper-parameters and the default tile coder), and the figure is printed as a rat
 number means the same on any machine. Target: >= 1.5 million agent-steps/s per core.
 
     python tools/bench_train.py [--agents 4] [--episodes 4000] [--reference-episodes 3]
+
+Writes results/bench_train.json and .md (mav_sat.experiments.provenance).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
 
+from mav_sat.experiments import provenance
 from mav_sat.learning import qlearning as ql
 from mav_sat.learning import qlearning_reference as ref
 from mav_sat.learning.episodes import sample_episodes
@@ -22,13 +26,15 @@ from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, default=4)
     ap.add_argument("--episodes", type=int, default=4000, help="episodes timed for the kernel")
     ap.add_argument("--reference-episodes", type=int, default=3, help="episodes timed for the reference")
     ap.add_argument("--repeats", type=int, default=3, help="kernel timings; the best is reported")
-    args = ap.parse_args()
+    provenance.add_result_options(ap)
+    args = ap.parse_args(argv)
+    run = provenance.start_cli("bench_train", args, argv)
     sc = Scenario(n_agents=args.agents)
     coder = TileCoder.build(TileCoderConfig())
     rng = np.random.default_rng(0)
@@ -56,13 +62,22 @@ def main() -> None:
     ref.train_reference(sc, coder, w_ref, traj[:r], rand[:r], 0, 0.2, 0.99997, 0.3, 0.99997, 0.9, "D", 0.0)
     r_rate = r * sc.horizon_steps * sc.n_agents / (time.process_time() - t0)
 
-    print(f"N={sc.n_agents}, reward D, {coder.config.n_tilings} tilings x 2^{coder.config.bits} rows, one core")
-    print(f"  compiled kernel : {k_rate / 1e6:8.3f} M agent-steps/s  ({e} episodes, best of {args.repeats})")
-    print(f"  plain reference : {r_rate / 1e6:8.6f} M agent-steps/s  ({r} episodes)")
-    print(f"  ratio kernel / reference: {k_rate / r_rate:,.0f}x")
-    print(f"  target 1.5 M agent-steps/s per core: {'met' if k_rate >= 1.5e6 else 'NOT met'} "
-          f"({k_rate / 1.5e6:.2f} of target)")
-
+    ratio = k_rate / r_rate
+    lines = [f"N={sc.n_agents}, reward D, {coder.config.n_tilings} tilings x 2^{coder.config.bits} rows, one core",
+             f"compiled kernel: {k_rate / 1e6:.3f} M agent-steps/s per core, CPU time ({e} episodes, best of "
+             f"{args.repeats})",
+             f"plain reference: {r_rate / 1e6:.6f} M agent-steps/s per core ({r} episodes), measured in the same run",
+             f"ratio kernel / reference: {ratio:,.0f}x",
+             f"target 1.5 M agent-steps/s per core: {'met' if k_rate >= 1.5e6 else 'NOT met'} "
+             f"({k_rate / 1.5e6:.2f} of target)"]
+    print("\n  ".join(lines))
+    figures = {"kernel_agent_steps_per_cpu_s": k_rate, "reference_agent_steps_per_cpu_s": r_rate,
+               "ratio_kernel_to_reference": ratio, "target_agent_steps_per_cpu_s": 1.5e6,
+               "target_met": bool(k_rate >= 1.5e6)}
+    config = {"agents": sc.n_agents, "reward": "D", "episodes": e, "reference_episodes": r, "repeats": args.repeats,
+              "tilings": coder.config.n_tilings, "bits": coder.config.bits, "clock": "time.process_time"}
+    print(f"  -> {provenance.write_result(run, figures, lines, args.results, config)}")
+    return 0
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -7,7 +7,8 @@
     python tools/mission_check.py [--episodes 20] [--seed 12345] [--speedup 5] [--backend pymavlink]
                                   [--autopilot px4] [--json]
 
-Each mission takes about (30 s + ~4 s) * episodes / speedup of wall time.
+Each mission takes about (30 s + ~4 s) * episodes / speedup of wall time. Writes
+results/mission_check.json and .md (mav_sat.experiments.provenance).
 """
 
 from __future__ import annotations
@@ -20,8 +21,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from mav_sat.experiments import provenance  # noqa: E402
 from mav_sat.experiments.mission import Faults, MissionConfig, run_mission  # noqa: E402
 
+CONTROLLER_FIGURES = ("agent", "steps_flown", "decision_latency_ms", "mean_decision_lag_ms", "scan_waits_timed_out",
+                      "report_waits_timed_out")
 CHECKS = (("no faults", Faults(), 0.95),
           ("noise 0.5 m, 20 % loss, 100 ms delay", Faults(noise_m=0.5, loss=0.2, delay_ms=100.0), 0.85))
 
@@ -36,7 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", default=str(ROOT / "policies" / "n4_d.npz"))
     ap.add_argument("--port-base", type=int, default=36000)
     ap.add_argument("--json", action="store_true")
+    provenance.add_result_options(ap)
     a = ap.parse_args(argv)
+    run = provenance.start_cli("mission_check", a, argv)
+    lines = []
     ok = True
     out = []
     for name, faults, need in CHECKS:
@@ -50,14 +57,22 @@ def main(argv: list[str] | None = None) -> int:
         out.append({"check": name, "need": need, "ratio": ratio, "sitl_mean_f": res["sitl_mean_f"],
                     "sim_mean_f": res["sim_mean_f"], "episodes_flown": res["episodes_flown"],
                     "setpoints_outside_fence": res["setpoints_outside_fence"], "passed": passed,
-                    "per_episode": res["per_episode"], "wall_time_s": res["wall_time_s"]})
-        if not a.json:
-            print(f"{name}: sitl F {res['sitl_mean_f']} vs simulator F {res['sim_mean_f']:.2f} -> ratio "
+                    "per_episode": res["per_episode"], "wall_time_s": res["wall_time_s"],
+                    # each controller's own figures in flight: its decision's compute time and the
+                    # (designed, bounded) wait for the scan and the peers' reports before it
+                    "controllers": [{k: (c or {}).get(k) for k in CONTROLLER_FIGURES} for c in res["controllers"]]})
+        lines.append(f"{name}: sitl F {res['sitl_mean_f']} vs simulator F {res['sim_mean_f']:.2f} -> ratio "
                   f"{ratio:.3f} (need {need}); {res['episodes_flown']}/{res['episodes']} episodes, "
                   f"{res['setpoints_outside_fence']} setpoints outside the geofence: "
-                  f"{'PASS' if passed else 'FAIL'}", flush=True)
+                  f"{'PASS' if passed else 'FAIL'}")
+        if not a.json:
+            print(lines[-1], flush=True)
     if a.json:
         print(json.dumps(out))
+    config = {k: getattr(a, k) for k in ("episodes", "seed", "speedup", "backend", "autopilot", "policy")}
+    figures = {"checks": out, "all_passed": ok}
+    path = provenance.write_result(run, figures, lines, a.results, config)
+    print(f"-> {path}", file=sys.stderr if a.json else sys.stdout)
     return 0 if ok else 1
 
 
