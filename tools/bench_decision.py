@@ -1,73 +1,73 @@
 """Decision-path latency: the pieces of one onboard decision, p50/p99 in microseconds.
 
-One decision, as the controller will run it each scenario step:
+One decision, as the controller runs it each scenario step (``tools/bench_latency.py`` times
+the controller's own method end to end; this one splits it into pieces):
 
-    decode    ``decode_obstacle_distance`` on a pymavlink OBSTACLE_DISTANCE message
-    tracker   ``Tracker.step`` on the decoded returns, then one ``Tracker.update_points``
-              with every peer's two target estimates (``source_ids`` = peer)
-    policy    the DecisionHook: state features + greedy policy -> action index.
-              Placeholder (always "stay") until the lead plugs the real one in with
-              ``--hook module:function`` or ``main(hook=...)``
-    setpoint  action -> lattice target (snap) -> geofence clamp -> local NED
-    total     all of the above, timed around the whole decision
+    decode    ``decode_obstacle_distance`` on a pymavlink OBSTACLE_DISTANCE message (in the
+              controller this runs when the scan arrives, before the decision)
+    tracker   ``Tracker.step`` on the decoded returns
+    decide    the controller's :class:`~mav_sat.onboard.controller.decision.DecisionMaker` on
+              the shipped policy (``--policy``): own detected tracks and the peers' merged
+              reports -> known targets (``known_targets``), then ``decide``: state features,
+              the policy's greedy legal action, the lattice cell, the geofence
+    setpoint  the fenced setpoint -> local NED -> SET_POSITION_TARGET_LOCAL_NED packed by
+              pymavlink's generated encoder (not sent)
+    total     decode + tracker + decide + setpoint, timed around the whole decision
     cpu       the same decision in thread CPU time (insensitive to other load on the host;
               coarse: the kernel's clock may tick in tens of microseconds)
+    fuse      after the setpoint, off the critical path as in the controller: the peers'
+              points refine the own tracks (``Tracker.update_points``); not in the total
 
 Scene: the paper's two targets hovering at their POIs 4 m from the sensor (both always in
 view: two confirmed tracks), 10 % dropouts, ``--clutter`` false returns per scan (their
-tentative tracks included). Messages are built beforehand and not timed. Wall-clock
-``perf_counter_ns``, garbage collector left on (as on the vehicle).
-Target for the full decision (tracker + features + policy + setpoint): p99 <= 1 ms.
+tentative tracks included), ``--peers`` peers each reporting both targets. Messages are built
+beforehand and not timed. Wall-clock ``perf_counter_ns``, garbage collector left on (as on
+the vehicle). Target for the full decision: p99 <= 1 ms.
 
     python tools/bench_decision.py [--decisions 5000] [--peers 3] [--clutter 0.2] [--no-gc]
     python tools/bench_decision.py --figures      # also print the tracking figures
-    python tools/bench_decision.py --hook mypkg.mymod:decide
 
-A hook is ``hook(own_pos_area, tracks, peers_area) -> int``: ``own_pos_area`` (2,) m,
-``tracks`` the ``list[Track]`` after the update, ``peers_area`` (P, 2) peers' positions;
-it returns an index into ``Scenario.action_deltas_m``.
+Writes results/bench_decision.json and .md (mav_sat.experiments.provenance).
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
-import importlib
+import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mav_sat.experiments.tracker_eval import PAPER_POIS, simulate, summary
-from mav_sat.learning.scenario import Scenario
-from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin
-from mav_sat.onboard.geofence import Geofence
-from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance
-from mav_sat.onboard.tracker import Track, Tracker, TrackerConfig
-from sitl.sensor_model import RangingSensorModel
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
-DecisionHook = Callable[[np.ndarray, list[Track], np.ndarray], int]
-"""``hook(own_pos_area, tracks, peers_area) -> action index``: features + policy."""
+from mav_sat.experiments import provenance  # noqa: E402
+from mav_sat.experiments.tracker_eval import PAPER_POIS, simulate, summary  # noqa: E402
+from mav_sat.learning.scenario import Scenario  # noqa: E402
+from mav_sat.onboard.controller.decision import DecisionMaker  # noqa: E402
+from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin  # noqa: E402
+from mav_sat.onboard.geofence import Geofence  # noqa: E402
+from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance  # noqa: E402
+from mav_sat.onboard.swarm import merge_points  # noqa: E402
+from mav_sat.onboard.tracker import Tracker, TrackerConfig  # noqa: E402
+from mav_sat.policy import load_policy  # noqa: E402
+from sitl.sensor_model import RangingSensorModel  # noqa: E402
 
-PIECES = ("decode", "tracker", "policy", "setpoint", "total")
+PIECES = ("decode", "tracker", "decide", "setpoint", "total", "cpu", "fuse")
+#: Covariance (m^2) of a peer's reported target position, as the controller fuses it.
+PEER_POINT_COV = np.diag([0.25, 0.25])
 
 
-def stay_hook(own_pos_area: np.ndarray, tracks: list[Track], peers_area: np.ndarray) -> int:
-    """Placeholder policy: always action 0 ("stay"). Replace with features + policy."""
-    return 0
+class _Discard:
+    """Where the packed setpoints go: nowhere (the bytes are built, not sent)."""
 
-
-def load_hook(spec: str) -> DecisionHook:
-    """``"package.module:function"`` -> the function."""
-    mod, _, attr = spec.partition(":")
-    if not mod or not attr:
-        raise ValueError(f"--hook must look like package.module:function, got {spec!r}")
-    fn = getattr(importlib.import_module(mod), attr)
-    if not callable(fn):
-        raise ValueError(f"--hook {spec!r} is not callable")
-    return fn
+    def write(self, _buf: bytes) -> None:
+        pass
 
 
 def build_messages(n: int, own: np.ndarray, clutter: float, seed: int) -> list:
@@ -89,30 +89,28 @@ def run(
     decisions: int = 5000,
     peers: int = 3,
     clutter: float = 0.2,
-    hook: DecisionHook | None = None,
+    policy_path: str | Path = ROOT / "policies" / "n4_d.npz",
     warmup: int = 200,
     seed: int = 0,
 ) -> dict[str, np.ndarray]:
     """Time ``decisions`` decisions; returns per-piece durations in microseconds."""
-    hook = hook if hook is not None else stay_hook
-    scn = Scenario()
+    policy = load_policy(policy_path)
+    scn = policy.scenario
     own = np.array([24.5, 23.0])  # 4 m from both POIs
     placement = AreaPlacement(GeodeticOrigin(47.397742, 8.545594, 488.0), home_area_m=scn.agent_start_m)
     fence = Geofence.from_scenario(scn, alt_min_m=5.0, alt_max_m=20.0)
-    deltas = scn.action_deltas_m
-    alt_m = 10.0
-    last_safe = (float(own[0]), float(own[1]), alt_m)
+    decider = DecisionMaker(policy, 0, fence, 10.0)
+    cell = (24.0, 23.0)  # the lattice cell under the vehicle
+    mav = mavlink2.MAVLink(_Discard(), srcSystem=1, srcComponent=191)
     tracker = Tracker(TrackerConfig.from_scenario(scn))
     rng = np.random.default_rng(seed + 1)
     total_n = warmup + decisions
     msgs = build_messages(total_n, own, clutter, seed)
-    peers_area = np.array([[10.0 + 5 * i, 40.0] for i in range(peers)]).reshape(-1, 2)
-    # each peer reports both targets: (2 * peers, 2) points, one call with source ids
-    peer_pts = [np.tile(PAPER_POIS, (peers, 1)) + rng.normal(0.0, 0.3, (2 * peers, 2)) for _ in range(total_n)]
-    peer_src = np.repeat(np.arange(peers), 2)
-    peer_cov = np.eye(2) * 0.09
+    peers_area = [(10.0 + 5 * i, 40.0) for i in range(peers)]
+    # each peer reports both targets
+    peer_pts = [[tuple(p) for p in np.tile(PAPER_POIS, (peers, 1)) + rng.normal(0.0, 0.3, (2 * peers, 2))]
+                for _ in range(total_n)]
     out = {p: np.empty(decisions) for p in PIECES}
-    out["cpu"] = np.empty(decisions)
     ns = time.perf_counter_ns
     cpu_ns = time.thread_time_ns
     for k in range(total_n):
@@ -121,31 +119,34 @@ def run(
         t0 = ns()
         scan = decode_obstacle_distance(msgs[k])
         t1 = ns()
-        tracks = tracker.step(t_s, own, scan)
-        if peers:
-            tracker.update_points(t_s, peer_pts[k], peer_cov, source_ids=peer_src)
-            tracks = tracker.tracks
+        tracker.step(t_s, own, scan.returns)
         t2 = ns()
-        action = hook(own, tracks, peers_area)
+        own_pts = [(float(t.x[0]), float(t.x[2])) for t in tracker.tracks if t.detected and t.confirmed]
+        merged = [tuple(p) for p in merge_points(peer_pts[k], decider.merge_radius_m)]
+        d = decider.decide(cell, peers_area, decider.known_targets(own_pts, merged))
         t3 = ns()
-        target = own + deltas[action]
-        sx, sy, _ = fence.snap_to_lattice(target[0], target[1], 1.0, scn.agent_start_m)
-        x, y, a, _ = fence.clamp(sx, sy, alt_m, fallback=last_safe)
-        last_safe = (x, y, a)
-        north_m, east_m, down_m = placement.area_to_ned(x, y, a)
+        north_m, east_m, down_m = placement.area_to_ned(d.setpoint.x_m, d.setpoint.y_m, d.setpoint.altitude_m)
+        mav.set_position_target_local_ned_send(k, 1, 1, 1, 0x0DF8, float(north_m), float(east_m), float(down_m),
+                                               0, 0, 0, 0, 0, 0, 0, 0)
         t4 = ns()
         c4 = cpu_ns()
+        if merged:
+            tracker.update_points(t_s, merged, PEER_POINT_COV, initiate=False)
+        t5 = ns()
         if k >= warmup:
             i = k - warmup
             out["decode"][i] = (t1 - t0) / 1e3
             out["tracker"][i] = (t2 - t1) / 1e3
-            out["policy"][i] = (t3 - t2) / 1e3
+            out["decide"][i] = (t3 - t2) / 1e3
             out["setpoint"][i] = (t4 - t3) / 1e3
             out["total"][i] = (t4 - t0) / 1e3
             out["cpu"][i] = (c4 - c0) / 1e3
+            out["fuse"][i] = (t5 - t4) / 1e3
     n_conf = sum(t.confirmed for t in tracker.tracks)
     if n_conf < 2:
         raise RuntimeError(f"scene broken: {n_conf} confirmed tracks at the end, expected 2")
+    if decider.errors:
+        raise RuntimeError(f"the decision failed {decider.errors} times: the scene is not what is meant to be timed")
     return out
 
 
@@ -174,38 +175,44 @@ def print_figures() -> None:
             print(f"  {name:18s} {base:5d} " + " ".join(f"{s[k]:15.3f}" for k in keys))
 
 
-def main(argv: Sequence[str] | None = None, hook: DecisionHook | None = None) -> dict[str, np.ndarray]:
+def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--decisions", type=int, default=5000, help="timed decisions (after 200 warm-up)")
     ap.add_argument("--peers", type=int, default=3, help="peers whose two target estimates are fused")
     ap.add_argument("--clutter", type=float, default=0.2, help="false returns per scan")
-    ap.add_argument("--hook", default=None, help="features + policy as package.module:function")
+    ap.add_argument("--policy", default=str(ROOT / "policies" / "n4_d.npz"), help="the policy that decides")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--figures", action="store_true", help="also print the tracking figures")
     ap.add_argument("--no-gc", action="store_true", help="disable the garbage collector while timing")
+    provenance.add_result_options(ap)
     args = ap.parse_args(argv)
-    if args.hook:
-        hook = load_hook(args.hook)
+    run_ = provenance.start_cli("bench_decision", args, argv)
     if args.no_gc:
         gc.disable()
     try:
-        t = run(args.decisions, args.peers, args.clutter, hook, seed=args.seed)
+        t = run(args.decisions, args.peers, args.clutter, args.policy, seed=args.seed)
     finally:
         gc.enable()
-    name = "placeholder (stay)" if hook is None else getattr(hook, "__name__", repr(hook))
-    print(f"decision path, {args.decisions} decisions, {args.peers} peers, clutter {args.clutter}/scan, "
-          f"policy hook: {name}")
-    print(f"  {'piece':9s} {'p50 us':>9s} {'p99 us':>9s} {'max us':>9s} {'mean us':>9s}")
-    for p in (*PIECES, "cpu"):
+    lines = [f"decision path, {args.decisions} decisions, {args.peers} peers, clutter {args.clutter}/scan, "
+             f"policy {Path(args.policy).name} through the controller's DecisionMaker"]
+    figures: dict[str, Any] = {}
+    for p in PIECES:
         v = t[p]
-        print(f"  {p:9s} {np.percentile(v, 50):9.1f} {np.percentile(v, 99):9.1f} {v.max():9.1f} {v.mean():9.1f}")
-    p99 = float(np.percentile(t["total"], 99))
-    print(f"  target: total p99 <= 1000 us -> {'OK' if p99 <= 1000 else 'OVER'} ({p99:.0f} us"
-          f"{', policy hook is a placeholder' if hook is None else ''})")
+        figures[p] = {"p50_us": float(np.percentile(v, 50)), "p99_us": float(np.percentile(v, 99)),
+                      "max_us": float(v.max()), "mean_us": float(v.mean())}
+        lines.append(f"{p:9s} p50 {figures[p]['p50_us']:9.1f} us, p99 {figures[p]['p99_us']:9.1f} us, "
+                     f"max {figures[p]['max_us']:9.1f} us, mean {figures[p]['mean_us']:9.1f} us")
+    p99 = figures["total"]["p99_us"]
+    figures["target_p99_us"], figures["target_met"] = 1000.0, p99 <= 1000.0
+    lines.append(f"target: total p99 <= 1000 us -> {'OK' if p99 <= 1000 else 'OVER'} ({p99:.0f} us)")
+    print("\n  ".join(lines))
     if args.figures:
         print_figures()
-    return t
+    config = {k: getattr(args, k) for k in ("decisions", "peers", "clutter", "policy", "seed", "no_gc")}
+    config["warmup"] = 200
+    print(f"-> {provenance.write_result(run_, figures, lines, args.results, config)}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

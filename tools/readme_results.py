@@ -1,0 +1,40 @@
+#!/usr/bin/env python3
+"""The README's results table from the stored results: print each row's "measured" cell, or
+rewrite them in README.md (``--write``). ``tests/test_readme_results.py`` checks the same.
+
+    python tools/readme_results.py [--write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from mav_sat._util.fileio import atomic_write_text  # noqa: E402
+from mav_sat.experiments.results_table import load_source, measured_text, results_rows, rewrite_measured  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--write", action="store_true", help="rewrite the measured cells in README.md")
+    args = ap.parse_args(argv)
+    readme = ROOT / "README.md"
+    text = readme.read_text(encoding="utf-8")
+    if args.write:
+        atomic_write_text(readme, rewrite_measured(text, ROOT))
+        print(f"rewrote the measured cells of {readme}")
+        return 0
+    for row in results_rows(text):
+        if row.source is not None:
+            want = measured_text(row.source, load_source(ROOT, row.source))
+            same = "same" if want == row.cells.get("measured") else "DIFFERS"
+            print(f"{row.source.path} [{row.source.view}] ({same}): {want}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
