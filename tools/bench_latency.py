@@ -1,35 +1,48 @@
-"""Full onboard decision latency, p50 / p99, on the controller's own code path.
+"""Onboard decision latency on the controller's own code path, beside the wait designed into it.
 
-One decision as ``mav_sat.onboard.controller.loop.FlightController`` makes it at each step:
+A real :class:`~mav_sat.onboard.controller.loop.FlightController` (configuration, the shipped
+policy, its DecisionMaker, tracker and peer table) with real pymavlink links on loopback: the
+autopilot link (``PymavlinkLink``) sends its setpoints to a UDP socket of this benchmark, the
+swarm link (``SwarmLink``) its own target reports to another. The autopilot's clock is this
+benchmark's: ``VehicleState.time_s`` and the position are set at every tick, as the link sets
+them when telemetry comes. Per decision ``k`` at ``t_k`` (autopilot time):
 
-    tracker   ``Tracker.step`` on the latest decoded scan (the scan of the decision time, which
-              the decision waits for)
-    features  known targets (own detected tracks + peers' reports, merged) and the state
-              features (``DecisionMaker.decide`` -> ``team_features``)
-    policy    ``Policy.greedy_action`` over the legal actions (inside ``decide``)
-    setpoint  lattice cell -> geofence clamp -> local NED -> SET_POSITION_TARGET_LOCAL_NED
-              packed by pymavlink's generated encoder (not sent)
+* the controller's episode step runs every ``--tick-ms`` (its loop polls the link every 10 ms);
+* the ranging scan of ``t_k`` arrives ``--scan-delay-ms`` after ``t_k``: OBSTACLE_DISTANCE
+  decoded and handed to the controller's scan handler (tracker step), as the link does;
+* the peers' reports for ``k`` enter the peer table ``--report-delay-ms`` after ``t_k``, the
+  way the swarm link's receive path puts them in (``PeerTable.add_report`` / ``mark``; their
+  decoding is not timed);
+* the controller decides as soon as its inputs are in, or when its waits run out
+  (``scan_wait_s``, ``report_wait_s`` of :class:`~mav_sat.onboard.controller.config.ControllerConfig`).
 
-``features``+``policy`` are timed together as ``decide``; ``total_cpu`` is the whole decision
-in thread CPU time (insensitive to other processes preempting this one on a loaded host).
-The peers' points are fused into the tracker after the setpoint is sent (off the critical
-path, as the controller does). Scene: the shipped N=4 D policy, the agent 4 m from both of the paper's hovering targets
-(two tracks in view), 10 % dropouts, three peers reporting both targets. Scans are built
-and decoded beforehand (the decoder runs when a scan arrives, not at the decision).
-Wall clock ``perf_counter_ns``, GC on.
+Figures (milliseconds):
 
-    python tools/bench_latency.py [--decisions 3000] [--policy policies/n4_d.npz] [--json]
+    wait         autopilot time from t_k to the decision: the designed wait for the scan and
+                 the reports the decision is taken on (bounded by scan_wait_s / report_wait_s)
+    scan         decode + the controller's scan handler, on the scan's arrival (wall clock)
+    decide       the controller's episode step that decided: reports -> known targets ->
+                 features -> policy -> lattice -> geofence -> setpoint sent by pymavlink
+    compute      scan + decide of the same decision (wall); compute_cpu: the same in thread
+                 CPU time (insensitive to other processes preempting this one)
+    controller   the controller's own measurement of its decision (``latencies_s``)
 
-Target: p99 of the total <= 1 ms.
+Scene: the shipped N=4 D policy as agent 0, the paper's two targets hovering at their POIs,
+10 % dropouts, three peers reporting both targets. Wall clock ``perf_counter_ns``, GC on.
+
+    python tools/bench_latency.py [--decisions 3000] [--policy policies/n4_d.npz]
+
+Target: p99 of the compute <= 1 ms. Writes results/bench_latency.json and .md.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import socket
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -37,88 +50,201 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mav_sat.onboard.controller.decision import DecisionMaker  # noqa: E402
-from mav_sat.onboard.controller.lattice import LatticeCell  # noqa: E402
-from mav_sat.onboard.controller.loop import PEER_POINT_COV, placement_for_home  # noqa: E402
-from mav_sat.onboard.geofence import Geofence  # noqa: E402
-from mav_sat.onboard.ranging import decode_obstacle_distance  # noqa: E402
-from mav_sat.onboard.swarm import merge_points  # noqa: E402
-from mav_sat.onboard.tracker import Tracker, TrackerConfig  # noqa: E402
+from mav_sat.experiments import provenance  # noqa: E402
+from mav_sat.experiments.tracker_eval import PAPER_POIS  # noqa: E402
+from mav_sat.onboard.controller import ControllerConfig  # noqa: E402
+from mav_sat.onboard.controller.loop import FlightController, placement_for_home  # noqa: E402
+from mav_sat.onboard.link.base import Scan  # noqa: E402
+from mav_sat.onboard.link.pymavlink_link import PymavlinkLink  # noqa: E402
+from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance  # noqa: E402
+from mav_sat.onboard.swarm import SwarmLink, icao_address, report_key  # noqa: E402
 from mav_sat.policy import load_policy  # noqa: E402
 from sitl.sensor_model import RangingSensorModel  # noqa: E402
 
-PIECES = ("tracker", "decide", "setpoint", "total", "total_cpu")
+PIECES = ("wait", "scan", "decide", "compute", "compute_cpu", "controller")
+HOME = (47.397742, 8.545594, 488.0)
 
 
-class _Null:
-    def write(self, _buf: bytes) -> None:
-        pass
+def _sink() -> tuple[socket.socket, int]:
+    """A loopback UDP socket that receives what a link sends (so nothing is sent into the void)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s, s.getsockname()[1]
 
 
-def run(n: int, policy_path: str) -> dict[str, dict[str, float]]:
-    policy = load_policy(policy_path)
-    sc = policy.scenario
-    fence = Geofence.from_scenario(sc, 2.0, 30.0)
-    dm = DecisionMaker(policy, 0, fence, 10.0)
-    lattice = LatticeCell(tuple(sc.agent_start_m))
-    place = placement_for_home(47.397742, 8.545594, 488.0, tuple(sc.agent_start_m))
-    mav = mavlink2.MAVLink(_Null(), 1, 192)
-    tracker = Tracker(TrackerConfig.from_scenario(sc))
-    own = np.array([24.0, 21.0])
-    targets = np.array([[21.0, 25.0], [28.0, 21.0]]) + np.array([[0.0, -0.5], [-0.2, 0.0]])
-    sensor = RangingSensorModel(max_range_m=sc.detection_radius_m, sigma_range_m=0.1, dropout_prob=0.1)
-    rng = np.random.default_rng(0)
-    scans = []
-    for _ in range(n + 50):
-        fields = sensor.obstacle_distance_fields(own, targets, rng)
-        scans.append(decode_obstacle_distance(**fields).returns)
-    peers = [(24.0, 28.0), (30.0, 22.0), (20.0, 20.0)]
-    peer_pts = [tuple(t + rng.normal(0, 0.2, 2)) for t in targets for _ in range(3)]
-    lattice.reset((24.0, 21.0))
-    t_s = 0.0
-    for i in range(50):  # confirm the tracks first
-        t_s += 0.1
-        tracker.step(t_s, own, scans[i])
-    out = {p: np.empty(n) for p in PIECES}
-    for i in range(n):
-        t_s += 0.1
-        c0 = time.thread_time_ns()
-        t0 = time.perf_counter_ns()
-        tracker.step(t_s, own, scans[50 + i])
-        own_pts = [(float(t.x[0]), float(t.x[2])) for t in tracker.tracks if t.detected]
-        t1 = time.perf_counter_ns()
-        peer_merged = merge_points(peer_pts, 2.0)
-        known = dm.known_targets(own_pts, peer_merged)
-        d = dm.decide(lattice.at_decision((own[0], own[1])), peers, known)
-        t2 = time.perf_counter_ns()
-        lattice.reset((24.0, 21.0))  # stay in the scene
-        n_m, e_m, d_m = place.area_to_ned(d.setpoint.x_m, d.setpoint.y_m, d.setpoint.altitude_m)
-        mav.set_position_target_local_ned_send(i, 1, 1, 1, 0x0DF8, float(n_m), float(e_m), float(d_m),
-                                               0, 0, 0, 0, 0, 0, 0, 0)
-        t3 = time.perf_counter_ns()
-        out["total_cpu"][i] = time.thread_time_ns() - c0
-        # after the setpoint (not timed, as in the controller): peers' points refine own tracks
-        tracker.update_points(t_s, peer_merged, PEER_POINT_COV, initiate=False)
-        out["tracker"][i], out["decide"][i], out["setpoint"][i] = t1 - t0, t2 - t1, t3 - t2
-        out["total"][i] = t3 - t0
-    return {p: {"p50_ms": float(np.percentile(v, 50)) / 1e6, "p99_ms": float(np.percentile(v, 99)) / 1e6,
-                "max_ms": float(v.max()) / 1e6} for p, v in out.items()}
+def _drain(s: socket.socket, parser: Any, counts: dict[str, int]) -> None:
+    while True:
+        try:
+            data = s.recv(65536)
+        except BlockingIOError:
+            return
+        for m in parser.parse_buffer(data) or []:
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+
+
+class _Scene:
+    """The controller under test and the world around it (targets, peers, scans)."""
+
+    def __init__(self, policy_path: str, seed: int) -> None:
+        self.policy = load_policy(policy_path)
+        self.sc = self.policy.scenario
+        self.cfg = ControllerConfig(policy=policy_path, agent=0, ranging="", swarm="")
+        self.ap_sink, ap_port = _sink()
+        self.swarm_sink, swarm_port = _sink()
+        self.link = PymavlinkLink(f"udpout:127.0.0.1:{ap_port}", sysid=1, flavour="px4")
+        self.link.open()
+        self.ctl = FlightController(self.cfg, self.policy, self.link)
+        self.ctl.use_ranging = True  # the scans come through this benchmark, not a link
+        self.placement = placement_for_home(*HOME, tuple(self.sc.agent_start_m))
+        self.ctl.placement = self.placement
+        self.ctl.swarm = SwarmLink(f"udpout:127.0.0.1:{swarm_port}", 1, self.ctl.peers, self.placement)
+        self.rng = np.random.default_rng(seed)
+        self.sensor = RangingSensorModel(max_range_m=self.sc.detection_radius_m, sigma_range_m=0.1,
+                                         dropout_prob=0.1)
+        self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=RANGING_COMPONENT_ID)
+        self.parser = mavlink2.MAVLink(None)
+        self.peer_xy = {2: (24.0, 28.0), 3: (30.0, 22.0), 4: (20.0, 20.0)}
+        self.received: dict[str, int] = {}
+
+    def set_clock(self, now_s: float, xy: tuple[float, float]) -> None:
+        st = self.link.state
+        n, e, d = self.placement.area_to_ned(xy[0], xy[1], self.cfg.altitude)
+        st.ned, st.ned_time_s, st.time_s = (float(n), float(e), float(d)), now_s, now_s
+        st.heartbeat_time_s, st.heartbeat_wall_s = now_s, time.monotonic()
+        for s, p in self.peer_xy.items():
+            self.ctl.peers.update_position(s, (p[0], p[1], self.cfg.altitude), now_s)
+
+    def scan_message(self, xy: tuple[float, float], t_s: float) -> Any:
+        f = self.sensor.obstacle_distance_fields(np.asarray(xy), PAPER_POIS, self.rng)
+        f["time_usec"] = int(t_s * 1e6)
+        m = self.mav.obstacle_distance_encode(**f)
+        return self.parser.decode(bytearray(m.pack(self.mav)))  # what the link hands over
+
+    def peer_reports(self, key: int, now_s: float) -> None:
+        for s in self.peer_xy:
+            for j, (x, y) in enumerate(PAPER_POIS + self.rng.normal(0.0, 0.2, PAPER_POIS.shape)):
+                self.ctl.peers.add_report(s, icao_address(s, j + 1), float(x), float(y), now_s)
+            self.ctl.peers.mark(s, key, now_s)
+
+    def drain(self) -> None:
+        _drain(self.ap_sink, self.parser, self.received)
+        _drain(self.swarm_sink, self.parser, self.received)
+
+    def close(self) -> None:
+        self.ctl.close()
+        self.ap_sink.close()
+        self.swarm_sink.close()
+
+
+def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_delay_ms: float = 20.0,
+        tick_ms: float = 10.0, seed: int = 0, warmup: int = 30) -> dict[str, Any]:
+    """Fly ``warmup + decisions`` decisions of the scene; per-decision figures in ms."""
+    from mav_sat.onboard.controller.loop import READY
+
+    sc_ = _Scene(policy_path, seed)
+    ctl, sc = sc_.ctl, sc_.sc
+    dt_s, tick_s = sc.dt_s, tick_ms / 1000.0
+    out: dict[str, list[float]] = {p: [] for p in PIECES}
+    t0_s, episode, k = 100.0, 0, sc.horizon_steps + 1
+    xy = (float(sc.agent_start_m[0]), float(sc.agent_start_m[1]))
+    try:
+        while len(out["wait"]) < decisions + warmup:
+            if k > sc.horizon_steps:  # a new episode, from the start cell, announced before its start
+                episode += 1
+                t0_s += (sc.horizon_steps + 2) * dt_s
+                xy = (float(sc.agent_start_m[0]), float(sc.agent_start_m[1]))
+                sc_.set_clock(t0_s - 1.0, xy)
+                ctl.phase = READY
+                ctl._on_announcement("EP_START", episode, t0_s)
+                k = 1
+            t_k = t0_s + (k - 1) * dt_s
+            msg = sc_.scan_message(xy, t_k)
+            scan_at, report_at = t_k + scan_delay_ms / 1000.0, t_k + report_delay_ms / 1000.0
+            scan_ns = cpu_ns = 0
+            scanned = reported = False
+            steps = ctl.stats["steps_flown"]
+            lat_before = len(ctl.latencies_s)
+            now = t_k
+            decided_at = None
+            while decided_at is None or not (scanned and reported):
+                if now > t_k + 1.0:
+                    raise RuntimeError(f"no decision within 1 s of t_k={t_k:.2f} s: the scene is broken")
+                sc_.set_clock(now, xy)
+                if not scanned and now >= scan_at - 1e-9:
+                    c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+                    ctl._on_scan(Scan(t_k, decode_obstacle_distance(msg).returns))
+                    scan_ns, cpu_ns = time.perf_counter_ns() - w0, time.thread_time_ns() - c0
+                    scanned = True
+                if not reported and now >= report_at - 1e-9:
+                    sc_.peer_reports(report_key(episode, k), now)
+                    reported = True
+                if decided_at is None:
+                    c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+                    ctl._episode_step()
+                    decide_ns, decide_cpu = time.perf_counter_ns() - w0, time.thread_time_ns() - c0
+                    if ctl.stats["steps_flown"] != steps:
+                        decided_at = now
+                now += tick_s
+            now = decided_at
+            out["wait"].append((now - t_k) * 1000.0)
+            out["scan"].append(scan_ns / 1e6)
+            out["decide"].append(decide_ns / 1e6)
+            out["compute"].append((scan_ns + decide_ns) / 1e6)
+            out["compute_cpu"].append((cpu_ns + decide_cpu) / 1e6)
+            out["controller"].append(ctl.latencies_s[lat_before] * 1000.0 if len(ctl.latencies_s) > lat_before
+                                     else float("nan"))
+            sp = ctl.setpoint
+            if sp is not None:
+                xy = (sp[0], sp[1])  # the vehicle is at its new cell by the next decision
+            k += 1
+            sc_.drain()
+        sc_.drain()
+        received = dict(sc_.received)
+        tracks = ctl.tracker.n_births
+    finally:
+        sc_.close()
+    arrays = {p: np.asarray(v[warmup:]) for p, v in out.items()}
+    return {"pieces": arrays, "received": received, "tracker_births": tracks,
+            "scan_wait_s": sc_.cfg.scan_wait_s, "report_wait_s": sc_.cfg.report_wait_s,
+            "episodes": episode, "stats": dict(ctl.stats)}
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--decisions", type=int, default=3000)
     ap.add_argument("--policy", default=str(ROOT / "policies" / "n4_d.npz"))
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--scan-delay-ms", type=float, default=5.0, help="scan arrival after its decision time")
+    ap.add_argument("--report-delay-ms", type=float, default=20.0, help="peers' reports' arrival after it")
+    ap.add_argument("--tick-ms", type=float, default=10.0, help="the loop's period (autopilot time)")
+    ap.add_argument("--seed", type=int, default=0)
+    provenance.add_result_options(ap)
     a = ap.parse_args(argv)
-    res = run(a.decisions, a.policy)
-    if a.json:
-        print(json.dumps(res))
-    else:
-        for p, r in res.items():
-            print(f"{p:9s} p50 {r['p50_ms']:.3f} ms   p99 {r['p99_ms']:.3f} ms   max {r['max_ms']:.3f} ms")
-        ok = res["total"]["p99_ms"] <= 1.0
-        print(f"target p99 <= 1 ms: {'met' if ok else 'NOT met'}")
+    if a.decisions < 1:
+        ap.error(f"--decisions must be >= 1, got {a.decisions}")
+    run_ = provenance.start_cli("bench_latency", a, argv)
+    res = run(a.decisions, a.policy, a.scan_delay_ms, a.report_delay_ms, a.tick_ms, a.seed)
+    figures: dict[str, Any] = {}
+    lines = [f"{a.decisions} decisions of the controller (agent 0, {Path(a.policy).name}, 3 peers, 2 hovering "
+             f"targets), scan {a.scan_delay_ms:g} ms and reports {a.report_delay_ms:g} ms after each decision "
+             f"time, loop tick {a.tick_ms:g} ms"]
+    for p, v in res["pieces"].items():
+        figures[p] = {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
+                      "max_ms": float(v.max()), "mean_ms": float(v.mean())}
+        lines.append(f"{p:11s} p50 {figures[p]['p50_ms']:.3f} ms, p99 {figures[p]['p99_ms']:.3f} ms, "
+                     f"max {figures[p]['max_ms']:.3f} ms")
+    figures["designed_wait_ms"] = {"scan": res["scan_wait_s"] * 1000.0, "reports": res["report_wait_s"] * 1000.0}
+    figures["setpoints_received"] = res["received"].get("SET_POSITION_TARGET_LOCAL_NED", 0)
+    figures["tracker_births"] = res["tracker_births"]
+    figures["target_p99_ms"], figures["target_met"] = 1.0, figures["compute"]["p99_ms"] <= 1.0
+    lines.append(f"designed wait bounds: scan {figures['designed_wait_ms']['scan']:.0f} ms, reports "
+                 f"{figures['designed_wait_ms']['reports']:.0f} ms after the decision time; "
+                 f"{figures['setpoints_received']} setpoints received over loopback")
+    lines.append(f"target compute p99 <= 1 ms: {'met' if figures['target_met'] else 'NOT met'}")
+    print("\n  ".join(lines))
+    config = {"decisions": a.decisions, "policy": a.policy, "scan_delay_ms": a.scan_delay_ms,
+              "report_delay_ms": a.report_delay_ms, "tick_ms": a.tick_ms, "seed": a.seed, "warmup": 30}
+    print(f"-> {provenance.write_result(run_, figures, lines, a.results, config)}")
     return 0
 
 

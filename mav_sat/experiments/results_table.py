@@ -161,10 +161,10 @@ def _mission(i: int) -> Callable[[Doc], str]:
 
 def _latency(doc: Doc) -> str:
     f = doc["figures"]
+    w = f["designed_wait_ms"]
     return (f"compute p50 {f['compute']['p50_ms']:.2f} ms, p99 {f['compute']['p99_ms']:.2f} ms "
-            f"(CPU p99 {f['compute_cpu']['p99_ms']:.2f} ms) after a designed wait of up to "
-            f"{f['designed_wait_ms']['scan']:.0f} ms (scan) + {f['designed_wait_ms']['reports']:.0f} ms "
-            f"(peers' reports); {_load(doc)}")
+            f"(CPU p99 {f['compute_cpu']['p99_ms']:.2f} ms), after a wait of {f['wait']['p50_ms']:.0f} ms for "
+            f"its inputs (bounds: scan {w['scan']:.0f} ms, reports {w['reports']:.0f} ms); {_load(doc)}")
 
 
 def _sitl(doc: Doc) -> str:
