@@ -25,7 +25,9 @@ lint: $(STAMP)
 	$(VENV)/bin/mypy
 
 bench: $(STAMP)
-	$(PY) tools/bench_train.py
+	for b in bench_train bench_optimal bench_latency bench_decision bench_sitl bench_sweep mission_check; do \
+		$(PY) tools/$$b.py || exit 1; done
+	$(PY) tools/readme_results.py
 
 clean-venv:
 	rm -rf $(VENV)
