@@ -3,6 +3,13 @@
 With ``--save FILE.rrd`` / ``--connect [ADDR]`` (``mav_sat.viz``) the first
 ``--record-episodes`` episodes are also recorded for rerun the way a flight is (label ``sim``),
 and with ``--record-p1`` P1's trajectories beside them (label ``p1``).
+
+With ``--p1`` P1 (the optimum with known target trajectories, ``mav_sat.optimal``) is solved
+on the same episodes, from the policy's own scenario, and reported beside F with the ratio
+``mean F / mean P1`` (``p1_mean_f``, ``p1_per_episode_f``, ``f_over_p1`` in ``--json``). P1
+uses ``method="auto"``: the certified DP where it applies, else the MILP with
+``--p1-time-limit`` seconds per episode (then P1 is the best incumbent, a lower bound on the
+optimum, and ``p1_gap_max`` says how far it may be from it).
 """
 
 from __future__ import annotations
@@ -29,6 +36,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --save/--connect: record the first K episodes")
     p.add_argument("--record-p1", action="store_true",
                    help="with --save/--connect: also record P1 (optimum, known trajectories) on them")
+    p.add_argument("--p1", action="store_true",
+                   help="also solve P1 (optimum, known trajectories) on the same episodes, from the "
+                        "policy's scenario, and report F / P1")
+    p.add_argument("--p1-time-limit", type=float, default=2.0, metavar="S",
+                   help="with --p1: MILP time limit per episode (s), for episodes without the DP certificate")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.record_episodes < 1:
         raise ValueError(f"--record-episodes must be >= 1, got {args.record_episodes}")
+    if not args.p1_time_limit > 0:
+        raise ValueError(f"--p1-time-limit must be > 0 s, got {args.p1_time_limit}")
     rec_options = options_from_args(args)
     policy = load_policy(args.policy)
     episodes = resolve_episodes(policy.scenario, args.episodes, args.seed, args.episodes_file)
@@ -61,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
         {"seed": 12345 if args.seed is None else args.seed},
         "paper_mean_f": paper[0] if paper else None, "paper_std_f": paper[1] if paper else None,
     }
+    if args.p1:
+        result.update(_p1(policy, episodes, f, args.p1_time_limit))
     if recorded:
         result["recording"] = recorded
     if args.json:
@@ -73,10 +89,31 @@ def run(args: argparse.Namespace) -> int:
     if paper:
         print(f"  paper, Table 1 (N={n}, {policy.reward}): {paper[0]:.2f} ± {paper[1]:.2f} "
               f"(std over 20 training runs)")
+    if args.p1:
+        print(f"  P1 (optimum, known trajectories) on the same episodes: {result['p1_mean_f']:.2f} "
+              f"({result['p1_method']}, max gap {100 * result['p1_gap_max']:.2f} %); "
+              + (f"F / P1 = {100 * result['f_over_p1']:.1f} %" if result["f_over_p1"] is not None
+                 else "F / P1 undefined (P1 = 0)"))
     if recorded:
         print(f"  recorded {recorded['episodes']} episode(s) ({', '.join(recorded['labels'])})"
               + (f": open it with  rerun {recorded['save']}" if recorded.get("save") else ""))
     return 0
+
+
+def _p1(policy, episodes, f, time_limit_s: float) -> dict:
+    """P1 on ``episodes`` from ``policy``'s scenario, and the ratio of the mean F to it."""
+    import numpy as np
+
+    from mav_sat.optimal import solve_episodes
+
+    r = solve_episodes(policy.scenario, episodes, method="auto", time_limit_s=time_limit_s, threads=1)
+    n_milp = sum(m == "milp" for m in r.method)
+    return {"p1_mean_f": r.mean_f, "p1_std_f": r.std_f,
+            "p1_per_episode_f": [float(v) for v in r.per_episode_f],
+            "p1_method": "dp" if n_milp == 0 else f"dp + milp ({n_milp} episodes)",
+            "p1_n_optimal": int(sum(s == "optimal" for s in r.status)),
+            "p1_gap_max": float(r.gap.max()), "p1_time_limit_s": time_limit_s,
+            "f_over_p1": float(np.mean(f)) / r.mean_f if r.mean_f > 0 else None}
 
 
 def _record(options, policy, episodes, k: int, with_p1: bool) -> dict | None:
