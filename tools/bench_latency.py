@@ -21,11 +21,14 @@ Figures (milliseconds):
     wait         autopilot time from t_k to the decision: the designed wait for the scan and
                  the reports the decision is taken on (bounded by scan_wait_s / report_wait_s)
     scan         decode + the controller's scan handler, on the scan's arrival (wall clock)
-    decide       the controller's episode step that decided: reports -> known targets ->
-                 features -> policy -> lattice -> geofence -> setpoint sent by pymavlink
-    compute      scan + decide of the same decision (wall); compute_cpu: the same in thread
+    step         the controller's episode step that decided: own reports sent to the swarm,
+                 peers' reports -> known targets -> features -> policy -> lattice -> geofence
+                 -> setpoint sent by pymavlink, then (after the setpoint) the peers' points
+                 fused into the own tracks
+    compute      scan + step of the same decision (wall); compute_cpu: the same in thread
                  CPU time (insensitive to other processes preempting this one)
-    controller   the controller's own measurement of its decision (``latencies_s``)
+    controller   the controller's own measurement of its decision (``latencies_s``): from
+                 the peers' reports to the setpoint sent, the critical path inside the step
 
 Scene: the shipped N=4 D policy as agent 0, the paper's two targets hovering at their POIs,
 10 % dropouts, three peers reporting both targets. Wall clock ``perf_counter_ns``, GC on.
@@ -61,7 +64,7 @@ from mav_sat.onboard.swarm import SwarmLink, icao_address, report_key  # noqa: E
 from mav_sat.policy import load_policy  # noqa: E402
 from sitl.sensor_model import RangingSensorModel  # noqa: E402
 
-PIECES = ("wait", "scan", "decide", "compute", "compute_cpu", "controller")
+PIECES = ("wait", "scan", "step", "compute", "compute_cpu", "controller")
 HOME = (47.397742, 8.545594, 488.0)
 
 
@@ -189,7 +192,7 @@ def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_del
             now = decided_at
             out["wait"].append((now - t_k) * 1000.0)
             out["scan"].append(scan_ns / 1e6)
-            out["decide"].append(decide_ns / 1e6)
+            out["step"].append(decide_ns / 1e6)
             out["compute"].append((scan_ns + decide_ns) / 1e6)
             out["compute_cpu"].append((cpu_ns + decide_cpu) / 1e6)
             out["controller"].append(ctl.latencies_s[lat_before] * 1000.0 if len(ctl.latencies_s) > lat_before

@@ -161,10 +161,11 @@ def _mission(i: int) -> Callable[[Doc], str]:
 
 def _latency(doc: Doc) -> str:
     f = doc["figures"]
-    w = f["designed_wait_ms"]
-    return (f"compute p50 {f['compute']['p50_ms']:.2f} ms, p99 {f['compute']['p99_ms']:.2f} ms "
-            f"(CPU p99 {f['compute_cpu']['p99_ms']:.2f} ms), after a wait of {f['wait']['p50_ms']:.0f} ms for "
-            f"its inputs (bounds: scan {w['scan']:.0f} ms, reports {w['reports']:.0f} ms); {_load(doc)}")
+    w, c, t = f["designed_wait_ms"], f["controller"], f["compute"]
+    return (f"setpoint out {c['p50_ms']:.2f} ms p50, {c['p99_ms']:.2f} ms p99 after the decision starts; with the "
+            f"scan handler and the whole step {t['p50_ms']:.2f} / {t['p99_ms']:.2f} ms wall, "
+            f"{f['compute_cpu']['p99_ms']:.2f} ms CPU p99; before it, a wait of {f['wait']['p50_ms']:.0f} ms for "
+            f"the scan and the peers' reports (bounds {w['scan']:.0f} / {w['reports']:.0f} ms); {_load(doc)}")
 
 
 def _sitl(doc: Doc) -> str:
