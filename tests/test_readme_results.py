@@ -1,0 +1,92 @@
+"""The README's results table says what the stored results say (mav_sat.experiments.results_table).
+
+Reads README.md, results/*.json and the shipped policies' metadata; runs no benchmark.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from mav_sat.experiments.provenance import FORMAT
+from mav_sat.experiments.results_table import (
+    Source,
+    load_source,
+    measured_text,
+    results_rows,
+    rewrite_measured,
+    source_commit,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text(encoding="utf-8")
+#: The benchmarks whose stored result the README must cite (issue 13).
+BENCHMARKS = ("bench_train", "bench_latency", "bench_sitl", "bench_sweep", "bench_optimal", "mission_check")
+
+
+def test_every_row_of_the_results_table_cites_a_stored_file():
+    rows = results_rows(README)
+    assert len(rows) >= 10
+    for row in rows:
+        assert row.source is not None, f"results row {row.cells['what']!r} cites no results/ or policies/ file"
+        assert (ROOT / row.source.path).is_file(), f"{row.source.path} (cited by {row.cells['what']!r}) is missing"
+
+
+@pytest.mark.parametrize("row", results_rows(README), ids=lambda r: r.cells["what"][:40])
+def test_the_readme_figures_are_the_stored_ones(row):
+    assert row.source is not None
+    want = measured_text(row.source, load_source(ROOT, row.source))
+    assert row.cells["measured"] == want, (
+        f"README says {row.cells['measured']!r} but {row.source.path} says {want!r}; "
+        "run `python tools/readme_results.py --write`")
+
+
+def test_a_changed_figure_is_caught_and_rewritten_back():
+    row = next(r for r in results_rows(README) if r.source and r.source.name == "bench_train")
+    cell = row.cells["measured"]
+    digit = next(i for i, ch in enumerate(cell) if ch.isdigit())
+    tampered_cell = cell[:digit] + str((int(cell[digit]) + 1) % 10) + cell[digit + 1:]
+    tampered = README.replace(f"| {cell} |", f"| {tampered_cell} |", 1)
+    assert tampered != README
+    bad = next(r for r in results_rows(tampered) if r.source and r.source.name == "bench_train")
+    assert bad.source is not None and bad.cells["measured"] != measured_text(bad.source, load_source(ROOT, bad.source))
+    assert rewrite_measured(tampered, ROOT) == README
+
+
+def test_an_unknown_view_is_refused():
+    with pytest.raises(KeyError, match="no README view 'nope'"):
+        measured_text(Source("results/bench_train.json", "nope"), {})
+
+
+@pytest.mark.parametrize("name", BENCHMARKS)
+def test_each_benchmark_has_a_cited_result_with_its_provenance(name):
+    assert any(r.source and r.source.path == f"results/{name}.json" for r in results_rows(README)), \
+        f"the README's results table does not cite results/{name}.json"
+    doc = json.loads((ROOT / "results" / f"{name}.json").read_text())
+    assert doc["format"] == FORMAT and doc["name"] == name
+    assert doc["command"].startswith(f"python tools/{name}.py")
+    assert doc["host"]["cores"] >= 1 and len(doc["host"]["load_avg_start"]) == 3
+    assert (ROOT / "results" / f"{name}.md").is_file()
+
+
+def _git(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=30)
+
+
+@pytest.mark.parametrize("name", BENCHMARKS)
+def test_each_benchmark_result_comes_from_a_clean_commit_of_this_history(name):
+    sha, dirty = source_commit(json.loads((ROOT / "results" / f"{name}.json").read_text()))
+    assert not dirty, f"results/{name}.json was measured on a dirty tree ({sha})"
+    try:
+        if _git("rev-parse", "--git-dir").returncode != 0:
+            pytest.skip("not a git checkout: the commit cannot be looked up")
+    except OSError:
+        pytest.skip("no git")
+    if _git("rev-parse", "--is-shallow-repository").stdout.strip() == "true" and \
+            _git("cat-file", "-e", f"{sha}^{{commit}}").returncode != 0:
+        pytest.skip("shallow clone: the measured commit is not here")
+    assert _git("merge-base", "--is-ancestor", sha, "HEAD").returncode == 0, \
+        f"results/{name}.json was measured on {sha}, which is not in this branch's history"
