@@ -21,12 +21,13 @@ Figures (milliseconds):
     wait         autopilot time from t_k to the decision: the designed wait for the scan and
                  the reports the decision is taken on (bounded by scan_wait_s / report_wait_s)
     scan         decode + the controller's scan handler, on the scan's arrival (wall clock)
-    step         the controller's episode step that decided: own reports sent to the swarm,
-                 peers' reports -> known targets -> features -> policy -> lattice -> geofence
-                 -> setpoint sent by pymavlink, then (after the setpoint) the peers' points
-                 fused into the own tracks
-    compute      scan + step of the same decision (wall); compute_cpu: the same in thread
-                 CPU time (insensitive to other processes preempting this one)
+    step         the controller's episode step that decided: peers' reports -> known targets
+                 -> features -> policy -> lattice -> geofence -> setpoint sent by pymavlink,
+                 then (after the setpoint) the peers' points fused into the own tracks
+    compute      scan + every episode step of the decision from t_k on (the waiting ones
+                 too: one of them sends the own reports to the swarm once the scan is in),
+                 wall clock; compute_cpu: the same in thread CPU time (insensitive to other
+                 processes preempting this one)
     controller   the controller's own measurement of its decision (``latencies_s``): from
                  the peers' reports to the setpoint sent, the critical path inside the step
 
@@ -164,7 +165,7 @@ def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_del
             t_k = t0_s + (k - 1) * dt_s
             msg = sc_.scan_message(xy, t_k)
             scan_at, report_at = t_k + scan_delay_ms / 1000.0, t_k + report_delay_ms / 1000.0
-            scan_ns = cpu_ns = 0
+            scan_ns = cpu_ns = all_ns = all_cpu = 0
             scanned = reported = False
             steps = ctl.stats["steps_flown"]
             lat_before = len(ctl.latencies_s)
@@ -186,6 +187,7 @@ def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_del
                     c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
                     ctl._episode_step()
                     decide_ns, decide_cpu = time.perf_counter_ns() - w0, time.thread_time_ns() - c0
+                    all_ns, all_cpu = all_ns + decide_ns, all_cpu + decide_cpu
                     if ctl.stats["steps_flown"] != steps:
                         decided_at = now
                 now += tick_s
@@ -193,8 +195,8 @@ def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_del
             out["wait"].append((now - t_k) * 1000.0)
             out["scan"].append(scan_ns / 1e6)
             out["step"].append(decide_ns / 1e6)
-            out["compute"].append((scan_ns + decide_ns) / 1e6)
-            out["compute_cpu"].append((cpu_ns + decide_cpu) / 1e6)
+            out["compute"].append((scan_ns + all_ns) / 1e6)
+            out["compute_cpu"].append((cpu_ns + all_cpu) / 1e6)
             out["controller"].append(ctl.latencies_s[lat_before] * 1000.0 if len(ctl.latencies_s) > lat_before
                                      else float("nan"))
             sp = ctl.setpoint
