@@ -18,8 +18,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mav_sat.onboard.controller import ControllerConfig, DecisionMaker, Failsafe, LatticeCell, load_toml, snap
+from mav_sat.onboard.controller.episode import EpisodeClock, decision_time_s, step_at
 from mav_sat.onboard.controller.failsafe import FAILSAFE, HOLD, OK
 from mav_sat.onboard.controller.loop import placement_for_home
+from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.geofence import Geofence
 from mav_sat.onboard.swarm import PeerTable, icao_address, merge_points, report_key
 from mav_sat.policy import PolicyError, load_policy
@@ -68,6 +70,35 @@ def test_lattice_resnaps_when_far_from_its_cell():
     assert lat.at_decision((30.4, 19.7)) == (30.0, 20.0)
     assert lat.resnaps == 1
     assert lat.at_decision((math.nan, 1.0)) == (30.0, 20.0)  # a bad position changes nothing
+
+
+# -- episode clock -------------------------------------------------------------------------
+def test_decision_k_is_in_step_k_even_when_float_time_lands_just_below_it():
+    # 100 + (k - 1) * 0.1 lands a hair below the exact time for 120 of these k: the 1e-9 in
+    # step_at keeps every decision time in its own step
+    for dt_s in (1.0, 0.1):
+        for k in range(1, 301):
+            t_k = decision_time_s(100.0, k, dt_s)
+            assert step_at(100.0, t_k, dt_s) == k
+            assert step_at(100.0, t_k - dt_s / 2, dt_s) == k - 1
+
+
+def test_episode_clock_rejoins_skips_a_gap_and_finishes():
+    clock = EpisodeClock(dt_s=1.0, horizon_steps=30)
+    clock.begin(4, 100.0, 99.0)  # announced before its start: from decision 1
+    assert clock.k_next == 1 and clock.decision_time_s() == 100.0
+    clock.begin(4, 100.0, 112.4)  # a restart mid-episode: the step under way
+    assert clock.k_next == 13 and clock.decision_time_s() == 112.0
+    clock.reported = True
+    clock.skip_to_now(115.0)  # link lost and back: the missed decisions are gone
+    assert clock.k_next == 16 and not clock.reported
+    clock.skip_to_now(110.0)  # never backwards
+    assert clock.k_next == 16
+    clock.advance()
+    assert clock.k_next == 17
+    assert not clock.is_past(100.0, 129.9) and clock.is_past(100.0, 130.0)
+    clock.k_next = 31
+    assert clock.all_decided() and clock.finish() == 4 and clock.finished == {4}
 
 
 # -- failsafe ------------------------------------------------------------------------------
@@ -333,14 +364,13 @@ def _controller(policy, agent=0):
 
 
 def test_loop_decides_on_the_autopilot_clock_after_the_scan(policy):
-    from mav_sat.onboard.controller.loop import EPISODE, READY
     from mav_sat.onboard.link.base import Scan
 
     ctl, link = _controller(policy)
     link.state.ned, link.state.time_s = (0.0, 0.0, -10.0), 99.0  # at the start cell, 10 m
-    ctl.phase = READY
+    ctl.phase = Phase.READY
     ctl._on_announcement("EP_START", 0, 100.0)
-    assert ctl.phase == EPISODE and ctl.k_next == 1 and ctl.lattice.cell == (25.0, 25.0)
+    assert ctl.phase == Phase.EPISODE and ctl.k_next == 1 and ctl.lattice.cell == (25.0, 25.0)
     ctl.step()  # before the start: no decision
     assert ctl.stats["steps_flown"] == 0
     link.state.time_s = 100.0
@@ -357,13 +387,11 @@ def test_loop_decides_on_the_autopilot_clock_after_the_scan(policy):
 
 
 def test_loop_rejoins_a_running_episode_on_the_nearest_cell(policy):
-    from mav_sat.onboard.controller.loop import EPISODE, TO_START
-
     ctl, link = _controller(policy)
     link.state.ned, link.state.time_s = (3.2, -6.9, -10.0), 112.4  # restarted mid-episode
-    ctl.phase = TO_START
+    ctl.phase = Phase.TO_START
     ctl._on_announcement("EP_START", 4, 100.0)
-    assert ctl.phase == EPISODE and ctl.episode == 4
+    assert ctl.phase == Phase.EPISODE and ctl.episode == 4
     assert ctl.k_next == 13  # the step under way: start + 12 s <= now < start + 13 s
     assert ctl.lattice.cell == (18.0, 28.0) and ctl.stats["rejoins"] == 1
     ctl._on_announcement("EP_START", 3, 60.0)  # an old episode's announcement: ignored
@@ -371,18 +399,16 @@ def test_loop_rejoins_a_running_episode_on_the_nearest_cell(policy):
 
 
 def test_loop_ends_the_episode_on_time_and_heads_back(policy):
-    from mav_sat.onboard.controller.loop import EPISODE, READY, TO_START
-
     ctl, link = _controller(policy)
     link.state.ned, link.state.time_s = (0.0, 0.0, -10.0), 99.0
-    ctl.phase = READY
+    ctl.phase = Phase.READY
     ctl._on_announcement("EP_START", 0, 100.0)
     ctl.k_next = 31
     link.state.time_s = 130.0
     ctl.step()
-    assert ctl.phase == TO_START and ctl.finished == {0} and ctl.setpoint[:2] == (25.0, 25.0)
+    assert ctl.phase == Phase.TO_START and ctl.finished == {0} and ctl.setpoint[:2] == (25.0, 25.0)
     ctl._on_announcement("EP_START", 0, 100.0)  # a late repeat of the finished episode
-    assert ctl.phase != EPISODE
+    assert ctl.phase != Phase.EPISODE
     ctl._on_announcement("EP_END", -1, 131.0)
     assert ctl.all_done
 

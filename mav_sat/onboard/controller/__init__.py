@@ -4,7 +4,12 @@
 * ``lattice``: the controller's own lattice cell (late / short arrivals, resnaps);
 * ``failsafe``: the heartbeat-loss state machine (hold, RTL/LAND, recovery);
 * ``decision``: features -> policy greedy legal action -> lattice setpoint -> geofence;
-* ``loop``: :class:`FlightController`, the decision loop on the autopilot's clock.
+* ``loop``: :class:`FlightController`, the decision loop on the autopilot's clock, built from
+  ``phase`` (the :class:`~mav_sat.onboard.controller.phase.Phase` enum), ``connect``
+  (connection, placement, take-off, offboard), ``pump`` (the I/O pump), ``setpoints`` (the
+  fenced, streamed setpoint), ``episode`` (the episode clock ``t_k = t0 + (k - 1) dt_s``),
+  ``protocol`` (announcements, scans, when and with what each decision is taken),
+  ``reactions`` (what the loop does on each failsafe event) and ``landing``.
 
 Runs from the core install (numpy, pymavlink, filterpy, scipy); mavsdk only if chosen.
 """

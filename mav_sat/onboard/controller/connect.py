@@ -1,0 +1,123 @@
+"""Connection and taking control: from a link that is not yet open to a vehicle in offboard
+at the flight altitude, heading for the start cell.
+
+Sequence (:func:`connect_and_take_control`): connect (first HEARTBEAT), ask for the telemetry
+the controller needs, wait for a healthy vehicle with a home, open the ranging link, place the
+area on Earth (:func:`area_placement`), open the swarm link, then :func:`take_control`: arm
+and take off when on the ground, wait (bounded) for the flight altitude, enter offboard
+(PX4 OFFBOARD / ArduPilot GUIDED) at the current position, send the start cell.
+
+Placement: with ``area_origin`` the area's corner is that geodetic point; without it the area
+is placed so that the vehicle's home (on the ground) is the scenario's agent start
+(:func:`placement_for_home`, WGS-84 radii from :func:`mav_sat.onboard.frames.earth_radii_m`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import TYPE_CHECKING
+
+from mav_sat.onboard.controller.phase import Phase
+from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin, earth_radii_m
+from mav_sat.onboard.link.base import LinkError, VehicleState
+from mav_sat.onboard.swarm import SwarmLink
+
+if TYPE_CHECKING:
+    from mav_sat.onboard.controller.loop import FlightController
+
+log = logging.getLogger(__name__)
+
+__all__ = ["area_placement", "connect_and_take_control", "home_of", "parse_origin", "placement_for_home",
+           "take_control"]
+
+#: Wall time a take-off may take to reach the flight altitude (s).
+TAKEOFF_TIMEOUT_S = 60.0
+#: Reached the flight altitude when within this (m).
+TAKEOFF_ALT_TOL_M = 0.5
+
+
+def parse_origin(text: str) -> GeodeticOrigin:
+    """``"LAT,LON,ALT"`` (deg, deg, m) -> :class:`GeodeticOrigin` (which checks the ranges)."""
+    parts = text.split(",")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--area-origin must be LAT,LON,ALT (deg, deg, m), got {text!r}") from None
+    return GeodeticOrigin(lat, lon, alt)
+
+
+def placement_for_home(home_lat_deg: float, home_lon_deg: float, home_amsl_m: float,
+                       home_area_m: tuple[float, float]) -> AreaPlacement:
+    """The area placement whose point ``home_area_m`` (on the ground) is the given home."""
+    hx, hy = home_area_m
+    lat0 = home_lat_deg
+    for _ in range(3):  # the radii depend (weakly) on the origin's latitude
+        r_m, _ = earth_radii_m(lat0)
+        lat0 = home_lat_deg - math.degrees(hy / r_m)
+    _, r_n = earth_radii_m(lat0)
+    lon0 = home_lon_deg - math.degrees(hx / (r_n * math.cos(math.radians(lat0))))
+    return AreaPlacement(GeodeticOrigin(lat0, lon0, home_amsl_m), home_area_m=(hx, hy))
+
+
+def home_of(state: VehicleState) -> tuple[float, float, float]:
+    """The vehicle's home ``(lat_deg, lon_deg, amsl_m)``: HOME_POSITION, or without one the
+    ground below the vehicle (its position minus its height above home)."""
+    home = state.home
+    if home is None and state.geodetic is not None:  # no HOME_POSITION: the ground below us
+        home = (state.geodetic[0], state.geodetic[1], state.geodetic[2] - state.geodetic[3])
+    if home is None:
+        raise LinkError("no home position from the autopilot")
+    return home
+
+
+def area_placement(area_origin: str, home: tuple[float, float, float],
+                   start_m: tuple[float, float]) -> AreaPlacement:
+    """The area on Earth: its corner at ``area_origin`` (``"LAT,LON,ALT"``) with home where it
+    falls, or (``area_origin`` empty) home at the agents' start ``start_m`` (area frame, m)."""
+    if area_origin:
+        origin = parse_origin(area_origin)
+        hx, hy, _ = AreaPlacement(origin).geodetic_to_area(home[0], home[1], home[2])
+        return AreaPlacement(origin, home_area_m=(float(hx), float(hy)))
+    return placement_for_home(home[0], home[1], home[2], start_m)
+
+
+def connect_and_take_control(ctl: FlightController) -> None:
+    """Connect, wait for a healthy vehicle, place the area, open the swarm, take control."""
+    cfg = ctl.cfg
+    ctl.link.connect(cfg.connect_timeout_s)
+    ctl.link.request_telemetry()
+    ctl.link.wait_healthy(cfg.healthy_timeout_s)
+    if ctl.ranging_link is not None:
+        ctl.ranging_link.open()  # type: ignore[attr-defined]
+    ctl.placement = area_placement(cfg.area_origin, home_of(ctl.link.state), ctl.start)
+    log.info("area placement: origin %s, home at %s (area frame)", ctl.placement.origin,
+             ctl.placement.home_area_m)
+    if cfg.swarm_url is not None:
+        ctl.swarm = SwarmLink(cfg.swarm_url, cfg.sysid, ctl.peers, ctl.placement, ctl.signing_key)
+    take_control(ctl)
+
+
+def take_control(ctl: FlightController) -> None:
+    """Arm and take off if needed, enter offboard at the current position, head for start."""
+    cfg, s = ctl.cfg, ctl.link.state
+    if not (s.armed and s.in_air()):
+        ctl.link.arm()
+        ctl.link.takeoff(cfg.altitude)
+        deadline = time.monotonic() + TAKEOFF_TIMEOUT_S
+        while True:
+            ctl.pump(0.02)
+            alt = ctl.own_area()
+            if alt is not None and abs(alt[2] - cfg.altitude) < TAKEOFF_ALT_TOL_M:
+                break
+            if time.monotonic() >= deadline:
+                raise LinkError(f"vehicle {cfg.sysid} did not reach {cfg.altitude} m within "
+                                f"{TAKEOFF_TIMEOUT_S:.0f} s")
+    here = ctl.own_area()
+    x, y = (here[0], here[1]) if here is not None else ctl.start
+    c = ctl.decider.fence_point(x, y)
+    ctl.link.start_offboard(*ctl.setpoints.to_ned(c.x_m, c.y_m, c.altitude_m))
+    ctl.setpoints.set(ctl.start[0], ctl.start[1])
+    ctl.phase = Phase.TO_START
+    log.info("vehicle %d in offboard, flying to the start cell", cfg.sysid)

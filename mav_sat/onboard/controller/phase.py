@@ -1,0 +1,31 @@
+"""The controller's phase: what :class:`~mav_sat.onboard.controller.loop.FlightController`
+is doing, one value at a time.
+
+::
+
+    TO_START ──at the start cell──▶ READY ──EP_START──▶ EPISODE ──horizon / EP_END──▶ TO_START
+       │ (also straight from TO_START to EPISODE: a running episode is rejoined)
+    any ──heartbeat lost──▶ HOLD ──link back──▶ TO_START or EPISODE
+                             └──failsafe_delay_s──▶ FAILSAFE ──resumed──▶ TO_START (take control again)
+    stop, steps reached or all done ──▶ RETURNING ──landed (or left to the autopilot)──▶ DONE
+
+Standard library only.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+__all__ = ["Phase"]
+
+
+class Phase(str, Enum):
+    """The controller's phase (the value is the name used in logs)."""
+
+    TO_START = "to_start"  #: flying to (or waiting at) the agents' start cell
+    READY = "ready"  #: at the start cell: the next announced episode starts from it
+    EPISODE = "episode"  #: deciding once per scenario step on the autopilot's clock
+    HOLD = "hold"  #: autopilot heartbeat lost: streaming the current position
+    FAILSAFE = "failsafe"  #: the autopilot flies its failsafe (RTL or LAND); we only repeat it
+    RETURNING = "returning"  #: flying home and landing
+    DONE = "done"  #: nothing more to command: the loop ends

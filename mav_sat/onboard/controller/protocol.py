@@ -1,0 +1,220 @@
+"""The decision protocol: episodes begin and end on the world's announcements, and decision
+``k`` is taken at ``t_k`` (:func:`mav_sat.onboard.controller.episode.decision_time_s`) on the
+autopilot's clock, once its inputs are in or their waits ran out.
+
+* ``EP_START e t0`` (autopilot time of the start, s) starts episode ``e`` unless it was
+  flown, is over, or the controller is not at (or heading for) the start; announced before
+  its start, the episode begins from the start cell (the world schedules it only once every
+  vehicle is there), announced after it the controller rejoins at the step under way from
+  the nearest lattice point of where it is.
+* ``EP_END e`` ends episode ``e``; ``EP_END -1``: all episodes done.
+* At ``t_k``: wait (at most ``scan_wait_s``) for the ranging scan of that time, send the own
+  detections to the swarm once, wait (at most ``report_wait_s``) for every reporting peer's
+  reports of decision ``k`` (a peer that is always later than that is not waited for), then
+  decide (:class:`~mav_sat.onboard.controller.decision.DecisionMaker`), send the setpoint at
+  once, and only then record and refine the own tracks with the peers' points.
+* After decision ``horizon_steps``, the episode ends at ``t0 + horizon_steps * dt_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mav_sat.onboard.controller.episode import EpisodeClock
+from mav_sat.onboard.controller.phase import Phase
+from mav_sat.onboard.link.base import Scan
+from mav_sat.onboard.swarm import PeerTable, merge_points, report_key
+from mav_sat.onboard.tracker import Tracker
+
+if TYPE_CHECKING:
+    from mav_sat.onboard.controller.loop import FlightController
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PEER_POINT_COV", "detected_tracks", "episode_step", "on_announcement", "on_scan", "slow_peers"]
+
+#: Covariance (m^2) given to a peer's reported target position when fused into the tracker.
+PEER_POINT_COV = np.diag([0.25, 0.25])
+#: A scan older than this before a decision's time detects nothing (s).
+SCAN_MAX_AGE_S = 0.25
+
+Detection = tuple[int, float, float, float, float]  # (track_id, x_m, y_m, vx_m_s, vy_m_s), area frame
+
+
+# -- inputs ----------------------------------------------------------------------------------
+def on_scan(ctl: FlightController, scan: Scan) -> None:
+    """A ranging scan: into the tracker, during an episode."""
+    if not ctl.use_ranging:
+        return
+    ctl.stats["scans"] += 1
+    here = ctl.own_area()
+    if ctl.phase != Phase.EPISODE or here is None:
+        return
+    try:
+        ctl.tracker.step(scan.time_s, here[:2], scan.returns)
+    except ValueError as exc:  # clock went backwards (reboot): start over
+        log.warning("tracker reset: %s", exc)
+        ctl.tracker.reset()
+        ctl.stats["tracker_resets"] += 1
+        return
+    ctl.last_scan_s = scan.time_s
+
+
+def on_announcement(ctl: FlightController, name: str, value: int, time_s: float) -> None:
+    """The world's ``EP_START`` / ``EP_END`` (``time_s``: autopilot time of the start, s)."""
+    clock = ctl.clock
+    if name == "EP_END":
+        if value == -1:
+            ctl.all_done = True
+        elif value == clock.episode and ctl.phase == Phase.EPISODE:
+            end_episode(ctl)
+        return
+    if name != "EP_START" or value in clock.finished or value < 0:
+        return
+    if ctl.phase == Phase.EPISODE and value == clock.episode:
+        return
+    if ctl.phase not in (Phase.READY, Phase.TO_START, Phase.EPISODE):
+        return
+    now = ctl.io.ap_now()
+    if clock.is_past(time_s, now):
+        return  # an old announcement
+    was_ready = ctl.phase == Phase.READY
+    clock.begin(value, time_s, now)
+    ctl.phase = Phase.EPISODE
+    ctl.tracker.reset()
+    ctl.peers.forget_reports()
+    ctl.last_scan_s = -math.inf
+    here = ctl.own_area()
+    # Announced before its start, an episode is scheduled only once every vehicle is at the
+    # start cell (the world's readiness rule): our own, slightly older, position may lag.
+    if was_ready or here is None or now < time_s:
+        ctl.lattice.reset(ctl.start)
+    else:
+        ctl.lattice.reset((here[0], here[1]))
+        ctl.stats["rejoins"] += 1
+    log.info("episode %d: start at %.3f s, first decision k=%d", value, time_s, clock.k_next)
+    if ctl.recorder is not None:
+        ctl.recorder.log_event("episode", f"episode {value} starts at {time_s:.1f} s, first decision "
+                               f"k={clock.k_next}", t_s=time_s, agent_id=ctl.cfg.agent, level="INFO")
+
+
+def end_episode(ctl: FlightController) -> None:
+    """The episode is over: count it, head back to the start cell."""
+    episode = ctl.clock.finish()
+    if episode is not None:
+        ctl.episodes_flown.append(episode)
+    ctl.phase = Phase.TO_START
+    ctl.setpoints.set(*ctl.start)
+
+
+# -- decisions -------------------------------------------------------------------------------
+def episode_step(ctl: FlightController) -> None:
+    """Take decision ``k_next`` if its time has come and its inputs are in (or waited for)."""
+    clock, cfg = ctl.clock, ctl.cfg
+    now = ctl.io.ap_now()
+    if clock.all_decided():
+        if now >= clock.end_s():
+            end_episode(ctl)
+        return
+    t_dec = clock.decision_time_s()
+    if now < t_dec:
+        return
+    key = report_key(clock.episode or 0, clock.k_next)
+    if not clock.reported:
+        scan_in = not ctl.use_ranging or ctl.last_scan_s >= t_dec - 1e-6
+        if not scan_in and now < t_dec + cfg.scan_wait_s:
+            return
+        if not scan_in:
+            ctl.stats["scan_waits_timed_out"] += 1
+        ctl.own_detected = detected_tracks(ctl.tracker, ctl.use_ranging and ctl.last_scan_s >= t_dec - SCAN_MAX_AGE_S,
+                                           cfg.detect_tentative)
+        if ctl.swarm is not None:
+            ctl.swarm.send_reports(ctl.own_detected, key, int(round(t_dec * 1000)))
+        clock.reported = True
+    if ctl.swarm is not None and not ctl.peers.reports_complete(key, now, slow_peers(ctl.peers, clock,
+                                                                                       cfg.report_wait_s)):
+        if now < t_dec + cfg.report_wait_s:
+            return
+        ctl.stats["report_waits_timed_out"] += 1
+        log.debug("k=%d: reports missing from %s", clock.k_next,
+                  sorted(s for s in ctl.peers.reporting_peers(now) if key not in ctl.peers.peers[s].reports))
+    decide(ctl, key, now)
+
+
+def slow_peers(peers: PeerTable, clock: EpisodeClock, report_wait_s: float) -> set[int]:
+    """Peers whose last report came later after its decision time than a decision may wait
+    (``report_wait_s``, s; a slow or delayed link): waiting for them would only make every
+    decision late, so their previous report stands in at once."""
+    slow = set()
+    for s, p in peers.peers.items():
+        if p.report_key is None or p.report_time_s is None or p.report_key // 1000 != clock.episode:
+            continue
+        if p.report_time_s - clock.decision_time_s(p.report_key % 1000) > report_wait_s:
+            slow.add(s)
+    return slow
+
+
+def detected_tracks(tracker: Tracker, scan_recent: bool, detect_tentative: bool) -> list[Detection]:
+    """Own confirmed (and, with ``detect_tentative``, tentative) tracks with a return in the
+    latest scan, if that scan is recent (``scan_recent``); area frame, m and m/s."""
+    if not scan_recent:
+        return []
+    out = []
+    for t in tracker.tracks:
+        if t.detected and (t.confirmed or detect_tentative):
+            out.append((t.id, float(t.x[0]), float(t.x[2]), float(t.x[1]), float(t.x[3])))
+    return out
+
+
+def decide(ctl: FlightController, key: int, now: float) -> None:
+    """Decision ``k_next`` now (autopilot time ``now``, s), with the peers' reports of ``key``."""
+    clock = ctl.clock
+    t0 = time.perf_counter()
+    peer_raw, n_stale = ctl.peers.reports(key)
+    ctl.stats["stale_peer_reports"] += n_stale
+    # peers report the same targets: merge first (one fused point per target)
+    peer_pts = [tuple(p) for p in merge_points(peer_raw, ctl.cfg.merge_radius_m)]
+    own_pts = [(x, y) for _, x, y, _, _ in ctl.own_detected]
+    targets = ctl.decider.known_targets(own_pts, peer_pts)
+    here = ctl.own_area()
+    cell = ctl.lattice.at_decision(None if here is None else (here[0], here[1]))
+    peers_xy = [(p[0], p[1]) for p in ctl.peers.fresh_positions(now).values()]
+    d = ctl.decider.decide(cell, peers_xy, targets)
+    ctl.lattice.command((d.setpoint.x_m, d.setpoint.y_m))
+    ctl.setpoints.put(d.setpoint)
+    ctl.latencies_s.append(time.perf_counter() - t0)
+    if ctl.recorder is not None:  # after the setpoint went out: logging never delays it
+        log_decision(ctl, d, cell)
+    # the peers' points also refine our own tracks: after the setpoint, off the critical path
+    if peer_pts and ctl.use_ranging and ctl.tracker.time_s is not None:
+        try:
+            ctl.tracker.update_points(ctl.tracker.time_s, peer_pts, PEER_POINT_COV, initiate=False)
+        except ValueError:
+            pass
+    lag_s = now - clock.decision_time_s()
+    ctl.stats["steps_flown"] += 1
+    ctl.stats["decision_lag_ms_sum"] += int(round(lag_s * 1000))
+    log.debug("lag %.3f ep %s k=%d at %.3f: cell %s action %d -> %s, known %d, peers %d",
+              lag_s, clock.episode, clock.k_next, now, cell, d.action, d.cell, d.n_known, d.n_peers)
+    clock.advance()
+
+
+def log_decision(ctl: FlightController, d: Any, cell: Any) -> None:
+    """Recording hook: what this controller believed and chose at decision ``k_next``."""
+    from mav_sat.viz import global_step
+
+    sc, k = ctl.sc, ctl.clock.k_next
+    events = []
+    if d.setpoint.clamped:
+        events.append(("geofence", f"setpoint clamped to ({d.setpoint.x_m:.1f}, {d.setpoint.y_m:.1f})"))
+    ctl.recorder.log_decision(
+        ctl.cfg.agent, ctl.clock.decision_time_s(k),
+        global_step(ctl.clock.episode or 0, k - 1, sc.horizon_steps), cell,
+        sc.action_names[d.action], ctl.policy.q_values(ctl.cfg.agent, d.features), ctl.setpoints.setpoint,
+        tracks=[(t.id, t.pos_area, t.pos_cov) for t in ctl.tracker.confirmed_tracks],
+        events=events, action_index=d.action, k=k)

@@ -1,0 +1,112 @@
+"""The setpoint stream: the one way a position setpoint reaches the autopilot.
+
+Every setpoint is fenced (:meth:`mav_sat.onboard.controller.decision.DecisionMaker.fence_point`,
+then checked again by :meth:`mav_sat.onboard.geofence.Geofence.contains` as the last gate),
+converted area frame -> the vehicle's local NED through the area placement
+(:mod:`mav_sat.onboard.frames`), and sent with ``VehicleLink.send_position_ned``. Between new
+setpoints the current one is re-sent every ``period_s`` of autopilot time and at least every
+``wall_period_s`` of wall time, so an offboard timeout (in simulated time on a sped-up sitl)
+is never hit.
+
+Counts (in the controller's ``stats``): ``setpoints_sent``, ``geofence_clamps``,
+``setpoints_outside_fence`` (the last gate refused one: must stay 0).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from typing import Any
+
+from mav_sat.onboard.controller.decision import DecisionMaker
+from mav_sat.onboard.frames import AreaPlacement
+from mav_sat.onboard.geofence import ClampResult, Geofence
+from mav_sat.onboard.link.base import VehicleLink
+
+__all__ = ["SetpointStream"]
+
+
+class SetpointStream:
+    """Own position in the area frame, and the current setpoint, streamed.
+
+    Args:
+        link: the autopilot link.
+        fence: the geofence (the last gate).
+        decider: its ``fence_point`` clamps a request at the flight altitude.
+        stats: counters to add to.
+        period_s: re-send at least this often in autopilot time (s).
+        wall_period_s: ... and at least this often in wall time (s).
+
+    Attributes:
+        placement: the area placement (None until the controller knows home).
+        setpoint: the current setpoint ``(x_m, y_m, altitude_m)``, area frame, or None.
+    """
+
+    def __init__(self, link: VehicleLink, fence: Geofence, decider: DecisionMaker, stats: Counter[str],
+                 period_s: float, wall_period_s: float) -> None:
+        self.link = link
+        self.fence = fence
+        self.decider = decider
+        self.stats = stats
+        self.period_s = period_s
+        self.wall_period_s = wall_period_s
+        self.placement: AreaPlacement | None = None
+        self.setpoint: tuple[float, float, float] | None = None
+        self._sent_ap_s = -math.inf
+        self._sent_wall_s = -math.inf
+        self._own_cache: tuple[Any, Any] = (None, None)
+        self._ned_cache: tuple[Any, Any] = (None, None)
+
+    # -- frames ----------------------------------------------------------------------------
+    def own_area(self) -> tuple[float, float, float] | None:
+        """Own position ``(x_m, y_m, altitude_m)``, area frame (cached per LOCAL_POSITION_NED:
+        the loop asks often); None before the first one or the placement."""
+        ned = self.link.state.ned
+        if ned is None or self.placement is None:
+            return None
+        if self._own_cache[0] is not ned:
+            x, y, a = self.placement.ned_to_area(*ned)
+            self._own_cache = (ned, (float(x), float(y), float(a)))
+        return self._own_cache[1]
+
+    def to_ned(self, x: float, y: float, alt: float) -> tuple[float, float, float]:
+        """Area frame (m) -> this vehicle's local NED ``(north_m, east_m, down_m)``."""
+        assert self.placement is not None
+        key = (x, y, alt)
+        if self._ned_cache[0] != key:
+            n, e, d = self.placement.area_to_ned(x, y, alt)
+            self._ned_cache = (key, (float(n), float(e), float(d)))
+        return self._ned_cache[1]
+
+    # -- setpoints -------------------------------------------------------------------------
+    def set(self, x: float, y: float) -> None:
+        """Fence ``(x, y)`` at the flight altitude, make it the setpoint and send it now."""
+        self.put(self.decider.fence_point(x, y))
+
+    def put(self, c: ClampResult) -> None:
+        """Make the already fenced ``c`` the setpoint and send it now."""
+        if c.clamped:
+            self.stats["geofence_clamps"] += 1
+        self.setpoint = (c.x_m, c.y_m, c.altitude_m)
+        self.send()
+
+    def send(self) -> None:
+        """Send the current setpoint (if any, and only inside the fence)."""
+        if self.setpoint is None:
+            return
+        x, y, a = self.setpoint
+        if not self.fence.contains(x, y, a):  # cannot happen: the last gate
+            self.stats["setpoints_outside_fence"] += 1
+            return
+        self.link.send_position_ned(*self.to_ned(x, y, a))
+        self.stats["setpoints_sent"] += 1
+        self._sent_ap_s = self.link.state.time_s or 0.0
+        self._sent_wall_s = time.monotonic()
+
+    def stream(self, ap_now_s: float) -> None:
+        """Re-send the current setpoint when ``period_s`` of autopilot time (``ap_now_s``) or
+        ``wall_period_s`` of wall time passed since the last one."""
+        if (ap_now_s - self._sent_ap_s >= self.period_s
+                or time.monotonic() - self._sent_wall_s >= self.wall_period_s):
+            self.send()
