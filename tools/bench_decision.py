@@ -50,6 +50,7 @@ from mav_sat.experiments import provenance  # noqa: E402
 from mav_sat.experiments.tracker_eval import PAPER_POIS, simulate, summary  # noqa: E402
 from mav_sat.learning.scenario import Scenario  # noqa: E402
 from mav_sat.onboard.controller.decision import DecisionMaker  # noqa: E402
+from mav_sat.onboard.controller.protocol import PEER_POINT_COV  # noqa: E402
 from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin  # noqa: E402
 from mav_sat.onboard.geofence import Geofence  # noqa: E402
 from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance  # noqa: E402
@@ -59,8 +60,6 @@ from mav_sat.policy import load_policy  # noqa: E402
 from sitl.sensor_model import RangingSensorModel  # noqa: E402
 
 PIECES = ("decode", "tracker", "decide", "setpoint", "total", "cpu", "fuse")
-#: Covariance (m^2) of a peer's reported target position, as the controller fuses it.
-PEER_POINT_COV = np.diag([0.25, 0.25])
 
 
 class _Discard:

@@ -7,9 +7,12 @@ swarm link (``SwarmLink``) its own target reports to another. The autopilot's cl
 benchmark's: ``VehicleState.time_s`` and the position are set at every tick, as the link sets
 them when telemetry comes. Per decision ``k`` at ``t_k`` (autopilot time):
 
-* the controller's episode step runs every ``--tick-ms`` (its loop polls the link every 10 ms);
+* the controller's episode step (:func:`mav_sat.onboard.controller.protocol.episode_step`, which
+  decides through :func:`~mav_sat.onboard.controller.protocol.decide`) runs every ``--tick-ms``
+  (its loop polls the link every 10 ms);
 * the ranging scan of ``t_k`` arrives ``--scan-delay-ms`` after ``t_k``: OBSTACLE_DISTANCE
-  decoded and handed to the controller's scan handler (tracker step), as the link does;
+  decoded and handed to the controller's scan handler (``protocol.on_scan``: tracker step), as
+  the link's pump does;
 * the peers' reports for ``k`` enter the peer table ``--report-delay-ms`` after ``t_k``, the
   way the swarm link's receive path puts them in (``PeerTable.add_report`` / ``mark``; their
   decoding is not timed);
@@ -56,8 +59,9 @@ sys.path.insert(0, str(ROOT))
 
 from mav_sat.experiments import provenance  # noqa: E402
 from mav_sat.experiments.tracker_eval import PAPER_POIS  # noqa: E402
-from mav_sat.onboard.controller import ControllerConfig  # noqa: E402
+from mav_sat.onboard.controller import ControllerConfig, protocol  # noqa: E402
 from mav_sat.onboard.controller.loop import FlightController, placement_for_home  # noqa: E402
+from mav_sat.onboard.controller.phase import Phase  # noqa: E402
 from mav_sat.onboard.link.base import Scan  # noqa: E402
 from mav_sat.onboard.link.pymavlink_link import PymavlinkLink  # noqa: E402
 from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance  # noqa: E402
@@ -144,8 +148,6 @@ class _Scene:
 def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_delay_ms: float = 20.0,
         tick_ms: float = 10.0, seed: int = 0, warmup: int = 30) -> dict[str, Any]:
     """Fly ``warmup + decisions`` decisions of the scene; per-decision figures in ms."""
-    from mav_sat.onboard.controller.loop import READY
-
     sc_ = _Scene(policy_path, seed)
     ctl, sc = sc_.ctl, sc_.sc
     dt_s, tick_s = sc.dt_s, tick_ms / 1000.0
@@ -159,8 +161,8 @@ def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_del
                 t0_s += (sc.horizon_steps + 2) * dt_s
                 xy = (float(sc.agent_start_m[0]), float(sc.agent_start_m[1]))
                 sc_.set_clock(t0_s - 1.0, xy)
-                ctl.phase = READY
-                ctl._on_announcement("EP_START", episode, t0_s)
+                ctl.phase = Phase.READY
+                protocol.on_announcement(ctl, "EP_START", episode, t0_s)
                 k = 1
             t_k = t0_s + (k - 1) * dt_s
             msg = sc_.scan_message(xy, t_k)
@@ -177,7 +179,7 @@ def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_del
                 sc_.set_clock(now, xy)
                 if not scanned and now >= scan_at - 1e-9:
                     c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-                    ctl._on_scan(Scan(t_k, decode_obstacle_distance(msg).returns))
+                    protocol.on_scan(ctl, Scan(t_k, decode_obstacle_distance(msg).returns))
                     scan_ns, cpu_ns = time.perf_counter_ns() - w0, time.thread_time_ns() - c0
                     scanned = True
                 if not reported and now >= report_at - 1e-9:
@@ -185,7 +187,7 @@ def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_del
                     reported = True
                 if decided_at is None:
                     c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-                    ctl._episode_step()
+                    protocol.episode_step(ctl)
                     decide_ns, decide_cpu = time.perf_counter_ns() - w0, time.thread_time_ns() - c0
                     all_ns, all_cpu = all_ns + decide_ns, all_cpu + decide_cpu
                     if ctl.stats["steps_flown"] != steps:
