@@ -4,7 +4,8 @@
 The command line of :func:`mav_sat.experiments.scaling.study`: every unit of work is a task of
 the sweep engine under ``--work`` (one atomic JSON file each, with the code version), so a
 killed study resumes and a code change recomputes; at the end it writes
-``results/scaling.md`` and ``results/scaling_*.png``.
+``results/scaling.md`` and ``results/scaling_*.png``. Like every benchmark it refuses a source
+tree with uncommitted changes unless ``--allow-dirty`` (then the report's commit ends ``+dirty``).
 
     python tools/scaling.py --jobs 2
 """
@@ -17,6 +18,7 @@ import logging
 import sys
 from pathlib import Path
 
+from mav_sat.experiments import provenance
 from mav_sat.experiments.scaling import CONFIGS, study
 from mav_sat.experiments.sweep import default_workers
 
@@ -27,12 +29,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=Path("runs/scaling"), help="task results (resume from here)")
     ap.add_argument("--results", type=Path, default=Path("results"), help="where scaling.md and the figures go")
     ap.add_argument("--note", action="append", default=[], help="a line for the notes section")
+    ap.add_argument("--allow-dirty", action="store_true",
+                    help="run on a tree with uncommitted changes; the report's commit says +dirty")
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    tree = provenance.start_cli("scaling", args, argv).tree
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     command = "python tools/scaling.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    summary = study(CONFIGS, args.work, args.results, args.jobs, command.strip(), notes=args.note)
+    summary = study(CONFIGS, args.work, args.results, args.jobs, command.strip(), notes=args.note,
+                    commit=tree.commit + ("+dirty" if tree.dirty else ""))
     print(json.dumps([{k: r[k] for k in ("config", "reward", "f_mean", "p1_mean", "ratio")}
                       for r in summary["rows"]]))
     return 0

@@ -283,9 +283,10 @@ def summarise(configs: list[Config], recs: dict[str, dict[str, Any]]) -> list[di
 
 
 def study(configs: list[Config], work: Path, results: Path, jobs: int, command: str,
-          notes: list[str] | None = None, progress: bool = True) -> dict[str, Any]:
+          notes: list[str] | None = None, progress: bool = True, commit: str | None = None) -> dict[str, Any]:
     """Run (or resume) the study and write ``results/scaling.md``, ``scaling_f.png``,
-    ``scaling_cost.png`` and ``work/summary.json``; returns the summary.
+    ``scaling_cost.png`` and ``work/summary.json``; returns the summary. ``commit``: what the
+    report names as the code's commit (default: :func:`~mav_sat.learning.training.git_commit`).
 
     Wall and CPU time (s, this process and its workers) are summed over the calls that did the
     work (``work/timing.json``), so a resumed study reports the time of all its parts.
@@ -295,7 +296,7 @@ def study(configs: list[Config], work: Path, results: Path, jobs: int, command: 
 
     t0 = time.perf_counter()
     load0 = os.getloadavg()
-    commit = git_commit()
+    commit = git_commit() if commit is None else commit
     recs = run_study(tasks_for(configs), work, jobs, progress=progress)
     ru = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     timing = work / "timing.json"
