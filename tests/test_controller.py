@@ -42,6 +42,25 @@ def test_snap_to_the_start_anchored_lattice():
     assert snap(27.6, 21.2, (25.0, 25.0)) == (28.0, 21.0)
 
 
+@settings(max_examples=300, deadline=None)
+@given(x=st.floats(-1e6, 1e6), y=st.floats(-1e6, 1e6), spacing=st.sampled_from([0.5, 1.0, 3.0]))
+def test_snap_is_the_closed_form_and_the_fences_snap_inside_the_fence(x, y, spacing):
+    """One lattice snap: the controller's (unbounded) and the geofence's (bounded) agree."""
+    sx, sy = snap(x, y, (25.0, 25.0), spacing)
+    assert (sx, sy) == (25.0 + spacing * round((x - 25.0) / spacing), 25.0 + spacing * round((y - 25.0) / spacing))
+    fence = Geofence(50.0, 50.0, 5.0, 20.0)
+    fx, fy, _ = fence.snap_to_lattice(x, y, spacing, (25.0, 25.0))
+    if fence.contains(sx, sy, 10.0):
+        assert (fx, fy) == (sx, sy)
+    else:
+        assert fence.contains(fx, fy, 10.0)
+
+
+def test_snap_refuses_a_non_finite_point():
+    with pytest.raises(ValueError, match="finite"):
+        snap(math.nan, 1.0, (25.0, 25.0))
+
+
 def test_lattice_keeps_the_commanded_cell_on_a_late_or_short_arrival():
     lat = LatticeCell((25.0, 25.0), arrival_tol_m=0.5, resnap_dist_m=2.0)
     lat.reset((25.0, 25.0))

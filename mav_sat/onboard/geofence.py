@@ -15,7 +15,8 @@ last safe setpoint), itself clamped, or by the fence centre if the fallback is u
 
 :meth:`Geofence.snap_to_lattice` gives the nearest legal cell of the agents' move lattice
 (the paper's agents move in 1 m and 3 m steps from a common start, so they live on a 1 m
-lattice anchored at the start).
+lattice anchored at the start). Its per-axis rule, :func:`nearest_lattice_point`, is the one
+lattice snap of the onboard code (the controller's ``lattice.snap`` is it, unbounded).
 
 Validation is in ``__init__`` (``ValueError`` naming what was expected); the methods trust
 the fence and distrust their inputs. Pure Python ``math`` on the scalar path for latency;
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Geofence", "ClampResult"]
+__all__ = ["Geofence", "ClampResult", "nearest_lattice_point"]
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,35 @@ def _as_float(v: object) -> float:
 
 def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
+
+
+def nearest_lattice_point(v_m: float, spacing_m: float, anchor_m: float,
+                          lo_m: float = -math.inf, hi_m: float = math.inf) -> float | None:
+    """The one lattice snap, along one axis: the nearest ``anchor_m + spacing_m * k``
+    (integer ``k``) to ``v_m`` inside ``[lo_m, hi_m]`` (m; unbounded by default).
+
+    ``k = round((v_m - anchor_m) / spacing_m)``, then clamped to the indices of the points
+    inside the bounds (1e-9 index tolerance), so the result stays on the lattice. Returns None
+    when no lattice point lies inside the bounds, or for a non-finite input or overflow.
+    ``spacing_m`` must be positive (callers check it). Used by
+    :meth:`Geofence.snap_to_lattice` (the fence's box) and, unbounded, by
+    ``mav_sat.onboard.controller.lattice.snap``.
+    """
+    try:
+        k_lo = -math.inf if lo_m == -math.inf else math.ceil((lo_m - anchor_m) / spacing_m - 1e-9)
+        k_hi = math.inf if hi_m == math.inf else math.floor((hi_m - anchor_m) / spacing_m + 1e-9)
+        if k_lo > k_hi:
+            return None
+        k = round((v_m - anchor_m) / spacing_m)
+    except (OverflowError, ValueError):
+        return None
+    if k < k_lo:  # (k_lo, k_hi are whole numbers when they bind: finite bounds)
+        k = int(k_lo)
+    elif k > k_hi:
+        k = int(k_hi)
+    # Guard the 1e-9 index tolerance against floating point landing just outside.
+    out = _clip(anchor_m + spacing_m * k, lo_m, hi_m)
+    return out if math.isfinite(out) else None
 
 
 @dataclass(frozen=True)
@@ -255,25 +285,9 @@ class Geofence:
         except (TypeError, ValueError):
             ax = ay = math.nan
         ok = math.isfinite(s) and s > 0 and math.isfinite(ax) and math.isfinite(ay)
-        snap_x = self._snap_axis(x, s, ax, *self.x_bounds_m) if ok else None
-        snap_y = self._snap_axis(y, s, ay, *self.y_bounds_m) if ok else None
+        snap_x = nearest_lattice_point(x, s, ax, *self.x_bounds_m) if ok else None
+        snap_y = nearest_lattice_point(y, s, ay, *self.y_bounds_m) if ok else None
         sx = _clip(x, *self.x_bounds_m) if snap_x is None else snap_x
         sy = _clip(y, *self.y_bounds_m) if snap_y is None else snap_y
         return sx, sy, (sx != x or sy != y)
 
-    @staticmethod
-    def _snap_axis(v: float, s: float, a: float, lo: float, hi: float) -> float | None:
-        """Nearest ``a + s * k`` in ``[lo, hi]``, or None when there is none (or overflow)."""
-        try:
-            k_lo = math.ceil((lo - a) / s - 1e-9)
-            k_hi = math.floor((hi - a) / s + 1e-9)
-            if k_lo > k_hi:
-                return None
-            k = round((v - a) / s)
-        except (OverflowError, ValueError):
-            return None
-        k = min(max(k, k_lo), k_hi)
-        out = a + s * k
-        # Guard the 1e-9 index tolerance against floating point landing just outside.
-        out = _clip(out, lo, hi)
-        return out if math.isfinite(out) else None

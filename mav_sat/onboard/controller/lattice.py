@@ -11,7 +11,7 @@ moves. Onboard the vehicle only approximates it, so the controller keeps the cel
 * a vehicle farther than ``resnap_dist_m`` (after a hold, a failsafe, a restart) re-takes the
   nearest lattice point of where it actually is (counted as a resnap).
 
-Area frame (m). numpy-free: plain floats.
+Area frame (m). numpy-free: plain floats. Imports only ``mav_sat.onboard.geofence``.
 """
 
 from __future__ import annotations
@@ -19,13 +19,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mav_sat.onboard.geofence import nearest_lattice_point
+
 __all__ = ["LatticeCell", "snap"]
 
 
 def snap(x_m: float, y_m: float, anchor_m: tuple[float, float], spacing_m: float = 1.0) -> tuple[float, float]:
-    """Nearest lattice point ``anchor + spacing * (i, j)`` to ``(x_m, y_m)``."""
-    ax, ay = anchor_m
-    return (ax + spacing_m * round((x_m - ax) / spacing_m), ay + spacing_m * round((y_m - ay) / spacing_m))
+    """Nearest lattice point ``anchor + spacing * (i, j)`` to ``(x_m, y_m)``, unbounded (the
+    fence-bounded one is :meth:`mav_sat.onboard.geofence.Geofence.snap_to_lattice`; both are
+    :func:`mav_sat.onboard.geofence.nearest_lattice_point` per axis).
+
+    Raises:
+        ValueError: for a non-finite point or anchor (the callers pass finite ones).
+    """
+    sx = nearest_lattice_point(x_m, spacing_m, anchor_m[0])
+    sy = nearest_lattice_point(y_m, spacing_m, anchor_m[1])
+    if sx is None or sy is None:
+        raise ValueError(f"cannot snap ({x_m}, {y_m}) to the {spacing_m} m lattice through {anchor_m}: "
+                         f"a finite point and anchor are expected")
+    return sx, sy
 
 
 @dataclass
