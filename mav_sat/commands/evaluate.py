@@ -75,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
         {"seed": 12345 if args.seed is None else args.seed},
         "paper_mean_f": paper[0] if paper else None, "paper_std_f": paper[1] if paper else None,
     }
-    if args.p1:
-        result.update(_p1(policy, episodes, f, args.p1_time_limit))
+    p1 = _p1(policy, episodes, f, args.p1_time_limit) if args.p1 else None
+    if p1:
+        result.update(p1)
     if recorded:
         result["recording"] = recorded
     if args.json:
@@ -89,11 +90,11 @@ def run(args: argparse.Namespace) -> int:
     if paper:
         print(f"  paper, Table 1 (N={n}, {policy.reward}): {paper[0]:.2f} ± {paper[1]:.2f} "
               f"(std over 20 training runs)")
-    if args.p1:
-        print(f"  P1 (optimum, known trajectories) on the same episodes: {result['p1_mean_f']:.2f} "
-              f"({result['p1_method']}, max gap {100 * result['p1_gap_max']:.2f} %); "
-              + (f"F / P1 = {100 * result['f_over_p1']:.1f} %" if result["f_over_p1"] is not None
-                 else "F / P1 undefined (P1 = 0)"))
+    if p1:
+        ratio = p1["f_over_p1"]
+        print(f"  P1 (optimum, known trajectories) on the same episodes: {p1['p1_mean_f']:.2f} "
+              f"({p1['p1_method']}, max gap {100 * p1['p1_gap_max']:.2f} %); "
+              + (f"F / P1 = {100 * ratio:.1f} %" if ratio is not None else "F / P1 undefined (P1 = 0)"))
     if recorded:
         print(f"  recorded {recorded['episodes']} episode(s) ({', '.join(recorded['labels'])})"
               + (f": open it with  rerun {recorded['save']}" if recorded.get("save") else ""))
