@@ -11,7 +11,7 @@ REQUEST_DATA_STREAM (ArduPilot persona) change for the link the request came in 
 Local NED of vehicle ``i``: origin at its home; ``north = y - home_y``, ``east = x - home_x``,
 ``down = -alt`` (area frame ``x`` east, ``y`` north). Geodetic through ``sitl.geodesy``.
 
-Imports: pymavlink (via ``sitl.link``), ``sitl.*``; never the controller.
+Imports: pymavlink (via ``sitl.link``), ``sitl.*``, ``mav_sat._util.validate``; never the controller.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import math
 from collections import Counter
 from typing import Any
 
+from mav_sat._util.validate import lat_lon_in_range
 from sitl.config import FaultSpec, SitlConfig
 from sitl.geodesy import AreaGeodesy
 from sitl.link import Addr, Link, Sender
@@ -282,7 +283,7 @@ class Autopilot:
 
     def _global_to_setpoint(self, lat: float, lon: float, alt: float, frame: int,
                             yaw: float | None) -> Setpoint | None:
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        if not lat_lon_in_range(lat, lon):
             self._reject("setpoint_absurd")
             return None
         if frame in (FRAME_GLOBAL, FRAME_GLOBAL_INT):

@@ -5,7 +5,8 @@ The argparse options of ``python -m sitl`` are generated from these dataclasses 
 code. Parsing helpers for the few structured options (faults, area origin, fault events)
 live here too, and raise ``ValueError`` naming what was expected and what came.
 
-Imports: the standard library only (``mav_sat._util.cli_options`` is used by ``__main__``, not here).
+Imports: the standard library and ``mav_sat._util.validate`` (itself standard library only;
+``mav_sat._util.cli_options`` is used by ``__main__``, not here).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field, fields
+
+from mav_sat._util.validate import lat_lon_in_range, requirement
 
 #: Link kinds that faults can be applied to.
 LINK_KINDS = ("offboard", "gcs", "swarm", "ranging")
@@ -187,9 +190,7 @@ class SitlConfig:
     sensor_blackouts: tuple[tuple[int, float, float], ...] = ()
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise ValueError(what)
+        need = requirement()
 
         need(1 <= self.vehicles <= 250, f"--vehicles must be in 1..250, got {self.vehicles}")
         need(self.autopilot in PERSONAS, f"--autopilot must be one of {PERSONAS}, got {self.autopilot!r}")
@@ -252,8 +253,7 @@ def parse_area_origin(text: str) -> tuple[float, float, float]:
         lat, lon, alt = (float(p) for p in parts)
     except ValueError:
         raise ValueError(f"--area-origin must be LAT,LON,ALT (degrees, degrees, metres), got {text!r}") from None
-    if not (math.isfinite(lat) and -85.0 <= lat <= 85.0 and math.isfinite(lon) and -180.0 <= lon <= 180.0
-            and math.isfinite(alt) and -500.0 <= alt <= 9000.0):
+    if not (lat_lon_in_range(lat, lon, max_abs_lat_deg=85.0) and -500.0 <= alt <= 9000.0):
         raise ValueError(f"--area-origin {text!r}: need |lat| <= 85, |lon| <= 180, alt in [-500, 9000] m")
     return lat, lon, alt
 

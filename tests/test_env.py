@@ -22,9 +22,11 @@ from mav_sat.learning.engine import SearchTrackSim, batch_features  # noqa: E402
 from mav_sat.learning.env import SearchTrackParallelEnv, parallel_env  # noqa: E402
 from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes  # noqa: E402
 from mav_sat.learning.features import N_FEATURES, known_targets, team_features  # noqa: E402
+from mav_sat.learning.kernel_args import kernel_args  # noqa: E402
 from mav_sat.learning.qlearning_reference import greedy, legal_actions, q_values  # noqa: E402
 from mav_sat.learning.scenario import ENV_ID, Scenario, target_positions  # noqa: E402
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows  # noqa: E402
+from mav_sat.learning.training import TrainConfig  # noqa: E402
 
 CONFIGS = {
     "paper_n2": dict(n_agents=2),
@@ -335,10 +337,7 @@ def test_sim_rejects_illegal_and_out_of_range() -> None:
 SMALL_CODER = TileCoder.build(TileCoderConfig(bits=10))
 
 
-def kernel_args(sc: Scenario, coder: TileCoder) -> tuple:
-    return (sc.share_detections, sc.detection_radius_m, sc.area_x_m, sc.area_y_m,
-            sc.agent_start_m[0], sc.agent_start_m[1], sc.action_deltas_m, 0.0,
-            coder.inv_width, coder.thresholds, coder.mult, coder.salt, coder.config.bits)
+PAPER_TRAINING = TrainConfig(reward="D")  # alpha 0.2, epsilon 0.3, decays 0.99997, gamma 0.9
 
 
 def kernel_greedy(sc: Scenario, coder: TileCoder, w: np.ndarray,
@@ -348,7 +347,8 @@ def kernel_greedy(sc: Scenario, coder: TileCoder, w: np.ndarray,
     out_pos = np.zeros((e, t + 1, n, 2))
     out_act = np.zeros((e, t, n), dtype=np.int64)
     out_det = np.zeros((e, t + 1, n, sc.n_targets), dtype=np.bool_)
-    qlearning.greedy_episodes(w, traj, *kernel_args(sc, coder), out_f, out_pos, out_act, out_det)
+    qlearning.greedy_episodes(w, traj, *kernel_args(sc, coder, PAPER_TRAINING).greedy,
+                              out_f, out_pos, out_act, out_det)
     return out_f, out_act
 
 
@@ -363,8 +363,8 @@ def trained() -> tuple[Scenario, np.ndarray]:
     traj = sample_episodes(sc, n_ep, rng).trajectories(sc)
     rand = rng.random((n_ep, sc.horizon_steps, sc.n_agents, 2))
     out_f = np.zeros(n_ep)
-    qlearning.train_chunk(w, traj, rand, 0, 0.2, 0.99997, 0.3, 0.99997, 0.9, True,
-                          *kernel_args(sc, coder), out_f)
+    args = kernel_args(sc, coder, PAPER_TRAINING)
+    qlearning.train_chunk(w, traj, rand, 0, *args.train, out_f)
     return sc, w
 
 

@@ -18,8 +18,10 @@ import numpy as np
 from mav_sat.learning import qlearning as ql
 from mav_sat.learning import qlearning_reference as ref
 from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.kernel_args import kernel_args
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
+from mav_sat.learning.training import TrainConfig
 
 
 def main() -> None:
@@ -36,16 +38,15 @@ def main() -> None:
     traj = sample_episodes(sc, e, rng).trajectories(sc)
     rand = rng.random((e, sc.horizon_steps, sc.n_agents, 2))
     shape = (sc.n_agents, coder.config.n_rows, sc.n_actions)
-    hyper = (0.2, 0.99997, 0.3, 0.99997, 0.9, True, sc.share_detections, sc.detection_radius_m, sc.area_x_m,
-             sc.area_y_m, sc.agent_start_m[0], sc.agent_start_m[1], sc.action_deltas_m, 0.0,
-             coder.inv_width, coder.thresholds, coder.mult, coder.salt, coder.config.bits)
+    cfg = TrainConfig(reward="D")  # the paper's hyper-parameters
+    kargs = kernel_args(sc, coder, cfg)
     w = np.zeros(shape, np.float32)
-    ql.train_chunk(w, traj[:2], rand[:2], 0, *hyper, np.empty(2))  # compile
+    ql.train_chunk(w, traj[:2], rand[:2], 0, *kargs.train, np.empty(2))  # compile
     best = np.inf
     for _ in range(args.repeats):
         w = np.zeros(shape, np.float32)
         t0 = time.process_time()
-        ql.train_chunk(w, traj, rand, 0, *hyper, np.empty(e))
+        ql.train_chunk(w, traj, rand, 0, *kargs.train, np.empty(e))
         best = min(best, time.process_time() - t0)
     steps = e * sc.horizon_steps * sc.n_agents
     k_rate = steps / best
@@ -53,7 +54,8 @@ def main() -> None:
     r = args.reference_episodes
     w_ref = np.zeros(shape, np.float32)
     t0 = time.process_time()
-    ref.train_reference(sc, coder, w_ref, traj[:r], rand[:r], 0, 0.2, 0.99997, 0.3, 0.99997, 0.9, "D", 0.0)
+    ref.train_reference(sc, coder, w_ref, traj[:r], rand[:r], 0, cfg.alpha0, cfg.alpha_decay, cfg.epsilon0,
+                        cfg.epsilon_decay, cfg.gamma, cfg.reward, cfg.empty_distance_m)
     r_rate = r * sc.horizon_steps * sc.n_agents / (time.process_time() - t0)
 
     print(f"N={sc.n_agents}, reward D, {coder.config.n_tilings} tilings x 2^{coder.config.bits} rows, one core")

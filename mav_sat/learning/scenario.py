@@ -16,7 +16,8 @@ Because a target's motion does not depend on the pursuers, its whole trajectory 
 form (:func:`target_positions`), used alike by the learning simulator, the optimum planner and
 the software-in-the-loop world.
 
-This module imports numpy only: it must stay usable on a companion computer.
+This module imports numpy (and ``mav_sat._util.validate``, standard library) only: it must stay
+usable on a companion computer.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from mav_sat._util.validate import requirement
 
 ENV_NAME = "search_track"
 ENV_VERSION = 0
@@ -84,9 +87,7 @@ class Scenario:
     env_id: str = field(default=ENV_ID)
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise ValueError(f"invalid Scenario: {what}")
+        need = requirement("invalid Scenario")
 
         for name in ("area_x_m", "area_y_m", "dt_s", "detection_radius_m"):
             v = getattr(self, name)

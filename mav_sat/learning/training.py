@@ -30,7 +30,9 @@ import numpy as np
 
 from mav_sat._util.fileio import atomic_write_bytes, atomic_write_text
 from mav_sat._util.jit import require_numba
+from mav_sat._util.validate import requirement
 from mav_sat.learning.episodes import Episodes, sample_episodes
+from mav_sat.learning.kernel_args import kernel_args
 from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
@@ -78,9 +80,7 @@ class TrainConfig:
     eval_seed: int = 2024
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise ValueError(f"invalid TrainConfig: {what}")
+        need = requirement("invalid TrainConfig")
 
         need(self.reward in REWARDS, f"reward must be one of {REWARDS}, got {self.reward!r}")
         need(isinstance(self.episodes, int) and self.episodes >= 1, f"episodes must be >= 1, got {self.episodes!r}")
@@ -208,7 +208,8 @@ class Trainer:
 
         ``progress(episodes_done, stats)`` is called after every chunk.
         """
-        sc, cfg, c = self.scenario, self.config, self.coder
+        sc, cfg = self.scenario, self.config
+        args = kernel_args(sc, self.coder, cfg)
         st = state or self.fresh_state()
         end = cfg.episodes if stop_after is None else min(cfg.episodes, stop_after)
         last_ckpt = st.episodes_done
@@ -221,12 +222,7 @@ class Trainer:
             traj = episodes.trajectories(sc)
             rand = st.action_rng.random((n, sc.horizon_steps, sc.n_agents, 2))
             f = np.empty(n)
-            self._ql.train_chunk(
-                st.weights, traj, rand, st.episodes_done, cfg.alpha0, cfg.alpha_decay, cfg.epsilon0,
-                cfg.epsilon_decay, cfg.gamma, cfg.reward == "D", sc.share_detections,
-                sc.detection_radius_m, sc.area_x_m, sc.area_y_m, sc.agent_start_m[0], sc.agent_start_m[1],
-                sc.action_deltas_m, cfg.empty_distance_m, c.inv_width, c.thresholds, c.mult, c.salt,
-                c.config.bits, f)
+            self._ql.train_chunk(st.weights, traj, rand, st.episodes_done, *args.train, f)
             st.episodes_done += n
             st.wall_s += time.perf_counter() - t0
             row = None
@@ -286,10 +282,9 @@ def greedy_scores(scenario: Scenario, coder: TileCoder, weights: np.ndarray, tra
     else:
         pos, act, det = (np.empty((0, 1, 1, 2)), np.empty((0, 1, 1), dtype=np.int64),
                          np.empty((0, 1, 1, 1), dtype=np.bool_))
-    qlearning.greedy_episodes(weights, traj, sc.share_detections, sc.detection_radius_m, sc.area_x_m,
-                              sc.area_y_m, sc.agent_start_m[0], sc.agent_start_m[1], sc.action_deltas_m,
-                              empty_distance_m, coder.inv_width, coder.thresholds, coder.mult, coder.salt,
-                              coder.config.bits, f, pos, act, det)
+    # the greedy flight reads only the state encoding (empty_distance_m) from the config
+    args = kernel_args(sc, coder, TrainConfig(empty_distance_m=empty_distance_m))
+    qlearning.greedy_episodes(weights, traj, *args.greedy, f, pos, act, det)
     return (f, pos, act, det) if record else f
 
 

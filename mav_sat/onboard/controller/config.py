@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mav_sat._util.validate import requirement
+
 __all__ = ["ControllerConfig", "load_toml", "FAILSAFES", "RECOVERIES"]
 
 FAILSAFES = ("rtl", "land")
@@ -123,9 +125,7 @@ class ControllerConfig:
     json: bool = False
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise ValueError(f"invalid controller configuration: {what}")
+        need = requirement("invalid controller configuration")
 
         need(isinstance(self.agent, int) and 0 <= self.agent <= 254,
              f"agent must be an integer in 0..254, got {self.agent!r}")

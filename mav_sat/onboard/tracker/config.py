@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from mav_sat._util.validate import requirement
 from mav_sat.onboard.ranging import sector_sigma_bearing_rad
 
 __all__ = ["TrackerConfig"]
@@ -82,9 +83,7 @@ class TrackerConfig:
     time_tolerance_s: float = 1e-6
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise ValueError(f"invalid TrackerConfig: {what}")
+        need = requirement("invalid TrackerConfig")
 
         for name in ("sensor_range_m", "sigma_range_m", "sigma_bearing_rad", "accel_psd_m2_s3",
                      "init_speed_std_m_s", "max_position_std_m", "max_coast_s",

@@ -1,0 +1,218 @@
+"""The layout's import direction and module size, read from the sources with ``ast`` (nothing is
+imported or run).
+
+- ``mav_sat/learning`` (the learning core) imports no MAVLink (pymavlink, mavsdk), nothing that
+  flies (``mav_sat.onboard``, ``sitl``), no experiment (``mav_sat.experiments``) and no
+  rendering (``mav_sat.viz``), anywhere in a file, function bodies included.
+- ``mav_sat/onboard`` (the companion computer) imports no experiment anywhere, and none of the
+  heavy optional packages (numba, highspy, ray, rerun, matplotlib) at module level: the
+  controller must start from the core install; a function may import one when asked to.
+- ``sitl/`` imports neither the controller nor ``mav_sat.onboard.frames`` anywhere: its geodesy
+  is written apart, so a frame bug cannot cancel itself out on both sides.
+- ``mav_sat/_util`` (imported by all three) imports no other part of ``mav_sat`` and not ``sitl``,
+  so no rule above can be bypassed through it.
+- No module in ``mav_sat/`` or ``sitl/`` is over 500 lines.
+
+The checker itself is tested on a small fake tree, so a rule that stopped matching would show.
+"""
+
+from __future__ import annotations
+
+import ast
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+MAX_LINES = 500
+#: Modules over MAX_LINES whose split is under way on another branch, with the reason. The test
+#: fails once such a module is back under the limit, so the entry cannot outlive the split.
+OVER_LIMIT_PENDING: dict[str, str] = {
+    "mav_sat/onboard/controller/loop.py": "split by concern on the controller-split branch (issue 10)",
+}
+
+
+@dataclass(frozen=True)
+class Rule:
+    """Files under ``folder`` must not import a module named in ``forbidden`` (or a submodule of
+    one); with ``module_level_only``, imports inside functions are allowed."""
+
+    folder: str
+    forbidden: tuple[str, ...]
+    module_level_only: bool
+    why: str
+
+
+RULES = (
+    Rule("mav_sat/learning", ("pymavlink", "mavsdk", "mav_sat.onboard", "mav_sat.experiments", "mav_sat.viz",
+                              "sitl"), False,
+         "the learning core knows nothing of MAVLink, flying, experiments or rendering"),
+    Rule("mav_sat/onboard", ("mav_sat.experiments",), False, "the companion computer runs no experiment"),
+    Rule("mav_sat/onboard", ("numba", "highspy", "ray", "rerun", "matplotlib"), True,
+         "the controller starts from the core install; import an optional package inside the function "
+         "that needs it"),
+    Rule("sitl", ("mav_sat.onboard.controller", "mav_sat.onboard.frames"), False,
+         "the sitl is written apart from the controller and its frames"),
+    Rule("mav_sat/_util", ("mav_sat.learning", "mav_sat.onboard", "mav_sat.experiments", "mav_sat.optimal",
+                           "mav_sat.viz", "mav_sat.commands", "mav_sat.policy", "mav_sat.cli", "sitl"), False,
+         "every part imports the private helpers, so they import no part"),
+)
+
+
+@dataclass(frozen=True)
+class Import:
+    names: tuple[str, ...]  # dotted names this statement can bind (``from a import b``: a and a.b)
+    line: int
+    module_level: bool  # runs when the module is imported (not in a function, not TYPE_CHECKING)
+
+
+def module_name(root: Path, path: Path) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def imports_of(root: Path, path: Path) -> list[Import]:
+    """Every import statement of ``path``, with the names it can bind and whether it runs at import."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    package = module_name(root, path).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    found: list[Import] = []
+
+    def visit(node: ast.AST, module_level: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.Import):
+                found.append(Import(tuple(a.name for a in child.names), child.lineno, module_level))
+            elif isinstance(child, ast.ImportFrom):
+                if child.level:  # relative: resolve against this module's package
+                    base = package[:len(package) - child.level + 1]
+                    mod = ".".join(base + ([child.module] if child.module else []))
+                else:
+                    mod = child.module or ""
+                names = (mod, *(f"{mod}.{a.name}" for a in child.names if a.name != "*"))
+                found.append(Import(names, child.lineno, module_level))
+            elif isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                visit(child, False)
+            elif isinstance(child, ast.If) and _is_type_checking(child.test):
+                for stmt in child.body:
+                    visit(ast.Module(body=[stmt], type_ignores=[]), False)
+                for stmt in child.orelse:
+                    visit(ast.Module(body=[stmt], type_ignores=[]), module_level)
+            else:
+                visit(child, module_level)
+
+    visit(tree, True)
+    return found
+
+
+def _matches(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+def violations(root: Path, rules: tuple[Rule, ...] = RULES) -> list[str]:
+    """One line per forbidden import under ``root``: ``path:line: imports X (rule's reason)``."""
+    out = []
+    for rule in rules:
+        for path in sorted((root / rule.folder).rglob("*.py")):
+            for imp in imports_of(root, path):
+                if rule.module_level_only and not imp.module_level:
+                    continue
+                bad = sorted({p for p in rule.forbidden for n in imp.names if _matches(n, p)})
+                if bad:
+                    where = " at module level" if rule.module_level_only else ""
+                    out.append(f"{path.relative_to(root)}:{imp.line}: imports {', '.join(bad)}{where}; "
+                               f"{rule.folder}/ must not ({rule.why})")
+    return out
+
+
+def long_modules(root: Path, limit: int = MAX_LINES) -> dict[str, int]:
+    """``{path: lines}`` of the modules in ``mav_sat/`` and ``sitl/`` longer than ``limit`` lines."""
+    out = {}
+    for folder in ("mav_sat", "sitl"):
+        for path in sorted((root / folder).rglob("*.py")):
+            n = len(path.read_text(encoding="utf-8").splitlines())
+            if n > limit:
+                out[str(path.relative_to(root))] = n
+    return out
+
+
+# -- the real tree ---------------------------------------------------------------------------
+def test_imports_point_one_way():
+    bad = violations(ROOT)
+    assert not bad, "forbidden imports:\n" + "\n".join(bad)
+
+
+def test_no_module_over_500_lines():
+    long = long_modules(ROOT)
+    over = {p: n for p, n in long.items() if p not in OVER_LIMIT_PENDING}
+    assert not over, f"modules over {MAX_LINES} lines (split them by concern): {over}"
+    done = sorted(p for p in OVER_LIMIT_PENDING if p not in long)
+    assert not done, f"{done} no longer over {MAX_LINES} lines (or gone): remove them from OVER_LIMIT_PENDING"
+
+
+# -- the checker, on a fake tree ---------------------------------------------------------------
+def _write(root: Path, rel: str, text: str) -> None:
+    path = root / rel
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+
+
+@pytest.fixture()
+def fake_tree(tmp_path: Path) -> Path:
+    _write(tmp_path, "mav_sat/__init__.py", "")
+    _write(tmp_path, "mav_sat/learning/__init__.py", "")
+    _write(tmp_path, "mav_sat/learning/ok.py", "import numpy\nfrom mav_sat.learning import scenario\n"
+                                               "from mav_sat._util.jit import njit\n")
+    _write(tmp_path, "mav_sat/learning/rewards.py", '"""doc"""\nimport numpy as np\nimport pymavlink\n')
+    _write(tmp_path, "mav_sat/learning/lazy.py", "def f():\n    from mav_sat import viz\n    return viz\n")
+    _write(tmp_path, "mav_sat/learning/rel.py", "from ..onboard import swarm\nfrom . import ok\n")
+    _write(tmp_path, "mav_sat/learning/typed.py", "from typing import TYPE_CHECKING\n"
+                                                  "if TYPE_CHECKING:\n    import sitl.world\n")
+    _write(tmp_path, "mav_sat/onboard/__init__.py", "")
+    _write(tmp_path, "mav_sat/onboard/heavy.py", "try:\n    import numba\nexcept ImportError:\n    numba = None\n")
+    _write(tmp_path, "mav_sat/onboard/lazy.py", "import typing\nif typing.TYPE_CHECKING:\n    import rerun\n"
+                                                "class C:\n    def save(self):\n        import matplotlib.pyplot\n")
+    _write(tmp_path, "mav_sat/onboard/sweeps.py", "def run():\n    from mav_sat.experiments.sweep import grid\n")
+    _write(tmp_path, "mav_sat/_util/__init__.py", "")
+    _write(tmp_path, "mav_sat/_util/geo.py", "from . import fileio\nfrom ..onboard.frames import wrap\n")
+    _write(tmp_path, "sitl/__init__.py", "")
+    _write(tmp_path, "sitl/ok.py", "from mav_sat.onboard.signing import load_signing_key\nimport mav_sat.viz\n"
+                                   "from mav_sat.onboard import framesx\n")
+    _write(tmp_path, "sitl/bad.py", "def f():\n    from mav_sat.onboard import frames\n"
+                                    "import mav_sat.onboard.controller.loop\n")
+    return tmp_path
+
+
+def test_checker_reports_each_forbidden_import_and_nothing_else(fake_tree: Path):
+    got = {line.split(": imports ")[0] + ": " + line.split(": imports ")[1].split(";")[0]
+           for line in violations(fake_tree)}
+    assert got == {
+        "mav_sat/learning/rewards.py:3: pymavlink",
+        "mav_sat/learning/lazy.py:2: mav_sat.viz",  # inside a function: still forbidden
+        "mav_sat/learning/rel.py:1: mav_sat.onboard",  # relative import resolved
+        "mav_sat/learning/typed.py:3: sitl",  # type-only: still a dependency
+        "mav_sat/onboard/heavy.py:2: numba at module level",  # guarded, but runs at import
+        "mav_sat/onboard/sweeps.py:2: mav_sat.experiments",
+        "sitl/bad.py:2: mav_sat.onboard.frames",
+        "sitl/bad.py:3: mav_sat.onboard.controller",
+        "mav_sat/_util/geo.py:2: mav_sat.onboard",  # a helper that would let sitl reach frames
+    }
+
+
+def test_checker_message_names_the_file_the_import_and_the_rule(fake_tree: Path):
+    line = next(v for v in violations(fake_tree) if v.startswith("mav_sat/learning/rewards.py"))
+    assert line == ("mav_sat/learning/rewards.py:3: imports pymavlink; mav_sat/learning/ must not "
+                    "(the learning core knows nothing of MAVLink, flying, experiments or rendering)")
+
+
+def test_line_limit_counts_lines(tmp_path: Path):
+    _write(tmp_path, "mav_sat/a.py", "x = 1\n" * MAX_LINES)
+    _write(tmp_path, "sitl/b.py", "x = 1\n" * (MAX_LINES + 1))
+    _write(tmp_path, "tools/c.py", "x = 1\n" * (MAX_LINES + 100))  # tools/ is not held to it
+    assert long_modules(tmp_path) == {"sitl/b.py": MAX_LINES + 1}
