@@ -22,7 +22,7 @@ from mav_sat.learning.engine import SearchTrackSim, batch_features  # noqa: E402
 from mav_sat.learning.env import SearchTrackParallelEnv, parallel_env  # noqa: E402
 from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes  # noqa: E402
 from mav_sat.learning.features import N_FEATURES, known_targets, team_features  # noqa: E402
-from mav_sat.learning.kernel_args import kernel_args  # noqa: E402
+from mav_sat.learning.kernel_args import kernel_args, scene_args  # noqa: E402
 from mav_sat.learning.qlearning_reference import greedy, legal_actions, q_values  # noqa: E402
 from mav_sat.learning.scenario import ENV_ID, Scenario, target_positions  # noqa: E402
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows  # noqa: E402
@@ -347,8 +347,7 @@ def kernel_greedy(sc: Scenario, coder: TileCoder, w: np.ndarray,
     out_pos = np.zeros((e, t + 1, n, 2))
     out_act = np.zeros((e, t, n), dtype=np.int64)
     out_det = np.zeros((e, t + 1, n, sc.n_targets), dtype=np.bool_)
-    qlearning.greedy_episodes(w, traj, *kernel_args(sc, coder, PAPER_TRAINING).greedy,
-                              out_f, out_pos, out_act, out_det)
+    qlearning.greedy_episodes(w, traj, *scene_args(sc, coder, 0.0), out_f, out_pos, out_act, out_det)
     return out_f, out_act
 
 

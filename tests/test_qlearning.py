@@ -10,7 +10,7 @@ import pytest
 from mav_sat.learning import qlearning as ql
 from mav_sat.learning import qlearning_reference as ref
 from mav_sat.learning.episodes import sample_episodes
-from mav_sat.learning.kernel_args import HyperArgs, SceneArgs, kernel_args
+from mav_sat.learning.kernel_args import HyperArgs, SceneArgs, kernel_args, scene_args
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 from mav_sat.learning.training import TrainConfig
@@ -105,3 +105,5 @@ def test_kernel_args_come_from_the_configuration():
     for name in ("inv_width", "thresholds", "mult", "salt"):
         assert getattr(scene, name) is getattr(coder, name)
     assert kernel_args(sc, coder, TrainConfig(reward="D")).hyper.reward_d
+    flown = scene_args(sc, coder, -3.0)  # a policy's encoding, no training config
+    assert all(np.array_equal(a, b) for a, b in zip(kernel_args(sc, coder, cfg).greedy, flown, strict=True))

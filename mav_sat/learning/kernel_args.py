@@ -4,11 +4,13 @@ numba wants plain arrays and scalars, so ``mav_sat.learning.qlearning.train_chun
 ``greedy_episodes`` take about twenty positional values (hyper-parameters, the scenario's
 geometry, the tile coder's tables). :func:`kernel_args` reads them from
 ``(scenario, coder, config)`` into a :class:`KernelArgs`: the hyper-parameters (``train_chunk``
-only) and the scene (both kernels), each a named tuple in the kernels' positional order::
+only) and the scene (both kernels), each a named tuple in the kernels' positional order;
+:func:`scene_args` gives the scene alone, for flying a policy (which has no training config)::
 
     a = kernel_args(sc, coder, cfg)
     qlearning.train_chunk(w, traj, rand, ep0, *a.train, out_f)
     qlearning.greedy_episodes(w, traj, *a.greedy, out_f, out_pos, out_act, out_det)
+    qlearning.greedy_episodes(w, traj, *scene_args(sc, coder, policy.empty_distance_m), ...)
 
 Only the per-call arrays (weights, trajectories, uniforms, outputs) and the episode offset
 ``ep0`` stay at the call site. The values are the configuration's own (``float``/``bool``/
@@ -110,20 +112,25 @@ class KernelArgs(NamedTuple):
         return self.scene
 
 
-def kernel_args(scenario: Scenario, coder: TileCoder, config: TrainConfig) -> KernelArgs:
-    """The kernels' arguments for ``scenario``, ``coder`` and the training ``config``.
+def scene_args(scenario: Scenario, coder: TileCoder, empty_distance_m: float) -> SceneArgs:
+    """The arguments both kernels share: ``scenario``'s geometry, the state encoding
+    (``empty_distance_m``, a policy's or a training config's) and ``coder``'s tables.
 
-    ``greedy_episodes`` reads only the state encoding from ``config``
-    (``empty_distance_m``); the hyper-parameters go to ``train_chunk`` alone.
+    A policy is flown with ``greedy_episodes(w, traj, *scene_args(sc, coder, empty), ...)``.
     """
     sc, c = scenario, coder
-    hyper = HyperArgs(
-        alpha0=float(config.alpha0), alpha_decay=float(config.alpha_decay), epsilon0=float(config.epsilon0),
-        epsilon_decay=float(config.epsilon_decay), gamma=float(config.gamma), reward_d=config.reward == "D")
-    scene = SceneArgs(
+    return SceneArgs(
         share_detections=bool(sc.share_detections), detection_radius_m=float(sc.detection_radius_m),
         area_x_m=float(sc.area_x_m), area_y_m=float(sc.area_y_m),
         start_x_m=float(sc.agent_start_m[0]), start_y_m=float(sc.agent_start_m[1]),
-        action_deltas_m=sc.action_deltas_m, empty_distance_m=float(config.empty_distance_m),
+        action_deltas_m=sc.action_deltas_m, empty_distance_m=float(empty_distance_m),
         inv_width=c.inv_width, thresholds=c.thresholds, mult=c.mult, salt=c.salt, bits=int(c.config.bits))
-    return KernelArgs(hyper, scene)
+
+
+def kernel_args(scenario: Scenario, coder: TileCoder, config: TrainConfig) -> KernelArgs:
+    """The kernels' arguments for ``scenario``, ``coder`` and the training ``config``: its
+    hyper-parameters (``train_chunk`` only) and :func:`scene_args` with its ``empty_distance_m``."""
+    hyper = HyperArgs(
+        alpha0=float(config.alpha0), alpha_decay=float(config.alpha_decay), epsilon0=float(config.epsilon0),
+        epsilon_decay=float(config.epsilon_decay), gamma=float(config.gamma), reward_d=config.reward == "D")
+    return KernelArgs(hyper, scene_args(scenario, coder, config.empty_distance_m))

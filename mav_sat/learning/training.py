@@ -32,7 +32,7 @@ from mav_sat._util.fileio import atomic_write_bytes, atomic_write_text
 from mav_sat._util.jit import require_numba
 from mav_sat._util.validate import requirement
 from mav_sat.learning.episodes import Episodes, sample_episodes
-from mav_sat.learning.kernel_args import kernel_args
+from mav_sat.learning.kernel_args import kernel_args, scene_args
 from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
@@ -282,9 +282,7 @@ def greedy_scores(scenario: Scenario, coder: TileCoder, weights: np.ndarray, tra
     else:
         pos, act, det = (np.empty((0, 1, 1, 2)), np.empty((0, 1, 1), dtype=np.int64),
                          np.empty((0, 1, 1, 1), dtype=np.bool_))
-    # the greedy flight reads only the state encoding (empty_distance_m) from the config
-    args = kernel_args(sc, coder, TrainConfig(empty_distance_m=empty_distance_m))
-    qlearning.greedy_episodes(weights, traj, *args.greedy, f, pos, act, det)
+    qlearning.greedy_episodes(weights, traj, *scene_args(sc, coder, empty_distance_m), f, pos, act, det)
     return (f, pos, act, det) if record else f
 
 
