@@ -153,7 +153,9 @@ def cost_task(payload: dict[str, Any]) -> TaskOutput:
     random legal actions) and of the training kernel (``train_chunk``), paper area."""
     from mav_sat.learning import qlearning
     from mav_sat.learning.engine import SearchTrackSim
+    from mav_sat.learning.kernel_args import kernel_args
     from mav_sat.learning.tiles import TileCoder
+    from mav_sat.learning.training import TrainConfig
 
     n, m, batch, train_episodes = payload["n"], payload["m"], payload["batch"], payload["train_episodes"]
     sc = Config("cost", n, m).scenario()
@@ -176,18 +178,14 @@ def cost_task(payload: dict[str, Any]) -> TaskOutput:
     cc = TileCoderConfig()
     coder = TileCoder.build(cc)
     w = np.zeros((n, cc.n_rows, sc.n_actions), dtype=np.float32)
+    kargs = kernel_args(sc, coder, TrainConfig(reward="D"))  # the paper's hyper-parameters
 
     def chunk(k: int, seed: int) -> float:
         traj = sample_episodes(sc, k, seed).trajectories(sc)
         rand = np.random.default_rng(seed).random((k, sc.horizon_steps, n, 2))
         f = np.empty(k)
         c0 = time.process_time()
-        # the kernel's arguments packed by hand, as in tools/scaling.py before the move (a helper
-        # that builds them from the configuration is being added to qlearning.py separately)
-        qlearning.train_chunk(w, traj, rand, 0, 0.2, 0.99997, 0.3, 0.99997, 0.9, True, sc.share_detections,
-                              sc.detection_radius_m, sc.area_x_m, sc.area_y_m, sc.agent_start_m[0],
-                              sc.agent_start_m[1], sc.action_deltas_m, 0.0, coder.inv_width,
-                              coder.thresholds, coder.mult, coder.salt, cc.bits, f)
+        qlearning.train_chunk(w, traj, rand, 0, *kargs.train, f)
         return time.process_time() - c0
 
     chunk(2, 1)  # compile / load the cached kernel
