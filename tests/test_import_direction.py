@@ -13,7 +13,8 @@ imported or run).
   so no rule above can be bypassed through it.
 - No module in ``mav_sat/`` or ``sitl/`` is over 500 lines.
 
-The checker itself is tested on a small fake tree, so a rule that stopped matching would show.
+Imports by ``importlib.import_module`` / ``__import__`` with a constant name count too. The
+checker itself is tested on a small fake tree, so a rule that stopped matching would show.
 """
 
 from __future__ import annotations
@@ -77,6 +78,18 @@ def _is_type_checking(test: ast.expr) -> bool:
         isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
 
 
+def _dynamic_import(node: ast.AST) -> str | None:
+    """The module of a call ``import_module("a.b")`` / ``importlib.import_module(...)`` /
+    ``__import__(...)`` whose name is a string constant; None for anything else (a computed
+    name cannot be read without running the code)."""
+    if not (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)):
+        return None
+    f = node.func
+    name = f.attr if isinstance(f, ast.Attribute) else f.id if isinstance(f, ast.Name) else ""
+    return node.args[0].value if name in ("import_module", "__import__") else None
+
+
 def imports_of(root: Path, path: Path) -> list[Import]:
     """Every import statement of ``path``, with the names it can bind and whether it runs at import."""
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
@@ -99,6 +112,9 @@ def imports_of(root: Path, path: Path) -> list[Import]:
                 found.append(Import(names, child.lineno, module_level))
             elif isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
                 visit(child, False)
+            elif (dynamic := _dynamic_import(child)) is not None:  # importlib.import_module("x")
+                found.append(Import((dynamic,), child.lineno, module_level))
+                visit(child, module_level)
             elif isinstance(child, ast.If) and _is_type_checking(child.test):
                 for stmt in child.body:
                     visit(ast.Module(body=[stmt], type_ignores=[]), False)
@@ -178,6 +194,9 @@ def fake_tree(tmp_path: Path) -> Path:
     _write(tmp_path, "mav_sat/onboard/heavy.py", "try:\n    import numba\nexcept ImportError:\n    numba = None\n")
     _write(tmp_path, "mav_sat/onboard/lazy.py", "import typing\nif typing.TYPE_CHECKING:\n    import rerun\n"
                                                 "class C:\n    def save(self):\n        import matplotlib.pyplot\n")
+    _write(tmp_path, "mav_sat/learning/dyn.py", "import importlib\nm = importlib.import_module('mavsdk.offboard')\n"
+                                               "n = importlib.import_module(f'mav_sat.{m}')\n")
+    _write(tmp_path, "mav_sat/onboard/dyn.py", "def f():\n    return __import__('ray')\nx = __import__('highspy')\n")
     _write(tmp_path, "mav_sat/onboard/sweeps.py", "def run():\n    from mav_sat.experiments.sweep import grid\n")
     _write(tmp_path, "mav_sat/_util/__init__.py", "")
     _write(tmp_path, "mav_sat/_util/geo.py", "from . import fileio\nfrom ..onboard.frames import wrap\n")
@@ -198,6 +217,8 @@ def test_checker_reports_each_forbidden_import_and_nothing_else(fake_tree: Path)
         "mav_sat/learning/rel.py:1: mav_sat.onboard",  # relative import resolved
         "mav_sat/learning/typed.py:3: sitl",  # type-only: still a dependency
         "mav_sat/onboard/heavy.py:2: numba at module level",  # guarded, but runs at import
+        "mav_sat/learning/dyn.py:2: mavsdk",  # importlib with a constant name
+        "mav_sat/onboard/dyn.py:3: highspy at module level",  # __import__ in a function is allowed
         "mav_sat/onboard/sweeps.py:2: mav_sat.experiments",
         "sitl/bad.py:2: mav_sat.onboard.frames",
         "sitl/bad.py:3: mav_sat.onboard.controller",
