@@ -27,11 +27,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 MAX_LINES = 500
-#: Modules over MAX_LINES whose split is under way on another branch, with the reason. The test
-#: fails once such a module is back under the limit, so the entry cannot outlive the split.
-OVER_LIMIT_PENDING: dict[str, str] = {
-    "mav_sat/onboard/controller/loop.py": "split by concern on the controller-split branch (issue 10)",
-}
 
 
 @dataclass(frozen=True)
@@ -166,10 +161,7 @@ def test_imports_point_one_way():
 
 def test_no_module_over_500_lines():
     long = long_modules(ROOT)
-    over = {p: n for p, n in long.items() if p not in OVER_LIMIT_PENDING}
-    assert not over, f"modules over {MAX_LINES} lines (split them by concern): {over}"
-    done = sorted(p for p in OVER_LIMIT_PENDING if p not in long)
-    assert not done, f"{done} no longer over {MAX_LINES} lines (or gone): remove them from OVER_LIMIT_PENDING"
+    assert not long, f"modules over {MAX_LINES} lines (split them by concern): {long}"
 
 
 # -- the checker, on a fake tree ---------------------------------------------------------------
