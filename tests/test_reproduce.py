@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -67,7 +68,7 @@ def test_interrupted_reproduction_resumes_to_the_same_table(fresh: tuple[Path, d
     runs, out = tmp_path / "runs", tmp_path / "results"
     cmd = [sys.executable, "-m", "mav_sat.cli", "reproduce", "--runs", "2", "--episodes", "1000",
            "--eval-episodes", "60", "--seed", "3", "--filter-size", "3", "--run-dir", str(runs),
-           "--out", str(out), "--workers", "2", "--no-progress"]
+           "--out", str(out), "--workers", "2", "--no-progress", "--allow-dirty"]
     for s in TINY_SET:
         cmd += ["--set", s]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -84,3 +85,39 @@ def test_interrupted_reproduction_resumes_to_the_same_table(fresh: tuple[Path, d
     assert resumed["timing"]["tasks_run"] == 14 - done
     assert resumed["timing"]["complete_run_in_this_call"] is False
     assert _stable(resumed) == _stable(json.loads(json.dumps(table)))
+
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _git(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=60)
+
+
+def test_reproduce_refuses_a_dirty_source_tree(tmp_path: Path) -> None:
+    """A table names the commit it was made on, so uncommitted code is refused before any task runs."""
+    try:
+        if _git(ROOT, "rev-parse", "--git-dir").returncode != 0:
+            pytest.skip("not a git checkout")
+    except OSError:
+        pytest.skip("no git")
+    clone = tmp_path / "clone"
+    assert _git(tmp_path, "clone", "--quiet", "--local", "--shared", str(ROOT), str(clone)).returncode == 0
+    # the clone runs this tree's package as committed code, then gets one uncommitted change
+    shutil.copytree(ROOT / "mav_sat", clone / "mav_sat", dirs_exist_ok=True,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    assert _git(clone, "add", "-A", "mav_sat").returncode == 0
+    assert _git(clone, "-c", "user.name=test", "-c", "user.email=test@localhost", "commit", "--quiet",
+                "--allow-empty", "-m", "this tree's package").returncode == 0
+    assert _git(clone, "status", "--porcelain").stdout == ""
+    code = clone / "mav_sat" / "experiments" / "reproduce.py"
+    code.write_text(code.read_text(encoding="utf-8") + "\n# an uncommitted change\n", encoding="utf-8")
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    cmd = [sys.executable, "-m", "mav_sat.cli", "reproduce", "--runs", "1", "--episodes", "1000",
+           "--run-dir", str(runs), "--out", str(out), "--workers", "1", "--no-progress"]
+    env = {**os.environ, "PYTHONPATH": str(clone)}
+    proc = subprocess.run(cmd, cwd=clone, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "mav_sat/experiments/reproduce.py" in lines[0] and "--allow-dirty" in lines[0]
+    assert not runs.exists() and not out.exists()

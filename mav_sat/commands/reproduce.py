@@ -31,10 +31,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run-dir", type=Path, default=Path("runs/reproduce"),
                    help="where task results (policies, metrics) go; git-ignored")
     p.add_argument("--out", type=Path, default=Path("results"), help="where the table and figures go")
+    p.add_argument("--allow-dirty", action="store_true",
+                   help="run on a source tree with uncommitted changes; the table's commit then ends +dirty")
     add_backend_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
+    # A table names the commit it was made on: refuse uncommitted code, as the benchmarks do.
+    from mav_sat.experiments import provenance
+
+    try:
+        tree = provenance.start("reproduce", allow_dirty=args.allow_dirty).tree
+    except provenance.DirtyTreeError as exc:
+        print(f"mav-sat reproduce: error: {exc}", file=sys.stderr)
+        return 2
     from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
     from mav_sat.experiments.sweep import make_backend, parse_overrides
 
@@ -46,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     command = _command_line(sys.argv)
     try:
         table = reproduce(cfg, args.run_dir, args.out, backend, retries=args.retries,
-                          progress=not args.no_progress, command=command)
+                          progress=not args.no_progress, command=command,
+                          commit=tree.commit + ("+dirty" if tree.dirty else ""))
     except RuntimeError as exc:
         print(f"mav-sat reproduce: {exc}", file=sys.stderr)
         return 1

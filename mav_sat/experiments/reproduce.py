@@ -32,11 +32,10 @@ from typing import Any
 import numpy as np
 
 from mav_sat._util.fileio import atomic_write_text
-from mav_sat.experiments import figures
+from mav_sat.experiments import figures, provenance
 from mav_sat.experiments.paper import paper_value
 from mav_sat.experiments.sweep import Grid, Overrides, file_path, run_tasks
 from mav_sat.experiments.sweep.engine import Backend
-from mav_sat.learning.training import git_commit
 
 log = logging.getLogger(__name__)
 METHODS = ("G", "D", "P1")
@@ -80,9 +79,13 @@ def _cpu_now() -> tuple[float, float]:
 
 def reproduce(
     config: ReproduceConfig, run_dir: Path, out_dir: Path, backend: Backend, retries: int = 2,
-    progress: bool = True, command: str | None = None,
+    progress: bool = True, command: str | None = None, commit: str | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the reproduction and write the table and figures; returns table1.json.
+
+    ``commit``: what the table names as the code's commit (default: the source tree's, from
+    :func:`mav_sat.experiments.provenance.tree_state`, ending ``+dirty`` when the tree has
+    uncommitted changes outside ``results/`` and ``runs/``; the table then opens with a warning).
 
     Raises:
         RuntimeError: some task failed every attempt (finished ones stay stored).
@@ -90,7 +93,9 @@ def reproduce(
     t0 = time.perf_counter()
     cpu0 = _cpu_now()
     load0 = os.getloadavg()
-    commit = git_commit()
+    if commit is None:
+        tree = provenance.tree_state()
+        commit = tree.commit + ("+dirty" if tree.dirty else "")
     grid = config.grid()
     if config.fig3_run >= config.runs:
         raise ValueError(f"fig3_run {config.fig3_run} must be < runs {config.runs}")
@@ -181,7 +186,11 @@ def checks(grid: Grid, rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def table_markdown(table: dict[str, Any]) -> str:
     cfg, tm = table["config"], table["timing"]
-    lines = [
+    lines = []
+    if str(table["commit"]).endswith("+dirty") or table["commit"] == "unknown":
+        lines += [f"**DIRTY TREE: reproduced on uncommitted changes ({table['commit']}); this table is not "
+                  "reproducible from a commit.**", ""]
+    lines += [
         "# Table 1, reproduced",
         "",
         f"Mean F ± std over {cfg['runs']} independent runs per row (std over runs, ddof = 0). Each run "
