@@ -6,6 +6,7 @@ Reads README.md, results/*.json and the shipped policies' metadata; runs no benc
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -76,10 +77,29 @@ def _git(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=30)
 
 
-@pytest.mark.parametrize("name", BENCHMARKS)
-def test_each_benchmark_result_comes_from_a_clean_commit_of_this_history(name):
-    sha, dirty = source_commit(json.loads((ROOT / "results" / f"{name}.json").read_text()))
-    assert not dirty, f"results/{name}.json was measured on a dirty tree ({sha})"
+#: Stored results that must come from a clean commit of this history: the benchmarks', Table 1's
+#: (``mav-sat reproduce``) and the scaling study's (``tools/scaling.py``, whose commit is in its .md).
+#: Table 1 and the scaling study are still the ones made on a dirty tree: a strict xfail, so the
+#: test fails (XPASS) once they are re-made and the mark must go.
+CLEAN_RESULTS = (*BENCHMARKS, *(pytest.param(n, marks=pytest.mark.xfail(
+    strict=True, reason=f"results/{n} still from a dirty tree; re-make it from a clean commit (issue 13)"))
+    for n in ("table1", "scaling")))
+_SCALING_COMMIT = re.compile(
+    r"^Command: `python tools/scaling\.py[^`]*` \(commit (?P<commit>[0-9a-f]{40}(?:\+dirty)?|unknown)\)", flags=re.M)
+
+
+def _stored_commit(name: str) -> tuple[str, bool]:
+    if name == "scaling":
+        m = _SCALING_COMMIT.search((ROOT / "results" / "scaling.md").read_text(encoding="utf-8"))
+        assert m, "results/scaling.md names no commit in its Command line"
+        return source_commit({"commit": m.group("commit")})
+    return source_commit(json.loads((ROOT / "results" / f"{name}.json").read_text()))
+
+
+@pytest.mark.parametrize("name", CLEAN_RESULTS)
+def test_each_stored_result_comes_from_a_clean_commit_of_this_history(name):
+    sha, dirty = _stored_commit(name)
+    assert not dirty, f"results/{name} was measured on a dirty tree ({sha})"
     try:
         if _git("rev-parse", "--git-dir").returncode != 0:
             pytest.skip("not a git checkout: the commit cannot be looked up")
@@ -89,4 +109,4 @@ def test_each_benchmark_result_comes_from_a_clean_commit_of_this_history(name):
             _git("cat-file", "-e", f"{sha}^{{commit}}").returncode != 0:
         pytest.skip("shallow clone: the measured commit is not here")
     assert _git("merge-base", "--is-ancestor", sha, "HEAD").returncode == 0, \
-        f"results/{name}.json was measured on {sha}, which is not in this branch's history"
+        f"results/{name} was measured on {sha}, which is not in this branch's history"
