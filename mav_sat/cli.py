@@ -1,8 +1,11 @@
 """The ``mav-sat`` command: a thin dispatcher over ``mav_sat.commands``.
 
 ``main(argv)`` is importable and returns an exit code, so tests call it in-process.
-Errors a user can fix (bad arguments, bad files) print one clear line and exit 2; nothing
-is half-written when they happen.
+Errors a user can fix (:class:`mav_sat.errors.UserError`: bad arguments, bad files, a missing
+extra) and the environment's refusals (``OSError``: a file that cannot be read or written, a
+port in use) print one clear line and exit 2 (with ``-v`` the traceback too); nothing is
+half-written when they happen. Any other exception is a bug: its traceback is printed, always,
+and the exit code is 1.
 """
 
 from __future__ import annotations
@@ -11,7 +14,14 @@ import argparse
 import importlib
 import logging
 import sys
+import traceback
 from collections.abc import Sequence
+
+from mav_sat import __version__
+from mav_sat._util.cli_options import HelpFormatter, attach_triple_values
+from mav_sat.errors import UserError
+
+__all__ = ["COMMANDS", "UserError", "build_parser", "main"]
 
 #: Sub-commands, in help order; each names its module in ``mav_sat.commands``.
 COMMANDS: tuple[str, ...] = (
@@ -25,9 +35,8 @@ COMMANDS: tuple[str, ...] = (
     "mission",
 )
 
-
-class UserError(Exception):
-    """An error the user can fix; printed without a traceback."""
+#: Options whose value is three numbers (``NumberTriple``); ``OPT -A,B,C`` is read as ``OPT=-A,B,C``.
+TRIPLE_OPTIONS = ("--area-origin",)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,12 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Cooperative search and track of rogue drones (Valianti et al.): "
         "train, evaluate, optimise, fly.",
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output (-v info, -vv debug); tracebacks of user errors too")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         mod = importlib.import_module(f"mav_sat.commands.{name.replace('-', '_')}")
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP,
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                           formatter_class=HelpFormatter)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
@@ -49,19 +60,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(attach_triple_values(sys.argv[1:] if argv is None else argv, TRIPLE_OPTIONS))
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     try:
         return int(args._run(args) or 0)
-    except (UserError, ValueError, FileNotFoundError) as exc:
-        print(f"mav-sat {args.command}: error: {exc}", file=sys.stderr)
+    except (UserError, OSError) as exc:
+        if args.verbose:
+            traceback.print_exc()
+        print(f"mav-sat {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"mav-sat {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: say where it came from, always
+        traceback.print_exc()
+        print(f"mav-sat {args.command}: internal error (a bug, not your input; please report it with "
+              f"the traceback above): {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 if __name__ == "__main__":

@@ -20,8 +20,11 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
+import struct
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,7 +32,9 @@ from typing import Any
 import numpy as np
 
 from mav_sat._util.fileio import atomic_write_bytes
+from mav_sat.errors import UserError
 from mav_sat.learning.features import N_FEATURES, team_features
+from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import ENV_ID, Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows
 
@@ -38,7 +43,7 @@ _REQUIRED_META = ("format_version", "env_id", "scenario", "tile_coder", "feature
                   "reward", "train_config", "seed", "commit", "evaluation", "checksum")
 
 
-class PolicyError(ValueError):
+class PolicyError(UserError, ValueError):
     """A policy file that cannot be used; the message says what is wrong and what was expected."""
 
 
@@ -147,32 +152,25 @@ def load_policy(
         expect_actions: if given, the policy's action list must equal it.
 
     Raises:
-        PolicyError: for a missing, truncated, corrupted, future-version or mismatched file.
+        PolicyError: for every file that cannot be used (missing, empty, truncated, corrupted
+            anywhere, unknown or pickled members, future version, mismatched, non-finite
+            weights, metadata of the wrong shape), with a one-line message; never another
+            exception for what the file holds.
     """
     p = Path(path)
     where = f"policy file {p}"
     if not p.is_file():
         raise PolicyError(f"{where} does not exist (expected a .npz written by 'mav-sat train')")
+    arrays = _read_members(p, where)
+    weights, meta_bytes = arrays["weights"], arrays["meta"]
     try:
-        with np.load(p, allow_pickle=False) as z:
-            names = set(z.files)
-            missing = {"weights", "meta"} - names
-            if missing:
-                raise PolicyError(f"{where}: missing array(s) {sorted(missing)}; expected 'weights' and 'meta'")
-            weights = z["weights"]
-            meta_bytes = z["meta"]
-    except PolicyError:
-        raise
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as exc:
-        raise PolicyError(f"{where} is not a readable .npz (truncated or corrupted?): {exc}") from exc
-    try:
-        meta = json.loads(bytes(meta_bytes.astype(np.uint8)).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
-        raise PolicyError(f"{where}: metadata is not valid JSON (corrupted?): {exc}") from exc
+        meta = json.loads(meta_bytes.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise PolicyError(f"{where}: metadata is not valid JSON (corrupted?): {_short(exc)}") from exc
     if not isinstance(meta, dict):
-        raise PolicyError(f"{where}: metadata must be a JSON object")
+        raise PolicyError(f"{where}: metadata must be a JSON object, got {type(meta).__name__}")
     version = meta.get("format_version")
-    if not isinstance(version, int):
+    if not isinstance(version, int) or isinstance(version, bool):
         raise PolicyError(f"{where}: no integer format_version in the metadata")
     if version > FORMAT_VERSION:
         raise PolicyError(f"{where} has format version {version}, newer than this mav_sat reads "
@@ -183,26 +181,30 @@ def load_policy(
     if missing_keys:
         raise PolicyError(f"{where}: metadata lacks {missing_keys}")
     stated = meta.pop("checksum")
-    if _checksum(weights, meta) != stated:
+    if not isinstance(stated, str) or _checksum(weights, meta) != stated:
         raise PolicyError(f"{where}: checksum mismatch: the weights or metadata were changed or "
                           f"corrupted after the file was written")
+    _check_meta_types(meta, where)
     if meta["env_id"] != ENV_ID:
         raise PolicyError(f"{where} was trained on environment {meta['env_id']!r}, but this code is {ENV_ID!r}")
     try:
         scenario = Scenario.from_dict(meta["scenario"])
         coder_cfg = TileCoderConfig.from_dict(meta["tile_coder"])
-    except (TypeError, ValueError) as exc:
-        raise PolicyError(f"{where}: invalid scenario or tile coder in metadata: {exc}") from exc
-    if meta["actions"] != list(scenario.action_names):
-        raise PolicyError(f"{where}: action list {meta['actions']} does not match its scenario's "
-                          f"{list(scenario.action_names)}")
+        action_names = list(scenario.action_names)
+    except (TypeError, ValueError, KeyError, IndexError, OverflowError) as exc:
+        raise PolicyError(f"{where}: invalid scenario or tile coder in metadata: {_short(exc)}") from exc
+    if meta["actions"] != action_names:
+        raise PolicyError(f"{where}: action list {meta['actions']} does not match its scenario's {action_names}")
     if expect_scenario is not None and scenario != expect_scenario:
         diff = "; ".join(scenario.mismatch(expect_scenario))
         raise PolicyError(f"{where} was trained for another scenario (policy != expected: {diff})")
     if expect_actions is not None and tuple(meta["actions"]) != tuple(expect_actions):
         raise PolicyError(f"{where}: actions {meta['actions']} but expected {list(expect_actions)}")
-    if meta["features"].get("n_features") != N_FEATURES:
-        raise PolicyError(f"{where}: {meta['features'].get('n_features')} features, expected {N_FEATURES}")
+    if meta["features"]["n_features"] != N_FEATURES:
+        raise PolicyError(f"{where}: {meta['features']['n_features']} features, expected {N_FEATURES}")
+    if not np.all(np.isfinite(weights)):
+        bad = int(np.count_nonzero(~np.isfinite(weights)))
+        raise PolicyError(f"{where}: {bad} weight(s) are NaN or infinite; a usable policy has finite weights")
     try:
         return Policy(
             scenario=scenario, coder_config=coder_cfg, weights=weights, reward=meta["reward"],
@@ -212,3 +214,103 @@ def load_policy(
         )
     except PolicyError as exc:
         raise PolicyError(f"{where}: {exc}") from exc
+
+
+#: The members of a policy file and the dtype each must have; any other member is refused.
+_MEMBERS: dict[str, np.dtype[Any]] = {"weights.npy": np.dtype(np.float32), "meta.npy": np.dtype(np.uint8)}
+#: Largest member (uncompressed bytes) a policy file may hold; shipped ones are < 20 MB.
+MAX_MEMBER_BYTES = 1 << 30
+#: What reading a damaged zip or .npy can raise (zipfile, zlib, numpy's header parser).
+_READ_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, OSError, EOFError, ValueError,
+                KeyError, NotImplementedError, RuntimeError, SyntaxError, TypeError, OverflowError,
+                struct.error, MemoryError)
+
+
+def _read_members(p: Path, where: str) -> dict[str, np.ndarray]:
+    """The two arrays of a policy file, read without ever unpickling and checked for kind.
+
+    The zip's member list is checked before anything is decompressed (exactly
+    ``weights.npy`` and ``meta.npy``: a data file that carries anything else, a pickle
+    above all, is refused unread), then each member's ``.npy`` header (dtype, C order,
+    and the data size the shape implies) before its data is used.
+    """
+    try:
+        with zipfile.ZipFile(p) as zf:
+            infos = zf.infolist()
+            names = [i.filename for i in infos]
+            unknown = sorted(set(names) - set(_MEMBERS))
+            if unknown:
+                raise PolicyError(f"{where}: unknown member(s) {unknown}; a policy file holds only "
+                                  f"'weights' and 'meta' (refused unread)")
+            if len(names) != len(set(names)):
+                raise PolicyError(f"{where}: repeated member(s) in the zip; corrupted or tampered with")
+            missing = sorted(m[:-4] for m in set(_MEMBERS) - set(names))
+            if missing:
+                raise PolicyError(f"{where}: missing array(s) {missing}; expected 'weights' and 'meta'")
+            out: dict[str, np.ndarray] = {}
+            for info in infos:
+                if info.file_size > MAX_MEMBER_BYTES:
+                    raise PolicyError(f"{where}: member {info.filename} claims {info.file_size} bytes, "
+                                      f"more than a policy holds ({MAX_MEMBER_BYTES})")
+                out[info.filename[:-4]] = _parse_npy(zf.read(info), info.filename, where)
+    except PolicyError:
+        raise
+    except _READ_ERRORS as exc:
+        raise PolicyError(f"{where} is not a readable .npz (truncated or corrupted?): "
+                          f"{type(exc).__name__}: {_short(exc)}") from exc
+    return out
+
+
+def _parse_npy(data: bytes, name: str, where: str) -> np.ndarray:
+    """A ``.npy`` member's array; its dtype must be the expected one (never an object)."""
+    fp = io.BytesIO(data)
+    version = np.lib.format.read_magic(fp)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fp)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fp)
+    else:
+        raise PolicyError(f"{where}: member {name} has .npy version {version}, expected 1.0 or 2.0")
+    want = _MEMBERS[name]
+    if dtype.hasobject:
+        raise PolicyError(f"{where}: member {name} holds Python objects (a pickle); refused unread")
+    if dtype != want or fortran:
+        raise PolicyError(f"{where}: member {name} must be a C-ordered {want} array, got "
+                          f"{dtype}{' (Fortran order)' if fortran else ''}")
+    count = math.prod(shape)
+    body = data[fp.tell():]
+    if len(body) != count * want.itemsize:
+        raise PolicyError(f"{where}: member {name} holds {len(body)} data bytes, its header says "
+                          f"{count * want.itemsize} (shape {shape})")
+    return np.frombuffer(body, dtype=want).reshape(shape).copy()
+
+
+def _check_meta_types(meta: dict[str, Any], where: str) -> None:
+    """Each metadata part has the JSON type the format defines (a checksummed file from a
+    foreign writer can still have them wrong)."""
+    def need(cond: bool, what: str) -> None:
+        if not cond:
+            raise PolicyError(f"{where}: metadata {what}")
+
+    for key in ("scenario", "tile_coder", "features", "train_config", "evaluation"):
+        need(isinstance(meta[key], dict), f"{key} must be a JSON object, got {type(meta[key]).__name__}")
+    for key in ("env_id", "commit", "reward"):
+        need(isinstance(meta[key], str), f"{key} must be a string, got {type(meta[key]).__name__}")
+    need(meta["reward"] in REWARDS, f"reward must be one of {REWARDS}, got {meta['reward']!r}")
+    need(isinstance(meta["actions"], list) and all(isinstance(a, str) for a in meta["actions"]),
+         "actions must be a list of action names")
+    need(meta["seed"] is None or (isinstance(meta["seed"], int) and not isinstance(meta["seed"], bool)),
+         f"seed must be an integer or null, got {meta['seed']!r}")
+    need(isinstance(meta.get("extra", {}), dict), "extra must be a JSON object")
+    feats = meta["features"]
+    n = feats.get("n_features")
+    need(isinstance(n, int) and not isinstance(n, bool), f"features.n_features must be an integer, got {n!r}")
+    e = feats.get("empty_distance_m", 0.0)
+    need(isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e),
+         f"features.empty_distance_m must be a finite number (m), got {e!r}")
+
+
+def _short(exc: BaseException) -> str:
+    """An exception's message on one line, at most 200 characters."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from mav_sat._util.cli_options import add_dataclass_options, overrides_from_args
+from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_triple_values, overrides_from_args
 from mav_sat.learning.episodes import EpisodesFileError, load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.viz import VizUnavailable
@@ -44,10 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="mav-sat-sitl",
         description="Multi-vehicle fake autopilot (PX4 or ArduPilot persona) with simulated rogue "
         "drones, ranging and ground truth, over MAVLink 2 on loopback UDP. See docs/sitl.md.",
+        formatter_class=HelpFormatter,
     )
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-v info, -vv debug)")
     g = p.add_argument_group("sitl")
-    names = add_dataclass_options(g, SitlConfig)
+    names = add_dataclass_options(g, SitlConfig, triples={"area_origin": "LAT LON ALT"})
     sc = p.add_argument_group("scenario (mav_sat.learning.scenario.Scenario; N = --vehicles, M = --targets)")
     sc_names = add_dataclass_options(sc, Scenario, include=SCENARIO_OPTIONS)
     lim = p.add_argument_group("vehicle dynamics")
@@ -86,7 +87,8 @@ def _speedup_max_alias(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(_speedup_max_alias(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(attach_triple_values(_speedup_max_alias(sys.argv[1:] if argv is None else argv),
+                                                  ("--area-origin",)))
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:

@@ -132,7 +132,9 @@ class SitlConfig:
         swarm_port_base: Companion i listens on host:swarm_port_base+i for swarm traffic.
         swarm_hub_port: Local port of the swarm hub socket (companions send here).
         swarm_rate_hz: Rate of each vehicle's GLOBAL_POSITION_INT on the swarm links (Hz).
-        area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of area corner (0, 0).
+        area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of area corner (0, 0);
+            on the command line three numbers LAT LON ALT (negative ones too) or
+            --area-origin=LAT,LON,ALT.
         home_spread_m: Spacing of vehicle homes along x around the agent start (m); 0 puts
             every home at the scenario's agent start, as in the paper.
         physics_dt_s: Fixed physics step (s); must divide the scenario's dt_s.

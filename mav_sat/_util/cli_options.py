@@ -3,7 +3,8 @@
 Each frozen config dataclass documents its fields in an ``Attributes:`` section of its
 docstring. :func:`field_docs` reads that section and :func:`add_dataclass_options` turns the
 fields into argparse options whose help text and defaults come from the dataclass itself, so
-the CLI can never drift from the code.
+the CLI can never drift from the code. :class:`HelpFormatter` shows every other option's
+default once, and only where the help text does not already say it.
 """
 
 from __future__ import annotations
@@ -11,9 +12,80 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import inspect
+import math
 import re
 import typing
 from typing import Any
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``argparse``'s defaults formatter, minus its duplicates and its ``(default: None)``.
+
+    The default is appended only to an option that takes a value, whose default is not
+    ``None`` (``None`` means "not given"; such options say in their help what happens then)
+    and whose help does not mention its default already (the generated dataclass options do).
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if (action.nargs == 0 or action.default in (None, [], ()) or action.default is argparse.SUPPRESS
+                or re.search(r"\bdefault\b", text, flags=re.I)):
+            return action.help
+        return super()._get_help_string(action)
+
+    def _format_args(self, action: argparse.Action, default_metavar: str) -> str:
+        if isinstance(action, NumberTriple):  # nargs="+" for parsing, three numbers to the user
+            return str(action.metavar)
+        return super()._format_args(action, default_metavar)
+
+
+class NumberTriple(argparse.Action):
+    """An option of three numbers, given as three values (``--area-origin -35.36 149.16 584``:
+    a leading minus is a number there, not an option) or as one comma-separated value
+    (``--area-origin=-35.36,149.16,584``; a value that starts with a minus needs the ``=``).
+
+    Stores the canonical text ``"A,B,C"`` (``repr`` of each float), the form config files use.
+    """
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: Any) -> None:
+        kwargs["nargs"] = "+"
+        kwargs.setdefault("metavar", "A B C")
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        items = list(values)
+        parts = items[0].split(",") if len(items) == 1 else items
+        try:
+            numbers = [float(v) for v in parts]
+        except ValueError:
+            numbers = []
+        if len(numbers) != 3 or not all(math.isfinite(v) for v in numbers):
+            shown = str(self.metavar)
+            raise argparse.ArgumentError(
+                self, f"expected three numbers {shown} (or {option_string}={shown.replace(' ', ',')}), "
+                      f"got {' '.join(items)!r}")
+        setattr(namespace, self.dest, ",".join(repr(v) for v in numbers))
+
+
+_TRIPLE_TEXT = re.compile(r"-[^,\s]*,[^,\s]+,[^,\s]+")
+
+
+def attach_triple_values(argv: typing.Sequence[str], options: typing.Iterable[str]) -> list[str]:
+    """``[OPT, "-35.3,149.1,584"]`` -> ``["OPT=-35.3,149.1,584"]`` for the given options.
+
+    argparse takes a value that starts with '-' and is not a plain negative number for an
+    option; a comma-separated triple with a negative first number is such a value. Only
+    tokens right after one of ``options`` that look like ``-A,B,C`` are joined.
+    """
+    opts = set(options)
+    out: list[str] = []
+    for a in argv:
+        if out and out[-1] in opts and _TRIPLE_TEXT.fullmatch(a):
+            out[-1] = f"{out[-1]}={a}"
+        else:
+            out.append(a)
+    return out
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -39,12 +111,16 @@ def add_dataclass_options(
     cls: type,
     include: typing.Iterable[str] | None = None,
     exclude: typing.Iterable[str] = (),
+    triples: dict[str, str] | None = None,
 ) -> list[str]:
     """Add ``--field-name`` options for the scalar fields of dataclass ``cls``.
 
     Defaults are left as ``None`` in the namespace (so "not given" is visible) and shown in
-    the help from the dataclass default. Returns the field names added.
+    the help from the dataclass default. ``triples`` maps ``str`` fields that hold three
+    comma-separated numbers to their metavar (``{"area_origin": "LAT LON ALT"}``): those take
+    :class:`NumberTriple` values. Returns the field names added.
     """
+    triples = triples or {}
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     added = []
@@ -56,7 +132,10 @@ def add_dataclass_options(
         default = f.default if f.default is not dataclasses.MISSING else None
         opt = "--" + f.name.replace("_", "-")
         help_text = f"{docs.get(f.name, '')} (default: {default!r})".replace("%", "%%")
-        if typ is bool:
+        if f.name in triples:
+            parser.add_argument(opt, dest=f.name, default=None, action=NumberTriple,
+                                metavar=triples[f.name], help=help_text)
+        elif typ is bool:
             parser.add_argument(opt, dest=f.name, default=None,
                                 action=argparse.BooleanOptionalAction, help=help_text)
         elif typ in (int, float, str):

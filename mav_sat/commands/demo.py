@@ -30,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from mav_sat.errors import UsageError
     from mav_sat.experiments.mission import MissionConfig, run_mission
     from mav_sat.experiments.paper import paper_value
     from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.policy import load_policy
 
     if args.seeded < 0:
-        raise ValueError(f"--seeded must be >= 0, got {args.seeded}")
+        raise UsageError(f"--seeded must be >= 0, got {args.seeded}")
     policy = load_policy(args.policy)
     sc = policy.scenario
     parts = [fig3_episode()] + ([sample_episodes(sc, args.seeded, 12345)] if args.seeded else [])

@@ -34,20 +34,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from mav_sat.errors import UsageError, user_values
     from mav_sat.experiments.paper import paper_value
     from mav_sat.learning.episodes import resolve_episodes
     from mav_sat.learning.training import evaluate_policy
     from mav_sat.policy import load_policy
 
     if args.episodes is not None and args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     from mav_sat.viz import options_from_args
 
     if args.record_episodes < 1:
-        raise ValueError(f"--record-episodes must be >= 1, got {args.record_episodes}")
+        raise UsageError(f"--record-episodes must be >= 1, got {args.record_episodes}")
     rec_options = options_from_args(args)
     policy = load_policy(args.policy)
-    episodes = resolve_episodes(policy.scenario, args.episodes, args.seed, args.episodes_file)
+    with user_values():
+        episodes = resolve_episodes(policy.scenario, args.episodes, args.seed, args.episodes_file)
     f = evaluate_policy(policy, episodes)
     recorded = _record(rec_options, policy, episodes, args.record_episodes, args.record_p1)
     n = policy.scenario.n_agents

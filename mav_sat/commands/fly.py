@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="TOML file of controller settings (field names; flags override it)")
-    names = add_dataclass_options(p, ControllerConfig)
+    names = add_dataclass_options(p, ControllerConfig, triples={"area_origin": "LAT LON ALT"})
     p.set_defaults(_fly_names=names)
     from mav_sat.viz import add_recording_args
 
@@ -41,18 +41,20 @@ def load_key(path: str) -> bytes:
 
 def config_from_args(args: argparse.Namespace) -> Any:
     from mav_sat._util.cli_options import overrides_from_args
+    from mav_sat.errors import UsageError, user_values
     from mav_sat.onboard.controller.config import ControllerConfig, load_toml
 
-    base: dict[str, Any] = load_toml(args.config) if args.config else {}
-    cfg = ControllerConfig.from_mapping(base, source=str(args.config or "defaults"))
-    cfg = cfg.replace(**overrides_from_args(args, args._fly_names))
+    with user_values():
+        base: dict[str, Any] = load_toml(args.config) if args.config else {}
+        cfg = ControllerConfig.from_mapping(base, source=str(args.config or "defaults"))
+        cfg = cfg.replace(**overrides_from_args(args, args._fly_names))
     if not cfg.policy:
-        raise ValueError("no policy: give --policy FILE (or policy = \"...\" in the --config file)")
+        raise UsageError("no policy: give --policy FILE (or policy = \"...\" in the --config file)")
     return cfg
 
 
 def load_checked_policy(cfg: Any) -> Any:
-    """The policy, refused (PolicyError, a ValueError) unless it fits the configuration."""
+    """The policy, refused (PolicyError, a UserError) unless it fits the configuration."""
     from mav_sat.learning.scenario import Scenario
     from mav_sat.policy import PolicyError, load_policy
 
@@ -87,12 +89,18 @@ def build_controller(cfg: Any, recorder: Any = None) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mav_sat.errors import UsageError
     from mav_sat.onboard.link.base import LinkError
     from mav_sat.viz import options_from_args, start
 
     cfg = config_from_args(args)
     recorder = start(options_from_args(args))  # None unless --save/--connect: rerun never imported
-    ctl = build_controller(cfg, recorder)
+    try:
+        ctl = build_controller(cfg, recorder)
+    except LinkError as exc:  # a connection string that cannot be opened (bad URL, busy port)
+        if recorder is not None:
+            recorder.close()
+        raise UsageError(str(exc)) from exc
 
     def on_signal(signum: int, _frame: Any) -> None:
         ctl.stop_requested = signal.Signals(signum).name

@@ -34,18 +34,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
+
+    from mav_sat.errors import UsageError, user_values
     from mav_sat.experiments.mission import MissionConfig, parse_faults, run_mission
 
     if args.vehicles < 1:
-        raise ValueError(f"--vehicles must be >= 1, got {args.vehicles}")
+        raise UsageError(f"--vehicles must be >= 1, got {args.vehicles}")
     if args.episodes_file and (args.episodes is not None or args.seed is not None):
-        raise ValueError("give either --episodes-file or --episodes/--seed, not both")
+        raise UsageError("give either --episodes-file or --episodes/--seed, not both")
+    if not (args.speedup > 0 and math.isfinite(args.speedup)):
+        raise UsageError(f"--speedup must be > 0, got {args.speedup}")
+    if args.port_base and args.vehicles > 10:
+        raise UsageError("--port-base layouts hold at most 10 vehicles; use the PX4 defaults (0)")
+    with user_values():
+        faults = parse_faults(args.faults)
     cfg = MissionConfig(
         vehicles=args.vehicles, policy=args.policy,
         episodes=None if args.episodes_file else (5 if args.episodes is None else args.episodes),
         seed=None if args.episodes_file else (12345 if args.seed is None else args.seed),
         episodes_file=args.episodes_file, speedup=args.speedup, autopilot=args.autopilot,
-        backend=args.backend, faults=parse_faults(args.faults), port_base=args.port_base,
+        backend=args.backend, faults=faults, port_base=args.port_base,
         signing_key=args.signing_key, controller_signing_key=args.controller_signing_key,
         workdir=args.workdir, record=args.save)
 

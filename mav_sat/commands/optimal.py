@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mav_sat._util.cli_options import overrides_from_args
+    from mav_sat.errors import UserError, user_values
     from mav_sat.learning.episodes import resolve_episodes
     from mav_sat.learning.scenario import Scenario
     from mav_sat.optimal import solve_episodes
@@ -82,8 +83,9 @@ def run(args: argparse.Namespace) -> int:
     overrides["n_agents"] = args.agents
     if args.targets is not None:
         overrides["n_targets"] = args.targets
-    scenario = Scenario(**overrides)
-    episodes = resolve_episodes(scenario, args.episodes, args.seed, args.episodes_file)
+    with user_values():
+        scenario = Scenario(**overrides)
+        episodes = resolve_episodes(scenario, args.episodes, args.seed, args.episodes_file)
     if args.method in ("milp", "auto"):
         _check_highspy(args.method, scenario)
 
@@ -92,8 +94,6 @@ def run(args: argparse.Namespace) -> int:
         res = solve_episodes(scenario, episodes, method=args.method, time_limit_s=args.time_limit,
                              progress=bar.update if bar is not None else None)
     except ImportError as exc:  # highspy missing for episodes the DP cannot certify
-        from mav_sat.cli import UserError
-
         raise UserError(str(exc)) from None
     finally:
         if bar is not None:
@@ -147,7 +147,7 @@ def _check_highspy(method: str, scenario) -> None:
     try:
         import highspy  # noqa: F401
     except ImportError:
-        from mav_sat.cli import UserError
+        from mav_sat.errors import UserError
 
         if method == "milp" or 1 < scenario.n_agents < scenario.n_targets:
             raise UserError(f"--method {method} needs the MILP solver highspy: "

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from mav_sat.commands.sweep import add_backend_arguments, csv_list
+from mav_sat.errors import user_values
 
 HELP = ("reproduce the paper's evaluation (20 runs x N in {2, 4} x reward in {G, D}, P1 on the same "
         "episodes): results/table1.{md,json} and fig2-4 PNGs; resumes after an interruption")
@@ -38,11 +39,12 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
     from mav_sat.experiments.sweep import make_backend, parse_overrides
 
-    cfg = ReproduceConfig(runs=args.runs, episodes=args.episodes, agents=tuple(args.agents),
-                          eval_episodes=args.eval_episodes, base_seed=args.seed,
-                          overrides=parse_overrides(args.overrides), filter_size=args.filter_size)
-    cfg.grid()  # validate before starting workers
-    backend = make_backend(args.backend, workers=args.workers, address=args.address)
+    with user_values():
+        cfg = ReproduceConfig(runs=args.runs, episodes=args.episodes, agents=tuple(args.agents),
+                              eval_episodes=args.eval_episodes, base_seed=args.seed,
+                              overrides=parse_overrides(args.overrides), filter_size=args.filter_size)
+        cfg.grid().train_tasks()  # validate every run's configuration before starting workers
+        backend = make_backend(args.backend, workers=args.workers, address=args.address)
     command = _command_line(sys.argv)
     try:
         table = reproduce(cfg, args.run_dir, args.out, backend, retries=args.retries,

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from mav_sat._util.fileio import atomic_write_text
+from mav_sat.errors import user_values
 
 HELP = ("train every (agents, reward) pair RUNS times on a local process pool or a Ray cluster; "
         "resumable, each run's policy and metrics written atomically under --out")
@@ -61,10 +62,12 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.experiments.sweep import Grid, make_backend, parse_overrides, run_tasks
     from mav_sat.experiments.sweep.grid import cell_summary
 
-    grid = Grid(agents=tuple(args.agents), rewards=tuple(args.reward), runs=args.runs,
-                episodes=args.episodes, targets=args.targets, base_seed=args.seed,
-                final_eval_episodes=args.eval_episodes, overrides=parse_overrides(args.overrides))
-    backend = make_backend(args.backend, workers=args.workers, address=args.address)
+    with user_values():
+        grid = Grid(agents=tuple(args.agents), rewards=tuple(args.reward), runs=args.runs,
+                    episodes=args.episodes, targets=args.targets, base_seed=args.seed,
+                    final_eval_episodes=args.eval_episodes, overrides=parse_overrides(args.overrides))
+        grid.train_tasks()  # builds every run's configuration: refused values show here
+        backend = make_backend(args.backend, workers=args.workers, address=args.address)
     out: Path = args.out
     report = run_tasks(grid.train_tasks(), out, backend, retries=args.retries,
                        progress=not args.no_progress, desc=f"sweep ({args.backend})",

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from mav_sat._util.cli_options import add_dataclass_options, overrides_from_args
+from mav_sat.errors import UsageError, user_values
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig
 from mav_sat.learning.training import TrainConfig
@@ -44,25 +45,26 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.learning.training import Trainer, evaluate_policy, remove_quietly, sidecar_paths, write_curve
     from mav_sat.policy import save_policy
 
-    scenario = Scenario(n_agents=args.agents, n_targets=args.targets,
-                        **overrides_from_args(args, _SCENARIO_FIELDS))
-    config = TrainConfig(**overrides_from_args(args, _TRAIN_FIELDS))
-    coder_cfg = TileCoderConfig(**overrides_from_args(args, _CODER_FIELDS))
+    with user_values():
+        scenario = Scenario(n_agents=args.agents, n_targets=args.targets,
+                            **overrides_from_args(args, _SCENARIO_FIELDS))
+        config = TrainConfig(**overrides_from_args(args, _TRAIN_FIELDS))
+        coder_cfg = TileCoderConfig(**overrides_from_args(args, _CODER_FIELDS))
     if args.checkpoint_every < 1:
-        raise ValueError("--checkpoint-every must be >= 1")
+        raise UsageError("--checkpoint-every must be >= 1")
     out: Path = args.out
     if out.suffix != ".npz":
-        raise ValueError(f"--out must end in .npz, got {out}")
+        raise UsageError(f"--out must end in .npz, got {out}")
     side = sidecar_paths(out)
     trainer = Trainer(scenario, config, coder_cfg)
     state = None
     if args.resume:
         if not side["checkpoint"].exists():
-            raise ValueError(f"--resume: no checkpoint {side['checkpoint']} to resume from")
+            raise UsageError(f"--resume: no checkpoint {side['checkpoint']} to resume from")
         state = trainer.load_checkpoint(side["checkpoint"])
         print(f"resuming at episode {state.episodes_done} of {config.episodes}", file=sys.stderr)
     elif side["checkpoint"].exists():
-        raise ValueError(f"checkpoint {side['checkpoint']} exists: pass --resume to continue that run, "
+        raise UsageError(f"checkpoint {side['checkpoint']} exists: pass --resume to continue that run, "
                          f"or delete it to start over")
 
     bar = None

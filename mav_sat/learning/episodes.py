@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from mav_sat._util.fileio import atomic_write_text
+from mav_sat.errors import UsageError, UserError
 from mav_sat.learning.scenario import SIDES, Scenario, target_trajectories
 
 
@@ -134,7 +135,7 @@ def fig3_episode() -> Episodes:
 
 
 # -- files -------------------------------------------------------------------------------
-class EpisodesFileError(ValueError):
+class EpisodesFileError(UserError, ValueError):
     """An episodes file that cannot be used, with the episode and field at fault."""
 
 
@@ -209,7 +210,7 @@ def resolve_episodes(
     """The CLI rule shared by every tool: an episodes file, or ``n`` episodes from ``seed``."""
     if episodes_file is not None:
         if n is not None or seed is not None:
-            raise ValueError("give either --episodes-file or --episodes/--seed, not both")
+            raise UsageError("give either --episodes-file or --episodes/--seed, not both")
         return load_episodes_file(episodes_file, scenario)
     return sample_episodes(scenario, default_n if n is None else n,
                            default_seed if seed is None else seed)

@@ -30,6 +30,7 @@ import numpy as np
 
 from mav_sat._util.fileio import atomic_write_bytes, atomic_write_text
 from mav_sat._util.jit import require_numba
+from mav_sat.errors import UserError
 from mav_sat.learning.episodes import Episodes, sample_episodes
 from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import Scenario
@@ -38,6 +39,10 @@ from mav_sat.policy import Policy
 
 log = logging.getLogger(__name__)
 CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(UserError, ValueError):
+    """A checkpoint beside ``--out`` that cannot be resumed (unreadable, other version, other run)."""
 
 
 @dataclass(frozen=True)
@@ -173,14 +178,14 @@ class Trainer:
                 weights = z["weights"]
                 meta = json.loads(bytes(z["meta"]).decode("utf-8"))
         except Exception as exc:  # any unreadable checkpoint: say so, never half-resume
-            raise ValueError(f"checkpoint {path} is unreadable ({exc}); delete it to start over") from exc
+            raise CheckpointError(f"checkpoint {path} is unreadable ({exc}); delete it to start over") from exc
         if meta.get("checkpoint_version") != CHECKPOINT_VERSION:
-            raise ValueError(f"checkpoint {path} has version {meta.get('checkpoint_version')}, "
+            raise CheckpointError(f"checkpoint {path} has version {meta.get('checkpoint_version')}, "
                              f"expected {CHECKPOINT_VERSION}")
         mine = self.identity()
         diff = [k for k in mine if meta.get(k) != mine[k]]
         if diff:
-            raise ValueError(f"checkpoint {path} belongs to another run: {diff} differ; "
+            raise CheckpointError(f"checkpoint {path} belongs to another run: {diff} differ; "
                              f"resume with the same arguments, or delete it")
         state = self.fresh_state()
         state.weights = weights

@@ -8,13 +8,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mav_sat.errors import SigningKeyError
+
 
 def load_signing_key(path: str) -> bytes:
-    """Read a 32-byte signing key; ``ValueError`` says what the file held instead."""
+    """Read a 32-byte signing key; ``SigningKeyError`` (a ``ValueError``) says what the file
+    held instead."""
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
-        raise ValueError(f"cannot read --signing-key {path}: {exc.strerror or exc}") from exc
+        raise SigningKeyError(f"cannot read --signing-key {path}: {exc.strerror or exc}") from exc
     text = data.strip()
     if len(text) == 64:
         try:
@@ -23,4 +26,4 @@ def load_signing_key(path: str) -> bytes:
             pass
     if len(data) == 32:
         return data
-    raise ValueError(f"--signing-key {path}: expected 32 raw bytes or 64 hex digits, got {len(data)} bytes")
+    raise SigningKeyError(f"--signing-key {path}: expected 32 raw bytes or 64 hex digits, got {len(data)} bytes")

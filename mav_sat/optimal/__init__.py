@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mav_sat.errors import ConfigError
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.rewards import detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario
@@ -138,15 +139,15 @@ def solve_episodes(
     """
     t_start = time.perf_counter()
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise ConfigError(f"method must be one of {METHODS}, got {method!r}")
     n, m, t1 = scenario.n_agents, scenario.n_targets, scenario.horizon_steps + 1
     if method == "dp" and 1 < n < m:
-        raise ValueError(f"method 'dp' needs one agent or at least as many agents as targets "
+        raise ConfigError(f"method 'dp' needs one agent or at least as many agents as targets "
                          f"(N={n}, M={m}); use 'milp' or 'auto'")
     if milp_model not in MILP_MODELS:
-        raise ValueError(f"milp_model must be one of {MILP_MODELS}, got {milp_model!r}")
+        raise ConfigError(f"milp_model must be one of {MILP_MODELS}, got {milp_model!r}")
     if time_limit_s is not None and not time_limit_s > 0:
-        raise ValueError(f"time limit must be > 0 s, got {time_limit_s!r}")
+        raise ConfigError(f"time limit must be > 0 s, got {time_limit_s!r}")
     targets = episodes.trajectories(scenario)
     n_ep = len(episodes)
     lattice = build_lattice(scenario)

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from mav_sat.errors import UsageError, UserError
+
 if TYPE_CHECKING:
     from mav_sat.viz.recorder import Recorder
 
@@ -30,7 +32,7 @@ DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 _INSTALL_HINT = "pip install 'mav_sat[viz]' (rerun-sdk 0.41)"
 
 
-class VizUnavailable(RuntimeError):
+class VizUnavailable(UserError, RuntimeError):
     """A recording was asked for but rerun-sdk is not installed (or the sink cannot be used)."""
 
 
@@ -108,10 +110,10 @@ def normalise_connect_url(text: str) -> str:
     if "://" not in t:
         host, _, port = t.rpartition(":")
         if not host or not port.isdigit():
-            raise ValueError(f"--connect must be PORT, HOST:PORT or rerun+http://HOST:PORT/proxy, got {text!r}")
+            raise UsageError(f"--connect must be PORT, HOST:PORT or rerun+http://HOST:PORT/proxy, got {text!r}")
         return f"rerun+http://{host}:{int(port)}/proxy"
     if not t.startswith(("rerun://", "rerun+http://", "rerun+https://")) or not t.rstrip("/").endswith("/proxy"):
-        raise ValueError(f"--connect URL must look like rerun+http://HOST:PORT/proxy, got {text!r}")
+        raise UsageError(f"--connect URL must look like rerun+http://HOST:PORT/proxy, got {text!r}")
     return t
 
 
@@ -141,7 +143,7 @@ def options_from_args(args: argparse.Namespace) -> RecordingOptions:
     headless = bool(getattr(args, "headless", False))
     rid = getattr(args, "recording_id", None)
     if rid is not None and not str(rid).strip():
-        raise ValueError("--recording-id must not be empty")
+        raise UsageError("--recording-id must not be empty")
     return RecordingOptions(save_path=getattr(args, "save", None), connect_url=url, headless=headless,
                             recording_id=rid, spawn_viewer=(connect == DEFAULT_CONNECT_URL and not headless),
                             blueprint=bool(getattr(args, "blueprint", True)))

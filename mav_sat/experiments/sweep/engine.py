@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from mav_sat._util.fileio import atomic_write_bytes, atomic_write_text
+from mav_sat.errors import UserError
 
 log = logging.getLogger(__name__)
 RESULT_VERSION = 1
@@ -73,7 +74,7 @@ class Task:
     cost: float = 1.0
 
 
-class SweepMismatchError(ValueError):
+class SweepMismatchError(UserError, ValueError):
     """A result file in the sweep directory belongs to a different task definition."""
 
 

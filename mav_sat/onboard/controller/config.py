@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ControllerConfig", "load_toml", "FAILSAFES", "RECOVERIES"]
+__all__ = ["ControllerConfig", "load_toml", "parse_area_origin", "FAILSAFES", "RECOVERIES"]
 
 FAILSAFES = ("rtl", "land")
 RECOVERIES = ("resume", "stay")
@@ -40,8 +40,10 @@ class ControllerConfig:
             none to fly search-only (no detections).
         backend: MAVLink library of the autopilot link: pymavlink or mavsdk.
         flavour: Autopilot flavour px4 or ardupilot; empty to take it from the HEARTBEAT.
-        area_origin: Geodetic position LAT,LON,ALT of the area corner (0, 0); empty places the
-            area so that the vehicle's home is the scenario's agent start.
+        area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of the area corner
+            (0, 0); on the command line three numbers LAT LON ALT (negative ones too) or
+            --area-origin=LAT,LON,ALT. Empty places the area so that the vehicle's home is the
+            scenario's agent start.
         altitude: Flight altitude above home (m).
         alt_min_m: Lowest altitude the geofence allows (m).
         alt_max_m: Highest altitude the geofence allows (m).
@@ -151,6 +153,8 @@ class ControllerConfig:
         for name in ("offboard_port_base", "swarm_port_base"):
             p = getattr(self, name)
             need(isinstance(p, int) and 1024 <= p + self.agent <= 65535, f"{name} {p} + agent is not a port")
+        if self.area_origin:
+            parse_area_origin(self.area_origin)
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -192,6 +196,21 @@ class ControllerConfig:
                 raise ValueError(f"{source}: {k} must be {typ.__name__}, got {v!r}")
             kw[k] = v
         return cls(**kw)
+
+
+def parse_area_origin(text: str) -> tuple[float, float, float]:
+    """``"LAT,LON,ALT"`` -> (lat_deg, lon_deg, alt_m AMSL), refused (``ValueError``) unless
+    three finite numbers with |lat| <= 85 deg, |lon| <= 180 deg and alt in [-500, 9000] m."""
+    try:
+        lat, lon, alt = (float(p) for p in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"invalid controller configuration: area_origin must be LAT,LON,ALT "
+                         f"(deg, deg, m), got {text!r}") from None
+    if not (math.isfinite(lat) and -85.0 <= lat <= 85.0 and math.isfinite(lon) and -180.0 <= lon <= 180.0
+            and math.isfinite(alt) and -500.0 <= alt <= 9000.0):
+        raise ValueError(f"invalid controller configuration: area_origin {text!r}: need |lat| <= 85, "
+                         f"|lon| <= 180, alt in [-500, 9000] m")
+    return lat, lon, alt
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -1,0 +1,50 @@
+"""Errors a user can fix, kept apart from bugs.
+
+``mav-sat`` (``mav_sat.cli``) prints a :class:`UserError` as one line and exits 2; any other
+exception is a bug: its traceback is printed and the exit code is 1. Each kind of bad input
+has its own subclass, raised where the input enters (a file is read, a configuration is
+built from the user's values, an option is checked). The subclasses also derive from
+``ValueError`` so that library callers that caught ``ValueError`` keep working.
+
+Standard library only; every module may import this one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+__all__ = ["UserError", "UsageError", "ConfigError", "SigningKeyError", "user_values"]
+
+
+class UserError(Exception):
+    """An error the user can fix (bad argument, bad file, missing extra); the message says
+    what was expected, what came, and how to fix it. Printed without a traceback."""
+
+
+class UsageError(UserError, ValueError):
+    """A command-line option's value, or a combination of options, that cannot be used."""
+
+
+class ConfigError(UserError, ValueError):
+    """Settings (from options or a TOML file) that a configuration dataclass refuses."""
+
+
+class SigningKeyError(UserError, ValueError):
+    """A MAVLink signing-key file that is missing, unreadable or not 32 bytes."""
+
+
+@contextmanager
+def user_values(what: str = "") -> Iterator[None]:
+    """Inside the block, a ``ValueError`` is a refusal of values the user gave: it is raised
+    again as :class:`ConfigError` (prefixed with ``what``, if given).
+
+    Wrap only the construction of configuration objects from user values, never a
+    computation: a ``ValueError`` raised by the code itself is a bug and must stay one.
+    """
+    try:
+        yield
+    except UserError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{what}: {exc}" if what else str(exc)) from exc
