@@ -18,10 +18,10 @@ import traceback
 from collections.abc import Sequence
 
 from mav_sat import __version__
-from mav_sat._util.cli_options import HelpFormatter, attach_triple_values
+from mav_sat._util.cli_options import HelpFormatter, attach_negative_values
 from mav_sat.errors import UserError
 
-__all__ = ["COMMANDS", "UserError", "build_parser", "main"]
+__all__ = ["COMMANDS", "UserError", "build_parser", "main", "parse_args"]
 
 #: Sub-commands, in help order; each names its module in ``mav_sat.commands``.
 COMMANDS: tuple[str, ...] = (
@@ -34,9 +34,6 @@ COMMANDS: tuple[str, ...] = (
     "fly",
     "mission",
 )
-
-#: Options whose value is three numbers (``NumberTriple``); ``OPT -A,B,C`` is read as ``OPT=-A,B,C``.
-TRIPLE_OPTIONS = ("--area-origin",)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,9 +55,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The parsed command line (``sys.argv[1:]`` when ``argv`` is None); an option's value
+    may start with a minus (``--area-origin -35.36,149.16,584``, ``--q-init -1e-3``)."""
+    return build_parser().parse_args(attach_negative_values(sys.argv[1:] if argv is None else argv))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(attach_triple_values(sys.argv[1:] if argv is None else argv, TRIPLE_OPTIONS))
+    args = parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_triple_values, overrides_from_args
+from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
 from mav_sat.learning.episodes import EpisodesFileError, load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.viz import VizUnavailable
@@ -87,8 +87,7 @@ def _speedup_max_alias(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(attach_triple_values(_speedup_max_alias(sys.argv[1:] if argv is None else argv),
-                                                  ("--area-origin",)))
+    args = parser.parse_args(attach_negative_values(_speedup_max_alias(sys.argv[1:] if argv is None else argv)))
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:

@@ -3,28 +3,41 @@ compiled kernel, masks and scaling."""
 
 from __future__ import annotations
 
+import inspect
+import re
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-pytest.importorskip("pettingzoo", reason="the env adapter tests need the dev extra")
+from mav_sat.learning import qlearning
+from mav_sat.learning.engine import SearchTrackSim, agent_name, batch_features
+from mav_sat.learning.env import SearchTrackParallelEnv, parallel_env
+from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes
+from mav_sat.learning.features import N_FEATURES, known_targets, team_features
+from mav_sat.learning.qlearning_reference import greedy, legal_actions, q_values
+from mav_sat.learning.scenario import ENV_ID, Scenario, target_positions
+from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows
 
-from gymnasium.utils.env_checker import data_equivalence  # noqa: E402
-from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
+try:  # the adapter's peers (the dev extra); the engine's tests run without them
+    from gymnasium.utils.env_checker import data_equivalence
+    from pettingzoo.test import parallel_api_test, parallel_seed_test
+except ImportError:
+    HAVE_PETTINGZOO = False
+else:
+    HAVE_PETTINGZOO = True
 
-from mav_sat.learning import qlearning  # noqa: E402
-from mav_sat.learning.engine import SearchTrackSim, batch_features  # noqa: E402
-from mav_sat.learning.env import SearchTrackParallelEnv, parallel_env  # noqa: E402
-from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes  # noqa: E402
-from mav_sat.learning.features import N_FEATURES, known_targets, team_features  # noqa: E402
-from mav_sat.learning.qlearning_reference import greedy, legal_actions, q_values  # noqa: E402
-from mav_sat.learning.scenario import ENV_ID, Scenario, target_positions  # noqa: E402
-from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows  # noqa: E402
+#: Marks a test of the PettingZoo adapter (``parallel_env``): skipped without the dev extra.
+needs_pettingzoo = pytest.mark.skipif(not HAVE_PETTINGZOO,
+                                      reason="the PettingZoo adapter's tests need pettingzoo and "
+                                             "gymnasium: pip install 'mav_sat[dev]'")
+#: The layers a step can be taken through: the engine always, the adapter with PettingZoo.
+LAYERS = ["engine", pytest.param("pettingzoo", marks=needs_pettingzoo)]
 
 CONFIGS = {
     "paper_n2": dict(n_agents=2),
@@ -39,12 +52,22 @@ def stationary(*targets_m: tuple[float, float]) -> Episodes:
     return Episodes(p, p.copy())
 
 
-def step_once(targets_m: list[tuple[float, float]], actions: list[int], reward: str,
+def step_once(layer: str, targets_m: list[tuple[float, float]], actions: list[int], reward: str,
               **scenario: object) -> tuple[dict, dict]:
-    env = parallel_env(reward=reward, n_agents=len(actions), n_targets=len(targets_m), **scenario)
-    env.reset(options={"episode": stationary(*targets_m)})
-    _, rew, _, _, infos = env.step({f"uav_{j}": a for j, a in enumerate(actions)})
-    return rew, infos
+    """One step from the start through ``layer``: per-agent rewards, and per-agent infos with
+    ``G`` and the agent's own ``detections`` row (the adapter's infos; built alike from the
+    engine's step)."""
+    if layer == "pettingzoo":
+        env = parallel_env(reward=reward, n_agents=len(actions), n_targets=len(targets_m), **scenario)
+        env.reset(options={"episode": stationary(*targets_m)})
+        _, rew, _, _, infos = env.step({f"uav_{j}": a for j, a in enumerate(actions)})
+        return rew, infos
+    sim = SearchTrackSim(Scenario(n_agents=len(actions), n_targets=len(targets_m), **scenario), reward)
+    sim.reset(stationary(*targets_m))
+    rew_b, det_b, _ = sim.step(np.array([actions], dtype=np.int64))
+    g = int(np.any(det_b[0], axis=0).sum())
+    return ({agent_name(j): float(rew_b[0, j]) for j in range(len(actions))},
+            {agent_name(j): {"G": g, "detections": det_b[0, j]} for j in range(len(actions))})
 
 
 def legal_random_actions(rng: np.random.Generator, obs: dict) -> dict:
@@ -52,6 +75,7 @@ def legal_random_actions(rng: np.random.Generator, obs: dict) -> dict:
 
 
 # -- conformance -------------------------------------------------------------------------
+@needs_pettingzoo
 def test_default_is_paper_scenario_and_named_versioned() -> None:
     env = parallel_env()
     assert env.scenario == Scenario()
@@ -66,16 +90,19 @@ def test_default_is_paper_scenario_and_named_versioned() -> None:
     assert env.observation_space("uav_0")["action_mask"].dtype == np.int8
 
 
+@needs_pettingzoo
 @pytest.mark.parametrize("name", CONFIGS)
 def test_pettingzoo_parallel_api(name: str) -> None:
     parallel_api_test(parallel_env(**CONFIGS[name]), num_cycles=100)
 
 
+@needs_pettingzoo
 @pytest.mark.parametrize("name", CONFIGS)
 def test_pettingzoo_parallel_seed(name: str) -> None:
     parallel_seed_test(lambda: parallel_env(**CONFIGS[name]), num_cycles=100)
 
 
+@needs_pettingzoo
 @pytest.mark.parametrize("name", CONFIGS)
 def test_multi_step_determinism_whole_episode(name: str) -> None:
     """pettingzoo 1.27's parallel_seed_test compares one step only: compare all T steps."""
@@ -106,6 +133,7 @@ def test_multi_step_determinism_whole_episode(name: str) -> None:
     assert not np.array_equal(e1.state(), e2.state())
 
 
+@needs_pettingzoo
 def test_seed_gives_sample_episodes_and_env_rng_continues() -> None:
     sc = Scenario()
     env = parallel_env(sc)
@@ -120,6 +148,7 @@ def test_seed_gives_sample_episodes_and_env_rng_continues() -> None:
     np.testing.assert_array_equal(env.episode.starts_m, first.starts_m)
 
 
+@needs_pettingzoo
 def test_options_episode_replays_and_fixed_episodes_cycle() -> None:
     env = parallel_env()
     env.reset(seed=0, options={"episode": fig3_episode()})
@@ -137,6 +166,7 @@ def test_options_episode_replays_and_fixed_episodes_cycle() -> None:
         env.reset(options={"episode": eps})
 
 
+@needs_pettingzoo
 def test_truncation_at_horizon_and_infos() -> None:
     env = parallel_env(horizon_steps=5)
     obs, infos = env.reset(seed=1)
@@ -154,6 +184,7 @@ def test_truncation_at_horizon_and_infos() -> None:
         env.step({})
 
 
+@needs_pettingzoo
 def test_bad_actions_are_rejected_with_a_clear_error() -> None:
     env = parallel_env(n_agents=2, agent_start_m=(0.0, 50.0))
     env.reset(seed=0)
@@ -188,41 +219,46 @@ def test_sim_masks_match_reference_legal_actions(x: float, y: float, lattice: bo
 
 # -- rewards by hand ---------------------------------------------------------------------
 @pytest.mark.parametrize("reward", ["G", "D"])
-def test_both_agents_on_one_target(reward: str) -> None:
-    rew, infos = step_once([(25.0, 27.0), (45.0, 45.0)], [0, 0], reward)
+@pytest.mark.parametrize("layer", LAYERS)
+def test_both_agents_on_one_target(layer: str, reward: str) -> None:
+    rew, infos = step_once(layer, [(25.0, 27.0), (45.0, 45.0)], [0, 0], reward)
     assert infos["uav_0"]["G"] == 1
     expected = 1.0 if reward == "G" else 0.0  # D: the other agent also sees it
     assert rew == {"uav_0": expected, "uav_1": expected}
     np.testing.assert_array_equal(infos["uav_1"]["detections"], [True, False])
 
 
-def test_split_agents_each_get_difference_one() -> None:
+@pytest.mark.parametrize("layer", LAYERS)
+def test_split_agents_each_get_difference_one(layer: str) -> None:
     # uav_0 +x3 to (28, 25), uav_1 -x3 to (22, 25); targets 3 m beyond each
-    rew, infos = step_once([(31.0, 25.0), (19.0, 25.0)], [2, 6], "D")
+    rew, infos = step_once(layer, [(31.0, 25.0), (19.0, 25.0)], [2, 6], "D")
     assert rew == {"uav_0": 1.0, "uav_1": 1.0}
     assert infos["uav_0"]["G"] == 2
-    rew, _ = step_once([(31.0, 25.0), (19.0, 25.0)], [2, 6], "G")
+    rew, _ = step_once(layer, [(31.0, 25.0), (19.0, 25.0)], [2, 6], "G")
     assert rew == {"uav_0": 2.0, "uav_1": 2.0}
 
 
-def test_one_agent_detects_both() -> None:
+@pytest.mark.parametrize("layer", LAYERS)
+def test_one_agent_detects_both(layer: str) -> None:
     # uav_0 +y3 to (25, 28) sees both (3.6 m); uav_1 -y3 to (25, 22) sees neither
-    rew, infos = step_once([(23.0, 31.0), (27.0, 31.0)], [4, 8], "D")
+    rew, infos = step_once(layer, [(23.0, 31.0), (27.0, 31.0)], [4, 8], "D")
     assert rew == {"uav_0": 2.0, "uav_1": 0.0}
     np.testing.assert_array_equal(infos["uav_0"]["detections"], [True, True])
 
 
-def test_both_see_both_difference_zero() -> None:
-    rew, infos = step_once([(28.0, 25.0), (22.0, 25.0)], [0, 0], "D")
+@pytest.mark.parametrize("layer", LAYERS)
+def test_both_see_both_difference_zero(layer: str) -> None:
+    rew, infos = step_once(layer, [(28.0, 25.0), (22.0, 25.0)], [0, 0], "D")
     assert rew == {"uav_0": 0.0, "uav_1": 0.0} and infos["uav_0"]["G"] == 2
 
 
-def test_detection_at_exactly_r0_counts() -> None:
+@pytest.mark.parametrize("layer", LAYERS)
+def test_detection_at_exactly_r0_counts(layer: str) -> None:
     # axis-aligned 5 m and a 3-4-5 diagonal from (28, 25) after +x3 count; just beyond does not
-    rew, infos = step_once([(33.0, 25.0), (32.0, 28.0)], [2], "D")
+    rew, infos = step_once(layer, [(33.0, 25.0), (32.0, 28.0)], [2], "D")
     np.testing.assert_array_equal(infos["uav_0"]["detections"], [True, True])
     assert rew == {"uav_0": 2.0}
-    _, infos = step_once([(33.0 + 1e-9, 25.0), (32.0, 28.0 + 1e-9)], [2], "D")
+    _, infos = step_once(layer, [(33.0 + 1e-9, 25.0), (32.0, 28.0 + 1e-9)], [2], "D")
     np.testing.assert_array_equal(infos["uav_0"]["detections"], [False, False])
 
 
@@ -244,6 +280,7 @@ def test_episode_f_is_sum_of_g_and_d_never_exceeds_g() -> None:
     assert obs.shape == (16, 4, N_FEATURES)
 
 
+@needs_pettingzoo
 def test_staying_team_scores_closed_form_f_on_fig3() -> None:
     """Behaviour on the paper's Fig. 3 episode: a team that never moves detects a target
     exactly at the steps where the closed-form trajectory is within R0 of the start."""
@@ -263,6 +300,7 @@ def test_staying_team_scores_closed_form_f_on_fig3() -> None:
     assert infos["uav_0"]["F_so_far"] == near.sum() > 0
 
 
+@needs_pettingzoo
 @pytest.mark.parametrize("share", [True, False])
 def test_shared_detections_reach_the_other_agents_state(share: bool) -> None:
     # uav_0 goes +x3 to (28, 25) and sees the target at (31, 25); uav_1 stays 6 m away
@@ -294,6 +332,7 @@ def test_batch_features_bit_identical_to_team_features(share: bool) -> None:
         np.testing.assert_array_equal(got[e], want)
 
 
+@needs_pettingzoo
 @pytest.mark.parametrize(("corner", "forbidden"), [
     ((0.0, 0.0), {"-x1", "-x3", "-y1", "-y3"}),
     ((50.0, 0.0), {"+x1", "+x3", "-y1", "-y3"}),
@@ -393,6 +432,7 @@ def fly_pettingzoo(env: SearchTrackParallelEnv, w: np.ndarray,
     return f, acts_out
 
 
+@needs_pettingzoo
 @pytest.mark.parametrize("weights", ["trained", "random"])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_greedy_through_pettingzoo_equals_kernel(trained: tuple, weights: str, dtype: type) -> None:
@@ -423,20 +463,27 @@ def test_greedy_through_batched_sim_equals_kernel(trained: tuple) -> None:
 
 
 # -- scaling, rendering, optional dependency ---------------------------------------------
+SCALED = dict(n_agents=16, n_targets=8, target_entry="all_sides")
+
+
+@needs_pettingzoo
 def test_scaling_n16_m8_keeps_observation_size() -> None:
-    cfg = dict(n_agents=16, n_targets=8, target_entry="all_sides")
-    env = parallel_env(**cfg)
+    env = parallel_env(**SCALED)
     parallel_api_test(env, num_cycles=40)
     obs, _ = env.reset(seed=3)
     assert len(obs) == 16
     assert all(o["observation"].shape == (N_FEATURES,) for o in obs.values())
-    sim = SearchTrackSim(Scenario(**cfg), "G")
+
+
+def test_sim_scaling_n16_m8_keeps_observation_size() -> None:
+    sim = SearchTrackSim(Scenario(**SCALED), "G")
     out = sim.reset(sample_episodes(sim.scenario, 64, 0))
     assert out.shape == (64, 16, N_FEATURES)
     rew, det, _ = sim.step(np.zeros((64, 16), dtype=np.int64))
     assert rew.shape == (64, 16) and det.shape == (64, 16, 8)
 
 
+@needs_pettingzoo
 def test_render_ansi_and_rgb() -> None:
     env = parallel_env(render_mode="ansi", n_agents=2)
     env.reset(options={"episode": stationary((26.0, 25.0), (3.0, 3.0))})
@@ -472,3 +519,35 @@ def test_engine_imports_without_pettingzoo() -> None:
     """)
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
+
+
+def test_without_pettingzoo_only_the_adapter_tests_skip() -> None:
+    """This file run with ``pettingzoo`` and ``gymnasium`` made unimportable: every engine test
+    runs and passes and exactly the adapter's skip (the file once skipped whole). The kernel
+    equivalence tests are left out of that run for time (they need numba, not PettingZoo)."""
+    here = Path(__file__)
+    me = "test_without_pettingzoo_only_the_adapter_tests_skip"
+    tests = {n: f for n, f in globals().items() if n.startswith("test_") and callable(f) and n != me}
+    adapter = {n for n, f in tests.items() if needs_pettingzoo.mark in getattr(f, "pytestmark", [])}
+    wanted = {n for n in tests if "kernel" not in n}
+    code = textwrap.dedent(f"""
+        import sys
+        sys.modules["pettingzoo"] = None  # make `import pettingzoo` fail
+        sys.modules["gymnasium"] = None
+        import pytest
+        sys.exit(pytest.main([{str(here)!r}, "-v", "-p", "no:cacheprovider",
+                              "-k", "not kernel and not {me}"]))
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         cwd=here.parents[1])
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    outcome: dict[str, set[tuple[str, str]]] = {}
+    for name, param, result in re.findall(r"::(test_\w+)(\[[^\]]*\])? (PASSED|SKIPPED|FAILED|ERROR)", res.stdout):
+        outcome.setdefault(result, set()).add((name, param))
+    assert "FAILED" not in outcome and "ERROR" not in outcome, res.stdout[-3000:]
+    passed = {name for name, _ in outcome.get("PASSED", set())}
+    skipped = outcome.get("SKIPPED", set())
+    assert passed == wanted - adapter, sorted((wanted - adapter) ^ passed)
+    assert {name for name, param in skipped if "pettingzoo" not in param} == wanted & adapter
+    assert {name for name, param in skipped if "pettingzoo" in param} == {
+        n for n in wanted - adapter if "layer" in inspect.signature(tests[n]).parameters}

@@ -1,5 +1,5 @@
 """Bad policy files: every one gives a PolicyError with one line, and ``mav-sat evaluate``
-says so in one line with exit 2 and no traceback.
+(in-process and as its own process) says so in one line with exit 2 and no traceback.
 
 The corpus is built in ``tmp_path`` from a small valid policy. Files that need a valid
 checksum are forged here from the format's definition (SHA-256 over the weights' bytes and
@@ -12,6 +12,8 @@ import hashlib
 import io
 import json
 import struct
+import subprocess
+import sys
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +28,8 @@ from mav_sat.cli import main
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig
 from mav_sat.policy import FORMAT_VERSION, Policy, PolicyError, load_policy, save_policy
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def small_policy(seed: int = 0) -> Policy:
@@ -245,7 +249,29 @@ def test_evaluate_refuses_bad_file_in_one_line_with_exit_2(corpus, name, capsys)
     assert out == ""
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err, err
-    assert lines[0].startswith("mav-sat evaluate: error: ") and expect in lines[0], err
+    assert lines[0].startswith("mav-sat evaluate: error: policy file ") and expect in lines[0], err
+
+
+#: One file of each kind the issue names, for the real command in its own process (every
+#: file of the corpus goes through ``main`` above; a process costs ~2 s of CPU, mostly imports).
+KINDS = ("truncated_half", "truncated_tail", "flip_in_compressed_weights", "flip_in_compressed_meta",
+         "flip_in_central_directory", "random_bytes", "empty", "zip_without_arrays", "extra_pickled_member",
+         "extra_plain_member", "pickled_weights", "future_version", "other_scenario_field", "nan_weights",
+         "meta_not_an_object", "features_not_object", "scenario_not_object", "evaluation_list")
+
+
+@pytest.mark.parametrize("name", KINDS)
+def test_mav_sat_evaluate_process_refuses_bad_file_in_one_line(corpus, name):
+    """``python -m mav_sat.cli`` (what the ``mav-sat`` script runs) in its own process: one
+    line on stderr, exit 2, no traceback, nothing on stdout."""
+    path, expect = corpus[name]
+    res = subprocess.run([sys.executable, "-m", "mav_sat.cli", "evaluate", "--policy", str(path),
+                          "--episodes", "2"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2, res.stderr
+    assert res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    assert lines[0].startswith("mav-sat evaluate: error: policy file ") and expect in lines[0], res.stderr
 
 
 def test_pickled_member_is_never_unpickled(tmp_path, monkeypatch):

@@ -1,6 +1,6 @@
 """The shipped policies' numbers: each file's recorded score is what it scores today.
 
-Every ``policies/*.npz`` records ``evaluation = {mean_f, std_f, n_episodes, episodes_seed}``
+Every ``policies/**/*.npz`` records ``evaluation = {mean_f, std_f, n_episodes, episodes_seed}``
 (written by ``mav-sat train --eval-final``: greedy F on ``sample_episodes(scenario,
 n_episodes, episodes_seed)``). Re-scoring on those episodes must give the same mean and std
 exactly: a change to the simulator, the features, the tile hash or the episode sampler that
@@ -17,14 +17,15 @@ from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.training import evaluate_policy
 from mav_sat.policy import load_policy
 
-POLICIES = sorted((Path(__file__).resolve().parents[1] / "policies").glob("*.npz"))
+POLICY_DIR = Path(__file__).resolve().parents[1] / "policies"
+POLICIES = sorted(POLICY_DIR.rglob("*.npz"))
 
 
 def test_the_shipped_policies_are_there():
     assert len(POLICIES) >= 6, POLICIES
 
 
-@pytest.mark.parametrize("path", POLICIES, ids=[p.stem for p in POLICIES])
+@pytest.mark.parametrize("path", POLICIES, ids=[p.relative_to(POLICY_DIR).as_posix() for p in POLICIES])
 def test_shipped_policy_scores_its_recorded_evaluation_exactly(path):
     policy = load_policy(path)
     ev = policy.evaluation

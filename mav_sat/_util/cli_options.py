@@ -42,7 +42,8 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 class NumberTriple(argparse.Action):
     """An option of three numbers, given as three values (``--area-origin -35.36 149.16 584``:
     a leading minus is a number there, not an option) or as one comma-separated value
-    (``--area-origin=-35.36,149.16,584``; a value that starts with a minus needs the ``=``).
+    (``--area-origin=-35.36,149.16,584``, or without the ``=`` where the command line went
+    through :func:`attach_negative_values`).
 
     Stores the canonical text ``"A,B,C"`` (``repr`` of each float), the form config files use.
     """
@@ -68,23 +69,40 @@ class NumberTriple(argparse.Action):
         setattr(namespace, self.dest, ",".join(repr(v) for v in numbers))
 
 
-_TRIPLE_TEXT = re.compile(r"-[^,\s]*,[^,\s]+,[^,\s]+")
+#: What argparse itself reads as a negative number (Python 3.11's rule); other values that
+#: start with '-' it takes for an option.
+_PLAIN_NEGATIVE = re.compile(r"-\d+|-\d*\.\d+")
 
 
-def attach_triple_values(argv: typing.Sequence[str], options: typing.Iterable[str]) -> list[str]:
-    """``[OPT, "-35.3,149.1,584"]`` -> ``["OPT=-35.3,149.1,584"]`` for the given options.
+def _signed_numbers_text(token: str) -> bool:
+    """``-1e-3``, ``-inf``, ``-35.36,149.16,584``: numbers (comma-separated) led by a minus."""
+    if not token.startswith("-") or token.startswith("--"):
+        return False
+    try:
+        [float(part) for part in token.split(",")]
+    except ValueError:
+        return False
+    return True
 
-    argparse takes a value that starts with '-' and is not a plain negative number for an
-    option; a comma-separated triple with a negative first number is such a value. Only
-    tokens right after one of ``options`` that look like ``-A,B,C`` are joined.
+
+def attach_negative_values(argv: typing.Sequence[str]) -> list[str]:
+    """``["--opt", "-1e-3"]`` -> ``["--opt=-1e-3"]``, so a long option takes a signed value
+    that argparse would otherwise read as an option ("expected one argument").
+
+    Only a token right after a long option (no ``=`` in it) is joined, and only one that is
+    a number or comma-separated numbers led by a minus which argparse does not already read
+    as a number (``-5`` and ``-35.36`` stay apart, so ``--area-origin -35.36 149.16 584``
+    still gives three values). Nothing after ``--`` is touched. Our options have no short
+    form that looks like a number, so no option is ever mistaken for a value.
     """
-    opts = set(options)
     out: list[str] = []
-    for a in argv:
-        if out and out[-1] in opts and _TRIPLE_TEXT.fullmatch(a):
-            out[-1] = f"{out[-1]}={a}"
+    for token in argv:
+        prev = out[-1] if out else ""
+        if ("--" not in out and prev.startswith("--") and len(prev) > 2 and "=" not in prev
+                and _signed_numbers_text(token) and not _PLAIN_NEGATIVE.fullmatch(token)):
+            out[-1] = f"{prev}={token}"
         else:
-            out.append(a)
+            out.append(token)
     return out
 
 
