@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 HELP = "score a policy file's greedy team on episodes (sampled from a seed, or an episodes file)"
 
@@ -68,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     recorded = _record(rec_options, policy, episodes, args.record_episodes, args.record_p1)
     n = policy.scenario.n_agents
     paper = paper_value(n, policy.reward) if policy.scenario.n_targets == 2 else None
-    result = {
+    result: dict[str, Any] = {
         "policy": str(args.policy), "agents": n, "targets": policy.scenario.n_targets,
         "reward": policy.reward, "mean_f": float(np.mean(f)), "std_f": float(np.std(f)),
         "n_episodes": int(f.size), "max_f": policy.scenario.max_f,
