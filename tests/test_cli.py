@@ -163,7 +163,7 @@ def test_area_origin_out_of_range_is_a_user_error(capsys):
     rc = main(["fly", "--policy", str(POLICY), "--area-origin", "-95", "149", "584"])
     _, err = capsys.readouterr()
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
-    assert "area_origin" in err and "|lat| <= 85" in err
+    assert "invalid controller configuration" in err and "lat_deg must be within" in err
 
 
 @pytest.mark.parametrize(("argv", "dest", "value"), [

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mav_sat._util.validate import requirement
+from mav_sat.onboard.frames import GeodeticOrigin
+
 __all__ = ["ControllerConfig", "load_toml", "parse_area_origin", "FAILSAFES", "RECOVERIES"]
 
 FAILSAFES = ("rtl", "land")
@@ -125,9 +128,7 @@ class ControllerConfig:
     json: bool = False
 
     def __post_init__(self) -> None:
-        def need(cond: bool, what: str) -> None:
-            if not cond:
-                raise ValueError(f"invalid controller configuration: {what}")
+        need = requirement("invalid controller configuration")
 
         need(isinstance(self.agent, int) and 0 <= self.agent <= 254,
              f"agent must be an integer in 0..254, got {self.agent!r}")
@@ -153,8 +154,11 @@ class ControllerConfig:
         for name in ("offboard_port_base", "swarm_port_base"):
             p = getattr(self, name)
             need(isinstance(p, int) and 1024 <= p + self.agent <= 65535, f"{name} {p} + agent is not a port")
-        if self.area_origin:
-            parse_area_origin(self.area_origin)
+        if self.area_origin:  # checked here, so a bad origin is refused before connecting
+            try:
+                parse_area_origin(self.area_origin)
+            except ValueError as exc:
+                need(False, str(exc))
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -198,19 +202,14 @@ class ControllerConfig:
         return cls(**kw)
 
 
-def parse_area_origin(text: str) -> tuple[float, float, float]:
-    """``"LAT,LON,ALT"`` -> (lat_deg, lon_deg, alt_m AMSL), refused (``ValueError``) unless
-    three finite numbers with |lat| <= 85 deg, |lon| <= 180 deg and alt in [-500, 9000] m."""
+def parse_area_origin(text: str) -> GeodeticOrigin:
+    """``"LAT,LON,ALT"`` (deg, deg, m AMSL) -> :class:`GeodeticOrigin`, which checks the
+    ranges; ``ValueError`` for anything else."""
     try:
         lat, lon, alt = (float(p) for p in str(text).split(","))
     except ValueError:
-        raise ValueError(f"invalid controller configuration: area_origin must be LAT,LON,ALT "
-                         f"(deg, deg, m), got {text!r}") from None
-    if not (math.isfinite(lat) and -85.0 <= lat <= 85.0 and math.isfinite(lon) and -180.0 <= lon <= 180.0
-            and math.isfinite(alt) and -500.0 <= alt <= 9000.0):
-        raise ValueError(f"invalid controller configuration: area_origin {text!r}: need |lat| <= 85, "
-                         f"|lon| <= 180, alt in [-500, 9000] m")
-    return lat, lon, alt
+        raise ValueError(f"area_origin must be LAT,LON,ALT (deg, deg, m), got {text!r}") from None
+    return GeodeticOrigin(lat, lon, alt)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
