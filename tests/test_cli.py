@@ -57,6 +57,26 @@ def test_bad_scenario_value_is_a_user_error(tmp_path, capsys):
     assert "n_agents" in err
 
 
+@pytest.mark.parametrize(("argv", "message"), [
+    (["mission", "--policy", str(POLICY), "--vehicles", "2", "--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["mission", "--policy", str(POLICY), "--vehicles", "2", "--faults", "bogus=1"], "--faults: unknown key 'bogus'"),
+    (["demo", "--speedup", "0"], "--speedup must be > 0, got 0.0"),
+    (["fly"], "no policy: give --policy FILE"),
+    (["fly", "--policy", str(POLICY), "--altitude", "-5"], "altitude must be a finite number >= 0, got -5.0"),
+    (["fly", "--policy", str(POLICY), "--signing-key", "/nonexistent.key"], "cannot read --signing-key"),
+    (["fly", "--config", "/nonexistent.toml"], "/nonexistent.toml"),
+    (["train", "--out", "policy.txt"], "--out must end in .npz"),
+    (["evaluate", "--policy", str(POLICY), "--episodes-file", "e.json", "--seed", "1"],
+     "give either --episodes-file or --episodes/--seed, not both"),
+])
+def test_bad_values_of_each_command_are_one_line_user_errors(argv, message, capsys):
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 2 and out == "", err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"mav-sat {argv[0]}: error: ") and message in lines[0], err
+
+
 @pytest.mark.parametrize("exc", [ValueError("operands could not be broadcast"), KeyError("uav_9"),
                                  ZeroDivisionError("float division by zero")])
 def test_a_bug_prints_its_traceback_and_exits_1(monkeypatch, capsys, exc):

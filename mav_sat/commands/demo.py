@@ -28,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
+
     import numpy as np
 
     from mav_sat.errors import UsageError
@@ -39,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seeded < 0:
         raise UsageError(f"--seeded must be >= 0, got {args.seeded}")
+    if not (args.speedup > 0 and math.isfinite(args.speedup)):
+        raise UsageError(f"--speedup must be > 0, got {args.speedup}")
     policy = load_policy(args.policy)
     sc = policy.scenario
     parts = [fig3_episode()] + ([sample_episodes(sc, args.seeded, 12345)] if args.seeded else [])

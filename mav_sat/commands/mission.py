@@ -41,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.vehicles < 1:
         raise UsageError(f"--vehicles must be >= 1, got {args.vehicles}")
+    if args.episodes is not None and args.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     if args.episodes_file and (args.episodes is not None or args.seed is not None):
         raise UsageError("give either --episodes-file or --episodes/--seed, not both")
     if not (args.speedup > 0 and math.isfinite(args.speedup)):
