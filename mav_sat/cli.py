@@ -36,7 +36,10 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``mav-sat`` parser; with ``only``, just that command gets its options (the others
+    are listed, empty), so a command does not pay for importing the others' configurations
+    (``fly``'s pulls in the controller, filterpy and scipy)."""
     parser = argparse.ArgumentParser(
         prog="mav-sat",
         description="Cooperative search and track of rogue drones (Valianti et al.): "
@@ -50,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
         mod = importlib.import_module(f"mav_sat.commands.{name.replace('-', '_')}")
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP,
                            formatter_class=HelpFormatter)
-        mod.add_arguments(p)
+        if only is None or only == name:
+            mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
 
@@ -58,7 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The parsed command line (``sys.argv[1:]`` when ``argv`` is None); an option's value
     may start with a minus (``--area-origin -35.36,149.16,584``, ``--q-init -1e-3``)."""
-    return build_parser().parse_args(attach_negative_values(sys.argv[1:] if argv is None else argv))
+    args = attach_negative_values(sys.argv[1:] if argv is None else argv)
+    # the command is the first word that is not an option (the top-level options take no value)
+    command = next((a for a in args if not a.startswith("-")), None)
+    return build_parser(command if command in COMMANDS else None).parse_args(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

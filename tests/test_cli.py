@@ -215,6 +215,20 @@ def test_sitl_command_line_takes_a_southern_field(tmp_path):
     assert res.returncode == 2 and "--vehicles" in res.stderr, res.stderr
 
 
+def test_a_command_builds_only_its_own_options():
+    """``mav-sat evaluate`` never imports the controller (``fly``'s options): each process of
+    the bad-file corpus would otherwise pay for filterpy and scipy."""
+    code = ("import sys\n"
+            "from mav_sat.cli import parse_args\n"
+            "args = parse_args(['-v', 'evaluate', '--policy', 'p.npz', '--seed', '-1'])\n"
+            "assert args.command == 'evaluate' and args.seed == -1 and args.verbose == 1, args\n"
+            "heavy = ('mav_sat.onboard', 'filterpy', 'scipy.stats', 'scipy.optimize')\n"
+            "heavy = sorted(m for m in sys.modules if m.startswith(heavy))\n"
+            "assert not heavy, heavy\n")
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+
+
 # -- version ---------------------------------------------------------------------------------
 def test_version(capsys):
     with pytest.raises(SystemExit) as info:

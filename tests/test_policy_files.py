@@ -1,5 +1,5 @@
 """Bad policy files: every one gives a PolicyError with one line, and ``mav-sat evaluate``
-(in-process and as its own process) says so in one line with exit 2 and no traceback.
+(run as its own process) says so in one line with exit 2 and no traceback.
 
 The corpus is built in ``tmp_path`` from a small valid policy. Files that need a valid
 checksum are forged here from the format's definition (SHA-256 over the weights' bytes and
@@ -24,7 +24,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mav_sat.cli import main
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig
 from mav_sat.policy import FORMAT_VERSION, Policy, PolicyError, load_policy, save_policy
@@ -241,26 +240,6 @@ def test_bad_file_raises_a_one_line_policy_error(corpus, name):
 
 
 @pytest.mark.parametrize("name", sorted(CORPUS))
-def test_evaluate_refuses_bad_file_in_one_line_with_exit_2(corpus, name, capsys):
-    path, expect = corpus[name]
-    rc = main(["evaluate", "--policy", str(path), "--episodes", "2"])
-    out, err = capsys.readouterr()
-    assert rc == 2, err
-    assert out == ""
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    assert lines[0].startswith("mav-sat evaluate: error: policy file ") and expect in lines[0], err
-
-
-#: One file of each kind the issue names, for the real command in its own process (every
-#: file of the corpus goes through ``main`` above; a process costs ~2 s of CPU, mostly imports).
-KINDS = ("truncated_half", "truncated_tail", "flip_in_compressed_weights", "flip_in_compressed_meta",
-         "flip_in_central_directory", "random_bytes", "empty", "zip_without_arrays", "extra_pickled_member",
-         "extra_plain_member", "pickled_weights", "future_version", "other_scenario_field", "nan_weights",
-         "meta_not_an_object", "features_not_object", "scenario_not_object", "evaluation_list")
-
-
-@pytest.mark.parametrize("name", KINDS)
 def test_mav_sat_evaluate_process_refuses_bad_file_in_one_line(corpus, name):
     """``python -m mav_sat.cli`` (what the ``mav-sat`` script runs) in its own process: one
     line on stderr, exit 2, no traceback, nothing on stdout."""
