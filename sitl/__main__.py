@@ -141,7 +141,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mav-sat-sitl: {summary['end_reason']}; sim {summary['sim_time_s']} s in wall "
               f"{summary['wall_time_s']} s (x{summary['speedup_achieved']}); episodes done "
               f"{summary['episodes_done']}; rejected messages {rej}; signature rejected "
-              f"{summary['signature_rejected']}", flush=True)
+              f"{summary['signature_rejected']}; ticks outside the area {sum(summary['outside_area_samples'])}; "
+              f"handler exceptions {summary['handler_exceptions']}", flush=True)
     return 0
 
 

@@ -21,6 +21,7 @@ import logging
 import math
 import select
 import time
+from collections.abc import Callable
 from typing import IO, Any
 
 import numpy as np
@@ -114,7 +115,7 @@ class Sitl:
         self.stopping = False
         self.end_reason = ""
         self.gcs_no_such_target = 0
-        self.handler_errors = 0
+        self.handler_exceptions = 0
         self.signing_reported = 0
 
     def _link(self, name: str, port: int, dests: list[tuple[str, int]], faults: Any,
@@ -155,23 +156,36 @@ class Sitl:
                 continue
             for s in ready:
                 self.poll(by_fd[s.fileno()])
+        self.world.write_end(self.handler_exceptions)
 
     def poll(self, link: Link) -> None:
-        """Receive and handle everything pending on ``link``. A message whose handling raises
-        is counted (``handler_errors``) and logged, and the loop goes on: nothing a client
-        sends may stop the simulation."""
+        """Receive and handle everything pending on ``link``.
+
+        Each message is handled on its own: one whose handling raises is counted
+        (``handler_exceptions``) and logged with its traceback, and the next message is
+        handled as usual (nothing a client sends may stop the simulation). Every count is a
+        bug of the sitl to fix: tools/mission_check.py fails on any.
+        """
         try:
             self._poll(link)
         except Exception:  # noqa: BLE001 - a trust boundary; every such case is a bug to fix
-            self.handler_errors += 1
-            log.exception("error while handling input on %s", link.name)
+            self.handler_exceptions += 1
+            log.exception("error while receiving on %s", link.name)
+
+    def _handle(self, fn: Callable[..., None], m: Any, *args: Any) -> None:
+        try:
+            fn(m, *args)
+        except Exception:  # noqa: BLE001 - counted and logged; the next message is handled
+            self.handler_exceptions += 1
+            log.exception("error while handling %s from %d/%d", m.get_type(), m.get_srcSystem(),
+                          m.get_srcComponent())
 
     def _poll(self, link: Link) -> None:
         now = Now(self.clock.now_s, time.monotonic())
         msgs = link.receive(now.sim_s)
         if link is self.hub_link:
             for m, addr in msgs:
-                self.swarm.relay(m, addr, now.sim_s)
+                self._handle(self.swarm.relay, m, addr, now.sim_s)
             return
         if link is self.gcs:
             for m, addr in msgs:
@@ -180,15 +194,15 @@ class Sitl:
                     continue
                 if ts == 0 and m.get_type() in _TYPES_FOR_ALL:
                     for ap in self.aps:
-                        ap.handle(m, "gcs", addr, now)
+                        self._handle(ap.handle, m, "gcs", addr, now)
                 elif 1 <= ts <= len(self.aps):
-                    self.aps[ts - 1].handle(m, "gcs", addr, now)
+                    self._handle(self.aps[ts - 1].handle, m, "gcs", addr, now)
                 else:
                     self.gcs_no_such_target += 1
             return
         ap = self.aps[self.offboard.index(link)]
         for m, addr in msgs:
-            ap.handle(m, "offboard", addr, now)
+            self._handle(ap.handle, m, "offboard", addr, now)
 
     def step(self) -> None:
         clock = self.clock
@@ -246,7 +260,9 @@ class Sitl:
             "episodes": self.world.results,
             "signature_rejected": self.signature_rejected(),
             "gcs_no_such_target": self.gcs_no_such_target,
-            "handler_errors": self.handler_errors,
+            "handler_exceptions": self.handler_exceptions,
+            "outside_area_samples": list(self.world.outside_area_samples),
+            "outside_area_max_m": [round(d, 4) for d in self.world.outside_area_max_m],
             "swarm_relayed": self.swarm.relayed,
             "vehicles": [{**ap.summary(), "ranging_sent": sensor.sent}
                          for ap, sensor in zip(self.aps, self.sensors, strict=True)],

@@ -15,6 +15,12 @@ second + 1 s. ``NAMED_VALUE_INT EP_START`` (value ``e``, time_boot_ms = start) i
 at 1 Hz from scheduling to the end; ``EP_END`` (value ``e``) at 1 Hz from the end until the
 next episode is scheduled; after the last one ``EP_END`` with value -1 at 1 Hz ("done").
 
+Geofence truth: after every physics tick the world checks each vehicle's true horizontal
+position against the area ``0 <= x <= area_x_m, 0 <= y <= area_y_m`` (boundary inside) and
+counts the ticks it was outside (``outside_area_samples``, per vehicle, the whole run: takeoff
+and landing included), with the farthest excursion (``outside_area_max_m``). This is the
+figure to report about the fence, not the controller's own count of setpoints it refused.
+
 The world never tells the controller the truth: it only writes it to the ``--truth`` file
 and, with ``--save`` / ``--connect``, to the flight recording (``Recorder.log_truth_record``).
 Imports: numpy, ``mav_sat.learning.scenario`` / ``mav_sat.learning.rewards``, ``sitl.*``; never the controller.
@@ -78,6 +84,11 @@ class World:
         self.ticks_per_s = clock.ticks_for(1.0)
         self.ticks_per_step = clock.ticks_for(scenario.dt_s)
         self.start_xy = np.asarray(scenario.agent_start_m, dtype=np.float64)
+        #: Physics ticks each vehicle's true position was outside the area (whole run).
+        self.outside_area_samples = [0] * len(autopilots)
+        #: Farthest each vehicle went outside the area (m, horizontal distance to the box).
+        self.outside_area_max_m = [0.0] * len(autopilots)
+        self._outside_in_episode = [0] * len(autopilots)
 
     # -- targets ------------------------------------------------------------------------
     def episode_time_s(self) -> float:
@@ -95,6 +106,20 @@ class World:
     def vehicle_xy(self) -> np.ndarray:
         return np.array([[ap.v.x, ap.v.y] for ap in self.aps], dtype=np.float64)
 
+    # -- geofence truth ---------------------------------------------------------------
+    def count_outside_area(self) -> None:
+        """Count every vehicle whose true horizontal position is outside the area now."""
+        ax, ay = self.scenario.area_x_m, self.scenario.area_y_m
+        for i, ap in enumerate(self.aps):
+            x, y = ap.v.x, ap.v.y
+            if 0.0 <= x <= ax and 0.0 <= y <= ay:
+                continue
+            self.outside_area_samples[i] += 1
+            self._outside_in_episode[i] += 1
+            # distance from the box: per axis the overshoot beyond the nearer side
+            dx, dy = max(-x, 0.0, x - ax), max(-y, 0.0, y - ay)
+            self.outside_area_max_m[i] = max(self.outside_area_max_m[i], float(np.hypot(dx, dy)))
+
     # -- readiness ----------------------------------------------------------------------
     def vehicle_ready(self, ap: Autopilot) -> bool:
         v, tol = ap.v, self.cfg.ready_tol_m
@@ -109,6 +134,7 @@ class World:
     def step(self) -> None:
         """Advance the protocol by one physics tick (call after the vehicles moved)."""
         tick = self.clock.tick
+        self.count_outside_area()
         if self.state == WAITING:
             go = self.all_ready() if self.cfg.start_when_ready else (
                 self.episode > 0 or self.clock.now_s >= self.cfg.autostart_delay_s)
@@ -146,7 +172,9 @@ class World:
         if k == sc.horizon_steps:
             summary = {"type": "episode", "episode": e, "F": self.cum_f, "steps": k,
                        "start_sim_time_s": round(self.start_tick * self.clock.dt_s, 6),
-                       "end_sim_time_s": round(self.clock.now_s, 6)}
+                       "end_sim_time_s": round(self.clock.now_s, 6),
+                       # ticks outside the area per vehicle, from scheduling to this episode's end
+                       "outside_area_samples": list(self._outside_in_episode)}
             self._write(summary)
             self.results.append(summary)
             log.info("episode %d done: F = %d", e, self.cum_f)
@@ -192,3 +220,11 @@ class World:
 
     def write_header(self) -> None:
         self._write(self.header())
+
+    def write_end(self, handler_exceptions: int) -> None:
+        """The run's last truth record: the geofence truth and the handler exceptions."""
+        self._write({"type": "end", "sim_time_s": round(self.clock.now_s, 6),
+                     "episodes_done": len(self.results),
+                     "outside_area_samples": list(self.outside_area_samples),
+                     "outside_area_max_m": [round(d, 4) for d in self.outside_area_max_m],
+                     "handler_exceptions": handler_exceptions})

@@ -196,7 +196,8 @@ def test_main_runs_in_process_unpaced_and_prints_a_json_summary(capsys, tmp_path
     assert summary["end_reason"] == "duration reached" and summary["sim_time_s"] == pytest.approx(5.0)
     assert len(summary["vehicles"]) == 3
     lines = [json.loads(x) for x in truth.read_text().splitlines()]
-    assert lines[0]["type"] == "header" and [x["step"] for x in lines[1:]] == [1, 2]  # start at t = 3 s
+    assert lines[0]["type"] == "header" and [x["step"] for x in lines[1:-1]] == [1, 2]  # start at t = 3 s
+    assert lines[-1]["type"] == "end" and lines[-1]["handler_exceptions"] == 0
     # the same seed gives the learning env's episodes
     expected = sample_episodes(Scenario(n_agents=3), 10, 12345)
     assert lines[0]["episodes"] == expected.to_json_obj() and lines[0]["seed"] == 12345
