@@ -8,7 +8,6 @@ import json
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -250,20 +249,21 @@ def test_recording_flags():
     assert not quiet.blueprint and options_from_args(p.parse_args(quiet.cli_args())) == quiet
 
 
-def test_decision_hook_is_cheap(tmp_path):
-    """A whole decision hook (arrow, Q bars, action, 2 tracks with ellipses, a text line)
-    stays far below a decision period (1 s; 0.1 s for the 10 Hz preset)."""
-    rec = start(RecordingOptions(save_path=tmp_path / "bench.rrd"))
+def test_decision_hook_records_every_decision(tmp_path):
+    """A whole decision hook (arrow, Q bars, action, 2 tracks with ellipses, a text line), 201
+    times: every decision is in the recording at its step. Its cost is measured by
+    tools/bench_decision_hook.py, not asserted here (a timed test fails on a busy host)."""
+    rec = start(RecordingOptions(save_path=tmp_path / "hooks.rrd"))
     q = np.linspace(-1, 1, 9)
     tracks = [(1, [10.0, 20.0], np.diag([0.5, 0.2])), (2, [30.0, 5.0], np.eye(2))]
     with rec:
-        rec.log_decision(0, 0.0, 0, [25, 25], "+x1", q, [26, 25], tracks=tracks, action_index=1)
-        times = []
-        for k in range(1, 201):
-            t0 = time.perf_counter()
-            rec.log_decision(0, float(k), k, [25, 25], "+x1", q, [26, 25], tracks=tracks, action_index=1)
-            times.append(time.perf_counter() - t0)
-    assert np.median(times) < 0.005, f"median decision hook {np.median(times) * 1e3:.2f} ms"
+        for k in range(201):
+            rec.log_decision(0, float(k), k, [25, 25], "+x1", q, [26, 25], tracks=tracks, action_index=k % 9)
+    verify_recording(tmp_path / "hooks.rrd")
+    data = read_recording(tmp_path / "hooks.rrd")
+    steps, action = data.series("/decisions/uav_0/action", SCALAR)
+    assert steps.tolist() == list(range(201)) and action.tolist() == [k % 9 for k in range(201)]
+    assert {"/map/tracks/uav_0/1/cov", "/map/tracks/uav_0/2/cov", "/decisions/uav_0/q"} <= data.entity_paths
 
 
 def test_covariance_ellipse_is_the_95_percent_contour():
