@@ -57,6 +57,9 @@ def _mission(tmp_path, **kw) -> dict:
 
 def _check_flown(res: dict) -> None:
     assert res["episodes_flown"] == res["episodes"], res
+    # the sitl's truth, not the controllers' word: no vehicle left the area, no handler raised
+    assert res["outside_area_samples"] == 0, (res["outside_area_samples_per_vehicle"], res["outside_area_max_m"])
+    assert res["handler_exceptions"] == 0, res["workdir"]
     assert res["setpoints_outside_fence"] == 0
     assert not res["sitl_rejected"].get("setpoint_absurd"), res["sitl_rejected"]
     for c in res["controllers"]:

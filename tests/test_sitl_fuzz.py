@@ -321,4 +321,4 @@ def test_fuzzing_every_port_changes_no_state(persona, tmp_path):
         assert received[name] >= grams_sent[port], f"{name}: {received[name]} of {grams_sent[port]} arrived"
     rejected = sum(sum(v["rejected"].values()) for v in summary["vehicles"])
     assert rejected > 1000
-    assert summary["handler_errors"] == 0
+    assert summary["handler_exceptions"] == 0

@@ -2,7 +2,11 @@
 
 1. no faults: sitl mean F >= 95 % of the learning simulator's mean F on the same episodes;
 2. range noise sigma 0.5 m, 20 % packet loss and 100 ms delay (offboard, ranging and swarm
-   links): >= 85 %, and not one setpoint outside the geofence.
+   links): >= 85 %;
+
+and in both, as the sitl counts them (not the controllers): no physics tick with a vehicle's
+true position outside the area (``outside_area_samples``) and no exception raised while the
+sitl handled a message (``handler_exceptions``: a bug of the fake, not a statistic).
 
     python tools/mission_check.py [--episodes 20] [--seed 12345] [--speedup 5] [--backend pymavlink]
                                   [--autopilot px4] [--json]
@@ -44,17 +48,21 @@ def main(argv: list[str] | None = None) -> int:
                                         speedup=a.speedup, backend=a.backend, autopilot=a.autopilot,
                                         faults=faults, port_base=a.port_base))
         ratio = res["ratio"] or 0.0
-        passed = (ratio >= need and res["setpoints_outside_fence"] == 0
-                  and res["episodes_flown"] == res["episodes"])
+        passed = (ratio >= need and res["outside_area_samples"] == 0 and res["handler_exceptions"] == 0
+                  and res["setpoints_outside_fence"] == 0 and res["episodes_flown"] == res["episodes"])
         ok &= passed
         out.append({"check": name, "need": need, "ratio": ratio, "sitl_mean_f": res["sitl_mean_f"],
                     "sim_mean_f": res["sim_mean_f"], "episodes_flown": res["episodes_flown"],
+                    "outside_area_samples": res["outside_area_samples"],
+                    "outside_area_max_m": res["outside_area_max_m"],
+                    "handler_exceptions": res["handler_exceptions"],
                     "setpoints_outside_fence": res["setpoints_outside_fence"], "passed": passed,
                     "per_episode": res["per_episode"], "wall_time_s": res["wall_time_s"]})
         if not a.json:
             print(f"{name}: sitl F {res['sitl_mean_f']} vs simulator F {res['sim_mean_f']:.2f} -> ratio "
                   f"{ratio:.3f} (need {need}); {res['episodes_flown']}/{res['episodes']} episodes, "
-                  f"{res['setpoints_outside_fence']} setpoints outside the geofence: "
+                  f"{res['outside_area_samples']} ticks outside the area (sitl truth), "
+                  f"{res['handler_exceptions']} sitl handler exceptions: "
                   f"{'PASS' if passed else 'FAIL'}", flush=True)
     if a.json:
         print(json.dumps(out))

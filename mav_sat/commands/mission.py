@@ -66,7 +66,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"  episode {r['episode']:3d}: sitl F = {r['sitl_f']}, simulator F = {r['sim_f']:.0f}")
         if res["sitl_mean_f"] is not None:
             print(f"  mean F: sitl {res['sitl_mean_f']:.2f}, simulator {res['sim_mean_f_flown']:.2f} "
-                  f"(ratio {res['ratio']:.3f}); setpoints outside the geofence: {res['setpoints_outside_fence']}")
+                  f"(ratio {res['ratio']:.3f})")
+        print(f"  sitl truth: physics ticks with a vehicle outside the area {res['outside_area_samples']} "
+              f"(farthest {res['outside_area_max_m']} m); sitl handler exceptions {res['handler_exceptions']}; "
+              f"setpoints the controllers refused at the fence {res['setpoints_outside_fence']}")
         print(f"  logs: {res['workdir']}")
         if args.save:
             print(f"  recording: {args.save}  (open it with: rerun {args.save})")

@@ -8,6 +8,12 @@ wait, SIGKILL), and returns the sitl's ground-truth F per episode beside the sim
 F for the same episodes and policy (``mav_sat.learning.training.evaluate_policy``). The episodes are
 written to an episodes file that both sides read, so they are the same by construction.
 
+Safety figures come from the sitl, not from the code they check: ``outside_area_samples`` is
+the number of physics ticks (summed over vehicles) a vehicle's TRUE position was outside the
+area, ``handler_exceptions`` the exceptions the sitl raised while handling a message (a bug of
+the fake); both are None when the sitl left no summary. ``setpoints_outside_fence`` is the
+controllers' own count of setpoints their last gate refused, kept for comparison.
+
 Faults (``--faults``): ``noise=SIGMA_M`` (range noise), ``loss=P`` and ``delay_ms=D`` (on
 every vehicle's offboard, ranging and swarm links, simulated ms), ``dup=P``, ``corrupt=P``,
 ``dropout=P`` (missed returns), ``false=P`` (false returns per sector),
@@ -349,7 +355,12 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     sitl_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
     sim_mean_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
     ctl_summaries = [c.last_json() for c in ctls]
+    # the controllers' own count of setpoints their last gate refused (zero by construction)
     outside = sum((s or {}).get("setpoints_outside_fence", 0) for s in ctl_summaries)
+    # the sitl's truth: physics ticks a vehicle was outside the area, and exceptions raised while
+    # it handled a message (None when the sitl left no summary: a crash, not a zero)
+    outside_per_vehicle = sitl_summary.get("outside_area_samples")
+    handler_exceptions = sitl_summary.get("handler_exceptions")
     rejected: dict[str, int] = {}
     for v in sitl_summary.get("vehicles", []):
         for k, n in v.get("rejected", {}).items():
@@ -361,7 +372,12 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         "sitl_mean_f": sitl_mean, "sim_mean_f": float(np.mean(sim_f)),
         "sim_mean_f_flown": sim_mean_flown,
         "ratio": (sitl_mean / sim_mean_flown) if sitl_mean is not None and sim_mean_flown else None,
-        "per_episode": per_episode, "setpoints_outside_fence": outside,
+        "per_episode": per_episode,
+        "outside_area_samples": None if outside_per_vehicle is None else int(sum(outside_per_vehicle)),
+        "outside_area_samples_per_vehicle": outside_per_vehicle,
+        "outside_area_max_m": sitl_summary.get("outside_area_max_m"),
+        "handler_exceptions": handler_exceptions,
+        "setpoints_outside_fence": outside,
         "sitl_rejected": rejected, "sitl_signature_rejected": sitl_summary.get("signature_rejected"),
         "sitl_vehicles": sitl_summary.get("vehicles"),
         "controllers": ctl_summaries, "restarted": restarted, "exit_codes": codes,
