@@ -4,7 +4,7 @@
 collide; :class:`SitlProcess` starts ``python -m sitl`` on it, and stops it by its own PID
 with a bounded wait. Nothing here is used by the sitl itself.
 
-Imports: the standard library only.
+Imports: the standard library and ``mav_sat._util.udp_ports``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from mav_sat._util.udp_ports import wait_udp_bound
+
+#: Longest wait for a started sitl to bind its sockets (a loaded host imports slowly).
+STARTUP_TIMEOUT_S = 120.0
 _next_block = [0]
 
 
@@ -69,7 +73,11 @@ def port_block(first: int = 24000, size: int = 50, tries: int = 200) -> Ports:
 
 
 class SitlProcess:
-    """``python -m sitl`` as a child process.
+    """``python -m sitl`` as a child process, up when the constructor returns.
+
+    The constructor waits (bounded, ``STARTUP_TIMEOUT_S``) until the sitl has bound its
+    sockets or exited, so a test's first wait for telemetry does not also have to cover the
+    start of a Python process on a busy host.
 
     Args:
         args: Extra command-line arguments.
@@ -85,6 +93,8 @@ class SitlProcess:
         self._log: IO[str] | None = open(log_path, "w") if log_path else None  # closed in stop()
         self.proc = subprocess.Popen(self.cmd, cwd=root, stdout=subprocess.PIPE,
                                      stderr=self._log if self._log is not None else subprocess.DEVNULL, text=True)
+        # the vehicles' sockets are bound last: 0's is up once the others are
+        wait_udp_bound(self.ports.autopilot_base, STARTUP_TIMEOUT_S, give_up=lambda: not self.alive())
 
     @property
     def pid(self) -> int:

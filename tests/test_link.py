@@ -88,16 +88,14 @@ def test_signed_link_ignores_unsigned_and_wrongly_signed_traffic():
     try:
         unsigned.mav.local_position_ned_send(1000, 5.0, 5.0, -10.0, 0, 0, 0)
         wrong.mav.local_position_ned_send(1000, 6.0, 6.0, -10.0, 0, 0, 0)
-        time.sleep(0.1)
-        link.poll(0.1)
+        assert _poll_until(link, lambda: link.state.dropped["bad_data"] >= 2, 10.0)  # both seen, both refused
         assert link.state.ned is None
-        assert link.state.dropped["bad_data"] >= 2
         right.mav.local_position_ned_send(1000, 7.0, 7.0, -10.0, 0, 0, 0)
         assert _poll_until(link, lambda: link.state.ned is not None)
         assert link.state.ned == (7.0, 7.0, -10.0)
         # what the link sends is signed: a receiver with the key accepts it, one without refuses
         link.send_position_ned(1.0, 2.0, -10.0)
-        m = right.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", blocking=True, timeout=2.0)
+        m = right.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", blocking=True, timeout=10.0)
         assert m is not None and m._signed
     finally:
         for c in (unsigned, wrong, right):

@@ -19,9 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mav_sat._util.udp_ports import udp_port_bound, wait_udp_bound
 from mav_sat.experiments.mission import Faults, MissionConfig, run_mission
 from mav_sat.policy import Policy, load_policy, save_policy
-from sitl.testing import SitlProcess, port_block
+from sitl.testing import MavClient, SitlProcess, port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")
@@ -128,17 +129,22 @@ def test_signed_mission_flies_and_a_wrong_key_refuses_to_arm(tmp_path, n1_policy
 
 def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
     """The autopilot stops sending HEARTBEAT (sitl fault): hold, then RTL within the delay."""
-    # enough episodes that the vehicle is still flying when the heartbeat stops, however fast
-    # the controller starts
-    sitl = SitlProcess(["--vehicles", "1", "--speedup", "10", "--episodes", "30", "--seed", "3",
-                        "--kill-heartbeat", "0@120"], ports=port_block(first=33000), log_path=tmp_path / "sitl.log")
-    p = sitl.ports
+    # The controller starts first and the sitl once it listens: the heartbeat stops 120 simulated
+    # seconds (12 s of wall time) after the sitl starts, however slowly the controller's process
+    # starts on a busy host; enough episodes that the vehicle is still flying then.
+    p = port_block(first=33000)
     err = open(tmp_path / "fly.log", "w")
     fly = subprocess.Popen([sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", n1_policy,
                             "--offboard-port-base", str(p.offboard_base), "--swarm-port-base", str(p.swarm_base),
-                            "--failsafe", "rtl", "--failsafe-delay-s", "2", "--json"],
+                            "--failsafe", "rtl", "--failsafe-delay-s", "2", "--connect-timeout-s", "120", "--json"],
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)
+    gcs = MavClient(p.gcs)  # the sitl's telemetry to a ground station
+    sitl = None
     try:
+        listening = wait_udp_bound(p.offboard_base, 120, give_up=lambda: fly.poll() is not None)
+        assert listening or udp_port_bound(p.offboard_base) is None, (tmp_path / "fly.log").read_text()[-2000:]
+        sitl = SitlProcess(["--vehicles", "1", "--speedup", "10", "--episodes", "30", "--seed", "3",
+                            "--kill-heartbeat", "0@120"], ports=p, log_path=tmp_path / "sitl.log")
         deadline = time.monotonic() + 90
         text = ""
         while time.monotonic() < deadline and "failsafe_rtl" not in text:
@@ -146,8 +152,13 @@ def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
             text = (tmp_path / "fly.log").read_text()
         assert "heartbeat_lost" in text and "failsafe_rtl" in text, text[-2000:]
         assert text.index("heartbeat_lost") < text.index("failsafe_rtl")
-        time.sleep(1.0)
+        # the autopilot flies the RTL, however long the command took on this host: after the climb
+        # and the way home it lands (MAV_LANDED_STATE_LANDING; the HEARTBEAT, with the mode, is the
+        # stream the fault stopped). A bounded wait on that, not a fixed sleep.
+        gcs.drain()
+        gcs.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == 4, 60, sysid=1)
     finally:
+        gcs.close()
         if fly.poll() is None:
             os.kill(fly.pid, signal.SIGTERM)
         try:
@@ -156,11 +167,12 @@ def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
             os.kill(fly.pid, signal.SIGKILL)
             out, _ = fly.communicate(timeout=5)
         err.close()
-        code, summary = sitl.stop()
+        code, summary = sitl.stop() if sitl is not None else (None, "")
     s = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
     assert s["failsafe_events"].get("failsafe_rtl") == 1
     veh = json.loads(summary)["vehicles"][0]
-    assert veh["mode"] in ("RTL", "LAND"), veh
+    # still landing, or (a slow host) down, disarmed and back in HOLD as PX4 does after an RTL
+    assert veh["mode"] in ("RTL", "LAND") or (veh["mode"] == "HOLD" and not veh["armed"]), veh
 
 
 def _fly_alone(tmp_path, policy: str, extra: list[str], until: str | None, timeout_s: float = 90.0):

@@ -71,7 +71,7 @@ def test_interrupted_reproduction_resumes_to_the_same_table(fresh: tuple[Path, d
     for s in TINY_SET:
         cmd += ["--set", s]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 300  # bounded; a busy host only makes the wait longer
     while time.monotonic() < deadline and len(list(runs.glob("train/*/*.json"))) < 2:
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole process group, as a terminal does

@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl.link import signing_timestamp
-from sitl.testing import MavClient, SitlProcess
+from sitl.testing import MavClient, SitlProcess, port_block
 
 pytestmark = pytest.mark.integration
 
@@ -21,36 +21,41 @@ def test_link_faults_heartbeat_kill_and_sensor_blackout(tmp_path):
             "--fault", "offboard@0:delay_ms=2000,dup=1", "--fault", "offboard@1:loss=1",
             "--fault", "gcs:corrupt=1", "--fault", "swarm@2:loss=1", "--fault", "ranging@2:loss=1",
             "--kill-heartbeat", "2@3", "--sensor-blackout", "0@2-4"]
-    with SitlProcess(args, log_path=tmp_path / "sitl.log") as s:
-        c0 = MavClient(s.ports.offboard_base)
-        c1 = MavClient(s.ports.offboard_base + 1)
-        c2 = MavClient(s.ports.offboard_base + 2)
-        gcs = MavClient(s.ports.gcs)
-        sw0 = MavClient(s.ports.swarm_base)
-        sw2 = MavClient(s.ports.swarm_base + 2)
+    # every client listens before the sitl starts: vehicle 2's heartbeats of t = 0..3 s (simulated)
+    # last 0.3 s of wall time, however slowly the sitl's process starts on a busy host
+    ports = port_block()
+    c0 = MavClient(ports.offboard_base)
+    c1 = MavClient(ports.offboard_base + 1)
+    c2 = MavClient(ports.offboard_base + 2)
+    gcs = MavClient(ports.gcs)
+    sw0 = MavClient(ports.swarm_base)
+    sw2 = MavClient(ports.swarm_base + 2)
+    with SitlProcess(args, ports=ports, log_path=tmp_path / "sitl.log") as s:
         try:
             # vehicle 2: heartbeats stop at t = 3 s, the rest of its telemetry goes on
-            c2.wait("HEARTBEAT", timeout_s=3, sysid=3)
+            c2.wait("HEARTBEAT", timeout_s=10, sysid=3)
             c2.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 3500, 5, sysid=3)
             c2.drain()
             with pytest.raises(TimeoutError):
                 c2.wait("HEARTBEAT", timeout_s=0.5, sysid=3)
-            c2.wait("GLOBAL_POSITION_INT", timeout_s=1, sysid=3)
+            c2.wait("GLOBAL_POSITION_INT", timeout_s=10, sysid=3)
             with pytest.raises(TimeoutError):  # ranging@2 loss = 1
                 c2.wait("OBSTACLE_DISTANCE", timeout_s=0.5)
-            # vehicle 0: everything arrives twice and 2 s (simulated) late
+            # vehicle 0: everything arrives twice and 2 s (simulated) late. Vehicle 2's link has no
+            # delay: its next message after a delayed one of vehicle 0 arrived was sent at a simulated
+            # time >= that message's time + 2 s, whatever the host's load; a busy host can only add to
+            # the lag, so the smallest of 5 is the delay (plus a tick or a telemetry period)
             lags = []
             for _ in range(5):
                 c0.drain()
+                t0 = c0.wait("GLOBAL_POSITION_INT", timeout_s=10, sysid=1).time_boot_ms
                 c2.drain()
-                t0 = c0.wait("GLOBAL_POSITION_INT", timeout_s=2, sysid=1).time_boot_ms
-                t2 = c2.wait("GLOBAL_POSITION_INT", timeout_s=2, sysid=3).time_boot_ms
+                t2 = c2.wait("GLOBAL_POSITION_INT", timeout_s=10, sysid=3).time_boot_ms
                 lags.append(t2 - t0)
-            lag_ms = sorted(lags)[2]
-            assert 1800 <= lag_ms <= 2600, lags
+            assert 1990 <= min(lags) <= 2600, lags
             seqs = []
             while len(seqs) < 20:
-                m = c0.wait("GLOBAL_POSITION_INT", timeout_s=2, sysid=1)
+                m = c0.wait("GLOBAL_POSITION_INT", timeout_s=10, sysid=1)
                 seqs.append((m.get_seq(), m.time_boot_ms))
             assert len(set(seqs)) <= len(seqs) // 2 + 1  # duplicates
             # vehicle 0's sensor: a gap from 2 s to 4 s
@@ -69,7 +74,7 @@ def test_link_faults_heartbeat_kill_and_sensor_blackout(tmp_path):
             with pytest.raises(TimeoutError):
                 gcs.wait(["HEARTBEAT", "GLOBAL_POSITION_INT", "SYS_STATUS"], timeout_s=0.5)
             # swarm: companion 2 hears nothing, companion 0 hears vehicles 1 and 2
-            seen = {sw0.wait("GLOBAL_POSITION_INT", timeout_s=2).get_srcSystem() for _ in range(10)}
+            seen = {sw0.wait("GLOBAL_POSITION_INT", timeout_s=10).get_srcSystem() for _ in range(10)}
             assert seen == {2, 3}
             with pytest.raises(TimeoutError):
                 sw2.wait("GLOBAL_POSITION_INT", timeout_s=0.5)
@@ -111,7 +116,16 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
             assert not hb.base_mode & 128 and hb.custom_mode == 0  # still disarmed, STABILIZE
             p = owner.wait("LOCAL_POSITION_NED", timeout_s=3, sysid=1)
             assert (p.x, p.y, p.z) == (0.0, 0.0, 0.0)
-            owner.wait("STATUSTEXT", lambda m: "Signing" in m.text and "rejected" in m.text, 8, sysid=1)
+            # one more unsigned message now that the owner listens: the next 10 s (simulated) report
+            # comes to it, whenever the reports of the intruder's ones went out on this host
+            raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                plain = mavlink2.MAVLink(None, 245, 190)
+                raw.sendto(bytes(plain.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(plain)),
+                           ("127.0.0.1", s.ports.autopilot_base))
+            finally:
+                raw.close()
+            owner.wait("STATUSTEXT", lambda m: "Signing" in m.text and "rejected" in m.text, 30, sysid=1)
             assert owner.command(1, 176, 1, 4) == 0
             assert owner.command(1, 400, 1) == 0
             owner.wait("HEARTBEAT", lambda m: m.base_mode & 128, 3, sysid=1)
@@ -130,9 +144,10 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
                 a.sendto(arm, target)
                 owner.wait("HEARTBEAT", lambda m: m.base_mode & 128, 3, sysid=1)
                 b.sendto(disarm, target)  # the replay
-                time.sleep(0.5)
+                # an acknowledged request sent after it on the same socket: the replay was handled
+                assert owner.command(1, 512, 242, timeout_s=10) == 0
                 owner.drain()
-                assert owner.wait("HEARTBEAT", timeout_s=3, sysid=1).base_mode & 128  # still armed
+                assert owner.wait("HEARTBEAT", timeout_s=10, sysid=1).base_mode & 128  # still armed
             finally:
                 a.close()
                 b.close()
@@ -141,6 +156,6 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
         code, out = s.stop()
     assert code == 0
     summary = json.loads(out)
-    assert summary["signature_rejected"] >= 3 + 20 + 1
+    assert summary["signature_rejected"] >= 3 + 20 + 1 + 1
     assert summary["links"]["offboard[0]"]["rx_signature_rejected"] == summary["signature_rejected"]
     assert summary["vehicles"][0]["accepted_setpoints"] == 0

@@ -184,7 +184,7 @@ def test_mavproxy_sees_all_vehicles_on_gcs_port_and_arms_one(tmp_path):
             mp = subprocess.Popen([sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{s.ports.gcs}",
                                    f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}"],
                                   stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True,
-                                  cwd=tmp_path)
+                                  cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         try:
             deadline = time.monotonic() + 20
             while time.monotonic() < deadline and out_path.read_text().count("Detected vehicle") < 4:
@@ -194,7 +194,10 @@ def test_mavproxy_sees_all_vehicles_on_gcs_port_and_arms_one(tmp_path):
                 assert f"Detected vehicle {sysid}:1" in text, text
             mp.stdin.write("vehicle 3\n")
             mp.stdin.flush()
-            time.sleep(1.0)
+            deadline = time.monotonic() + 20  # MAVProxy took the command: no fixed sleep
+            while time.monotonic() < deadline and "Set vehicle 3" not in out_path.read_text():
+                time.sleep(0.1)
+            assert "Set vehicle 3" in out_path.read_text(), out_path.read_text()[-2000:]
             mp.stdin.write("arm throttle\n")
             mp.stdin.flush()
             c = MavClient(s.ports.offboard_base + 2)

@@ -284,7 +284,7 @@ def test_a_truncated_frame_does_not_swallow_the_next_datagram():
         hb = bytes(mav.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(mav))
         tx.sendto(b"\xfd\xff\x00\x00\x01\x02", ("127.0.0.1", port))
         tx.sendto(hb, ("127.0.0.1", port))
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + 10  # bounded; returns as soon as the heartbeat is read
         got = []
         while not got and time.monotonic() < deadline:
             got = [m for m, _ in link.receive(0.0) if m.get_type() == "HEARTBEAT"]
@@ -293,3 +293,21 @@ def test_a_truncated_frame_does_not_swallow_the_next_datagram():
     finally:
         tx.close()
         link.close()
+
+
+def test_a_bound_udp_port_is_seen_without_binding_it():
+    import socket
+
+    from mav_sat._util.udp_ports import udp_port_bound, wait_udp_bound
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    try:
+        if udp_port_bound(port) is None:
+            pytest.skip("no /proc/net/udp on this host")
+        assert udp_port_bound(port) and wait_udp_bound(port, 5.0)
+    finally:
+        s.close()
+    assert udp_port_bound(port) is False
+    assert wait_udp_bound(port, 10.0, give_up=lambda: True) is False  # gives up at once

@@ -39,6 +39,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from mav_sat._util.udp_ports import wait_udp_bound
+
 log = logging.getLogger(__name__)
 
 __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
@@ -299,7 +301,8 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     sitl = _Proc("sitl", sitl_cmd, work / "sitl.out", work / "sitl.log")
     procs.append(sitl)
     try:
-        time.sleep(0.5)
+        # up (its sockets bound) or gone, however slowly a busy host starts the process
+        wait_udp_bound(p["autopilot"], 120.0, give_up=lambda: not sitl.alive())
         if not sitl.alive():  # e.g. a port already taken: say so instead of waiting for nothing
             sitl.stop()
             tail = (work / "sitl.log").read_text(errors="replace")[-800:]
