@@ -45,7 +45,9 @@ log = logging.getLogger(__name__)
 
 __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
 
-ROOT = Path(__file__).resolve().parent.parent
+#: The repository: the child processes run there (``python -m sitl``). Every path handed to
+#: them is made absolute first, so relative paths mean the caller's working folder.
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)
@@ -246,7 +248,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     sc = policy.scenario
     episodes = resolve_episodes(sc, cfg.episodes, cfg.seed, cfg.episodes_file)
     sim_f = evaluate_policy(policy, episodes)
-    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_mission_"))
+    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_mission_")).resolve()
     work.mkdir(parents=True, exist_ok=True)
     ep_file = work / "episodes.json"
     save_episodes_file(ep_file, episodes)
@@ -260,8 +262,10 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
                 "--swarm-hub-port", str(p["hub"]), "--swarm-port-base", str(p["swarm"]),
                 *cfg.faults.sitl_args(), *cfg.extra_sitl_args]
     if cfg.signing_key:
-        sitl_cmd += ["--signing-key", cfg.signing_key]
+        sitl_cmd += ["--signing-key", str(Path(cfg.signing_key).resolve())]
     ctl_key = cfg.signing_key if cfg.controller_signing_key is None else cfg.controller_signing_key
+    ctl_key = str(Path(ctl_key).resolve()) if ctl_key else ""
+    policy_path = str(Path(cfg.policy).resolve())
 
     rec_parts: list[Path] = []
     rec_args: dict[str, list[str]] = {}
@@ -283,7 +287,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
             rec_parts.append(parts_dir / f"uav_{i}.rrd")
 
     def fly_cmd(i: int) -> list[str]:
-        c = [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", str(cfg.policy), "--agent", str(i),
+        c = [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", policy_path, "--agent", str(i),
              "--backend", cfg.backend, "--flavour", cfg.autopilot, "--vehicles", str(cfg.vehicles),
              "--targets", str(sc.n_targets), "--offboard-port-base", str(p["offboard"]),
              "--swarm-port-base", str(p["swarm"]), "--json", *cfg.extra_fly_args]
