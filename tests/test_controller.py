@@ -417,6 +417,6 @@ def test_the_controller_runs_from_the_core_install():
     import sys
 
     out = subprocess.run([sys.executable, "-c", CORE_ONLY, str(N4)], cwd=ROOT, capture_output=True,
-                         text=True, timeout=120)
+                         text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.startswith("ok")

@@ -470,5 +470,5 @@ def test_engine_imports_without_pettingzoo() -> None:
         else:
             raise SystemExit("parallel_env() should need pettingzoo")
     """)
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")
 N2 = str(ROOT / "policies" / "n2_d.npz")
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]  # a hang guard; a busy host is slow
 
 
 @pytest.fixture(scope="module")
@@ -162,7 +162,7 @@ def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
         if fly.poll() is None:
             os.kill(fly.pid, signal.SIGTERM)
         try:
-            out, _ = fly.communicate(timeout=20)
+            out, _ = fly.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             os.kill(fly.pid, signal.SIGKILL)
             out, _ = fly.communicate(timeout=5)

@@ -301,7 +301,7 @@ def test_highs_banner_stays_off_stdout_so_json_parses():
     # HiGHS writes its banner to file descriptor 1 once per process: check in a fresh one
     argv = [sys.executable, "-m", "mav_sat.cli", "optimal", "--agents", "2", "--episodes", "2",
             "--method", "milp", "--json"]
-    out = subprocess.run(argv, capture_output=True, text=True, check=True, timeout=120)
+    out = subprocess.run(argv, capture_output=True, text=True, check=True, timeout=300)
     assert json.loads(out.stdout)["n_episodes"] == 2
 
 

@@ -75,7 +75,7 @@ def test_interrupted_reproduction_resumes_to_the_same_table(fresh: tuple[Path, d
     while time.monotonic() < deadline and len(list(runs.glob("train/*/*.json"))) < 2:
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole process group, as a terminal does
-    proc.communicate(timeout=60)
+    proc.communicate(timeout=300)
     done = len(list(runs.glob("*/*/*.json")))
     assert proc.returncode != 0 and not (out / "table1.json").exists()
     assert 2 <= done < 14

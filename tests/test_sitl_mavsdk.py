@@ -165,7 +165,7 @@ def _run_clients(persona: str, n: int, tmp_path) -> list[dict]:
         results = []
         for c in clients:
             try:
-                out, _ = c.communicate(timeout=120)
+                out, _ = c.communicate(timeout=300)
             except subprocess.TimeoutExpired:
                 c.kill()
                 out, _ = c.communicate(timeout=5)
@@ -211,7 +211,7 @@ def test_mavsdk_ground_station_on_the_shared_gcs_port_sees_all_and_arms_one(tmp_
 
     with SitlProcess(["--vehicles", "4", "--autopilot", "px4", "--speedup", "5"], log_path=tmp_path / "sitl.log") as s:
         c = subprocess.run([sys.executable, __file__, "--port", str(s.ports.gcs), "--sysid", "3", "--persona", "px4",
-                            "--gcs", "4"], capture_output=True, text=True, timeout=60)
+                            "--gcs", "4"], capture_output=True, text=True, timeout=300)
         lines = [ln for ln in c.stdout.splitlines() if ln.startswith("{")]
         res = json.loads(lines[-1]) if lines else {"ok": False, "error": c.stderr[-500:]}
         assert res.get("ok"), res

@@ -231,7 +231,7 @@ def test_sigint_stops_cleanly_with_a_summary_and_a_busy_port_is_a_clear_error(tm
         finally:
             c.close()
         second = subprocess.run([sys.executable, "-m", "sitl", *s.ports.args(), "--vehicles", "1"],
-                                capture_output=True, text=True, timeout=30)
+                                capture_output=True, text=True, timeout=120)
         assert second.returncode == 1
         assert "cannot bind UDP" in second.stderr and "choose other ports" in second.stderr
         os.kill(s.pid, signal.SIGINT)

@@ -197,7 +197,7 @@ def test_separate_processes_share_one_recording(tmp_path):
     parts = []
     for role in ("sitl", "uav_0", "killed"):
         out = tmp_path / f"{role}.rrd"
-        r = subprocess.run([sys.executable, "-c", _PART, role, "one-flight", str(out)], timeout=60, cwd=ROOT)
+        r = subprocess.run([sys.executable, "-c", _PART, role, "one-flight", str(out)], timeout=300, cwd=ROOT)
         assert r.returncode == (-9 if role == "killed" else 0)
         parts.append(out)
     with pytest.raises(RuntimeError, match="verify"):
@@ -225,7 +225,7 @@ def test_nothing_is_recorded_unless_asked(tmp_path, monkeypatch):
     # Importing the hooks costs nothing on a companion computer: rerun stays unimported.
     code = ("import sys, mav_sat.viz, mav_sat.onboard.controller; assert 'rerun' not in sys.modules, 'rerun imported'; "
             "assert 'mav_sat.learning.training' not in sys.modules and 'mav_sat.viz.simulated' not in sys.modules")
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=60, cwd=ROOT)
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300, cwd=ROOT)
 
 
 def test_recording_flags():

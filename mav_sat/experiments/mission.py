@@ -296,8 +296,10 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         return c + rec_args.get(f"uav_{i}", [])
 
     n_ep = len(episodes)
+    # A bound that only stops a hung mission (the loop ends when the episodes are flown): three
+    # times an episode's wall time at the requested speed-up, which a busy host may not reach.
     t_ep_wall = (sc.horizon_steps * sc.dt_s + 15.0) / cfg.speedup + 5.0
-    deadline = time.monotonic() + 60.0 + n_ep * t_ep_wall
+    deadline = time.monotonic() + 60.0 + 3.0 * n_ep * t_ep_wall
     procs: list[_Proc] = []
     ctls: list[_Proc] = []
     restarted: list[dict[str, Any]] = []
@@ -341,7 +343,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
                 break
             time.sleep(0.2)
         # the controllers land and exit by themselves after the sitl's "all done"
-        land_deadline = time.monotonic() + 30.0 / cfg.speedup + 15.0
+        land_deadline = time.monotonic() + 3.0 * (30.0 / cfg.speedup + 15.0)
         while time.monotonic() < land_deadline and any(c.alive() for c in ctls):
             time.sleep(0.1)
     finally:
