@@ -2,7 +2,7 @@
 vehicle, through the mission runner (or by hand for the failsafe), on a fresh block of UDP
 ports each, every wait bounded, every process stopped by its own PID.
 
-Kept short (one or two episodes, speed-up 5-10) so the whole file runs in a few minutes; the
+Kept short (one or two episodes, speed-up 2.5-10) so the whole file runs in a few minutes; the
 20-episode 95 % / 85 % checks are ``tools/mission_check.py``.
 """
 
@@ -75,7 +75,9 @@ def test_one_vehicle_px4_pymavlink(tmp_path, n1_policy):
 
 
 def test_four_vehicles_px4_pymavlink_match_the_simulator(tmp_path):
-    res = _mission(tmp_path, vehicles=4, policy=N4, episodes=2, seed=11, speedup=5.0)
+    # the one test here that asserts F: at x2.5 a decision's 100 ms (simulated) wait for the peers'
+    # reports is 40 ms of wall time, twice the x5 margin against a busy host's scheduling delays
+    res = _mission(tmp_path, vehicles=4, policy=N4, episodes=2, seed=11, speedup=2.5)
     _check_flown(res)
     assert res["ratio"] >= 0.8, res["per_episode"]  # 2 episodes; the 95 % check is tools/mission_check.py
 
