@@ -8,6 +8,10 @@ hook should stay far below it; this used to be a test asserting a 5 ms median, w
 a busy host (issue 13): speed is measured here, not asserted in tests/.
 
     python tools/bench_decision_hook.py [--decisions 2000] [--save FILE.rrd] [--json]
+                                        [--results DIR] [--allow-dirty]
+
+Writes results/bench_decision_hook.json and .md (mav_sat.experiments.provenance: command,
+commit, host load and cores beside the figures).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from mav_sat.experiments import provenance  # noqa: E402
 from mav_sat.viz import RecordingOptions, start  # noqa: E402
 
 
@@ -47,8 +52,7 @@ def run(decisions: int, save: Path) -> dict[str, object]:
     ms = np.asarray(times_s) * 1e3
     return {"decisions": decisions, "p50_ms": round(float(np.percentile(ms, 50)), 4),
             "p99_ms": round(float(np.percentile(ms, 99)), 4), "max_ms": round(float(ms.max()), 4),
-            "cpu_ms_per_hook": round(cpu_s * 1e3 / (decisions + 1), 4),
-            "load_avg_1min": round(os.getloadavg()[0], 2), "cpu_count": os.cpu_count()}
+            "cpu_ms_per_hook": round(cpu_s * 1e3 / (decisions + 1), 4)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,17 +60,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--decisions", type=int, default=2000, help="hooks timed (default 2000)")
     ap.add_argument("--save", type=Path, default=None, help="keep the recording here (default: a temporary file)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    provenance.add_result_options(ap)
     a = ap.parse_args(argv)
     if a.decisions < 1:
         ap.error(f"--decisions must be >= 1, got {a.decisions}")
+    bench = provenance.start_cli("bench_decision_hook", a, argv)
     with tempfile.TemporaryDirectory(prefix="mav_sat_bench_hook_") as tmp:
         res = run(a.decisions, a.save or Path(tmp) / "bench.rrd")
-    if a.json:
-        print(json.dumps(res))
-    else:
-        print(f"decision hook over {res['decisions']} decisions: p50 {res['p50_ms']} ms, p99 {res['p99_ms']} ms, "
-              f"max {res['max_ms']} ms; CPU {res['cpu_ms_per_hook']} ms per hook "
-              f"(load {res['load_avg_1min']} on {res['cpu_count']} cores)")
+    line = (f"decision hook over {res['decisions']} decisions: p50 {res['p50_ms']} ms, p99 {res['p99_ms']} ms, "
+            f"max {res['max_ms']} ms (wall); CPU {res['cpu_ms_per_hook']} ms per hook "
+            f"(load {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
+    path = provenance.write_result(bench, res, [line], a.results, {"decisions": a.decisions})
+    print(json.dumps(res) if a.json else line)
+    print(f"-> {path}", file=sys.stderr if a.json else sys.stdout)
     return 0
 
 
