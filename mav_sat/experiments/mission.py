@@ -39,8 +39,6 @@ from typing import IO, Any
 
 import numpy as np
 
-from mav_sat._util.udp_ports import wait_udp_bound
-
 log = logging.getLogger(__name__)
 
 __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
@@ -213,6 +211,15 @@ def _truth_episodes(path: Path) -> list[dict[str, Any]]:
     return out
 
 
+def _truth_started(path: Path) -> bool:
+    """Whether the sitl has written its truth header (it does so as its loop starts)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.readline().endswith(b"\n")
+    except OSError:
+        return False
+
+
 def _truth_current_episode(path: Path) -> tuple[int, int] | None:
     """(episode, step) of the last scored step in the truth file, or None."""
     last = None
@@ -307,8 +314,11 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     sitl = _Proc("sitl", sitl_cmd, work / "sitl.out", work / "sitl.log")
     procs.append(sitl)
     try:
-        # up (its sockets bound) or gone, however slowly a busy host starts the process
-        wait_udp_bound(p["autopilot"], 120.0, give_up=lambda: not sitl.alive())
+        # running (its truth header is written once its sockets are bound and its loop starts) or
+        # gone, however slowly a busy host starts the process: a bounded wait, not a fixed sleep
+        up_deadline = time.monotonic() + 120.0
+        while sitl.alive() and time.monotonic() < up_deadline and not _truth_started(truth):
+            time.sleep(0.05)
         if not sitl.alive():  # e.g. a port already taken: say so instead of waiting for nothing
             sitl.stop()
             tail = (work / "sitl.log").read_text(errors="replace")[-800:]
