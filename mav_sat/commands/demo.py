@@ -66,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
     if paper_d and paper_p1:
         print(f"paper, Table 1 (N={sc.n_agents}): {policy.reward} {paper_d[0]:.2f}, P1 {paper_p1[0]:.2f} "
               f"(means over 1000s of episodes)")
-    print(f"wall time {result['wall_time_s']:.0f} s; setpoints outside the geofence: "
-          f"{result['setpoints_outside_fence']}; logs in {out / 'work'}")
+    print(f"wall time {result['wall_time_s']:.0f} s; physics ticks with a vehicle outside the area (sitl "
+          f"truth): {result['outside_area_samples']}; sitl handler exceptions: {result['handler_exceptions']}; "
+          f"logs in {out / 'work'}")
     if record and Path(record).exists():
         print(f"recording: {record}   open it with:  rerun {record}")
     if len(flown) < len(episodes):
