@@ -70,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  sitl truth: physics ticks with a vehicle outside the area {res['outside_area_samples']} "
               f"(farthest {res['outside_area_max_m']} m); sitl handler exceptions {res['handler_exceptions']}; "
               f"setpoints the controllers refused at the fence {res['setpoints_outside_fence']}")
+        if res["stalled"]:
+            print("  the mission stalled (no ground truth for minutes: a vehicle never got ready); see the logs")
         print(f"  logs: {res['workdir']}")
         if args.save:
             print(f"  recording: {args.save}  (open it with: rerun {args.save})")

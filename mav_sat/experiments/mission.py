@@ -12,7 +12,9 @@ Safety figures come from the sitl, not from the code they check: ``outside_area_
 the number of physics ticks (summed over vehicles) a vehicle's TRUE position was outside the
 area, ``handler_exceptions`` the exceptions the sitl raised while handling a message (a bug of
 the fake); both are None when the sitl left no summary. ``setpoints_outside_fence`` is the
-controllers' own count of setpoints their last gate refused, kept for comparison.
+controllers' own count of setpoints their last gate refused, kept for comparison. A mission
+whose ground truth stops growing for ``STALL_S`` of wall time (the world waits for a vehicle
+that will never be ready) ends early with ``stalled`` true.
 
 Faults (``--faults``): ``noise=SIGMA_M`` (range noise), ``loss=P`` and ``delay_ms=D`` (on
 every vehicle's offboard, ranging and swarm links, simulated ms), ``dup=P``, ``corrupt=P``,
@@ -43,6 +45,10 @@ log = logging.getLogger(__name__)
 
 __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
 
+#: Wall seconds without a new ground-truth line after which a mission counts as stalled (the
+#: world waits for every vehicle to be ready; one that will never be, e.g. dropped out of
+#: offboard, would hold the mission until its deadline).
+STALL_S = 300.0
 #: The repository: the child processes run there (``python -m sitl``). Every path handed to
 #: them is made absolute first, so relative paths mean the caller's working folder.
 ROOT = Path(__file__).resolve().parents[2]
@@ -307,6 +313,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     # times an episode's wall time at the requested speed-up, which a busy host may not reach.
     t_ep_wall = (sc.horizon_steps * sc.dt_s + 15.0) / cfg.speedup + 5.0
     deadline = time.monotonic() + 60.0 + 3.0 * n_ep * t_ep_wall
+    stalled = False
     procs: list[_Proc] = []
     ctls: list[_Proc] = []
     restarted: list[dict[str, Any]] = []
@@ -328,11 +335,20 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
             ctls.append(c)
             procs.append(c)
         killed = False
+        truth_size, grew_at = -1, time.monotonic()
         while time.monotonic() < deadline:
             done = _truth_episodes(truth)
             if len(done) >= n_ep:
                 break
             if not sitl.alive():
+                break
+            size = truth.stat().st_size if truth.exists() else 0
+            if size != truth_size:
+                truth_size, grew_at = size, time.monotonic()
+            elif time.monotonic() - grew_at > STALL_S:  # e.g. a vehicle left offboard: never ready
+                stalled = True
+                log.warning("the mission stalled: no ground truth for %.0f s after %d episode(s)", STALL_S,
+                            len(done))
                 break
             if cfg.faults.kill is not None and not killed:
                 agent, ep = cfg.faults.kill
@@ -400,7 +416,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         "sitl_rejected": rejected, "sitl_signature_rejected": sitl_summary.get("signature_rejected"),
         "sitl_vehicles": sitl_summary.get("vehicles"),
         "controllers": ctl_summaries, "restarted": restarted, "exit_codes": codes,
-        "wall_time_s": round(wall, 2), "workdir": str(work),
+        "stalled": stalled, "wall_time_s": round(wall, 2), "workdir": str(work),
     }
 
 
