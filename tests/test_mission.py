@@ -68,7 +68,9 @@ def _check_flown(res: dict) -> None:
 
 
 def test_one_vehicle_px4_pymavlink(tmp_path, n1_policy):
-    res = _mission(tmp_path, vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=10.0)
+    # exact counts of decisions and resnaps below: at x2.5, not x10, so that a busy host's stall of
+    # the controller's process is 4 times less simulated time (x10 failed once under load: 23 of 30)
+    res = _mission(tmp_path, vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=2.5)
     _check_flown(res)
     c = res["controllers"][0]
     assert c["flavour"] == "px4" and c["steps_flown"] == 30 and c["stopped_by"] == "done"
@@ -85,7 +87,7 @@ def test_four_vehicles_px4_pymavlink_match_the_simulator(tmp_path):
 def test_two_vehicles_ardupilot_pymavlink_search_only_with_an_explicit_area_origin(tmp_path):
     """ArduPilot persona; ``--ranging none`` (an autopilot without the simulated sensor) and
     ``--area-origin`` at the sitl's own origin (geodetic placement instead of home = start)."""
-    res = _mission(tmp_path, vehicles=2, policy=N2, episodes=1, seed=5, speedup=10.0, autopilot="ardupilot",
+    res = _mission(tmp_path, vehicles=2, policy=N2, episodes=1, seed=5, speedup=2.5, autopilot="ardupilot",
                    extra_fly_args=("--ranging", "none", "--area-origin", "47.397742,8.545594,488.0"))
     _check_flown(res)
     for c in res["controllers"]:
