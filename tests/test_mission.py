@@ -2,7 +2,7 @@
 vehicle, through the mission runner (or by hand for the failsafe), on a fresh block of UDP
 ports each, every wait bounded, every process stopped by its own PID.
 
-Kept short (one or two episodes, speed-up 5-10) so the whole file runs in a few minutes; the
+Kept short (one or two episodes, speed-up 2.5-10) so the whole file runs in a few minutes; the
 20-episode 95 % / 85 % checks are ``tools/mission_check.py``.
 """
 
@@ -19,15 +19,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mav_sat._util.udp_ports import udp_port_bound, wait_udp_bound
 from mav_sat.experiments.mission import Faults, MissionConfig, run_mission
 from mav_sat.policy import Policy, load_policy, save_policy
-from sitl.testing import SitlProcess, port_block
+from sitl.testing import MavClient, SitlProcess, port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")
 N2 = str(ROOT / "policies" / "n2_d.npz")
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]  # a hang guard; a busy host is slow
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +58,9 @@ def _mission(tmp_path, **kw) -> dict:
 
 def _check_flown(res: dict) -> None:
     assert res["episodes_flown"] == res["episodes"], res
+    # the sitl's truth, not the controllers' word: no vehicle left the area, no handler raised
+    assert res["outside_area_samples"] == 0, (res["outside_area_samples_per_vehicle"], res["outside_area_max_m"])
+    assert res["handler_exceptions"] == 0, res["workdir"]
     assert res["setpoints_outside_fence"] == 0
     assert not res["sitl_rejected"].get("setpoint_absurd"), res["sitl_rejected"]
     for c in res["controllers"]:
@@ -64,14 +68,18 @@ def _check_flown(res: dict) -> None:
 
 
 def test_one_vehicle_px4_pymavlink(tmp_path, n1_policy):
-    res = _mission(tmp_path, vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=10.0)
+    # exact counts of decisions and resnaps below: at x2.5, not x10, so that a busy host's stall of
+    # the controller's process is 4 times less simulated time (x10 failed once under load: 23 of 30)
+    res = _mission(tmp_path, vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=2.5)
     _check_flown(res)
     c = res["controllers"][0]
     assert c["flavour"] == "px4" and c["steps_flown"] == 30 and c["stopped_by"] == "done"
 
 
 def test_four_vehicles_px4_pymavlink_match_the_simulator(tmp_path):
-    res = _mission(tmp_path, vehicles=4, policy=N4, episodes=2, seed=11, speedup=5.0)
+    # the one test here that asserts F: at x2.5 a decision's 100 ms (simulated) wait for the peers'
+    # reports is 40 ms of wall time, twice the x5 margin against a busy host's scheduling delays
+    res = _mission(tmp_path, vehicles=4, policy=N4, episodes=2, seed=11, speedup=2.5)
     _check_flown(res)
     assert res["ratio"] >= 0.8, res["per_episode"]  # 2 episodes; the 95 % check is tools/mission_check.py
 
@@ -79,7 +87,7 @@ def test_four_vehicles_px4_pymavlink_match_the_simulator(tmp_path):
 def test_two_vehicles_ardupilot_pymavlink_search_only_with_an_explicit_area_origin(tmp_path):
     """ArduPilot persona; ``--ranging none`` (an autopilot without the simulated sensor) and
     ``--area-origin`` at the sitl's own origin (geodetic placement instead of home = start)."""
-    res = _mission(tmp_path, vehicles=2, policy=N2, episodes=1, seed=5, speedup=10.0, autopilot="ardupilot",
+    res = _mission(tmp_path, vehicles=2, policy=N2, episodes=1, seed=5, speedup=2.5, autopilot="ardupilot",
                    extra_fly_args=("--ranging", "none", "--area-origin", "47.397742,8.545594,488.0"))
     _check_flown(res)
     for c in res["controllers"]:
@@ -125,17 +133,22 @@ def test_signed_mission_flies_and_a_wrong_key_refuses_to_arm(tmp_path, n1_policy
 
 def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
     """The autopilot stops sending HEARTBEAT (sitl fault): hold, then RTL within the delay."""
-    # enough episodes that the vehicle is still flying when the heartbeat stops, however fast
-    # the controller starts
-    sitl = SitlProcess(["--vehicles", "1", "--speedup", "10", "--episodes", "30", "--seed", "3",
-                        "--kill-heartbeat", "0@120"], ports=port_block(first=33000), log_path=tmp_path / "sitl.log")
-    p = sitl.ports
+    # The controller starts first and the sitl once it listens: the heartbeat stops 120 simulated
+    # seconds (12 s of wall time) after the sitl starts, however slowly the controller's process
+    # starts on a busy host; enough episodes that the vehicle is still flying then.
+    p = port_block(first=33000)
     err = open(tmp_path / "fly.log", "w")
     fly = subprocess.Popen([sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", n1_policy,
                             "--offboard-port-base", str(p.offboard_base), "--swarm-port-base", str(p.swarm_base),
-                            "--failsafe", "rtl", "--failsafe-delay-s", "2", "--json"],
+                            "--failsafe", "rtl", "--failsafe-delay-s", "2", "--connect-timeout-s", "120", "--json"],
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)
+    gcs = MavClient(p.gcs)  # the sitl's telemetry to a ground station
+    sitl = None
     try:
+        listening = wait_udp_bound(p.offboard_base, 120, give_up=lambda: fly.poll() is not None)
+        assert listening or udp_port_bound(p.offboard_base) is None, (tmp_path / "fly.log").read_text()[-2000:]
+        sitl = SitlProcess(["--vehicles", "1", "--speedup", "10", "--episodes", "30", "--seed", "3",
+                            "--kill-heartbeat", "0@120"], ports=p, log_path=tmp_path / "sitl.log")
         deadline = time.monotonic() + 90
         text = ""
         while time.monotonic() < deadline and "failsafe_rtl" not in text:
@@ -143,21 +156,27 @@ def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
             text = (tmp_path / "fly.log").read_text()
         assert "heartbeat_lost" in text and "failsafe_rtl" in text, text[-2000:]
         assert text.index("heartbeat_lost") < text.index("failsafe_rtl")
-        time.sleep(1.0)
+        # the autopilot flies the RTL, however long the command took on this host: after the climb
+        # and the way home it lands (MAV_LANDED_STATE_LANDING; the HEARTBEAT, with the mode, is the
+        # stream the fault stopped). A bounded wait on that, not a fixed sleep.
+        gcs.drain()
+        gcs.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == 4, 60, sysid=1)
     finally:
+        gcs.close()
         if fly.poll() is None:
             os.kill(fly.pid, signal.SIGTERM)
         try:
-            out, _ = fly.communicate(timeout=20)
+            out, _ = fly.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             os.kill(fly.pid, signal.SIGKILL)
             out, _ = fly.communicate(timeout=5)
         err.close()
-        code, summary = sitl.stop()
+        code, summary = sitl.stop() if sitl is not None else (None, "")
     s = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
     assert s["failsafe_events"].get("failsafe_rtl") == 1
     veh = json.loads(summary)["vehicles"][0]
-    assert veh["mode"] in ("RTL", "LAND"), veh
+    # still landing, or (a slow host) down, disarmed and back in HOLD as PX4 does after an RTL
+    assert veh["mode"] in ("RTL", "LAND") or (veh["mode"] == "HOLD" and not veh["armed"]), veh
 
 
 def _fly_alone(tmp_path, policy: str, extra: list[str], until: str | None, timeout_s: float = 90.0):
