@@ -38,14 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # A table names the commit it was made on: refuse uncommitted code, as the benchmarks do.
+    # A table names the commit it was made on: refuse uncommitted code (a UserError, exit 2),
+    # as the benchmarks do.
     from mav_sat.experiments import provenance
 
-    try:
-        tree = provenance.start("reproduce", allow_dirty=args.allow_dirty).tree
-    except provenance.DirtyTreeError as exc:
-        print(f"mav-sat reproduce: error: {exc}", file=sys.stderr)
-        return 2
+    tree = provenance.start("reproduce", allow_dirty=args.allow_dirty).tree
     from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
     from mav_sat.experiments.sweep import make_backend, parse_overrides
 

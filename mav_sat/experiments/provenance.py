@@ -37,6 +37,7 @@ from typing import Any
 
 import mav_sat
 from mav_sat._util.fileio import atomic_write_text
+from mav_sat.errors import UserError
 
 __all__ = ["DirtyTreeError", "TreeState", "BenchmarkRun", "tree_state", "start", "start_cli", "write_result",
            "add_result_options", "REPO_ROOT", "RESULTS_DIR", "OUTPUT_DIRS"]
@@ -51,8 +52,9 @@ OUTPUT_DIRS = ("results", "runs")
 FORMAT = "mav_sat.result/1"
 
 
-class DirtyTreeError(RuntimeError):
-    """The source tree has uncommitted changes (or is no git checkout) and dirt was not allowed."""
+class DirtyTreeError(UserError, RuntimeError):
+    """The source tree has uncommitted changes (or is no git checkout) and dirt was not allowed
+    (a :class:`~mav_sat.errors.UserError`: ``mav-sat`` prints it as one line and exits 2)."""
 
 
 @dataclass(frozen=True)
