@@ -79,11 +79,10 @@ def _git(*args: str) -> subprocess.CompletedProcess[str]:
 
 #: Stored results that must come from a clean commit of this history: the benchmarks', Table 1's
 #: (``mav-sat reproduce``) and the scaling study's (``tools/scaling.py``, whose commit is in its .md).
-#: Table 1 and the scaling study are still the ones made on a dirty tree: a strict xfail, so the
-#: test fails (XPASS) once they are re-made and the mark must go.
-CLEAN_RESULTS = (*BENCHMARKS, *(pytest.param(n, marks=pytest.mark.xfail(
-    strict=True, reason=f"results/{n} still from a dirty tree; re-make it from a clean commit (issue 13)"))
-    for n in ("table1", "scaling")))
+#: The scaling study is still the one made on a dirty tree: a strict xfail, so the test fails
+#: (XPASS) once it is re-made and the mark must go.
+CLEAN_RESULTS = (*BENCHMARKS, "table1", pytest.param("scaling", marks=pytest.mark.xfail(
+    strict=True, reason="results/scaling.md still from a dirty tree; re-make it from a clean commit (issue 13)")))
 _SCALING_COMMIT = re.compile(
     r"^Command: `python tools/scaling\.py[^`]*` \(commit (?P<commit>[0-9a-f]{40}(?:\+dirty)?|unknown)\)", flags=re.M)
 
