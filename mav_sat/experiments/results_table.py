@@ -154,7 +154,9 @@ def _mission(i: int) -> Callable[[Doc], str]:
             parts.append(f"{c['outside_area_samples']} vehicle positions outside the area")
         if "handler_exceptions" in c:
             parts.append(f"{c['handler_exceptions']} sitl handler exceptions")
-        return ", ".join(parts)
+        text = ", ".join(parts)
+        flown = f"; {c['episodes_flown']} episodes flown" if "episodes_flown" in c else ""
+        return text + flown + ("" if c.get("passed", True) else "; check FAILED")
 
     return cell
 
