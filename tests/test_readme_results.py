@@ -79,10 +79,7 @@ def _git(*args: str) -> subprocess.CompletedProcess[str]:
 
 #: Stored results that must come from a clean commit of this history: the benchmarks', Table 1's
 #: (``mav-sat reproduce``) and the scaling study's (``tools/scaling.py``, whose commit is in its .md).
-#: The scaling study is still the one made on a dirty tree: a strict xfail, so the test fails
-#: (XPASS) once it is re-made and the mark must go.
-CLEAN_RESULTS = (*BENCHMARKS, "table1", pytest.param("scaling", marks=pytest.mark.xfail(
-    strict=True, reason="results/scaling.md still from a dirty tree; re-make it from a clean commit (issue 13)")))
+CLEAN_RESULTS = (*BENCHMARKS, "table1", "scaling")
 _SCALING_COMMIT = re.compile(
     r"^Command: `python tools/scaling\.py[^`]*` \(commit (?P<commit>[0-9a-f]{40}(?:\+dirty)?|unknown)\)", flags=re.M)
 
