@@ -8,8 +8,12 @@ Telemetry is pushed unprompted on each of the vehicle's links (offboard and grou
 with per-link rates in simulated Hz that SET_MESSAGE_INTERVAL (both personas) and
 REQUEST_DATA_STREAM (ArduPilot persona) change for the link the request came in on.
 
-Local NED of vehicle ``i``: origin at its home; ``north = y - home_y``, ``east = x - home_x``,
-``down = -alt`` (area frame ``x`` east, ``y`` north). Geodetic through ``sitl.geodesy``.
+Local NED of vehicle ``i``: origin at its *EKF origin* ``origin_xy`` (not home, as on real
+autopilots; ``--ekf-origin-east-m/--ekf-origin-north-m`` from home); ``north = y - origin_y``,
+``east = x - origin_x``, ``down = -alt`` (area frame ``x`` east, ``y`` north). GPS_GLOBAL_ORIGIN
+gives the origin; HOME_POSITION.x/y/z is home relative to it on PX4 and 0 on ArduPilot (as
+the real ones). Geodetic through ``sitl.geodesy``. The ArduPilot persona streams nothing but
+HEARTBEAT until asked (a stock ArduCopter); the PX4 persona streams by default.
 
 Imports: pymavlink (via ``sitl.link``), ``sitl.*``; never the controller.
 """
@@ -28,22 +32,29 @@ from sitl.persona_ardupilot import ArduPilotPersona
 from sitl.persona_px4 import Px4Persona
 
 # message ids
-HEARTBEAT, SYS_STATUS, GPS_RAW_INT, ATTITUDE = 0, 1, 24, 30
-LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 32, 33
+HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE = 0, 1, 2, 24, 30
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN = 32, 33, 49
 AUTOPILOT_VERSION, HOME_POSITION, EXTENDED_SYS_STATE = 148, 242, 245
 PARAM_VALUE, PROTOCOL_VERSION = 22, 300
-STREAMED = (HEARTBEAT, SYS_STATUS, GPS_RAW_INT, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
-            HOME_POSITION, EXTENDED_SYS_STATE)
+STREAMED = (HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
+            GPS_GLOBAL_ORIGIN, HOME_POSITION, EXTENDED_SYS_STATE)
 #: Default telemetry rates (simulated Hz) per persona.
 DEFAULT_RATES_HZ = {
-    "px4": {HEARTBEAT: 1.0, SYS_STATUS: 1.0, GPS_RAW_INT: 2.0, ATTITUDE: 10.0, LOCAL_POSITION_NED: 10.0,
-            GLOBAL_POSITION_INT: 10.0, HOME_POSITION: 0.5, EXTENDED_SYS_STATE: 2.0},
-    # as an ArduCopter with MAVn_EXT_STAT 2, POSITION 10, EXTRA1 4 (a stock one streams nothing)
-    "ardupilot": {HEARTBEAT: 1.0, SYS_STATUS: 2.0, GPS_RAW_INT: 2.0, ATTITUDE: 4.0, LOCAL_POSITION_NED: 10.0,
-                  GLOBAL_POSITION_INT: 10.0, HOME_POSITION: 0.5, EXTENDED_SYS_STATE: 1.0},
+    "px4": {HEARTBEAT: 1.0, SYS_STATUS: 1.0, SYSTEM_TIME: 1.0, GPS_RAW_INT: 2.0, ATTITUDE: 10.0,
+            LOCAL_POSITION_NED: 10.0, GLOBAL_POSITION_INT: 5.0, GPS_GLOBAL_ORIGIN: 0.1, HOME_POSITION: 0.5,
+            EXTENDED_SYS_STATE: 2.0},
+    # a stock ArduCopter (its MAVn_* stream rates default to 0): HEARTBEAT only, until asked
+    "ardupilot": {HEARTBEAT: 1.0},
 }
+#: ``--apm-streams configured``: an ArduCopter whose stream-rate parameters are set
+#: (MAVn_EXT_STAT 2, POSITION 10, EXTRA1 4, EXTRA3 2 ...), as a user of a client that asks for
+#: nothing itself (mavsdk 4.1) must set them.
+APM_CONFIGURED_RATES_HZ = {HEARTBEAT: 1.0, SYS_STATUS: 2.0, SYSTEM_TIME: 2.0, GPS_RAW_INT: 2.0, ATTITUDE: 4.0,
+                           LOCAL_POSITION_NED: 10.0, GLOBAL_POSITION_INT: 10.0, GPS_GLOBAL_ORIGIN: 2.0,
+                           HOME_POSITION: 0.5, EXTENDED_SYS_STATE: 1.0}
 #: REQUEST_DATA_STREAM groups (ArduPilot).
-DATA_STREAMS = {1: (), 2: (SYS_STATUS, GPS_RAW_INT), 3: (), 6: (LOCAL_POSITION_NED, GLOBAL_POSITION_INT),
+DATA_STREAMS = {1: (), 2: (SYS_STATUS, GPS_RAW_INT, GPS_GLOBAL_ORIGIN), 3: (),
+                6: (LOCAL_POSITION_NED, GLOBAL_POSITION_INT),
                 10: (ATTITUDE,), 11: (), 12: ()}
 
 # MAV_CMD handled here rather than by the persona
@@ -88,7 +99,8 @@ class Autopilot:
             k: (cfg.fault_for(k, index) if k == "gcs" else None) for k in links}
         self.out = Sender(self.sysid, 1, [(link, self.route_faults[k], None) for k, link in links.items()],
                           lambda: clock.now_s, signing_key, link_id=self.sysid)
-        rates = DEFAULT_RATES_HZ[persona.name]
+        rates = (APM_CONFIGURED_RATES_HZ if persona.name == "ardupilot" and cfg.apm_streams == "configured"
+                 else DEFAULT_RATES_HZ[persona.name])
         self.default_interval = {m: clock.ticks_for(1.0 / hz) for m, hz in rates.items()}
         # per link: message id -> interval in ticks (0 = off); next due tick
         self.interval: dict[str, dict[int, int]] = {k: dict(self.default_interval) for k in links}
@@ -264,8 +276,8 @@ class Autopilot:
         v = self.v
         frame = msg.coordinate_frame
         n, e, d = vals
-        if frame == FRAME_LOCAL_NED:
-            x, y, alt = v.home_xy[0] + e, v.home_xy[1] + n, -d
+        if frame == FRAME_LOCAL_NED:  # relative to the EKF origin, not home
+            x, y, alt = v.origin_xy[0] + e, v.origin_xy[1] + n, -d
         elif frame == FRAME_LOCAL_OFFSET_NED:
             x, y, alt = v.x + e, v.y + n, v.alt - d
         elif frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
@@ -426,7 +438,7 @@ class Autopilot:
         elif m == EXTENDED_SYS_STATE:
             mav.extended_sys_state_send(0, int(v.landed_state))
         elif m == LOCAL_POSITION_NED:
-            mav.local_position_ned_send(clock.boot_ms, v.y - v.home_xy[1], v.x - v.home_xy[0], -v.alt,
+            mav.local_position_ned_send(clock.boot_ms, v.y - v.origin_xy[1], v.x - v.origin_xy[0], -v.alt,
                                         v.vy, v.vx, -v.vz)
         elif m == GLOBAL_POSITION_INT:
             lat, lon, amsl = self.geodetic()
@@ -444,8 +456,17 @@ class Autopilot:
                                  int(round(amsl * 1000)), 80, 120, int(round(speed * 100)), cog, 12)
         elif m == HOME_POSITION:
             lat, lon, amsl = self.geo.to_geodetic(v.home_xy[0], v.home_xy[1], 0.0)
+            # home relative to the EKF origin: PX4 says where; ArduPilot always sends 0
+            hn, he = ((v.home_xy[1] - v.origin_xy[1], v.home_xy[0] - v.origin_xy[0])
+                      if isinstance(self.persona, Px4Persona) else (0.0, 0.0))
             mav.home_position_send(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(amsl * 1000)),
-                                   0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, clock.usec)
+                                   hn, he, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, clock.usec)
+        elif m == GPS_GLOBAL_ORIGIN:
+            lat, lon, amsl = self.geo.to_geodetic(v.origin_xy[0], v.origin_xy[1], 0.0)
+            mav.gps_global_origin_send(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(amsl * 1000)),
+                                       clock.usec)
+        elif m == SYSTEM_TIME:
+            mav.system_time_send(int(self.clock.unix_s * 1e6), clock.boot_ms)
 
     def summary(self) -> dict[str, Any]:
         return {"sysid": self.sysid, "mode": self.persona.mode_name(), "armed": self.v.armed,
@@ -456,7 +477,9 @@ def _cm(v_m_s: float) -> int:
     return max(-32768, min(32767, int(round(v_m_s * 100))))
 
 
-def make_persona(name: str, vehicle: Any, setpoint_timeout_s: float) -> Persona:
+def make_persona(name: str, vehicle: Any, setpoint_timeout_s: float, apm_throttle_low: bool = False) -> Persona:
     if name == "px4":
         return Px4Persona(vehicle, setpoint_timeout_s)
-    return ArduPilotPersona(vehicle, setpoint_timeout_s)
+    persona = ArduPilotPersona(vehicle, setpoint_timeout_s)
+    persona.throttle_low = apm_throttle_low
+    return persona

@@ -26,6 +26,13 @@ class SimClock:
         self.speedup = math.inf if speedup == 0 else float(speedup)
         self.tick = 0
         self.wall0 = time.monotonic()
+        self.unix0 = time.time()
+
+    @property
+    def unix_s(self) -> float:
+        """The vehicle's UNIX time (s): the wall clock's at boot plus simulated time since (a
+        sped-up vehicle's GPS clock runs sped up too), for SYSTEM_TIME.time_unix_usec."""
+        return self.unix0 + self.tick * self.dt_s
 
     @property
     def now_s(self) -> float:

@@ -21,6 +21,8 @@ PERSONAS = ("px4", "ardupilot")
 #: Component id the world (episode announcements) uses under each vehicle's sysid:
 #: MAV_COMP_ID_ONBOARD_COMPUTER (191).
 WORLD_COMPID = 191
+#: The world's identity when it sends the team command as a ground station would (GCS 255/190).
+TEAM_GCS_SYSID, TEAM_GCS_COMPID = 255, 190
 #: Component id of each vehicle's ranging sensor: MAV_COMP_ID_PERIPHERAL (158).
 RANGING_COMPID = 158
 #: Component id of each vehicle's autopilot: MAV_COMP_ID_AUTOPILOT1.
@@ -31,11 +33,16 @@ AUTOPILOT_COMPID = 1
 class VehicleLimits:
     """Point-mass dynamics limits of every simulated vehicle.
 
+    The defaults are quicker than real firmware: a 3 m lattice step settles inside one 1 s
+    decision, where PX4 SIH and ArduCopter with default parameters run about one decision
+    behind (docs/real-autopilots.md gives the measured lag).
+
     Attributes:
         max_speed_m_s: Horizontal speed limit (m/s).
         max_accel_m_s2: Horizontal acceleration limit (m/s^2); with the speed limit and
             the position gain it makes a 3 m step settle well inside one 1 s period.
-        position_gain_1_s: Proportional gain from position error to desired velocity (1/s).
+        position_gain_1_s: Proportional gain from position error to desired velocity (1/s):
+            a target moving at v m/s is followed about v / gain metres behind.
         climb_rate_m_s: Maximum climb rate (m/s).
         descent_rate_m_s: Maximum descent rate away from the ground (m/s).
         land_speed_m_s: Descent rate during the last part of a landing (m/s).
@@ -135,6 +142,21 @@ class SitlConfig:
         area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of area corner (0, 0).
         home_spread_m: Spacing of vehicle homes along x around the agent start (m); 0 puts
             every home at the scenario's agent start, as in the paper.
+        ekf_origin_east_m: Where each vehicle's EKF origin (the origin of its
+            LOCAL_POSITION_NED and of SET_POSITION_TARGET_LOCAL_NED) lies east of its home (m).
+            Real autopilots set the origin at the first GPS fix and home at arming, so the
+            two differ; non-zero by default so that a client taking home for the origin is
+            caught. GPS_GLOBAL_ORIGIN gives it; PX4's HOME_POSITION.x/y/z is home relative to
+            it, ArduPilot's is always 0.
+        ekf_origin_north_m: ... and north of its home (m).
+        alt_layer_m: Vehicle i's readiness altitude is flight_alt_m + i * alt_layer_m (each
+            agent flies its own layer, as the controller does).
+        apm_streams: Telemetry of the ArduPilot persona before a client asks: stock (HEARTBEAT
+            only, as a stock ArduCopter whose MAVn_* stream rates are 0) or configured (as one
+            whose stream-rate parameters are set: POSITION 10 Hz, EXT_STAT 2 Hz, EXTRA1 4 Hz ...).
+        apm_throttle_low: The ArduPilot persona's pilot throttle stick rests at zero (as in
+            ArduCopter SITL), so MAVLink arming passes in STABILIZE too; off (default): only in
+            GUIDED, where ArduCopter skips its throttle checks for MAVLink arming.
         physics_dt_s: Fixed physics step (s); must divide the scenario's dt_s.
         ranging_rate_hz: Rate of each vehicle's OBSTACLE_DISTANCE (Hz).
         range_noise_m: Standard deviation of the ranging noise (m).
@@ -172,6 +194,11 @@ class SitlConfig:
     swarm_rate_hz: float = 5.0
     area_origin: str = "47.397742,8.545594,488.0"
     home_spread_m: float = 0.0
+    ekf_origin_east_m: float = 3.0
+    ekf_origin_north_m: float = -2.0
+    alt_layer_m: float = 0.0
+    apm_streams: str = "stock"
+    apm_throttle_low: bool = False
     physics_dt_s: float = 0.01
     ranging_rate_hz: float = 10.0
     range_noise_m: float = 0.0
@@ -193,6 +220,8 @@ class SitlConfig:
 
         need(1 <= self.vehicles <= 250, f"--vehicles must be in 1..250, got {self.vehicles}")
         need(self.autopilot in PERSONAS, f"--autopilot must be one of {PERSONAS}, got {self.autopilot!r}")
+        need(self.apm_streams in ("stock", "configured"),
+             f"--apm-streams must be stock or configured, got {self.apm_streams!r}")
         need(math.isfinite(self.speedup) and self.speedup >= 0,
              f"--speedup must be >= 0 (0 = as fast as possible), got {self.speedup}")
         need(self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")

@@ -4,7 +4,14 @@
   (STABILIZE 0, ALT_HOLD 2, GUIDED 4, LOITER 5, RTL 6, LAND 9, POSHOLD 16, BRAKE 17);
   base_mode = CUSTOM | MANUAL_INPUT | STABILIZE (81), + GUIDED_ENABLED outside STABILIZE
   (89), + SAFETY_ARMED (209 / 217).
-* Boots in STABILIZE. Arming is allowed in STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD.
+* Boots in STABILIZE. ArduCopter skips its RC throttle checks only for MAVLink arming in
+  GUIDED (and AUTO); elsewhere the pilot's throttle stick must be at zero. By default this
+  fake's stick is not (``throttle_low`` False), so MAVLink arming is accepted in GUIDED only
+  and refused in STABILIZE, ALT_HOLD, LOITER, POSHOLD ("Throttle too high"): a client must
+  switch to GUIDED first. With ``throttle_low`` (``--apm-throttle-low``; ArduCopter SITL's RC
+  throttle rests at its minimum) those modes arm too.
+* A position target without a yaw turns the nose toward the target (WP_YAW_BEHAVIOR 2, the
+  default: a body-mounted sensor rotates with it) when it is more than 0.5 m away.
 * NAV_TAKEOFF needs GUIDED, armed, landed; ``param7`` is the altitude above home (NaN or
   <= 0: MIS_TAKEOFF_ALT). In GUIDED every valid position target is flown and held (no
   stream needed); leaving GUIDED for BRAKE or LOITER holds where the vehicle stops.
@@ -46,13 +53,19 @@ from sitl.persona import (
 STABILIZE, ALT_HOLD, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE = 0, 2, 4, 5, 6, 9, 16, 17
 MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GUIDED: "GUIDED", LOITER: "LOITER",
               RTL: "RTL", LAND: "LAND", POSHOLD: "POSHOLD", BRAKE: "BRAKE"}
-ARMABLE = (STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD)
+#: Modes MAVLink arming is accepted in: with the throttle stick above zero, and at zero.
+ARMABLE = (GUIDED,)
+ARMABLE_THROTTLE_LOW = (STABILIZE, ALT_HOLD, GUIDED, LOITER, POSHOLD)
+#: Targets nearer than this (m) do not turn the nose (as ArduCopter's auto-yaw).
+YAW_TOWARD_MIN_M = 0.5
 HOLDING = (STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE)
 
 
 class ArduPilotPersona(Persona):
     autopilot_type = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
     name = "ardupilot"
+    #: The pilot's throttle stick is at zero (see the module docstring).
+    throttle_low = False
 
     def default_params(self) -> dict[str, Param]:
         return {
@@ -104,8 +117,9 @@ class ArduPilotPersona(Persona):
         v = self.v
         if cmd == CMD_ARM_DISARM:
             if p[0] == 1.0:
-                if self.mode not in ARMABLE:
-                    self.text("Arm: Mode not armable")
+                if self.mode not in (ARMABLE_THROTTLE_LOW if self.throttle_low else ARMABLE):
+                    why = "Throttle too high" if self.mode in ARMABLE_THROTTLE_LOW else "Mode not armable"
+                    self.text(f"Arm: {why}")
                     return FAILED
                 return self.do_arm(now)
             if p[0] == 0.0:
@@ -142,6 +156,12 @@ class ArduPilotPersona(Persona):
         self.last_setpoint = sp
         self.last_setpoint_at = now
         if self.mode == GUIDED and not self.v.on_ground and self.v.armed:
+            if sp.kind == "position" and sp.yaw_rad is None:
+                dx, dy = sp.a - self.v.x, sp.b - self.v.y
+                if math.hypot(dx, dy) > YAW_TOWARD_MIN_M:  # nose toward the new target
+                    sp = Setpoint(sp.kind, sp.a, sp.b, sp.c, math.atan2(dx, dy))
+                elif self.v.target_yaw is not None:
+                    sp = Setpoint(sp.kind, sp.a, sp.b, sp.c, self.v.target_yaw)
             self.apply_setpoint(sp)
 
     def step(self, now: Now, events: list[str]) -> None:

@@ -30,7 +30,7 @@ from mav_sat.learning.scenario import Scenario
 from mav_sat.onboard.signing import load_signing_key
 from sitl.autopilot import Autopilot, make_persona
 from sitl.clock import SimClock
-from sitl.config import RANGING_COMPID, WORLD_COMPID, SitlConfig, parse_area_origin
+from sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, WORLD_COMPID, SitlConfig, parse_area_origin
 from sitl.geodesy import AreaGeodesy
 from sitl.link import Link, Sender
 from sitl.persona import SEV_NOTICE, Now
@@ -91,8 +91,9 @@ class Sitl:
             raise
         self.aps: list[Autopilot] = []
         for i, home in enumerate(vehicle_homes(cfg, scenario)):
-            v = Vehicle(i, home, cfg.limits)
-            persona = make_persona(cfg.autopilot, v, cfg.setpoint_timeout_s)
+            v = Vehicle(i, home, cfg.limits,
+                        origin_xy=(home[0] + cfg.ekf_origin_east_m, home[1] + cfg.ekf_origin_north_m))
+            persona = make_persona(cfg.autopilot, v, cfg.setpoint_timeout_s, cfg.apm_throttle_low)
             self.aps.append(Autopilot(i, cfg, persona, self.geo, {"offboard": self.offboard[i], "gcs": self.gcs},
                                       self.clock, self.key))
         self.swarm = SwarmHub(cfg, self.hub_link, self.aps, self.clock, self.key)
@@ -100,7 +101,9 @@ class Sitl:
                              [(self.offboard[i], None, None), (self.gcs, None, None), self.swarm.announcer_route(i)],
                              lambda: self.clock.now_s, self.key, link_id=200 + ap.sysid)
                       for i, ap in enumerate(self.aps)]
-        self.world = World(cfg, scenario, episodes, self.aps, announcers, self.clock, truth)
+        team = Sender(TEAM_GCS_SYSID, TEAM_GCS_COMPID, [self.swarm.announcer_route(i) for i in range(n)],
+                      lambda: self.clock.now_s, self.key, link_id=250)
+        self.world = World(cfg, scenario, episodes, self.aps, announcers, self.clock, truth, team=team)
         self.sensors = []
         for i, ap in enumerate(self.aps):
             # OBSTACLE_DISTANCE travels on the vehicle's link: the link's faults, then the sensor's

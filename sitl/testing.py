@@ -173,5 +173,14 @@ class MavClient:
         ack = self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout_s, sysid=target)
         return int(ack.result)
 
+    def request_streams(self, target: int, hz: float = 10.0,
+                        ids: tuple[int, ...] = (1, 2, 30, 32, 33, 242, 245)) -> None:
+        """SET_MESSAGE_INTERVAL for each message id (default SYS_STATUS, SYSTEM_TIME, ATTITUDE,
+        LOCAL_POSITION_NED, GLOBAL_POSITION_INT, HOME_POSITION, EXTENDED_SYS_STATE) at ``hz``:
+        an ArduCopter (and the sitl's ArduPilot persona) streams only HEARTBEAT until asked."""
+        for mid in ids:
+            if self.command(target, 511, mid, 1e6 / hz) != 0:
+                raise RuntimeError(f"SET_MESSAGE_INTERVAL {mid} refused by system {target}")
+
     def close(self) -> None:
         self.conn.close()

@@ -55,13 +55,17 @@ class Vehicle:
 
     Args:
         index: Vehicle index ``i`` (sysid ``i + 1``).
-        home_xy: Home in the area frame (m); the local NED origin.
+        home_xy: Home in the area frame (m).
         limits: Dynamics limits.
+        origin_xy: The EKF origin in the area frame (m): the local NED origin (on the ground);
+            home by default.
     """
 
-    def __init__(self, index: int, home_xy: tuple[float, float], limits: VehicleLimits) -> None:
+    def __init__(self, index: int, home_xy: tuple[float, float], limits: VehicleLimits,
+                 origin_xy: tuple[float, float] | None = None) -> None:
         self.index = index
         self.home_xy = (float(home_xy[0]), float(home_xy[1]))
+        self.origin_xy = self.home_xy if origin_xy is None else (float(origin_xy[0]), float(origin_xy[1]))
         self.limits = limits
         self.x, self.y = self.home_xy
         self.alt = 0.0

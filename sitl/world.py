@@ -11,9 +11,15 @@ on the vehicles' true horizontal positions and ``F_k = global_reward(det)``.
 Episode protocol (docs/sitl.md): episode ``e`` is scheduled when every vehicle is ready
 (armed, airborne, within ``ready_tol_m`` of the agent start horizontally and of
 ``flight_alt_m`` vertically, in offboard/guided); it starts at the next whole simulated
-second + 1 s. ``NAMED_VALUE_INT EP_START`` (value ``e``, time_boot_ms = start) is announced
-at 1 Hz from scheduling to the end; ``EP_END`` (value ``e``) at 1 Hz from the end until the
-next episode is scheduled; after the last one ``EP_END`` with value -1 at 1 Hz ("done").
+second + 1 s. It is announced as a ground station would, with the team command
+(``COMMAND_INT`` 31010 from 255/190 on every companion's swarm link: episode ``e``, START,
+start time in the vehicles' UNIX time, i.e. the sitl clock's; see docs/sitl.md) at 1 Hz from
+scheduling to the end, then END ``e`` at 1 Hz until the next episode is scheduled, and after
+the last one END -1 ("all done") at 1 Hz. The older ``NAMED_VALUE_INT EP_START`` (value
+``e``, time_boot_ms = start) / ``EP_END`` go out alongside, on every link.
+
+The command's numbers are written here from the format's description, not imported from the
+controller, so that a mistake in one is not cancelled by the same mistake in the other.
 
 The world never tells the controller the truth: it only writes it to the ``--truth`` file
 and, with ``--save`` / ``--connect``, to the flight recording (``Recorder.log_truth_record``).
@@ -39,6 +45,8 @@ from sitl.link import Sender
 log = logging.getLogger(__name__)
 
 WAITING, SCHEDULED, RUNNING, DONE = "waiting", "scheduled", "running", "done"
+#: The team command (MAV_CMD_USER_1) and its kinds (param2).
+TEAM_COMMAND, TEAM_START, TEAM_END = 31010, 0, 1
 
 
 class World:
@@ -57,12 +65,13 @@ class World:
 
     def __init__(self, cfg: SitlConfig, scenario: Scenario, episodes: Episodes,
                  autopilots: list[Autopilot], announcers: list[Sender], clock: SimClock,
-                 truth: IO[str] | None) -> None:
+                 truth: IO[str] | None, team: Sender | None = None) -> None:
         self.cfg = cfg
         self.scenario = scenario
         self.episodes = episodes
         self.aps = autopilots
         self.announcers = announcers
+        self.team = team
         self.clock = clock
         self.truth = truth
         #: Optional flight recording (``mav_sat.viz.Recorder``): gets every truth record.
@@ -98,9 +107,10 @@ class World:
     # -- readiness ----------------------------------------------------------------------
     def vehicle_ready(self, ap: Autopilot) -> bool:
         v, tol = ap.v, self.cfg.ready_tol_m
+        alt = self.cfg.flight_alt_m + ap.index * self.cfg.alt_layer_m  # each agent's own layer
         return (v.armed and not v.on_ground and ap.persona.offboard_active()
                 and float(np.hypot(v.x - self.start_xy[0], v.y - self.start_xy[1])) <= tol
-                and abs(v.alt - self.cfg.flight_alt_m) <= tol)
+                and abs(v.alt - alt) <= tol)
 
     def all_ready(self) -> bool:
         return all(self.vehicle_ready(ap) for ap in self.aps)
@@ -151,6 +161,7 @@ class World:
             self.results.append(summary)
             log.info("episode %d done: F = %d", e, self.cum_f)
             self._send_named("EP_END", e)
+            self._send_team(TEAM_END, e)
             self.episode += 1
             if self.episode >= len(self.episodes):
                 self.state = DONE
@@ -162,10 +173,23 @@ class World:
     def _announce(self) -> None:
         if self.state in (SCHEDULED, RUNNING):
             self._send_named("EP_START", self.episode, self.start_tick * self.clock.dt_s)
+            self._send_team(TEAM_START, self.episode, self.clock.unix0 + self.start_tick * self.clock.dt_s)
         elif self.state == WAITING and self.episode > 0:
             self._send_named("EP_END", self.episode - 1)
+            self._send_team(TEAM_END, self.episode - 1)
         elif self.state == DONE:
             self._send_named("EP_END", -1)
+            self._send_team(TEAM_END, -1)
+
+    def _send_team(self, kind: int, episode: int, start_unix_s: float = 0.0) -> None:
+        """The team command: COMMAND_INT to everyone (0/0), frame MISSION (2), command 31010,
+        param1 episode, param2 kind, param3 decisions (the horizon), x/y UNIX s/us."""
+        if self.team is None:
+            return
+        whole = int(start_unix_s)
+        usec = min(999_999, int(round((start_unix_s - whole) * 1e6)))
+        self.team.mav.command_int_send(0, 0, 2, TEAM_COMMAND, 0, 0, float(episode), float(kind),
+                                       float(self.scenario.horizon_steps), 0.0, whole, usec, 0.0)
 
     def _send_named(self, name: str, value: int, time_s: float | None = None) -> None:
         ms = int(round((self.clock.now_s if time_s is None else time_s) * 1000))

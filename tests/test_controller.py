@@ -325,7 +325,7 @@ class _FakeLink:
 def _controller(policy, agent=0):
     from mav_sat.onboard.controller.loop import FlightController
 
-    cfg = ControllerConfig(policy=str(N4), agent=agent, swarm="none")
+    cfg = ControllerConfig(policy=str(N4), agent=agent, swarm="none", start="now")
     link = _FakeLink()
     ctl = FlightController(cfg, policy, link)  # type: ignore[arg-type]
     ctl.placement = placement_for_home(47.4, 8.5, 400.0, (25.0, 25.0))

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from mav_sat.onboard.controller.loop import placement_for_home
-from mav_sat.onboard.link.base import VehicleState, check_message
+from mav_sat.onboard.link.base import LinkError, VehicleState, check_message
 from mav_sat.onboard.link.mavsdk_link import DirectMessage, to_mavsdk_url
 from mav_sat.onboard.link.pymavlink_link import PymavlinkLink, mavlink2_connection
 from mav_sat.onboard.swarm import PeerTable, SwarmLink, icao_address
@@ -158,3 +158,106 @@ def test_check_message_on_mavsdk_style_messages():
                                       ("/dev/ttyAMA0,921600", "serial:///dev/ttyAMA0:921600")])
 def test_mavsdk_url_from_a_pymavlink_connection_string(url, want):
     assert to_mavsdk_url(url) == want
+
+
+def _recv_all(conn, seconds):
+    out = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        m = conn.recv_match(blocking=True, timeout=0.05)
+        if m is not None:
+            out.append(m)
+    return out
+
+
+def test_companion_heartbeat_learnt_sysid_and_set_message_interval_only():
+    """Issue 11, mismatches 10, 11, 14: the companion's own 1 Hz ONBOARD_CONTROLLER HEARTBEAT
+    under the sysid learnt from the autopilot's; telemetry asked for with SET_MESSAGE_INTERVAL
+    only (ArduPilot's REQUEST_DATA_STREAM would reset a whole group)."""
+    port = _free_port()
+    link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=0, flavour="ardupilot")
+    ap = _sender(port, 3, 1)
+    try:
+        link.open()
+        ap.mav.heartbeat_send(2, 3, 81, 0, 3, 3)
+        link.connect(3.0)
+        assert link.state.sysid == 3
+        link.request_telemetry()
+        t_end = time.monotonic() + 2.3
+        got = []
+        while time.monotonic() < t_end:
+            ap.mav.heartbeat_send(2, 3, 81, 0, 3, 3)
+            link.poll(0.1)
+            got.extend(_recv_all(ap, 0.05))
+        hbs = [m for m in got if m.get_type() == "HEARTBEAT"]
+        assert 2 <= len(hbs) <= 3
+        assert all((m.type, m.autopilot, m.get_srcSystem(), m.get_srcComponent()) == (18, 8, 3, 192) for m in hbs)
+        assert not [m for m in got if m.get_type() == "REQUEST_DATA_STREAM"]
+        intervals = {int(m.param1) for m in got if m.get_type() == "COMMAND_LONG" and m.command == 511}
+        assert {2, 30, 32, 33, 245} <= intervals  # SYSTEM_TIME, ATTITUDE, LOCAL/GLOBAL position, landed
+    finally:
+        ap.close()
+        link.close()
+
+
+def test_no_heartbeat_from_our_sysid_names_the_one_that_is_there():
+    port = _free_port()
+    link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=2)
+    ap = _sender(port, 1, 1)
+    try:
+        link.open()
+        for _ in range(5):
+            ap.mav.heartbeat_send(2, 12, 1, 0, 3, 3)
+        with pytest.raises(LinkError, match=r"system\(s\) \[1\].*autopilot_sysid"):
+            link.connect(1.0)
+    finally:
+        ap.close()
+        link.close()
+
+
+def test_unix_stamped_body_frame_scan_mapped_through_system_time_and_turned_by_yaw():
+    """Issue 11, mismatches 4 and 5: an OBSTACLE_DISTANCE stamped in UNIX time (as ArduPilot
+    reads it) does not move the autopilot clock; it is placed on it through SYSTEM_TIME, and a
+    BODY_FRD scan is turned by the vehicle's heading at its time."""
+    port = _free_port()
+    link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
+    link.open()
+    ap = _sender(port, 1, 1)
+    sensor = _sender(port, 1, 158)
+    unix0 = 1_765_000_000.0
+    try:
+        ap.mav.system_time_send(int(unix0 * 1e6), 100_000)
+        ap.mav.attitude_send(100_000, 0.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0)  # nose east
+        ap.mav.global_position_int_send(100_000, 473977420, 85455940, 498000, 10000, 0, 0, 0, 9000)
+        assert _poll_until(link, lambda: link.state.geodetic is not None and link.state.unix_minus_boot_s is not None)
+        dist = [65535] * 72
+        dist[0] = 300  # 3 m, dead ahead
+        sensor.mav.obstacle_distance_send(int((unix0 + 0.25) * 1e6), 0, dist, 0, 10, 500, 5.0, -2.5, 12)
+        scans = []
+        deadline = time.monotonic() + 3.0
+        while not scans and time.monotonic() < deadline:
+            scans.extend(link.poll(0.05))
+        (scan,) = scans
+        assert scan.time_s == pytest.approx(100.25)
+        assert link.state.time_s == pytest.approx(100.0)  # the sensor's clock never moves the autopilot's
+        (rng, bearing), = scan.returns
+        assert rng == pytest.approx(3.0) and bearing == pytest.approx(math.pi / 2, abs=math.radians(2.5))
+        assert scan.pose is not None and scan.pose[3] == pytest.approx(math.pi / 2)
+        assert scan.decoded.n_unknown == 71
+    finally:
+        for c in (ap, sensor):
+            c.close()
+        link.close()
+
+
+def test_unsigned_frames_accepted_only_where_configured():
+    port = _free_port()
+    link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1, signing_key=KEY, accept_unsigned=True)
+    link.open()
+    unsigned = _sender(port, 1, 1)
+    try:
+        unsigned.mav.local_position_ned_send(1000, 5.0, 5.0, -10.0, 0, 0, 0)
+        assert _poll_until(link, lambda: link.state.ned == (5.0, 5.0, -10.0))
+    finally:
+        unsigned.close()
+        link.close()

@@ -109,8 +109,10 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
         try:
             hb = owner.wait("HEARTBEAT", timeout_s=3, sysid=1)
             assert not hb.base_mode & 128 and hb.custom_mode == 0  # still disarmed, STABILIZE
+            owner.request_streams(1, ids=(32,))  # a stock ArduCopter streams only HEARTBEAT
             p = owner.wait("LOCAL_POSITION_NED", timeout_s=3, sysid=1)
-            assert (p.x, p.y, p.z) == (0.0, 0.0, 0.0)
+            # on the ground at home, 3 m west and 2 m north of the EKF origin (the sitl's default)
+            assert (p.x, p.y, p.z) == (2.0, -3.0, 0.0)
             owner.wait("STATUSTEXT", lambda m: "Signing" in m.text and "rejected" in m.text, 8, sysid=1)
             assert owner.command(1, 176, 1, 4) == 0
             assert owner.command(1, 400, 1) == 0

@@ -241,6 +241,7 @@ def _go(c: MavClient, sysid: int, persona: str, ned: tuple[float, float, float])
 def _take_off(c: MavClient, sysid: int, persona: str) -> None:
     c.wait("HEARTBEAT", timeout_s=5, sysid=sysid)
     if persona == "ardupilot":
+        c.request_streams(sysid)  # a stock ArduCopter streams only HEARTBEAT
         assert c.command(sysid, 176, 1, 4) == 0
         assert c.command(sysid, 400, 1) == 0
         assert c.command(sysid, 22, 0, 0, 0, 0, 0, 0, 10) == 0
@@ -254,7 +255,9 @@ def _take_off(c: MavClient, sysid: int, persona: str) -> None:
 @pytest.mark.parametrize("persona", ["ardupilot", "px4"])
 def test_fuzzing_every_port_changes_no_state(persona, tmp_path):
     n_frames = FRAMES_PER_PORT[persona]
-    with SitlProcess(["--vehicles", str(N_VEHICLES), "--autopilot", persona, "--speedup", "10"],
+    # EKF origin at home: this test is about hostile input, not frames (test_sitl_units pins those)
+    with SitlProcess(["--vehicles", str(N_VEHICLES), "--autopilot", persona, "--speedup", "10",
+                      "--ekf-origin-east-m", "0", "--ekf-origin-north-m", "0"],
                      log_path=tmp_path / "sitl.log") as s:
         clients = [MavClient(s.ports.offboard_base + i) for i in range(N_VEHICLES)]
         fuzzer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -154,7 +154,10 @@ def client_main() -> int:
 def _run_clients(persona: str, n: int, tmp_path) -> list[dict]:
     from sitl.testing import SitlProcess
 
-    sitl = SitlProcess(["--vehicles", str(n), "--autopilot", persona, "--speedup", str(SPEEDUP)],
+    # mavsdk 4.1 asks for no streams: an ArduCopter it flies has its stream-rate parameters set;
+    # it arms in STABILIZE, which ArduCopter allows only with the throttle stick at zero
+    sitl = SitlProcess(["--vehicles", str(n), "--autopilot", persona, "--speedup", str(SPEEDUP),
+                        "--apm-streams", "configured", "--apm-throttle-low"],
                        log_path=tmp_path / "sitl.log")
     clients = []
     try:

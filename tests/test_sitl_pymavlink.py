@@ -26,6 +26,9 @@ _E2 = 6.69437999014e-3
 _W = 1.0 - _E2 * math.sin(math.radians(47.397742)) ** 2
 R_M, R_N = 6378137.0 * (1.0 - _E2) / _W**1.5, 6378137.0 / math.sqrt(_W)
 FRAME_LOCAL_NED = 1
+#: EKF origin at home: these tests pin client flows in home-relative numbers;
+#: test_ekf_origin_is_not_home pins the origin's offset.
+AT_HOME = ["--ekf-origin-east-m", "0", "--ekf-origin-north-m", "0"]
 
 
 def _send_local(c: MavClient, target: int, n: float, e: float, d: float, mask: int = MASK_POS, frame: int = 1):
@@ -48,11 +51,12 @@ def _fly_to(c: MavClient, target: int, ned: tuple[float, float, float], tol: flo
 
 
 def test_pymavlink_flies_ardupilot_guided(tmp_path):
-    with SitlProcess(["--vehicles", "2", "--autopilot", "ardupilot", "--speedup", SPEEDUP],
+    with SitlProcess(["--vehicles", "2", "--autopilot", "ardupilot", "--speedup", SPEEDUP, *AT_HOME],
                      log_path=tmp_path / "sitl.log") as s:
         c = MavClient(s.ports.offboard_base)  # vehicle 0, sysid 1
         try:
             hb = c.wait("HEARTBEAT", timeout_s=5, sysid=1)
+            c.request_streams(1)  # a stock ArduCopter streams only HEARTBEAT
             assert hb.autopilot == 3 and hb.custom_mode == 0 and hb.base_mode == 81
             # NAV_TAKEOFF outside GUIDED or disarmed is refused
             assert c.command(1, 22, 0, 0, 0, 0, 0, 0, 10) != 0
@@ -95,7 +99,8 @@ def test_pymavlink_flies_ardupilot_guided(tmp_path):
 
 
 def test_px4_offboard_rules_and_setpoint_validation(tmp_path):
-    with SitlProcess(["--vehicles", "1", "--autopilot", "px4", "--speedup", SPEEDUP, "--setpoint-timeout-s", "0.5"],
+    with SitlProcess(["--vehicles", "1", "--autopilot", "px4", "--speedup", SPEEDUP, "--setpoint-timeout-s", "0.5",
+                      *AT_HOME],
                      log_path=tmp_path / "sitl.log") as s:
         c = MavClient(s.ports.offboard_base)
         try:
@@ -195,12 +200,18 @@ def test_mavproxy_sees_all_vehicles_on_gcs_port_and_arms_one(tmp_path):
             mp.stdin.write("vehicle 3\n")
             mp.stdin.flush()
             time.sleep(1.0)
+            mp.stdin.write("arm throttle\n")  # refused in STABILIZE, as ArduCopter refuses MAVLink arming there
+            mp.stdin.flush()
+            time.sleep(1.0)
+            mp.stdin.write("mode GUIDED\n")
+            mp.stdin.flush()
+            time.sleep(1.0)
             mp.stdin.write("arm throttle\n")
             mp.stdin.flush()
             c = MavClient(s.ports.offboard_base + 2)
             try:
                 hb = c.wait("HEARTBEAT", lambda m: m.base_mode & 128, 10, sysid=3)
-                assert hb.base_mode == 209
+                assert hb.base_mode == 217 and hb.custom_mode == 4  # armed in GUIDED
             finally:
                 c.close()
             c1 = MavClient(s.ports.offboard_base)
@@ -216,7 +227,8 @@ def test_mavproxy_sees_all_vehicles_on_gcs_port_and_arms_one(tmp_path):
                 except subprocess.TimeoutExpired:
                     os.kill(mp.pid, signal.SIGKILL)
                     mp.wait(5)
-        assert "ARM_DISARM: ACCEPTED" in out_path.read_text()
+        text = out_path.read_text()
+        assert "ARM_DISARM: FAILED" in text and "ARM_DISARM: ACCEPTED" in text, text[-2000:]
 
 
 def test_udpout_client_becomes_a_peer_and_gets_replies(tmp_path):
@@ -242,7 +254,7 @@ def test_udpout_client_becomes_a_peer_and_gets_replies(tmp_path):
 
 
 def test_ardupilot_streams_requests_mission_timesync_and_rtl(tmp_path):
-    with SitlProcess(["--vehicles", "1", "--autopilot", "ardupilot", "--speedup", "20"],
+    with SitlProcess(["--vehicles", "1", "--autopilot", "ardupilot", "--speedup", "20", *AT_HOME],
                      log_path=tmp_path / "sitl.log") as s:
         c = MavClient(s.ports.offboard_base)
         try:
@@ -270,11 +282,15 @@ def test_ardupilot_streams_requests_mission_timesync_and_rtl(tmp_path):
             c.mav.request_data_stream_send(1, 1, 6, 10, 1)
             _pos(c, 1, lambda m: m.z < -9.9)
             _fly_to(c, 1, (5.0, 5.0, -10.0), tol=0.05)
-            # offsets: LOCAL_OFFSET_NED 1 m east, then BODY_NED 1 m forward (heading north)
+            # offsets: LOCAL_OFFSET_NED 1 m east, then BODY_NED 1 m forward; the nose turned
+            # toward the last target (ArduCopter's WP_YAW_BEHAVIOR default), so forward is east
             _send_local(c, 1, 0.0, 1.0, 0.0, frame=7)
             _pos(c, 1, lambda m: math.dist((m.x, m.y, m.z), (5.0, 6.0, -10.0)) < 0.05)
+            c.mav.request_data_stream_send(1, 1, 10, 10, 1)  # EXTRA1: ATTITUDE
+            att = c.wait("ATTITUDE", lambda m: abs(m.yaw - math.pi / 2) < 1e-3, 5, sysid=1)
             _send_local(c, 1, 1.0, 0.0, 0.0, frame=8)
-            _pos(c, 1, lambda m: math.dist((m.x, m.y, m.z), (6.0, 6.0, -10.0)) < 0.05)
+            want = (5.0 + math.cos(att.yaw), 6.0 + math.sin(att.yaw), -10.0)
+            _pos(c, 1, lambda m: math.dist((m.x, m.y, m.z), want) < 0.05)
             # a velocity setpoint: 2 m/s east
             c.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0DC7, 0, 0, 0, 0.0, 2.0, 0.0, 0, 0, 0, 0, 0)
             v = _pos(c, 1, lambda m: abs(m.vy - 2.0) < 0.01)
@@ -296,7 +312,8 @@ def test_ardupilot_streams_requests_mission_timesync_and_rtl(tmp_path):
 
 
 def test_px4_return_to_launch(tmp_path):
-    with SitlProcess(["--vehicles", "1", "--autopilot", "px4", "--speedup", "20"], log_path=tmp_path / "sitl.log") as s:
+    with SitlProcess(["--vehicles", "1", "--autopilot", "px4", "--speedup", "20", *AT_HOME],
+                     log_path=tmp_path / "sitl.log") as s:
         c = MavClient(s.ports.offboard_base)
         try:
             c.wait("HEARTBEAT", timeout_s=5, sysid=1)
@@ -316,6 +333,47 @@ def test_px4_return_to_launch(tmp_path):
             p = _pos(c, 1)
             assert math.hypot(p.x, p.y) < 0.3 and p.z == 0.0
             c.wait("HEARTBEAT", lambda m: m.custom_mode == 50593792, 3, sysid=1)  # HOLD again, re-armable
+        finally:
+            c.close()
+        code, _ = s.stop()
+    assert code == 0
+
+
+@pytest.mark.parametrize("persona", ["px4", "ardupilot"])
+def test_ekf_origin_is_not_home(persona, tmp_path):
+    """As real firmware: LOCAL_POSITION_NED and LOCAL_NED targets are relative to the EKF origin
+    (GPS_GLOBAL_ORIGIN), 3 m east and 2 m south of home by default; HOME_POSITION.x/y is home
+    relative to it on PX4 and 0 on ArduPilot; a geodetic target is flown where it says."""
+    with SitlProcess(["--vehicles", "1", "--autopilot", persona, "--speedup", SPEEDUP],
+                     log_path=tmp_path / "sitl.log") as s:
+        c = MavClient(s.ports.offboard_base)
+        try:
+            c.wait("HEARTBEAT", timeout_s=5, sysid=1)
+            c.request_streams(1, ids=(32, 33, 242, 245, 49))
+            p = _pos(c, 1)
+            assert (p.x, p.y, p.z) == (pytest.approx(2.0), pytest.approx(-3.0), 0.0)  # home, from the origin
+            home = c.wait("HOME_POSITION", timeout_s=5, sysid=1)
+            want = (2.0, -3.0) if persona == "px4" else (0.0, 0.0)
+            assert (home.x, home.y) == (pytest.approx(want[0]), pytest.approx(want[1]))
+            origin = c.wait("GPS_GLOBAL_ORIGIN", timeout_s=5, sysid=1)
+            assert origin.latitude / 1e7 == pytest.approx(LAT0 + math.degrees((25.0 - 2.0) / R_M), abs=2e-7)
+            assert origin.longitude / 1e7 == pytest.approx(
+                LON0 + math.degrees((25.0 + 3.0) / (R_N * math.cos(math.radians(LAT0)))), abs=2e-7)
+            if persona == "ardupilot":
+                assert c.command(1, 176, 1, 4) == 0
+                assert c.command(1, 400, 1) == 0
+                assert c.command(1, 22, 0, 0, 0, 0, 0, 0, 10) == 0
+            else:
+                assert c.command(1, 400, 1) == 0
+                assert c.command(1, 22, 0, 0, 0, 0, math.nan, math.nan, math.nan) == 0
+                c.wait("HEARTBEAT", lambda m: m.custom_mode == 50593792 and m.system_status == 4, 10, sysid=1)
+                _send_local(c, 1, 0, 0, -5)
+                assert c.command(1, 176, 1, 6, 0) == 0
+            # LOCAL_NED (0, 0): the EKF origin, 3 m east / 2 m south of home, not home
+            _fly_to(c, 1, (0.0, 0.0, -5.0), tol=0.05)
+            g = c.wait("GLOBAL_POSITION_INT", timeout_s=3, sysid=1)
+            assert g.lat / 1e7 == pytest.approx(origin.latitude / 1e7, abs=2e-7)
+            assert g.lon / 1e7 == pytest.approx(origin.longitude / 1e7, abs=2e-7)
         finally:
             c.close()
         code, _ = s.stop()

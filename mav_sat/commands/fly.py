@@ -76,13 +76,14 @@ def build_controller(cfg: Any, recorder: Any = None) -> Any:
 
     policy = load_checked_policy(cfg)
     key = load_key(cfg.signing_key) if cfg.signing_key else None
-    link = open_link(cfg.backend, cfg.autopilot_url, sysid=cfg.sysid, flavour=cfg.flavour or None,
-                     signing_key=key)
+    extra = {"accept_unsigned": True} if cfg.accept_unsigned else {}
+    link = open_link(cfg.backend, cfg.autopilot_url, sysid=cfg.link_sysid, flavour=cfg.flavour or None,
+                     signing_key=key, **extra)
     ranging = None
     if cfg.ranging_url:  # a separate ranging link
         from mav_sat.onboard.link.pymavlink_link import PymavlinkLink
 
-        ranging = PymavlinkLink(cfg.ranging_url, cfg.sysid, signing_key=key)
+        ranging = PymavlinkLink(cfg.ranging_url, cfg.link_sysid, signing_key=key, accept_unsigned=cfg.accept_unsigned)
     return FlightController(cfg, policy, link, ranging_link=ranging, signing_key=key, recorder=recorder)
 
 

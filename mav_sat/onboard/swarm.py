@@ -2,8 +2,12 @@
 
 What comes over the swarm link (a mesh radio, or the sitl's hub on loopback):
 
-* every other vehicle's ``GLOBAL_POSITION_INT`` under that vehicle's sysid, component 1;
-* the world's ``EP_START`` / ``EP_END`` (``NAMED_VALUE_INT``, component 191);
+* every other vehicle's ``GLOBAL_POSITION_INT`` under that vehicle's sysid: each companion
+  sends its own (:meth:`SwarmLink.send_position`, its component 192; nothing on a real mesh
+  sends them otherwise), and the sitl's hub can send them as component 1;
+* the ground station's team command (``mav_sat.onboard.start``: COMMAND_INT 31010, episode
+  start in UNIX time), acknowledged to the sender;
+* the sitl world's older ``EP_START`` / ``EP_END`` (``NAMED_VALUE_INT``, component 191);
 * what the other companions send: one ``ADSB_VEHICLE`` per confirmed, currently detected
   track (emitter type UAV; ICAO address ``sysid << 16 | track_id & 0xFFFF``; lat/lon of the
   estimate; horizontal velocity and heading; no altitude: the ranging sensor is 2-D, so
@@ -33,6 +37,9 @@ from typing import Any
 import numpy as np
 
 from mav_sat.onboard.frames import AreaPlacement
+from mav_sat.onboard.link.pymavlink_link import mavlink2_connection, read_messages
+from mav_sat.onboard.link.validate import WORLD_COMPONENT_ID
+from mav_sat.onboard.start import TeamCommand, ack_team_command, parse_team_command
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +51,9 @@ ADSB_FLAGS_VALID_HEADING = 4
 ADSB_FLAGS_VALID_VELOCITY = 8
 ADSB_FLAGS_VALID_CALLSIGN = 16
 ADSB_FLAGS_SIMULATED = 64
-WORLD_COMPONENT_ID = 191
+#: Components a peer's GLOBAL_POSITION_INT may come from: its autopilot (forwarded, or the
+#: sitl's hub) or its companion (MAV_COMP_ID_ONBOARD_COMPUTER2).
+POSITION_COMPONENTS = (1, 192)
 
 
 def icao_address(sysid: int, track_id: int) -> int:
@@ -200,7 +209,6 @@ class SwarmLink:
 
     def __init__(self, url: str, own_sysid: int, table: PeerTable, placement: AreaPlacement,
                  signing_key: bytes | None = None, compid: int = 192) -> None:
-        from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
 
         self.url = url
         self.table = table
@@ -214,6 +222,8 @@ class SwarmLink:
         self.dropped: Counter[str] = Counter()
         self.sent: Counter[str] = Counter()
         self.announcements: list[tuple[str, int, float]] = []
+        #: Team commands received since the last :meth:`take_commands`, in arrival order.
+        self.commands: list[TeamCommand] = []
         self.last_rx_wall_s: float | None = None
 
     def close(self) -> None:
@@ -227,26 +237,19 @@ class SwarmLink:
                 select.select([self.conn.fd], [], [], timeout_s)
             except (OSError, ValueError):
                 pass
-        clients = getattr(self.conn, "clients", None)
-        for _ in range(2000):
-            known = set(clients) if isinstance(clients, set) else None
-            try:
-                msg = self.conn.recv_msg()
-            except Exception:  # noqa: BLE001 - hostile input must not kill the loop
-                self.dropped["parse_error"] += 1
-                msg = None
-            why = "no_message" if msg is None else self._handle(msg, now_s, out)
-            if why and known is not None:  # pymavlink's udpin sends to every sender: not to this one
-                for addr in clients - known:  # type: ignore[operator]
-                    clients.discard(addr)  # type: ignore[union-attr]
-                    self.conn.clients_last_alive.pop(addr, None)
-            if msg is None:
-                break
-            if why:
-                self.dropped[why] += 1
-            else:
+        def handle(msg: Any) -> str:
+            why = self._handle(msg, now_s, out)
+            if not why:
                 self.received[msg.get_type()] += 1
                 self.last_rx_wall_s = time.monotonic()
+            return why
+
+        read_messages(self.conn, handle, self.dropped, url=self.url)
+        return out
+
+    def take_commands(self) -> list[TeamCommand]:
+        """The team commands received since the last call (each copy; the caller dedupes)."""
+        out, self.commands = self.commands, []
         return out
 
     def _handle(self, msg: Any, now_s: float, out: list[tuple[str, int, float]]) -> str:
@@ -254,6 +257,14 @@ class SwarmLink:
         if t == "BAD_DATA":
             return "bad_data"
         sysid, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if t == "COMMAND_INT":
+            cmd = parse_team_command(msg, self.own_sysid)
+            if isinstance(cmd, str):
+                return cmd
+            self.commands.append(cmd)
+            ack_team_command(self.conn.mav, cmd, accepted=True)
+            self.sent["COMMAND_ACK"] += 1
+            return ""
         if t == "NAMED_VALUE_INT":
             name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else str(msg.name)
             name = name.rstrip("\x00")
@@ -267,7 +278,7 @@ class SwarmLink:
         if not self.table.is_peer(sysid):
             return "wrong_sysid"
         if t == "GLOBAL_POSITION_INT":
-            if comp != 1:
+            if comp not in POSITION_COMPONENTS:
                 return "wrong_compid"
             if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
                 return "absurd"
@@ -288,6 +299,17 @@ class SwarmLink:
         return "ignored_type"
 
     # -- sending ---------------------------------------------------------------------------
+    def send_position(self, lat_deg: float, lon_deg: float, amsl_m: float, rel_alt_m: float,
+                      vel_ned_m_s: tuple[float, float, float], time_ms: int, yaw_rad: float | None) -> None:
+        """Our own position for the peers: one GLOBAL_POSITION_INT (altitude above home)."""
+        vn, ve, vd = (max(-327.0, min(327.0, v)) for v in vel_ned_m_s)
+        hdg = 65535 if yaw_rad is None else int(round(math.degrees(yaw_rad) % 360.0 * 100)) % 36000
+        self.conn.mav.global_position_int_send(
+            int(time_ms) & 0xFFFFFFFF, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
+            int(round(amsl_m * 1000)), int(round(rel_alt_m * 1000)),
+            int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)), hdg)
+        self.sent["GLOBAL_POSITION_INT"] += 1
+
     def send_reports(self, tracks: list[tuple[int, float, float, float, float]], key: int,
                      time_ms: int) -> None:
         """One ADSB_VEHICLE per ``(track_id, x_m, y_m, vx_m_s, vy_m_s)``, then the marker."""

@@ -21,6 +21,7 @@ __all__ = ["ControllerConfig", "load_toml", "FAILSAFES", "RECOVERIES"]
 
 FAILSAFES = ("rtl", "land")
 RECOVERIES = ("resume", "stay")
+STARTS = ("team", "now")
 FLAVOURS = ("", "px4", "ardupilot")
 
 
@@ -31,7 +32,11 @@ class ControllerConfig:
 
     Attributes:
         policy: Policy file (.npz) to fly.
-        agent: This vehicle's index K in the team, from 0 (MAVLink sysid K+1).
+        agent: This vehicle's index K in the team, from 0 (its sysid K+1 on the swarm link).
+        autopilot_sysid: The autopilot's MAVLink system id: 0 for K+1 (the multi-vehicle
+            convention; PX4 MAV_SYS_ID / ArduPilot SYSID_THISMAV default to 1, so vehicles 2..
+            need it set there, see docs/deploy.md), -1 for the first autopilot heard on the
+            link, or the id itself.
         autopilot: pymavlink connection string of the autopilot link (mavsdk backend: a mavsdk
             URL or the same pymavlink-style string); empty for udpin:127.0.0.1:(offboard_port_base+K).
         swarm: Connection string of the swarm link; empty for udpin:127.0.0.1:(swarm_port_base+K);
@@ -41,8 +46,16 @@ class ControllerConfig:
         backend: MAVLink library of the autopilot link: pymavlink or mavsdk.
         flavour: Autopilot flavour px4 or ardupilot; empty to take it from the HEARTBEAT.
         area_origin: Geodetic position LAT,LON,ALT of the area corner (0, 0); empty places the
-            area so that the vehicle's home is the scenario's agent start.
-        altitude: Flight altitude above home (m).
+            area so that the vehicle's home is the scenario's agent start (a lone vehicle
+            only: real homes are metres apart, so a team with a swarm link needs it).
+        start: When episodes start: team (on the ground station's team command over the swarm
+            link, mav-sat start) or now (a lone vehicle: one episode as soon as it is at the
+            start cell).
+        altitude: Flight altitude above home of agent 0 (m); agent K flies at altitude +
+            K * alt_layer_m.
+        alt_layer_m: Height between the agents' altitude layers (m): no two agents share one.
+        min_peer_distance_m: A new cell closer than this (3-D, m) to a peer's last known
+            position is not flown; the vehicle stays where it is for that decision.
         alt_min_m: Lowest altitude the geofence allows (m).
         alt_max_m: Highest altitude the geofence allows (m).
         fence_margin_m: Keep-out distance from the area's sides (m).
@@ -50,6 +63,8 @@ class ControllerConfig:
             a signal comes).
         signing_key: MAVLink 2 signing key file (32 raw bytes or 64 hex digits); empty: no
             signing.
+        accept_unsigned: With a signing key, still accept unsigned frames from the autopilot
+            (one that does not sign, e.g. PX4 before v1.18); off: unsigned frames are dropped.
         setpoint_period_s: Re-send the current setpoint at least this often in autopilot time (s).
         setpoint_wall_period_s: ... and at least this often in wall-clock time (s).
         scan_wait_s: A decision waits at most this long after its time for the ranging scan
@@ -73,7 +88,11 @@ class ControllerConfig:
         failsafe_delay_s: Hold this long (autopilot or wall time, whichever comes first) before
             the failsafe (s).
         on_recovery: When the autopilot comes back after a failsafe: resume (take over again
-            and fly on) or stay (leave the vehicle to its failsafe and exit).
+            and fly on, only if it is still armed and airborne: never re-arm) or stay (leave the
+            vehicle to its failsafe and exit).
+        takeoff_timeout_s: Wait at most this long (wall s) to reach the flight altitude.
+        return_speed_m_s: The slowest ground speed expected on the way home (m/s): the return
+            may take distance / this + 30 s before the controller lands where it is.
         connect_timeout_s: Wait at most this long (wall s) for the first HEARTBEAT.
         healthy_timeout_s: Wait at most this long (wall s) for telemetry and home.
         offboard_port_base: Port base of default autopilot URLs (PX4 convention 14540).
@@ -93,12 +112,17 @@ class ControllerConfig:
     backend: str = "pymavlink"
     flavour: str = ""
     area_origin: str = ""
+    autopilot_sysid: int = 0
+    start: str = "team"
     altitude: float = 10.0
+    alt_layer_m: float = 2.0
+    min_peer_distance_m: float = 1.5
     alt_min_m: float = 2.0
     alt_max_m: float = 30.0
     fence_margin_m: float = 0.0
     steps: int = 0
     signing_key: str = ""
+    accept_unsigned: bool = False
     setpoint_period_s: float = 0.1
     setpoint_wall_period_s: float = 0.1
     scan_wait_s: float = 0.04
@@ -112,7 +136,9 @@ class ControllerConfig:
     heartbeat_timeout_wall_s: float = 1.0
     failsafe: str = "rtl"
     failsafe_delay_s: float = 3.0
-    on_recovery: str = "resume"
+    on_recovery: str = "stay"
+    takeoff_timeout_s: float = 60.0
+    return_speed_m_s: float = 1.0
     connect_timeout_s: float = 30.0
     healthy_timeout_s: float = 60.0
     offboard_port_base: int = 14540
@@ -133,17 +159,28 @@ class ControllerConfig:
         need(self.flavour in FLAVOURS, f"flavour must be px4, ardupilot or empty, got {self.flavour!r}")
         need(self.failsafe in FAILSAFES, f"failsafe must be one of {FAILSAFES}, got {self.failsafe!r}")
         need(self.on_recovery in RECOVERIES, f"on_recovery must be one of {RECOVERIES}, got {self.on_recovery!r}")
+        need(self.start in STARTS, f"start must be one of {STARTS}, got {self.start!r}")
+        need(isinstance(self.autopilot_sysid, int) and -1 <= self.autopilot_sysid <= 255,
+             f"autopilot_sysid must be an integer in -1..255, got {self.autopilot_sysid!r}")
         for name in ("altitude", "alt_min_m", "alt_max_m", "fence_margin_m", "setpoint_period_s",
                      "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
                      "heartbeat_timeout_wall_s", "failsafe_delay_s", "connect_timeout_s",
-                     "healthy_timeout_s"):
+                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "takeoff_timeout_s",
+                     "return_speed_m_s"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0,
                  f"{name} must be a finite number >= 0, got {v!r}")
         need(self.altitude > 0, f"altitude must be > 0 m, got {self.altitude!r}")
         need(self.alt_min_m <= self.altitude <= self.alt_max_m,
              f"altitude {self.altitude} m must be inside the geofence band [{self.alt_min_m}, {self.alt_max_m}] m")
+        need(self.alt_min_m <= self.flight_altitude_m <= self.alt_max_m,
+             f"agent {self.agent}'s layer altitude + {self.agent} * alt_layer_m = {self.flight_altitude_m} m "
+             f"must be inside the geofence band [{self.alt_min_m}, {self.alt_max_m}] m")
+        need(self.return_speed_m_s > 0, f"return_speed_m_s must be > 0, got {self.return_speed_m_s!r}")
+        need(not (self.start == "team" and self.swarm.lower() == "none"),
+             "start team waits for the ground station's team command on the swarm link, but swarm is "
+             "none: use --start now for a lone vehicle, or give a swarm link")
         need(self.setpoint_period_s > 0 and self.setpoint_wall_period_s > 0, "setpoint periods must be > 0")
         need(self.resnap_dist_m >= self.arrival_tol_m,
              f"resnap_dist_m {self.resnap_dist_m} must be >= arrival_tol_m {self.arrival_tol_m}")
@@ -155,7 +192,20 @@ class ControllerConfig:
     # -- derived -----------------------------------------------------------------------------
     @property
     def sysid(self) -> int:
+        """This vehicle's id in the team (on the swarm link): agent + 1."""
         return self.agent + 1
+
+    @property
+    def link_sysid(self) -> int:
+        """The autopilot sysid the link expects (0: learn it from the first HEARTBEAT)."""
+        if self.autopilot_sysid == -1:
+            return 0
+        return self.autopilot_sysid or self.agent + 1
+
+    @property
+    def flight_altitude_m(self) -> float:
+        """This agent's altitude layer above home (m): altitude + agent * alt_layer_m."""
+        return self.altitude + self.agent * self.alt_layer_m
 
     @property
     def autopilot_url(self) -> str:

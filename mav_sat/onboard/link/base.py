@@ -2,18 +2,33 @@
 
 A :class:`VehicleLink` is one companion computer's connection to its autopilot: connect,
 wait for a healthy vehicle, ask for the telemetry the controller needs at the rates it needs,
-arm, take off, start offboard (PX4 OFFBOARD / ArduPilot GUIDED), send local NED position
-setpoints, hold, return, land. Incoming traffic updates a :class:`VehicleState` and yields
-events (:class:`Scan` from the ranging sensor, :class:`Announcement` from the sitl's world).
+arm, take off, start offboard (PX4 OFFBOARD / ArduPilot GUIDED), send geodetic position
+setpoints (SET_POSITION_TARGET_GLOBAL_INT, altitude relative to home), hold, return, land,
+and send the companion's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz wall clock).
+Incoming traffic updates a :class:`VehicleState` and yields events (:class:`Scan` from the
+ranging sensor, :class:`Announcement` from the sitl's world).
 
 Every message is validated where it enters (:func:`check_message`): wrong source system,
 non-finite or absurd fields are dropped and counted in ``VehicleState.dropped`` by reason,
 never acted on.
 
-Times: ``VehicleState.time_s`` is the *autopilot's* clock (``time_boot_ms`` /
-``time_usec`` of its messages, s); ``*_wall_s`` fields are ``time.monotonic()`` of this
-process. Positions are in the vehicle's local NED (``north_m, east_m, down_m``, origin at its
-home) or geodetic (``lat_deg, lon_deg, amsl_m``).
+Times: ``VehicleState.time_s`` is the *autopilot's* clock (``time_boot_ms`` of its own
+messages, s); only the autopilot's messages move it, never a sensor's OBSTACLE_DISTANCE,
+whose ``time_usec`` may be UNIX time (ArduPilot treats it so): a scan's time is mapped onto
+the autopilot clock through SYSTEM_TIME (:meth:`VehicleState.unix_to_boot_s`). ``*_wall_s``
+fields are ``time.monotonic()`` of this process.
+
+Positions: real autopilots report LOCAL_POSITION_NED relative to their *EKF origin*
+(GPS_GLOBAL_ORIGIN), not home (ArduPilot's HOME_POSITION has x = y = z = 0 always; PX4 gives
+home's offset from the origin in HOME_POSITION.x/y/z). The controller therefore works in
+geodetic coordinates: its own position is GLOBAL_POSITION_INT (``lat_deg, lon_deg, amsl_m,
+rel_alt_m``, altitude above home) and its setpoints are SET_POSITION_TARGET_GLOBAL_INT in
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6). ``ned`` (LOCAL_POSITION_NED), ``ekf_origin`` and
+``home_local_ned`` are kept for health checks and diagnostics only.
+
+System id: ``sysid`` 0 means "learn it": the first autopilot HEARTBEAT (component 1, not a
+ground station or companion) on the link fixes it (MAV_SYS_ID / SYSID_THISMAV default to 1
+on real firmware; see docs/deploy.md).
 
 Imports: numpy and ``mav_sat.onboard.ranging`` only (no MAVLink library: the backends bring theirs).
 """
@@ -23,13 +38,36 @@ from __future__ import annotations
 import abc
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance
+from mav_sat.onboard.link.modes import (
+    APM_BRAKE,
+    APM_GUIDED,
+    APM_LAND,
+    APM_LOITER,
+    APM_RTL,
+    APM_STABILIZE,
+    ARDUPILOT,
+    PX4,
+    PX4_HOLD,
+    PX4_LAND,
+    PX4_OFFBOARD,
+    PX4_POSCTL,
+    PX4_RTL,
+    mode_name,
+)
+from mav_sat.onboard.link.validate import (
+    AUTOPILOT_COMPONENT_ID,
+    NOT_AUTOPILOT_TYPES,
+    WORLD_COMPONENT_ID,
+    check_message,
+    finite,
+)
+from mav_sat.onboard.ranging import decode_obstacle_distance
 
 __all__ = [
     "LinkError",
@@ -44,38 +82,33 @@ __all__ = [
     "MAV_AUTOPILOT_ARDUPILOTMEGA",
     "TELEMETRY_RATES_HZ",
     "WORLD_COMPONENT_ID",
+    "mode_name",
+    "APM_BRAKE", "APM_GUIDED", "APM_LAND", "APM_LOITER", "APM_RTL", "APM_STABILIZE",
+    "PX4_HOLD", "PX4_LAND", "PX4_OFFBOARD", "PX4_POSCTL", "PX4_RTL",
 ]
 
-PX4, ARDUPILOT = "px4", "ardupilot"
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
-#: Component of the sitl's world (EP_START / EP_END): MAV_COMP_ID_ONBOARD_COMPUTER.
-WORLD_COMPONENT_ID = 191
-AUTOPILOT_COMPONENT_ID = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 
-#: Telemetry the controller asks for (message name -> Hz, in the autopilot's time).
+#: Telemetry the controller asks for (message name -> Hz, in the autopilot's time), with
+#: SET_MESSAGE_INTERVAL only: ArduPilot's REQUEST_DATA_STREAM resets a whole group of
+#: messages, so it is never sent.
 TELEMETRY_RATES_HZ: dict[str, float] = {
-    "LOCAL_POSITION_NED": 10.0,
-    "GLOBAL_POSITION_INT": 5.0,
+    "GLOBAL_POSITION_INT": 10.0,  # own position (geodetic): the decision state
+    "LOCAL_POSITION_NED": 4.0,    # health (the EKF has a position) and velocity
+    "ATTITUDE": 10.0,             # heading: body-frame (FRD) scans are rotated with it
     "SYS_STATUS": 1.0,
     "EXTENDED_SYS_STATE": 2.0,
     "HOME_POSITION": 0.5,
-    # not used: switched off (rate 0) to save the companion's CPU and the radio's bandwidth
-    "ATTITUDE": 0.0,
-    "GPS_RAW_INT": 0.0,
+    "GPS_GLOBAL_ORIGIN": 0.2,
+    "SYSTEM_TIME": 1.0,           # UNIX <-> autopilot clock (team start, UNIX-stamped scans)
 }
 
-#: PX4 custom modes (main << 16 | sub << 24) and ArduCopter mode numbers used here.
-PX4_OFFBOARD = 6 << 16
-PX4_HOLD = (4 << 16) | (3 << 24)
-PX4_RTL = (4 << 16) | (5 << 24)
-PX4_LAND = (4 << 16) | (6 << 24)
-APM_GUIDED, APM_RTL, APM_LAND, APM_BRAKE = 4, 6, 9, 17
-
-#: Largest plausible local position (m) and speed (m/s): beyond is garbage.
-MAX_ABS_POS_M = 1.0e5
-MAX_ABS_VEL_M_S = 200.0
+#: OBSTACLE_DISTANCE.time_usec at or above this (2001-09-09 in UNIX us) is UNIX time.
+UNIX_USEC_MIN = 10 ** 15
+#: Poses kept for looking up where the vehicle was when a scan was taken (s of autopilot time).
+POSE_HISTORY_S = 5.0
 
 
 class LinkError(RuntimeError):
@@ -88,12 +121,18 @@ class Scan:
     """One decoded ranging scan (OBSTACLE_DISTANCE from component 158).
 
     Attributes:
-        time_s: autopilot time of the scan (s).
-        returns: ``(K, 2)`` ``(range_m, bearing_rad)``, bearing clockwise from north.
+        time_s: autopilot time of the scan (s) (a UNIX ``time_usec`` mapped through SYSTEM_TIME).
+        returns: ``(K, 2)`` ``(range_m, bearing_rad)``, bearing clockwise from north (a
+            body-frame scan already rotated by the vehicle's yaw at ``time_s``).
+        decoded: the full decode (observed sectors, unknown / garbled counts), or None.
+        pose: the vehicle's ``(lat_deg, lon_deg, rel_alt_m, yaw_rad)`` at ``time_s`` (the
+            nearest pose of the short history), or None when none is known.
     """
 
     time_s: float
     returns: np.ndarray
+    decoded: Any = None
+    pose: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -125,12 +164,22 @@ class VehicleState:
         heartbeat_time_s: autopilot time at the last HEARTBEAT, or None.
         autopilot: HEARTBEAT.autopilot (3 ArduPilot, 12 PX4), or None.
         armed, base_mode, custom_mode: from the last HEARTBEAT.
-        ned: ``(north_m, east_m, down_m)`` from LOCAL_POSITION_NED, or None.
+        ned: ``(north_m, east_m, down_m)`` from LOCAL_POSITION_NED (relative to the EKF
+            origin, not home), or None.
         ned_time_s: autopilot time of ``ned``.
         vel_ned: ``(vn, ve, vd)`` m/s.
         geodetic: ``(lat_deg, lon_deg, amsl_m, rel_alt_m)`` from GLOBAL_POSITION_INT, or None.
+        geodetic_time_s: autopilot time of ``geodetic``.
         home: ``(lat_deg, lon_deg, amsl_m)`` from HOME_POSITION, or None.
+        home_local_ned: HOME_POSITION ``(x, y, z)``: home relative to the EKF origin (m).
+        ekf_origin: ``(lat_deg, lon_deg, amsl_m)`` from GPS_GLOBAL_ORIGIN, or None.
+        yaw_rad: heading from ATTITUDE (rad, clockwise from north), or None.
+        unix_minus_boot_s: UNIX time minus autopilot time from the latest SYSTEM_TIME with a
+            UNIX time (s), or None.
+        poses: short history ``(time_s, lat_deg, lon_deg, rel_alt_m, yaw_rad)``.
         landed_state: EXTENDED_SYS_STATE.landed_state (0 unknown, 1 ground, 2 air, 3, 4).
+        other_autopilots: sysids of autopilot HEARTBEATs that were not ours (for the error
+            that says which sysid to configure).
         received: messages accepted, by type.
         dropped: messages dropped, by reason.
         ack: last COMMAND_ACK result by command id.
@@ -148,8 +197,15 @@ class VehicleState:
     ned_time_s: float | None = None
     vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     geodetic: tuple[float, float, float, float] | None = None
+    geodetic_time_s: float | None = None
     home: tuple[float, float, float] | None = None
+    home_local_ned: tuple[float, float, float] | None = None
+    ekf_origin: tuple[float, float, float] | None = None
+    yaw_rad: float | None = None
+    unix_minus_boot_s: float | None = None
+    poses: deque[tuple[float, float, float, float, float]] = field(default_factory=lambda: deque(maxlen=200))
     landed_state: int = 0
+    other_autopilots: set[int] = field(default_factory=set)
     received: Counter[str] = field(default_factory=Counter)
     dropped: Counter[str] = field(default_factory=Counter)
     ack: dict[int, int] = field(default_factory=dict)
@@ -168,61 +224,51 @@ class VehicleState:
             return self.custom_mode == APM_GUIDED
         return self.custom_mode == PX4_OFFBOARD
 
+    @property
+    def mode(self) -> str:
+        """The flight mode of the last HEARTBEAT, by name."""
+        return mode_name(self.flavour, self.custom_mode)
+
+    def unix_to_boot_s(self, unix_s: float) -> float | None:
+        """A UNIX time (s) on this autopilot's clock (s), through SYSTEM_TIME; None if unknown."""
+        if self.unix_minus_boot_s is None:
+            return None
+        return unix_s - self.unix_minus_boot_s
+
+    def pose_at(self, time_s: float) -> tuple[float, float, float, float] | None:
+        """``(lat_deg, lon_deg, rel_alt_m, yaw_rad)`` of the history entry nearest ``time_s``
+        (autopilot s), if one lies within 0.5 s; None otherwise."""
+        best = None
+        for p in reversed(self.poses):
+            if best is None or abs(p[0] - time_s) < abs(best[0] - time_s):
+                best = p
+            elif p[0] < time_s:
+                break
+        if best is None or abs(best[0] - time_s) > 0.5:
+            return None
+        return best[1], best[2], best[3], best[4]
+
+    def _record_pose(self) -> None:
+        if self.geodetic is None or self.geodetic_time_s is None or self.yaw_rad is None:
+            return
+        t = self.geodetic_time_s
+        while self.poses and (self.poses[-1][0] > t or t - self.poses[0][0] > POSE_HISTORY_S):
+            if self.poses[-1][0] > t:  # clock went back (reboot): start over
+                self.poses.clear()
+                break
+            self.poses.popleft()
+        self.poses.append((t, self.geodetic[0], self.geodetic[1], self.geodetic[3], self.yaw_rad))
+
     def in_air(self) -> bool:
+        """EXTENDED_SYS_STATE says so, or the altitude above home (GLOBAL_POSITION_INT) is > 0.5 m."""
         if self.landed_state in (2, 3, 4):
             return True
-        return self.ned is not None and -self.ned[2] > 0.5
+        return self.geodetic is not None and self.geodetic[3] > 0.5
 
     def advance_time(self, t_s: float) -> None:
         """Move the autopilot clock forward (a jump back of > 5 s is a reboot: accepted)."""
         if self.time_s is None or t_s >= self.time_s or t_s < self.time_s - 5.0:
             self.time_s = t_s
-
-
-def _finite(*vals: Any) -> bool:
-    try:
-        return all(math.isfinite(float(v)) for v in vals)
-    except (TypeError, ValueError, OverflowError):
-        return False
-
-
-def check_message(msg: Any, state: VehicleState) -> str:
-    """Why ``msg`` (anything with pymavlink-like attributes) must be dropped, or "" to accept.
-
-    Only messages from the vehicle's own system are accepted; the ranging sensor's
-    OBSTACLE_DISTANCE only from component 158, announcements only from the world's component.
-    Time stamps, positions and velocities must be finite and plausible.
-    """
-    mtype = msg.get_type()
-    if mtype == "BAD_DATA":
-        return "bad_data"
-    if msg.get_srcSystem() != state.sysid:
-        return "wrong_sysid"
-    comp = msg.get_srcComponent()
-    if mtype == "OBSTACLE_DISTANCE":
-        if comp != RANGING_COMPONENT_ID:
-            return "wrong_compid"
-        return "" if _finite(msg.time_usec) and 0 <= msg.time_usec < 2 ** 63 else "bad_time"
-    if mtype == "NAMED_VALUE_INT":
-        if comp != WORLD_COMPONENT_ID:
-            return "wrong_compid"
-        return "" if _finite(msg.time_boot_ms, msg.value) else "non_finite"
-    if comp != AUTOPILOT_COMPONENT_ID:
-        return "wrong_compid"
-    if mtype == "LOCAL_POSITION_NED":
-        vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-        if not _finite(*vals):
-            return "non_finite"
-        if max(abs(msg.x), abs(msg.y), abs(msg.z)) > MAX_ABS_POS_M or max(
-                abs(msg.vx), abs(msg.vy), abs(msg.vz)) > MAX_ABS_VEL_M_S:
-            return "absurd"
-    elif mtype == "GLOBAL_POSITION_INT":
-        if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
-            return "absurd"
-    elif mtype == "HOME_POSITION":
-        if not (-90e7 <= msg.latitude <= 90e7 and -180e7 <= msg.longitude <= 180e7):
-            return "absurd"
-    return ""
 
 
 class VehicleLink(abc.ABC):
@@ -231,15 +277,15 @@ class VehicleLink(abc.ABC):
     Args:
         url: connection string of the backend (pymavlink: ``udpin:127.0.0.1:14540``,
             ``tcp:host:port``, ``/dev/ttyAMA0,921600`` ...).
-        sysid: the autopilot's system id (vehicle ``i`` is ``i + 1``).
+        sysid: the autopilot's system id; 0 takes it from the first autopilot HEARTBEAT.
         flavour: expected autopilot, ``"px4"`` or ``"ardupilot"``; None accepts either.
         signing_key: 32-byte MAVLink 2 signing key: sign all sent, accept only signed.
     """
 
     def __init__(self, url: str, sysid: int, flavour: str | None = None,
                  signing_key: bytes | None = None) -> None:
-        if not isinstance(sysid, int) or not 1 <= sysid <= 255:
-            raise ValueError(f"autopilot sysid must be an integer in 1..255, got {sysid!r}")
+        if not isinstance(sysid, int) or not 0 <= sysid <= 255:
+            raise ValueError(f"autopilot sysid must be an integer in 1..255 (0: from its HEARTBEAT), got {sysid!r}")
         if flavour not in (None, PX4, ARDUPILOT):
             raise ValueError(f"flavour must be 'px4' or 'ardupilot', got {flavour!r}")
         if signing_key is not None and len(signing_key) != 32:
@@ -249,6 +295,7 @@ class VehicleLink(abc.ABC):
         self.signing_key = signing_key
         self.state = VehicleState(sysid=sysid)
         self.sent: Counter[str] = Counter()
+        self._heartbeat_due_wall = -math.inf
 
     # -- lifecycle -------------------------------------------------------------------------
     @abc.abstractmethod
@@ -267,8 +314,9 @@ class VehicleLink(abc.ABC):
     # -- telemetry -------------------------------------------------------------------------
     @abc.abstractmethod
     def request_telemetry(self, rates_hz: dict[str, float] = TELEMETRY_RATES_HZ) -> None:
-        """Ask the autopilot for each message at its rate (SET_MESSAGE_INTERVAL; ArduPilot
-        also REQUEST_DATA_STREAM), and for HOME_POSITION once."""
+        """Ask the autopilot for each message at its rate (SET_MESSAGE_INTERVAL only: never
+        REQUEST_DATA_STREAM, which resets a whole group on ArduPilot), and for HOME_POSITION
+        and GPS_GLOBAL_ORIGIN once."""
 
     def wait_healthy(self, timeout_s: float, wall_clock: Any = time.monotonic) -> None:
         """Wait until heartbeat, local position and home (or a global position) arrive,
@@ -295,9 +343,11 @@ class VehicleLink(abc.ABC):
         if s.heartbeat_wall_s is None:
             missing.append("HEARTBEAT")
         if s.ned is None:
-            missing.append("LOCAL_POSITION_NED")
-        if s.home is None and s.geodetic is None:
-            missing.append("HOME_POSITION or GLOBAL_POSITION_INT")
+            missing.append("LOCAL_POSITION_NED (the EKF has no position yet)")
+        if s.geodetic is None:
+            missing.append("GLOBAL_POSITION_INT with a fix")
+        if s.home is None:
+            missing.append("HOME_POSITION")
         return missing
 
     # -- commands --------------------------------------------------------------------------
@@ -310,12 +360,45 @@ class VehicleLink(abc.ABC):
         """Take off to ``altitude_m`` above home (returns once accepted, not once there)."""
 
     @abc.abstractmethod
+    def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
+                              timeout_s: float = 5.0) -> None:
+        """Stream a first (geodetic) setpoint, then switch to PX4 OFFBOARD / ArduPilot GUIDED."""
+
+    @abc.abstractmethod
     def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
-        """Stream a first setpoint, then switch to PX4 OFFBOARD / ArduPilot GUIDED."""
+        """As :meth:`start_offboard_global` with a local NED setpoint (relative to the EKF
+        origin); for tools and tests."""
+
+    @abc.abstractmethod
+    def send_position_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
+                             vel_ned_m_s: tuple[float, float, float] | None = None) -> None:
+        """One SET_POSITION_TARGET_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (altitude above
+        home, m), position only or with a velocity feed-forward ``(vn, ve, vd)`` m/s; yaw is
+        left to the autopilot (ArduCopter turns toward each new target)."""
 
     @abc.abstractmethod
     def send_position_ned(self, north_m: float, east_m: float, down_m: float) -> None:
-        """One SET_POSITION_TARGET_LOCAL_NED (position only, MAV_FRAME_LOCAL_NED)."""
+        """One SET_POSITION_TARGET_LOCAL_NED (position only, MAV_FRAME_LOCAL_NED: relative to
+        the EKF origin, not home); for tools and tests, the controller does not use it."""
+
+    def send_heartbeat_if_due(self, wall_now_s: float | None = None) -> bool:
+        """The companion's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) once a wall-clock second:
+        PX4 notices a mission computer by it. Returns whether one was sent."""
+        now = time.monotonic() if wall_now_s is None else wall_now_s
+        if now < self._heartbeat_due_wall:
+            return False
+        self._heartbeat_due_wall = now + 1.0
+        self._send_heartbeat()
+        self.sent["HEARTBEAT"] += 1
+        return True
+
+    @abc.abstractmethod
+    def _send_heartbeat(self) -> None:
+        """Send one companion HEARTBEAT (type ONBOARD_CONTROLLER, autopilot INVALID)."""
+
+    def set_mode(self, px4_main: int, px4_sub: int, apm_mode: int, timeout_s: float = 3.0) -> None:
+        """Switch flight mode (raises LinkError when refused); backends override."""
+        raise LinkError(f"the {type(self).__name__} backend cannot set modes")
 
     @abc.abstractmethod
     def hold(self) -> None:
@@ -346,12 +429,17 @@ class VehicleLink(abc.ABC):
         why = check_message(msg, s)
         if why:
             s.dropped[why] += 1
+            if (why == "wrong_sysid" and msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1
+                    and msg.type not in NOT_AUTOPILOT_TYPES):
+                s.other_autopilots.add(int(msg.get_srcSystem()))
             return None
         mtype = msg.get_type()
         s.received[mtype] += 1
         if mtype == "HEARTBEAT":
-            if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID or msg.type in (6, 18):  # GCS, tracker
+            if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID or msg.type in NOT_AUTOPILOT_TYPES:
                 return None
+            if s.sysid == 0:
+                s.sysid = int(msg.get_srcSystem())
             s.heartbeat_wall_s = time.monotonic()
             s.heartbeat_time_s = s.time_s
             s.autopilot = int(msg.autopilot)
@@ -365,24 +453,55 @@ class VehicleLink(abc.ABC):
             s.vel_ned = (float(msg.vx), float(msg.vy), float(msg.vz))
             s.ned_time_s = t
         elif mtype == "GLOBAL_POSITION_INT":
-            s.advance_time(msg.time_boot_ms / 1000.0)
+            t = msg.time_boot_ms / 1000.0
+            s.advance_time(t)
             s.geodetic = (msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0, msg.relative_alt / 1000.0)
+            s.geodetic_time_s = t
+            s._record_pose()
+        elif mtype == "ATTITUDE":
+            s.advance_time(msg.time_boot_ms / 1000.0)
+            s.yaw_rad = float(msg.yaw) % (2.0 * math.pi)
         elif mtype == "HOME_POSITION":
             s.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+            if finite(msg.x, msg.y, msg.z):
+                s.home_local_ned = (float(msg.x), float(msg.y), float(msg.z))
+        elif mtype == "GPS_GLOBAL_ORIGIN":
+            s.ekf_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        elif mtype == "SYSTEM_TIME":
+            if msg.time_unix_usec >= UNIX_USEC_MIN:  # 0 until the autopilot has GPS time
+                s.advance_time(msg.time_boot_ms / 1000.0)
+                s.unix_minus_boot_s = msg.time_unix_usec / 1e6 - msg.time_boot_ms / 1000.0
         elif mtype == "EXTENDED_SYS_STATE":
             s.landed_state = int(msg.landed_state)
         elif mtype == "COMMAND_ACK":
             s.ack[int(msg.command)] = int(msg.result)
         elif mtype == "OBSTACLE_DISTANCE":
-            t = msg.time_usec / 1e6
-            s.advance_time(t)
-            scan = decode_obstacle_distance(msg)
-            if not scan.ok:
-                s.dropped["bad_scan"] += 1
-                return None
-            return Scan(t, np.array(scan.returns, dtype=np.float64))
+            return self._scan(msg)
         elif mtype == "NAMED_VALUE_INT":
             name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else str(msg.name)
             return Announcement(name.rstrip("\x00"), int(msg.value), msg.time_boot_ms / 1000.0,
                                 msg.get_srcSystem(), msg.get_srcComponent())
         return None
+
+    def _scan(self, msg: Any) -> Scan | None:
+        """A ranging scan on the autopilot clock, with the vehicle's pose at its time. The
+        scan's ``time_usec`` never moves the autopilot clock: UNIX time (ArduPilot's reading)
+        is mapped through SYSTEM_TIME, a boot time is taken as the autopilot's, and a UNIX
+        time without a mapping yet counts as "now". A body-frame (FRD) scan is rotated by
+        the yaw at its time; without a known yaw it is dropped (``no_yaw``)."""
+        s = self.state
+        usec = int(msg.time_usec)
+        if usec >= UNIX_USEC_MIN:
+            mapped = s.unix_to_boot_s(usec / 1e6)
+            if mapped is None:
+                s.dropped["scan_time_unmapped"] += 1
+            t = mapped if mapped is not None else (s.time_s if s.time_s is not None else 0.0)
+        else:
+            t = usec / 1e6
+        pose = s.pose_at(t)
+        yaw = pose[3] if pose is not None else s.yaw_rad
+        scan = decode_obstacle_distance(msg, yaw_rad=yaw)
+        if not scan.ok:
+            s.dropped["no_yaw" if "yaw" in scan.rejected else "bad_scan"] += 1
+            return None
+        return Scan(t, np.array(scan.returns, dtype=np.float64), decoded=scan, pose=pose)

@@ -3,8 +3,13 @@
 mavsdk's asyncio API runs on its own event loop in a background thread; the controller's
 synchronous loop calls into it with bounded waits (``run_coroutine_threadsafe(...).result``).
 Commands go through the Action plugin (arm, takeoff with ``set_takeoff_altitude``, land,
-return_to_launch, hold) and setpoints through Offboard (``set_position_ned`` before
-``start()``, as mavsdk requires; mavsdk then streams the setpoint itself). Telemetry rates
+return_to_launch, hold) and setpoints through Offboard (``set_position_global`` with the
+altitude relative to home before ``start()``, as mavsdk requires; mavsdk then streams the
+setpoint itself). A setpoint is handed to mavsdk's loop without waiting for it: the decision
+loop never blocks on a setpoint. A bounded call that times out raises ``LinkError`` whatever
+the timeout class (``concurrent.futures.TimeoutError``, ``asyncio.TimeoutError`` and the
+builtin ``TimeoutError`` are three different classes on Python 3.10). mavsdk sends its own
+HEARTBEAT (as a ground station). Telemetry rates
 are asked for with the Telemetry plugin's ``set_rate_*``.
 
 What the controller must see raw (positions with their ``time_boot_ms`` -- the decision
@@ -20,6 +25,7 @@ to start (use the pymavlink backend).
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import json
 import logging
 import math
@@ -35,8 +41,11 @@ log = logging.getLogger(__name__)
 
 #: Raw messages the controller reads through MavlinkDirect.
 SUBSCRIBED = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION",
-              "EXTENDED_SYS_STATE", "OBSTACLE_DISTANCE", "NAMED_VALUE_INT")
+              "EXTENDED_SYS_STATE", "OBSTACLE_DISTANCE", "NAMED_VALUE_INT", "ATTITUDE", "SYSTEM_TIME",
+              "GPS_GLOBAL_ORIGIN")
 MAX_QUEUE = 5000
+#: Every timeout class a bounded wait on another loop's future can raise (distinct on 3.10).
+TIMEOUTS = (concurrent.futures.TimeoutError, asyncio.TimeoutError, TimeoutError)
 
 
 class DirectMessage:
@@ -54,6 +63,14 @@ class DirectMessage:
 
     def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
         return self._comp
+
+
+def _global(lat_deg: float, lon_deg: float, rel_alt_m: float) -> Any:
+    """mavsdk's PositionGlobalYaw, altitude relative to home, heading north (mavsdk needs one)."""
+    from mavsdk.asyncio.plugins.offboard import PositionGlobalYaw
+
+    return PositionGlobalYaw(float(lat_deg), float(lon_deg), float(rel_alt_m), 0.0,
+                             PositionGlobalYaw.AltitudeType.REL_HOME)
 
 
 def to_mavsdk_url(url: str) -> str:
@@ -100,7 +117,7 @@ class MavsdkLink(VehicleLink):
         fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
         try:
             return fut.result(timeout_s)
-        except TimeoutError as exc:
+        except TIMEOUTS as exc:
             fut.cancel()
             raise LinkError(f"mavsdk call timed out after {timeout_s} s on {self.url}") from exc
 
@@ -146,6 +163,8 @@ class MavsdkLink(VehicleLink):
                 raise LinkError(f"no autopilot on {to_mavsdk_url(self.url)} within {timeout_s} s; "
                                 "is the autopilot (sitl) running?")
             got = await system.get_system_id()
+            if self.state.sysid == 0:
+                self.state.sysid = int(got)
             if got != self.state.sysid:
                 raise LinkError(f"autopilot on {self.url} is system {got}, expected {self.state.sysid}")
             self._system = system
@@ -217,6 +236,10 @@ class MavsdkLink(VehicleLink):
         self._fire(tel.set_rate_position_velocity_ned(rates_hz.get("LOCAL_POSITION_NED", 10.0)), "rate ned")
         self._fire(tel.set_rate_position(rates_hz.get("GLOBAL_POSITION_INT", 5.0)), "rate position")
         self._fire(tel.set_rate_landed_state(rates_hz.get("EXTENDED_SYS_STATE", 2.0)), "rate landed")
+        self._fire(tel.set_rate_attitude_euler(rates_hz.get("ATTITUDE", 10.0)), "rate attitude")
+
+    def _send_heartbeat(self) -> None:
+        """mavsdk sends its own HEARTBEAT once a second (as its configured component type)."""
 
     def _action(self, coro: Any, what: str, timeout_s: float) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
@@ -238,11 +261,20 @@ class MavsdkLink(VehicleLink):
         self._action(self.action.set_takeoff_altitude(float(altitude_m)), "set takeoff altitude", timeout_s)
         self._action(self.action.takeoff(), "takeoff", timeout_s)
 
+    def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
+                              timeout_s: float = 5.0) -> None:
+        self._start_offboard(self.offboard.set_position_global(_global(lat_deg, lon_deg, rel_alt_m)), timeout_s)
+
     def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
-        from mavsdk.asyncio.plugins.offboard import OffboardError, PositionNedYaw
+        from mavsdk.asyncio.plugins.offboard import PositionNedYaw
+
+        self._start_offboard(self.offboard.set_position_ned(PositionNedYaw(north_m, east_m, down_m, 0.0)), timeout_s)
+
+    def _start_offboard(self, first_setpoint: Any, timeout_s: float) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError
 
         async def run() -> None:
-            await self.offboard.set_position_ned(PositionNedYaw(north_m, east_m, down_m, 0.0))
+            await first_setpoint
             try:
                 await self.offboard.start()
             except OffboardError as exc:
@@ -252,9 +284,16 @@ class MavsdkLink(VehicleLink):
     def send_position_ned(self, north_m: float, east_m: float, down_m: float) -> None:
         from mavsdk.asyncio.plugins.offboard import PositionNedYaw
 
-        self._call(self.offboard.set_position_ned(PositionNedYaw(float(north_m), float(east_m),
-                                                                 float(down_m), 0.0)), 2.0)
+        self._fire(self.offboard.set_position_ned(PositionNedYaw(float(north_m), float(east_m),
+                                                                 float(down_m), 0.0)), "setpoint")
         self.sent["SET_POSITION_TARGET_LOCAL_NED"] += 1
+
+    def send_position_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
+                             vel_ned_m_s: tuple[float, float, float] | None = None) -> None:
+        """Fire and forget (mavsdk streams the last setpoint itself); mavsdk's global setpoint
+        has no velocity feed-forward, so ``vel_ned_m_s`` is not sent."""
+        self._fire(self.offboard.set_position_global(_global(lat_deg, lon_deg, rel_alt_m)), "setpoint")
+        self.sent["SET_POSITION_TARGET_GLOBAL_INT"] += 1
 
     def hold(self) -> None:
         self._fire(self.action.hold(), "hold")

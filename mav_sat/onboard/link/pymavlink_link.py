@@ -6,9 +6,14 @@ us; PX4 SITL's offboard link), ``udpout:host:port``, ``tcp:host:port``, or a ser
 methods; nothing here packs bytes.
 
 Commands are COMMAND_LONG, re-sent every 0.5 s until a COMMAND_ACK for that command comes
-or the timeout passes. Setpoints are SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED
-with type_mask 0x0DF8 (position only). Mode changes are MAV_CMD_DO_SET_MODE with
-``param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` and the flavour's mode numbers.
+or the timeout passes. Setpoints are SET_POSITION_TARGET_GLOBAL_INT in
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6) with type_mask 0x0DF8 (position only) or 0x0DC0
+(position + velocity feed-forward): geodetic, so the autopilot's EKF origin never matters.
+Mode changes are MAV_CMD_DO_SET_MODE with ``param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` and
+the flavour's mode numbers. Telemetry is asked for with MAV_CMD_SET_MESSAGE_INTERVAL only.
+ArduCopter is switched to GUIDED *before* arming (it skips its throttle checks only for
+MAVLink arming in GUIDED), then NAV_TAKEOFF. Every ``poll`` also sends the companion's own
+1 Hz HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER).
 
 Signing: with a key, ``setup_signing(key, sign_outgoing=True)`` and an
 ``allow_unsigned_callback`` that refuses everything, so unsigned or wrongly signed frames
@@ -21,6 +26,8 @@ import logging
 import math
 import select
 import time
+from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 from mav_sat.onboard.link.base import (
@@ -46,13 +53,17 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_ACCEPTED = 0
 MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 POSITION_ONLY_MASK = 0x0DF8
+POSITION_VELOCITY_MASK = 0x0DC0
 CUSTOM_MODE_ENABLED = 1
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
 #: Message ids of the streams we ask for.
-MESSAGE_IDS = {"HEARTBEAT": 0, "SYS_STATUS": 1, "GPS_RAW_INT": 24, "ATTITUDE": 30, "LOCAL_POSITION_NED": 32,
-               "GLOBAL_POSITION_INT": 33, "HOME_POSITION": 242, "EXTENDED_SYS_STATE": 245}
-#: ArduPilot REQUEST_DATA_STREAM groups: MAV_DATA_STREAM_POSITION (6), EXTENDED_STATUS (2).
-APM_STREAMS = ((6, "LOCAL_POSITION_NED"), (2, "SYS_STATUS"))
+MESSAGE_IDS = {"HEARTBEAT": 0, "SYS_STATUS": 1, "SYSTEM_TIME": 2, "GPS_RAW_INT": 24, "ATTITUDE": 30,
+               "LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33, "GPS_GLOBAL_ORIGIN": 49,
+               "HOME_POSITION": 242, "EXTENDED_SYS_STATE": 245}
 MAX_MESSAGES_PER_POLL = 2000
 
 
@@ -60,13 +71,25 @@ def _reject_unsigned(_mav: Any, _msg_id: int) -> bool:
     return False
 
 
+def _accept_unsigned(_mav: Any, _msg_id: int) -> bool:
+    return True
+
+
 def mavlink2_connection(url: str, source_system: int, source_component: int,
-                        signing_key: bytes | None = None, **kwargs: Any) -> Any:
+                        signing_key: bytes | None = None, accept_unsigned: bool = False,
+                        signing_timestamp: int | None = None, **kwargs: Any) -> Any:
     """A pymavlink connection that speaks MAVLink 2 from the first byte, optionally signed.
 
     ``mavlink_connection`` starts in MAVLink 1 unless the ``MAVLINK20`` environment variable is
     set, and its automatic switch on the first MAVLink 2 frame builds a new encoder that has
     lost the signing key; so the MAVLink 2 encoder is installed here, before anything is read.
+
+    With a key, everything sent is signed and only correctly signed frames are accepted, unless
+    ``accept_unsigned`` (for an autopilot that does not sign, e.g. PX4 before v1.18: an
+    explicit choice, never the default). ``signing_timestamp`` is the first outgoing signing
+    timestamp (10 us units since 2015; None: this computer's clock). A receiver refuses a new
+    stream whose timestamp is more than a minute behind its own, and pymavlink adopts the
+    newest timestamp it accepts.
     """
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -78,24 +101,67 @@ def mavlink2_connection(url: str, source_system: int, source_component: int,
     conn.first_byte = False  # no automatic protocol switch: it would drop the signing setup
     conn.mav.robust_parsing = True
     if signing_key is not None:
-        conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=_reject_unsigned)
+        conn.setup_signing(signing_key, sign_outgoing=True, initial_timestamp=signing_timestamp,
+                           allow_unsigned_callback=_accept_unsigned if accept_unsigned else _reject_unsigned)
     return conn
+
+
+def read_messages(conn: Any, handle: Callable[[Any], str], dropped: Counter[str], url: str = "",
+                  limit: int = MAX_MESSAGES_PER_POLL) -> None:
+    """Read every message that has arrived on ``conn`` (at most ``limit``), without waiting.
+
+    ``handle(msg)`` returns "" to accept or the reason to drop; reasons other than "dropped"
+    (the handler counted it itself) are counted in ``dropped``, as are frames pymavlink cannot
+    parse. pymavlink's udpin sends to every address it ever heard from: an address whose first
+    datagram was not accepted is not a client, so it is forgotten and gets none of our traffic.
+    """
+    clients: Any = getattr(conn, "clients", None)
+    udpin = isinstance(clients, set)
+    for _ in range(limit):
+        known = set(clients) if udpin else None
+        try:
+            msg = conn.recv_msg()
+        except Exception as exc:  # noqa: BLE001 - a hostile frame must not kill the loop
+            dropped["parse_error"] += 1
+            log.debug("parse error on %s: %r", url, exc)
+            msg = None
+        why = "no_message" if msg is None else handle(msg)
+        if why and known is not None:
+            for addr in clients - known:
+                clients.discard(addr)
+                conn.clients_last_alive.pop(addr, None)
+        if msg is None:
+            return
+        if why and why != "dropped":
+            dropped[why] += 1
 
 
 class PymavlinkLink(VehicleLink):
     """pymavlink link to one autopilot.
 
     Args (beyond :class:`VehicleLink`'s):
-        source_system, source_component: our own ids (default: the vehicle's sysid and
-            MAV_COMP_ID_ONBOARD_COMPUTER2, 192 -- a companion computer on the vehicle).
+        source_system, source_component: our own ids (default: the vehicle's sysid -- once
+            known, when ``sysid`` is 0 -- and MAV_COMP_ID_ONBOARD_COMPUTER2, 192: a companion
+            computer on the vehicle; PX4 counts a companion by an ONBOARD_CONTROLLER
+            HEARTBEAT from its own system).
         baud: serial speed when ``url`` is a serial device without ``,BAUD``.
+        accept_unsigned: with a key, still accept unsigned frames (an autopilot that does
+            not sign); refused by default.
+
+    Signing clock: our signing timestamp starts at 0 and follows the autopilot's (pymavlink
+    adopts the newest timestamp it accepts), and nothing is sent before its first HEARTBEAT.
+    ArduPilot's signing clock is its stored timestamp + 60 s until it has GPS time, which may
+    lie far behind this computer's clock: a receiver starting from its own clock would refuse
+    the autopilot's stream as more than a minute old, and an autopilot refuses ours when it is.
     """
 
     def __init__(self, url: str, sysid: int, flavour: str | None = None,
                  signing_key: bytes | None = None, source_system: int | None = None,
-                 source_component: int = 192, baud: int = 921600) -> None:
+                 source_component: int = 192, baud: int = 921600, accept_unsigned: bool = False) -> None:
         super().__init__(url, sysid, flavour, signing_key)
-        self.source_system = sysid if source_system is None else source_system
+        self.accept_unsigned = accept_unsigned
+        self._own_source_system = source_system is None
+        self.source_system = (sysid or 255) if source_system is None else source_system
         self.source_component = source_component
         self.baud = baud
         self.conn: Any = None
@@ -109,7 +175,8 @@ class PymavlinkLink(VehicleLink):
             return
         try:
             self.conn = mavlink2_connection(self.url, self.source_system, self.source_component,
-                                            self.signing_key, baud=self.baud, autoreconnect=True)
+                                            self.signing_key, accept_unsigned=self.accept_unsigned,
+                                            signing_timestamp=0, baud=self.baud, autoreconnect=True)
         except Exception as exc:  # pymavlink raises many kinds for a bad URL / busy port
             raise LinkError(f"cannot open MAVLink connection {self.url!r}: {exc}") from exc
 
@@ -118,10 +185,21 @@ class PymavlinkLink(VehicleLink):
         deadline = time.monotonic() + timeout_s
         while self.state.heartbeat_wall_s is None:
             if time.monotonic() >= deadline:
-                raise LinkError(f"no HEARTBEAT from system {self.state.sysid} component 1 on "
+                who = f"system {self.state.sysid}" if self.state.sysid else "any autopilot"
+                others = sorted(self.state.other_autopilots)
+                if others:
+                    raise LinkError(
+                        f"no HEARTBEAT from {who} on {self.url} within {timeout_s} s, but autopilot "
+                        f"system(s) {others} are there: set the controller's autopilot_sysid to "
+                        f"{others[0]} (--autopilot-sysid; 0 takes the first one heard), or the autopilot's "
+                        f"MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot) to {self.state.sysid}")
+                raise LinkError(f"no HEARTBEAT from {who} component 1 on "
                                 f"{self.url} within {timeout_s} s; is the autopilot (sitl) running, "
                                 "and is the port / signing key right?")
             self.poll(0.1)
+        if self._own_source_system and self.source_system != self.state.sysid:
+            self.source_system = self.state.sysid  # learnt from its HEARTBEAT: speak as its companion
+            self.conn.mav.srcSystem = self.state.sysid
         fl = self.state.flavour
         if self.flavour is not None and fl is not None and fl != self.flavour:
             raise LinkError(f"vehicle {self.state.sysid} on {self.url} is a {fl} autopilot but the "
@@ -144,36 +222,22 @@ class PymavlinkLink(VehicleLink):
         if self.conn is None:
             raise LinkError("link not open; call connect() first")
         events: list[Scan | Announcement] = []
+        if self.state.heartbeat_wall_s is not None:  # only once we know whom we speak to
+            self.send_heartbeat_if_due()
         if timeout_s > 0:
             try:
                 select.select([self.conn.fd], [], [], timeout_s)
             except (OSError, ValueError):
                 time.sleep(min(timeout_s, 0.01))
-        udpin = isinstance(getattr(self.conn, "clients", None), set)
-        for _ in range(MAX_MESSAGES_PER_POLL):
+        def handle(msg: Any) -> str:
             before = sum(self.state.dropped.values())
-            known = set(self.conn.clients) if udpin else None
-            try:
-                msg = self.conn.recv_msg()
-            except Exception as exc:  # noqa: BLE001 - a hostile frame must not kill the loop
-                self.state.dropped["parse_error"] += 1
-                log.debug("parse error on %s: %r", self.url, exc)
-                msg = None
-            ev = self._accept(msg) if msg is not None else None
-            if known is not None and (msg is None or sum(self.state.dropped.values()) != before):
-                self._forget_new_senders(known)
-            if msg is None:
-                break
+            ev = self._accept(msg)
             if ev is not None:
                 events.append(ev)
-        return events
+            return "" if sum(self.state.dropped.values()) == before else "dropped"
 
-    def _forget_new_senders(self, known: set[Any]) -> None:
-        """pymavlink's udpin sends to every address it ever heard from: an address whose
-        first datagram we did not accept is not a client, so it gets none of our traffic."""
-        for addr in self.conn.clients - known:
-            self.conn.clients.discard(addr)
-            self.conn.clients_last_alive.pop(addr, None)
+        read_messages(self.conn, handle, self.state.dropped, url=self.url)
+        return events
 
     # -- sending ---------------------------------------------------------------------------
     def _boot_ms(self) -> int:
@@ -206,6 +270,9 @@ class PymavlinkLink(VehicleLink):
         if result != MAV_RESULT_ACCEPTED:
             raise LinkError(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result}")
 
+    def _send_heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+
     def request_telemetry(self, rates_hz: dict[str, float] = TELEMETRY_RATES_HZ) -> None:
         for name, hz in rates_hz.items():
             mid = MESSAGE_IDS.get(name)
@@ -213,12 +280,8 @@ class PymavlinkLink(VehicleLink):
                 continue
             # interval -1 switches a stream off
             self._command(MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz if hz > 0 else -1)
-        if self.flavour == ARDUPILOT:
-            for stream_id, name in APM_STREAMS:
-                hz = max(1, int(round(rates_hz.get(name, 4.0))))
-                self.conn.mav.request_data_stream_send(self.state.sysid, 1, stream_id, hz, 1)
-                self.sent["REQUEST_DATA_STREAM"] += 1
         self._command(MAV_CMD_REQUEST_MESSAGE, MESSAGE_IDS["HOME_POSITION"])
+        self._command(MAV_CMD_REQUEST_MESSAGE, MESSAGE_IDS["GPS_GLOBAL_ORIGIN"])
 
     def set_mode(self, px4_main: int, px4_sub: int, apm_mode: int, timeout_s: float = 3.0) -> None:
         if self.flavour == ARDUPILOT:
@@ -229,15 +292,20 @@ class PymavlinkLink(VehicleLink):
                           px4_main, px4_sub, timeout_s=timeout_s)
 
     def arm(self, timeout_s: float = 5.0) -> None:
+        """Arm; ArduCopter first goes to GUIDED (its throttle checks are skipped only for
+        MAVLink arming in GUIDED: never arm it in a manual-throttle mode)."""
         if self.state.armed:
             return
+        if self.flavour == ARDUPILOT:
+            self.set_mode(4, 3, APM_GUIDED, timeout_s)
         self._checked("arming", MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout_s=timeout_s)
 
     def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"takeoff altitude must be > 0 m, got {altitude_m!r}")
         if self.flavour == ARDUPILOT:
-            self.set_mode(4, 3, APM_GUIDED, timeout_s)
+            if self.state.custom_mode != APM_GUIDED:
+                self.set_mode(4, 3, APM_GUIDED, timeout_s)
             result = self.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m, timeout_s=timeout_s)
             if result != MAV_RESULT_ACCEPTED and not self._taking_off():
                 raise LinkError(f"takeoff refused by system {self.state.sysid}: MAV_RESULT {result}")
@@ -255,29 +323,49 @@ class PymavlinkLink(VehicleLink):
         acknowledgement is refused although the first copy was accepted."""
         deadline = time.monotonic() + wait_s
         while time.monotonic() < deadline:
-            if self.state.landed_state in (2, 3) or (self.state.ned is not None and -self.state.ned[2] > 0.3):
+            if self.state.landed_state in (2, 3) or (self.state.geodetic is not None and self.state.geodetic[3] > 0.3):
                 return True
             self.poll(0.05)
         return False
 
+    def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
+                              timeout_s: float = 5.0) -> None:
+        self._start_offboard(lambda: self.send_position_global(lat_deg, lon_deg, rel_alt_m), timeout_s)
+
     def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
+        self._start_offboard(lambda: self.send_position_ned(north_m, east_m, down_m), timeout_s)
+
+    def _start_offboard(self, send: Callable[[], None], timeout_s: float) -> None:
+        """ArduCopter: GUIDED (if not already), then the first target. PX4: stream the target
+        (> 2 Hz) for 0.6 s, then OFFBOARD, streaming on until it is accepted."""
         if self.flavour == ARDUPILOT:
-            self.set_mode(6, 0, APM_GUIDED, timeout_s)
-            self.send_position_ned(north_m, east_m, down_m)
+            if self.state.custom_mode != APM_GUIDED:
+                self.set_mode(6, 0, APM_GUIDED, timeout_s)
+            send()
             return
-        t_end = time.monotonic() + 0.3  # PX4: a setpoint stream before switching
+        t_end = time.monotonic() + 0.6
         while time.monotonic() < t_end:
-            self.send_position_ned(north_m, east_m, down_m)
+            send()
             self.poll(0.05)
         deadline = time.monotonic() + timeout_s
         while True:
-            self.send_position_ned(north_m, east_m, down_m)
+            send()
             try:
                 self.set_mode(6, 0, APM_GUIDED, timeout_s=1.0)
                 return
             except LinkError:
                 if time.monotonic() >= deadline:
                     raise
+
+    def send_position_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
+                             vel_ned_m_s: tuple[float, float, float] | None = None) -> None:
+        vn, ve, vd = vel_ned_m_s if vel_ned_m_s is not None else (0.0, 0.0, 0.0)
+        self.conn.mav.set_position_target_global_int_send(
+            self._boot_ms(), self.state.sysid, 1, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            POSITION_ONLY_MASK if vel_ned_m_s is None else POSITION_VELOCITY_MASK,
+            int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), float(rel_alt_m),
+            float(vn), float(ve), float(vd), 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.sent["SET_POSITION_TARGET_GLOBAL_INT"] += 1
 
     def send_position_ned(self, north_m: float, east_m: float, down_m: float) -> None:
         self.conn.mav.set_position_target_local_ned_send(
