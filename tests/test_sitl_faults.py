@@ -88,7 +88,8 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
     key_file = tmp_path / "key.hex"
     key_file.write_text(key.hex())
     with SitlProcess(["--vehicles", "1", "--autopilot", "ardupilot", "--speedup", "10",
-                      "--signing-key", str(key_file)], log_path=tmp_path / "sitl.log") as s:
+                      "--signing-key", str(key_file), "--ekf-origin-east-m", "3", "--ekf-origin-north-m", "-2"],
+                     log_path=tmp_path / "sitl.log") as s:
         port = s.ports.offboard_base
         intruder = MavClient(port)
         try:
@@ -111,7 +112,7 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
             assert not hb.base_mode & 128 and hb.custom_mode == 0  # still disarmed, STABILIZE
             owner.request_streams(1, ids=(32,))  # a stock ArduCopter streams only HEARTBEAT
             p = owner.wait("LOCAL_POSITION_NED", timeout_s=3, sysid=1)
-            # on the ground at home, 3 m west and 2 m north of the EKF origin (the sitl's default)
+            # on the ground at home, 3 m west and 2 m north of the EKF origin
             assert (p.x, p.y, p.z) == (2.0, -3.0, 0.0)
             owner.wait("STATUSTEXT", lambda m: "Signing" in m.text and "rejected" in m.text, 8, sysid=1)
             assert owner.command(1, 176, 1, 4) == 0

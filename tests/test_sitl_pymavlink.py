@@ -342,9 +342,10 @@ def test_px4_return_to_launch(tmp_path):
 @pytest.mark.parametrize("persona", ["px4", "ardupilot"])
 def test_ekf_origin_is_not_home(persona, tmp_path):
     """As real firmware: LOCAL_POSITION_NED and LOCAL_NED targets are relative to the EKF origin
-    (GPS_GLOBAL_ORIGIN), 3 m east and 2 m south of home by default; HOME_POSITION.x/y is home
+    (GPS_GLOBAL_ORIGIN), here 3 m east and 2 m south of home; HOME_POSITION.x/y is home
     relative to it on PX4 and 0 on ArduPilot; a geodetic target is flown where it says."""
-    with SitlProcess(["--vehicles", "1", "--autopilot", persona, "--speedup", SPEEDUP],
+    with SitlProcess(["--vehicles", "1", "--autopilot", persona, "--speedup", SPEEDUP,
+                      "--ekf-origin-east-m", "3", "--ekf-origin-north-m", "-2"],
                      log_path=tmp_path / "sitl.log") as s:
         c = MavClient(s.ports.offboard_base)
         try:
