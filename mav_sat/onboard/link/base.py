@@ -39,6 +39,7 @@ import abc
 import math
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,6 +72,7 @@ from mav_sat.onboard.ranging import decode_obstacle_distance
 
 __all__ = [
     "LinkError",
+    "LinkStopped",
     "Scan",
     "Announcement",
     "VehicleState",
@@ -109,6 +111,10 @@ TELEMETRY_RATES_HZ: dict[str, float] = {
 UNIX_USEC_MIN = 10 ** 15
 #: Poses kept for looking up where the vehicle was when a scan was taken (s of autopilot time).
 POSE_HISTORY_S = 5.0
+
+
+class LinkStopped(Exception):
+    """A wait of the link (connect, wait_healthy) was ended by ``should_stop`` (a signal)."""
 
 
 class LinkError(RuntimeError):
@@ -295,6 +301,8 @@ class VehicleLink(abc.ABC):
         self.signing_key = signing_key
         self.state = VehicleState(sysid=sysid)
         self.sent: Counter[str] = Counter()
+        #: Called in every long wait (connect, wait_healthy): True ends it with LinkStopped.
+        self.should_stop: Callable[[], bool] = lambda: False
         self._heartbeat_due_wall = -math.inf
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -328,6 +336,8 @@ class VehicleLink(abc.ABC):
             missing = self.missing_telemetry()
             if not missing:
                 return
+            if self.should_stop():
+                raise LinkStopped(f"stopped while waiting for {', '.join(missing)}")
             if now >= deadline:
                 raise LinkError(f"vehicle {self.state.sysid} on {self.url} not healthy within "
                                 f"{timeout_s} s: no {', '.join(missing)}; does the autopilot stream "

@@ -38,6 +38,7 @@ from mav_sat.onboard.link.base import (
     TELEMETRY_RATES_HZ,
     Announcement,
     LinkError,
+    LinkStopped,
     Scan,
     VehicleLink,
 )
@@ -184,6 +185,8 @@ class PymavlinkLink(VehicleLink):
         self.open()
         deadline = time.monotonic() + timeout_s
         while self.state.heartbeat_wall_s is None:
+            if self.should_stop():
+                raise LinkStopped(f"stopped while waiting for the first HEARTBEAT on {self.url}")
             if time.monotonic() >= deadline:
                 who = f"system {self.state.sysid}" if self.state.sysid else "any autopilot"
                 others = sorted(self.state.other_autopilots)
