@@ -145,7 +145,8 @@ class SitlConfig:
         ekf_origin_east_m: Where each vehicle's EKF origin (the origin of its
             LOCAL_POSITION_NED and of SET_POSITION_TARGET_LOCAL_NED) lies east of its home (m).
             Real autopilots set the origin at the first GPS fix and home at arming, so the
-            two differ: set it to catch a client that takes home for the origin.
+            two differ: non-zero by default, so that a client taking home for the origin
+            is caught.
             GPS_GLOBAL_ORIGIN gives it; PX4's HOME_POSITION.x/y/z is home relative to it,
             ArduPilot's is always 0.
         ekf_origin_north_m: ... and north of its home (m).
@@ -194,9 +195,9 @@ class SitlConfig:
     swarm_rate_hz: float = 5.0
     area_origin: str = "47.397742,8.545594,488.0"
     home_spread_m: float = 0.0
-    ekf_origin_east_m: float = 0.0
-    ekf_origin_north_m: float = 0.0
-    alt_layer_m: float = 0.0
+    ekf_origin_east_m: float = 3.0
+    ekf_origin_north_m: float = -2.0
+    alt_layer_m: float = 2.0
     apm_streams: str = "stock"
     apm_throttle_low: bool = False
     physics_dt_s: float = 0.01

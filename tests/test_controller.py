@@ -326,9 +326,10 @@ class _FakeLink:
 
         self.state = VehicleState(sysid=1)
         self.flavour = "px4"
-        self.sent_ned: list[tuple[float, float, float]] = []
+        self.sent_global: list[tuple[float, float, float]] = []
         self.commands: list[str] = []
         self.events: list = []
+        self.should_stop = lambda: False
 
     def poll(self, timeout_s):
         ev, self.events = self.events, []
@@ -337,11 +338,17 @@ class _FakeLink:
     def heartbeat_age(self, wall):
         return 0.0, 0.0
 
-    def send_position_ned(self, n, e, d):
-        self.sent_ned.append((n, e, d))
+    def send_position_global(self, lat, lon, rel_alt, vel_ned_m_s=None):
+        self.sent_global.append((lat, lon, rel_alt))
 
     def request_telemetry(self, *a):
         self.commands.append("telemetry")
+
+    def arm(self):
+        self.commands.append("arm")
+
+    def takeoff(self, alt):
+        self.commands.append("takeoff")
 
     def land(self):
         self.commands.append("land")
@@ -353,21 +360,34 @@ class _FakeLink:
         pass
 
 
-def _controller(policy, agent=0):
+def _controller(policy, agent=0, **cfg_kw):
     from mav_sat.onboard.controller.loop import FlightController
 
-    cfg = ControllerConfig(policy=str(N4), agent=agent, swarm="none", start="now")
+    cfg = ControllerConfig(policy=str(N4), agent=agent, swarm="none", start=cfg_kw.pop("start", "now"), **cfg_kw)
     link = _FakeLink()
     ctl = FlightController(cfg, policy, link)  # type: ignore[arg-type]
     ctl.placement = placement_for_home(47.4, 8.5, 400.0, (25.0, 25.0))
     return ctl, link
 
 
+def _at(ctl, link, x, y, alt, t_s):
+    """The autopilot reports the vehicle at area (x, y), alt m above home, at its time t_s."""
+    lat, lon, _ = ctl.placement.area_to_geodetic(x, y, 0.0)
+    link.state.geodetic = (float(lat), float(lon), 400.0 + alt, alt)
+    link.state.geodetic_time_s = link.state.time_s = t_s
+
+
+def _sent_area(ctl, link):
+    lat, lon, alt = link.sent_global[-1]
+    x, y, _ = ctl.placement.geodetic_to_area(lat, lon, 0.0)
+    return round(float(x), 6), round(float(y), 6), alt
+
+
 def test_loop_decides_on_the_autopilot_clock_after_the_scan(policy):
     from mav_sat.onboard.link.base import Scan
 
-    ctl, link = _controller(policy)
-    link.state.ned, link.state.time_s = (0.0, 0.0, -10.0), 99.0  # at the start cell, 10 m
+    ctl, link = _controller(policy, start="now")
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)  # at the start cell, 10 m
     ctl.phase = Phase.READY
     ctl._on_announcement("EP_START", 0, 100.0)
     assert ctl.phase == Phase.EPISODE and ctl.k_next == 1 and ctl.lattice.cell == (25.0, 25.0)
@@ -382,13 +402,13 @@ def test_loop_decides_on_the_autopilot_clock_after_the_scan(policy):
     want = policy.act(0, np.full((1, 2), 25.0), np.zeros((0, 2)), np.zeros(0, bool))
     dx, dy = policy.scenario.action_deltas_m[want]
     assert ctl.lattice.cell == (25.0 + dx, 25.0 + dy)
-    n, e, d = link.sent_ned[-1]
-    assert (e, n, d) == (dx, dy, -10.0)  # NED of the new cell: north = y - 25, east = x - 25
+    # a geodetic setpoint (SET_POSITION_TARGET_GLOBAL_INT, altitude above home) of the new cell
+    assert _sent_area(ctl, link) == (25.0 + dx, 25.0 + dy, 10.0)
 
 
 def test_loop_rejoins_a_running_episode_on_the_nearest_cell(policy):
     ctl, link = _controller(policy)
-    link.state.ned, link.state.time_s = (3.2, -6.9, -10.0), 112.4  # restarted mid-episode
+    _at(ctl, link, 25.0 - 6.9, 25.0 + 3.2, 10.0, 112.4)  # restarted mid-episode
     ctl.phase = Phase.TO_START
     ctl._on_announcement("EP_START", 4, 100.0)
     assert ctl.phase == Phase.EPISODE and ctl.episode == 4
@@ -400,7 +420,7 @@ def test_loop_rejoins_a_running_episode_on_the_nearest_cell(policy):
 
 def test_loop_ends_the_episode_on_time_and_heads_back(policy):
     ctl, link = _controller(policy)
-    link.state.ned, link.state.time_s = (0.0, 0.0, -10.0), 99.0
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
     ctl.phase = Phase.READY
     ctl._on_announcement("EP_START", 0, 100.0)
     ctl.k_next = 31
@@ -411,6 +431,121 @@ def test_loop_ends_the_episode_on_time_and_heads_back(policy):
     assert ctl.phase != Phase.EPISODE
     ctl._on_announcement("EP_END", -1, 131.0)
     assert ctl.all_done
+
+
+def test_team_start_in_unix_time_is_mapped_onto_the_autopilot_clock(policy):
+    """Issue 11, mismatch 3: the ground station's start (UNIX time) on this autopilot's boot
+    clock through SYSTEM_TIME; END -1 means all done."""
+    from mav_sat.onboard.start import ALL_DONE, END, START, TeamCommand
+
+    ctl, link = _controller(policy)
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
+    link.state.unix_minus_boot_s = 1_765_000_000.0  # UNIX = boot + 1765000000 s
+    ctl.phase = Phase.READY
+    from mav_sat.onboard.controller import protocol
+
+    protocol.on_team_command(ctl, TeamCommand(START, 3, 1_765_000_102.5, 30, (255, 190)))
+    assert ctl.phase == Phase.EPISODE and ctl.episode == 3 and ctl.clock.start_s == pytest.approx(102.5)
+    protocol.on_team_command(ctl, TeamCommand(END, ALL_DONE, 0.0, 0, (255, 190)))
+    assert ctl.all_done
+
+
+def test_start_now_begins_an_episode_at_the_start_cell(policy):
+    ctl, link = _controller(policy, start="now")
+    _at(ctl, link, 25.0, 25.0, 10.0, 50.0)
+    ctl.phase = Phase.TO_START
+    ctl.step()
+    assert ctl.phase == Phase.EPISODE and ctl.episode == 0 and ctl.clock.start_s == 50.0
+
+
+def test_each_agent_flies_its_own_altitude_layer(policy):
+    ctl, link = _controller(policy, agent=2)
+    assert ctl.cfg.flight_altitude_m == 14.0  # 10 m + 2 * 2 m
+    ctl.set_setpoint(25.0, 25.0)
+    assert _sent_area(ctl, link)[2] == 14.0
+    _at(ctl, link, 25.0, 25.0, 10.0, 1.0)
+    assert not ctl.at_start(ctl.own_area())  # agent 0's layer is not agent 2's
+
+
+def test_a_new_cell_too_close_to_a_peer_is_not_flown(policy):
+    from mav_sat.onboard.controller.protocol import too_close
+    from mav_sat.onboard.link.base import Scan
+
+    assert too_close([(0.0, 0.0, 10.0)], (1.0, 1.0, 10.0), 1.5)
+    assert not too_close([(0.0, 0.0, 12.0)], (1.0, 0.0, 10.0), 1.5)  # another altitude layer
+    # a peer passing through our layer next to the start cell: every cell within 3 m is too close
+    ctl, link = _controller(policy, start="now", min_peer_distance_m=4.5)
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
+    ctl.phase = Phase.READY
+    ctl._on_announcement("EP_START", 0, 100.0)
+    ctl.peers.update_position(2, (25.5, 25.5, 10.0), 100.0)
+    link.state.time_s = 100.0
+    link.events = [Scan(100.0, np.zeros((0, 2)))]
+    ctl.step()
+    assert ctl.stats["steps_flown"] == 1 and ctl.stats["peer_distance_holds"] == 1
+    assert _sent_area(ctl, link)[:2] == (25.0, 25.0) and ctl.lattice.cell == (25.0, 25.0)
+
+
+def test_uncommanded_mode_change_stops_commanding_and_exits_non_zero(policy):
+    """Issue 11, mismatch 7: a pilot switches to POSCTL mid-flight: no setpoint follows."""
+    import time
+
+    from mav_sat.onboard.controller.modewatch import OFFBOARD
+    from mav_sat.onboard.link.modes import PX4_OFFBOARD, PX4_POSCTL
+
+    ctl, link = _controller(policy)
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
+    s = link.state
+    s.armed, s.custom_mode, s.heartbeat_wall_s = True, PX4_OFFBOARD, time.monotonic()
+    ctl.modes.expect("px4", OFFBOARD, time.monotonic() - 10.0)
+    ctl.set_setpoint(25.0, 25.0)
+    ctl.step()
+    assert ctl.phase != Phase.DONE
+    n_sent = len(link.sent_global)
+    s.custom_mode, s.heartbeat_wall_s = PX4_POSCTL, time.monotonic()
+    ctl.step()
+    assert ctl.phase == Phase.DONE and ctl.exit_code == 3
+    assert ctl.summary()["stopped_by"] == "mode change to POSCTL"
+    ctl.setpoints.send()
+    assert len(link.sent_global) == n_sent and "arm" not in link.commands and "land" not in link.commands
+
+
+def test_recovery_after_a_failsafe_never_rearms_a_landed_vehicle(policy):
+    """on_recovery resume: the vehicle landed and disarmed during the failsafe: left alone."""
+    from mav_sat.onboard.controller import reactions
+
+    ctl, link = _controller(policy, on_recovery="resume")
+    _at(ctl, link, 25.0, 25.0, 0.0, 99.0)
+    link.state.armed = False
+    ctl.failsafe.state = FAILSAFE
+    ctl.phase = Phase.FAILSAFE
+    link.heartbeat_age = lambda wall: (0.0, 0.0)
+    reactions.check_failsafe(ctl)  # heartbeat back: "resumed"
+    assert ctl.failsafe.events["resumed"] == 1
+    assert "arm" not in link.commands and "takeoff" not in link.commands
+    assert ctl.phase == Phase.DONE and ctl.exit_code == 3
+
+
+def test_an_exception_in_the_loop_ends_with_rtl(policy):
+    ctl, link = _controller(policy)
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
+    link.state.armed = True
+    ctl.setup = lambda: None  # already flying
+
+    def broken(timeout_s):
+        raise RuntimeError("a bug")
+    link.poll = broken
+    with pytest.raises(RuntimeError, match="a bug"):
+        ctl.run()
+    assert link.commands[-1] == "rtl"
+
+
+def test_a_team_without_area_origin_is_refused(policy):
+    from mav_sat.onboard.controller.loop import FlightController
+
+    cfg = ControllerConfig(policy=str(N4), agent=1)
+    with pytest.raises(ValueError, match="area_origin"):
+        FlightController(cfg, policy, _FakeLink())  # type: ignore[arg-type]
 
 
 CORE_ONLY = '''

@@ -21,7 +21,7 @@ import pytest
 
 from mav_sat.experiments.mission import Faults, MissionConfig, run_mission
 from mav_sat.policy import Policy, load_policy, save_policy
-from sitl.testing import SitlProcess, port_block
+from sitl.testing import MavClient, SitlProcess, port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")
@@ -198,3 +198,54 @@ def test_sigterm_returns_and_lands(tmp_path, n1_policy):
     code, s, veh = _fly_alone(tmp_path, n1_policy, [], until="episode 0: start")
     assert code == 0 and s["stopped_by"] == "SIGTERM"
     assert veh["armed"] is False  # landed: the autopilot disarmed after the touchdown
+
+
+def test_the_mission_runner_knows_the_sitls_area_origin():
+    """The runner gives a team's controllers the sitl's --area-origin without importing sitl."""
+    from mav_sat.experiments.mission import SITL_AREA_ORIGIN
+    from sitl.config import SitlConfig
+
+    assert SITL_AREA_ORIGIN == SitlConfig().area_origin
+
+
+@pytest.mark.parametrize("persona, mode", [("px4", (3, 0)), ("ardupilot", (5, 0))])  # POSCTL, LOITER
+def test_uncommanded_mode_change_stops_the_controller_without_landing(tmp_path, n1_policy, persona, mode):
+    """Issue 11, mismatch 7: a ground station switches the vehicle to POSCTL (PX4) / LOITER
+    (ArduCopter) mid-episode: the controller says so, sends nothing more and exits 3; the
+    vehicle stays armed and airborne in the pilot's mode."""
+    sitl = SitlProcess(["--vehicles", "1", "--autopilot", persona, "--speedup", "5", "--episodes", "3",
+                        "--seed", "3"], ports=port_block(first=37000), log_path=tmp_path / "sitl.log")
+    p = sitl.ports
+    log_path = tmp_path / "fly.log"
+    err = open(log_path, "w")
+    fly = subprocess.Popen([sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", n1_policy,
+                            "--flavour", persona, "--offboard-port-base", str(p.offboard_base),
+                            "--swarm-port-base", str(p.swarm_base), "--json"],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)
+    gcs = MavClient(p.gcs)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and "episode 0: start" not in log_path.read_text():
+            time.sleep(0.2)
+        assert "episode 0: start" in log_path.read_text()
+        time.sleep(2.0)
+        main, sub = mode
+        if persona == "px4":
+            assert gcs.command(1, 176, 1, main, sub, timeout_s=10) == 0
+        else:
+            assert gcs.command(1, 176, 1, main, timeout_s=10) == 0
+        out, _ = fly.communicate(timeout=30)
+    finally:
+        gcs.close()
+        if fly.poll() is None:
+            os.kill(fly.pid, signal.SIGKILL)
+            fly.communicate(timeout=5)
+        err.close()
+        code, summary = sitl.stop()
+    s = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+    text = log_path.read_text()
+    want = "POSCTL" if persona == "px4" else "LOITER"
+    assert fly.returncode == 3 and s["stopped_by"] == f"mode change to {want}", (s, text[-1500:])
+    assert "without our command" in text and s["land_commands"] == 0 and s["failsafe_commands"] == 0
+    veh = json.loads(summary)["vehicles"][0]
+    assert veh["armed"] is True and veh["mode"] == want, veh

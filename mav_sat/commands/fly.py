@@ -3,7 +3,13 @@
 Options are generated from :class:`mav_sat.onboard.controller.ControllerConfig`; ``--config FILE``
 reads a TOML file first and flags override it. The policy must match the controller's
 configuration (team size, targets, action set) or the controller refuses to fly and says why.
-SIGINT / SIGTERM make it return home and land before it exits.
+SIGINT / SIGTERM make it return home and land before it exits (also while it connects, takes
+off or returns).
+
+Exit codes: 0 the flight ended as asked (done, ``--steps`` reached, a signal); 1 an autopilot
+link error (the summary's ``error`` says which); 3 the controller stopped commanding because
+someone else has the vehicle (a flight mode it did not command, or a failsafe it did not
+resume from): it never re-arms or fights a pilot.
 """
 
 from __future__ import annotations
@@ -101,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         summary = ctl.run()
-        code = 0
+        code = int(summary["exit_code"])  # 3: the vehicle was left to a pilot or its failsafe
     except LinkError as exc:
         log.error("%s", exc)
         summary = ctl.summary()

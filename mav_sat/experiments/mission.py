@@ -35,6 +35,10 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
+#: The sitl's default --area-origin (sitl.config.SitlConfig.area_origin; not imported: the sitl is
+#: a process here).
+SITL_AREA_ORIGIN = "47.397742,8.545594,488.0"
+
 __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -274,11 +278,19 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
             rec_args[f"uav_{i}"] = base.for_part(f"uav_{i}", parts_dir).cli_args()
             rec_parts.append(parts_dir / f"uav_{i}.rrd")
 
+    # a team places the area at one geodetic corner: the sitl's (its default unless overridden)
+    origin_args: list[str] = []
+    if "--area-origin" not in cfg.extra_fly_args:
+        sitl_args = list(cfg.extra_sitl_args)
+        origin = (sitl_args[sitl_args.index("--area-origin") + 1] if "--area-origin" in sitl_args[:-1]
+                  else SITL_AREA_ORIGIN)
+        origin_args = ["--area-origin", origin]
+
     def fly_cmd(i: int) -> list[str]:
         c = [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", str(cfg.policy), "--agent", str(i),
              "--backend", cfg.backend, "--flavour", cfg.autopilot, "--vehicles", str(cfg.vehicles),
              "--targets", str(sc.n_targets), "--offboard-port-base", str(p["offboard"]),
-             "--swarm-port-base", str(p["swarm"]), "--json", *cfg.extra_fly_args]
+             "--swarm-port-base", str(p["swarm"]), "--json", *origin_args, *cfg.extra_fly_args]
         if ctl_key:
             c += ["--signing-key", ctl_key]
         return c + rec_args.get(f"uav_{i}", [])

@@ -4,12 +4,18 @@ at the flight altitude, heading for the start cell.
 Sequence (:func:`connect_and_take_control`): connect (first HEARTBEAT), ask for the telemetry
 the controller needs, wait for a healthy vehicle with a home, open the ranging link, place the
 area on Earth (:func:`area_placement`), open the swarm link, then :func:`take_control`: arm
-and take off when on the ground, wait (bounded) for the flight altitude, enter offboard
-(PX4 OFFBOARD / ArduPilot GUIDED) at the current position, send the start cell.
+and take off when on the ground (ArduCopter: GUIDED first, the link does it), wait (bounded
+by ``takeoff_timeout_s``) for this agent's altitude layer, enter offboard (PX4 OFFBOARD /
+ArduPilot GUIDED) at the current position, send the start cell. A signal (SIGTERM) ends every
+wait: while connecting the link raises :class:`~mav_sat.onboard.link.base.LinkStopped`, during
+the take-off the controller goes straight to landing. After a failsafe, take-control never
+arms: a vehicle that landed and disarmed is left on the ground.
 
 Placement: with ``area_origin`` the area's corner is that geodetic point; without it the area
 is placed so that the vehicle's home (on the ground) is the scenario's agent start
-(:func:`placement_for_home`, WGS-84 radii from :func:`mav_sat.onboard.frames.earth_radii_m`).
+(:func:`placement_for_home`, WGS-84 radii from :func:`mav_sat.onboard.frames.earth_radii_m`):
+a lone vehicle only, since real homes are metres apart and each vehicle would search its own
+area (the controller refuses a team without ``area_origin``).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import math
 import time
 from typing import TYPE_CHECKING
 
+from mav_sat.onboard.controller.modewatch import OFFBOARD, TAKEOFF
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin, earth_radii_m
 from mav_sat.onboard.link.base import LinkError, VehicleState
@@ -32,8 +39,6 @@ log = logging.getLogger(__name__)
 __all__ = ["area_placement", "connect_and_take_control", "home_of", "parse_origin", "placement_for_home",
            "take_control"]
 
-#: Wall time a take-off may take to reach the flight altitude (s).
-TAKEOFF_TIMEOUT_S = 60.0
 #: Reached the flight altitude when within this (m).
 TAKEOFF_ALT_TOL_M = 0.5
 
@@ -87,11 +92,17 @@ def connect_and_take_control(ctl: FlightController) -> None:
     """Connect, wait for a healthy vehicle, place the area, open the swarm, take control."""
     cfg = ctl.cfg
     ctl.link.connect(cfg.connect_timeout_s)
+    log.info("vehicle %d: autopilot system %d (%s) on %s", cfg.sysid, ctl.link.state.sysid,
+             ctl.link.state.flavour, cfg.autopilot_url)
     ctl.link.request_telemetry()
     ctl.link.wait_healthy(cfg.healthy_timeout_s)
     if ctl.ranging_link is not None:
         ctl.ranging_link.open()  # type: ignore[attr-defined]
     ctl.placement = area_placement(cfg.area_origin, home_of(ctl.link.state), ctl.start)
+    s = ctl.link.state
+    if s.ekf_origin is not None or s.home_local_ned is not None:
+        log.info("vehicle %d: EKF origin %s, home at %s from it (local NED, m): setpoints are geodetic",
+                 cfg.sysid, s.ekf_origin, s.home_local_ned)
     log.info("area placement: origin %s, home at %s (area frame)", ctl.placement.origin,
              ctl.placement.home_area_m)
     if cfg.swarm_url is not None:
@@ -99,25 +110,43 @@ def connect_and_take_control(ctl: FlightController) -> None:
     take_control(ctl)
 
 
-def take_control(ctl: FlightController) -> None:
-    """Arm and take off if needed, enter offboard at the current position, head for start."""
+def take_control(ctl: FlightController, rearm: bool = True) -> None:
+    """Arm and take off if needed (never when ``rearm`` is False: after a failsafe), enter
+    offboard at the current position, head for the start cell.
+
+    Raises LinkError when the vehicle is not armed and airborne and ``rearm`` is False, or an
+    autopilot refuses; returns early (phase RETURNING, then DONE) on a signal during take-off,
+    and as soon as someone else changes the mode.
+    """
     cfg, s = ctl.cfg, ctl.link.state
+    alt = cfg.flight_altitude_m
     if not (s.armed and s.in_air()):
+        if not rearm:
+            raise LinkError(f"vehicle {cfg.sysid} is not armed and airborne (armed {s.armed}, mode {s.mode}): "
+                            "it is not taken off again after a failsafe")
         ctl.link.arm()
-        ctl.link.takeoff(cfg.altitude)
-        deadline = time.monotonic() + TAKEOFF_TIMEOUT_S
+        ctl.link.takeoff(alt)
+        ctl.modes.expect(ctl.link.flavour, TAKEOFF, time.monotonic())
+        deadline = time.monotonic() + cfg.takeoff_timeout_s
         while True:
             ctl.pump(0.02)
-            alt = ctl.own_area()
-            if alt is not None and abs(alt[2] - cfg.altitude) < TAKEOFF_ALT_TOL_M:
+            if ctl.stop_requested:
+                log.warning("vehicle %d: %s during take-off: landing", cfg.sysid, ctl.stop_requested)
+                ctl.return_and_land()
+                return
+            if ctl.check_mode():
+                return
+            here = ctl.own_area()
+            if here is not None and abs(here[2] - alt) < TAKEOFF_ALT_TOL_M:
                 break
             if time.monotonic() >= deadline:
-                raise LinkError(f"vehicle {cfg.sysid} did not reach {cfg.altitude} m within "
-                                f"{TAKEOFF_TIMEOUT_S:.0f} s")
+                raise LinkError(f"vehicle {cfg.sysid} did not reach {alt} m within {cfg.takeoff_timeout_s:.0f} s")
     here = ctl.own_area()
     x, y = (here[0], here[1]) if here is not None else ctl.start
     c = ctl.decider.fence_point(x, y)
-    ctl.link.start_offboard(*ctl.setpoints.to_ned(c.x_m, c.y_m, c.altitude_m))
+    ctl.setpoints.enabled = True
+    ctl.link.start_offboard_global(*ctl.setpoints.to_global(c.x_m, c.y_m), c.altitude_m)
+    ctl.modes.expect(ctl.link.flavour, OFFBOARD, time.monotonic())
     ctl.setpoints.set(ctl.start[0], ctl.start[1])
     ctl.phase = Phase.TO_START
-    log.info("vehicle %d in offboard, flying to the start cell", cfg.sysid)
+    log.info("vehicle %d in offboard at %.1f m, flying to the start cell", cfg.sysid, alt)

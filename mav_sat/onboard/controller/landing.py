@@ -1,10 +1,13 @@
 """The end of a flight: fly home at the flight altitude, land, wait (bounded) for touchdown.
 
-Home is the area placement's ``home_area_m`` (area frame, m). The flight home takes at most
-``min(20 s, timeout_s)`` of wall time (arrived within 0.5 m); then LAND is repeated every
-second until the autopilot reports touchdown, and the wait ends when the vehicle disarms
-(autopilots disarm a few seconds after touchdown), 5 s after the touchdown if it does not,
-when the link falls silent, or after ``timeout_s``: the autopilot then finishes on its own.
+Home is the area placement's ``home_area_m`` (area frame, m). The flight home may take
+``distance / return_speed_m_s + RETURN_MARGIN_S`` of wall time (arrived within 0.5 m), and
+ends early on a new signal (land where it is). Then LAND is commanded and the HEARTBEAT read:
+it is sent again only while the mode is not LAND yet (every ``LAND_REPEAT_WALL_S``), never
+blindly. The wait ends when the vehicle disarms (autopilots disarm a few seconds after
+touchdown), 5 s after the touchdown if it does not, when the link falls silent, when someone
+else changes the mode (then the controller stops commanding), or after ``timeout_s``: the
+autopilot then finishes on its own.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import math
 import time
 from typing import TYPE_CHECKING
 
+from mav_sat.onboard.controller.modewatch import LAND, expected_modes
 from mav_sat.onboard.controller.phase import Phase
 
 if TYPE_CHECKING:
@@ -21,43 +25,75 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["return_and_land"]
+__all__ = ["return_and_land", "return_timeout_s"]
 
-#: Wall time the flight home may take at most (s).
-RETURN_TIMEOUT_S = 20.0
+#: Wall time the flight home may take beyond distance / return_speed_m_s (s).
+RETURN_MARGIN_S = 30.0
 #: Home reached when within this horizontally (m).
 HOME_TOL_M = 0.5
 #: MAV_LANDED_STATE_ON_GROUND.
 LANDED_STATE_ON_GROUND = 1
 #: Wall time after touchdown to wait for the disarm (s).
 DISARM_WAIT_S = 5.0
+#: LAND is sent again when the mode is still not LAND this long after the last one (wall s).
+LAND_REPEAT_WALL_S = 2.0
+
+
+def return_timeout_s(distance_m: float, return_speed_m_s: float) -> float:
+    """Wall time the flight home may take: ``distance_m / return_speed_m_s + RETURN_MARGIN_S``."""
+    return distance_m / return_speed_m_s + RETURN_MARGIN_S
 
 
 def return_and_land(ctl: FlightController, timeout_s: float = 60.0) -> None:
     """Fly home at the flight altitude, land, wait (bounded) for the touchdown."""
-    log.info("vehicle %d: returning and landing (%s)", ctl.cfg.sysid,
-             ctl.stop_requested or ("all episodes done" if ctl.all_done else "steps reached"))
+    reason = ctl.stop_requested or ("all episodes done" if ctl.all_done else "steps reached")
+    log.info("vehicle %d: returning and landing (%s)", ctl.cfg.sysid, reason)
     ctl.phase = Phase.RETURNING
     assert ctl.placement is not None
     hx, hy = ctl.placement.home_area_m
-    ctl.setpoints.set(hx, hy)
-    deadline = time.monotonic() + min(RETURN_TIMEOUT_S, timeout_s)
-    while time.monotonic() < deadline:
-        ctl.pump(0.02)
-        ctl.setpoints.stream(ctl.io.ap_now())
-        here = ctl.own_area()
-        if here is not None and math.hypot(here[0] - hx, here[1] - hy) < HOME_TOL_M:
-            break
+    stop_at_entry = ctl.stop_requested
+    here = ctl.own_area()
+    dist = math.hypot(here[0] - hx, here[1] - hy) if here is not None else 0.0
+    s = ctl.link.state
+    if s.armed and s.in_air() and dist >= HOME_TOL_M and ctl.setpoints.enabled:
+        ctl.setpoints.set(hx, hy)
+        deadline = time.monotonic() + return_timeout_s(dist, ctl.cfg.return_speed_m_s)
+        while time.monotonic() < deadline:
+            ctl.pump(0.02)
+            if ctl.check_mode():
+                ctl.phase = Phase.DONE
+                return
+            if ctl.stop_requested != stop_at_entry:
+                log.warning("vehicle %d: %s on the way home: landing here", ctl.cfg.sysid, ctl.stop_requested)
+                break
+            ctl.setpoints.stream(ctl.io.ap_now())
+            here = ctl.own_area()
+            if here is not None and math.hypot(here[0] - hx, here[1] - hy) < HOME_TOL_M:
+                break
+        else:
+            log.warning("vehicle %d: not home after %.0f s; landing where it is", ctl.cfg.sysid,
+                        return_timeout_s(dist, ctl.cfg.return_speed_m_s))
+    land_modes = expected_modes(ctl.link.flavour, LAND)
     deadline = time.monotonic() + timeout_s
-    next_cmd = 0.0
+    last_cmd = -math.inf
     touchdown_wall: float | None = None
+    landing_sent = False
     while time.monotonic() < deadline:
         s = ctl.link.state
-        if time.monotonic() >= next_cmd and touchdown_wall is None:
+        if not s.armed and not landing_sent:
+            break  # on the ground already
+        wall = time.monotonic()
+        in_land = s.custom_mode in land_modes and s.heartbeat_wall_s is not None and s.heartbeat_wall_s > last_cmd
+        if touchdown_wall is None and not in_land and wall - last_cmd >= LAND_REPEAT_WALL_S:
             ctl.link.land()
-            next_cmd = time.monotonic() + 1.0
+            ctl.stats["land_commands"] += 1
+            ctl.modes.expect(ctl.link.flavour, LAND, wall)
+            ctl.setpoints.enabled = False  # the autopilot lands: no setpoint may pull it elsewhere
+            last_cmd, landing_sent = wall, True
         ctl.pump(0.05)
-        if s.landed_state == LANDED_STATE_ON_GROUND and touchdown_wall is None:
+        if ctl.check_mode():
+            break
+        if s.landed_state == LANDED_STATE_ON_GROUND and touchdown_wall is None and landing_sent:
             touchdown_wall = time.monotonic()
         # done when disarmed (autopilots disarm a few seconds after touchdown), or a while
         # after the touchdown if this one does not
@@ -69,4 +105,5 @@ def return_and_land(ctl: FlightController, timeout_s: float = 60.0) -> None:
             break
     else:
         log.warning("vehicle %d: not landed after %.0f s; leaving it to the autopilot", ctl.cfg.sysid, timeout_s)
+    ctl.modes.stop()
     ctl.phase = Phase.DONE

@@ -15,7 +15,13 @@ The parts, each its own module:
 * ``episode``: the episode clock, ``t_k = t0 + (k - 1) dt_s``;
 * ``protocol``: announcements, scans, and when and with what each decision is taken;
 * ``reactions``: what the loop does on each failsafe event (``controller.failsafe`` decides);
-* ``landing``: back home, land, wait for the touchdown.
+* ``landing``: back home, land, wait for the touchdown;
+* ``modewatch``: a flight mode the controller did not command ends its commanding.
+
+Safety: the controller stops commanding (and exits non-zero) when the mode changes without
+its command or when it leaves the vehicle to a failsafe; any exception in the loop ends with
+RTL or LAND (``failsafe``) before it propagates; a signal ends every wait (connect, take-off,
+return) and the vehicle is landed if it flies.
 
 This module holds the controller's state and one loop iteration (:meth:`FlightController.step`).
 """
@@ -36,13 +42,14 @@ from mav_sat.onboard.controller.decision import DecisionMaker
 from mav_sat.onboard.controller.episode import EpisodeClock
 from mav_sat.onboard.controller.failsafe import FAILSAFE, Failsafe
 from mav_sat.onboard.controller.lattice import LatticeCell
+from mav_sat.onboard.controller.modewatch import ModeWatch
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.controller.protocol import PEER_POINT_COV, Detection
 from mav_sat.onboard.controller.pump import IoPump
 from mav_sat.onboard.controller.setpoints import SetpointStream
 from mav_sat.onboard.frames import AreaPlacement
 from mav_sat.onboard.geofence import Geofence
-from mav_sat.onboard.link.base import Scan, VehicleLink
+from mav_sat.onboard.link.base import LinkStopped, Scan, VehicleLink
 from mav_sat.onboard.swarm import PeerTable, SwarmLink
 from mav_sat.onboard.tracker import Tracker, TrackerConfig
 from mav_sat.policy import Policy
@@ -80,8 +87,12 @@ class FlightController:
         self.ranging_link = ranging_link
         self.signing_key = signing_key
         self.use_ranging = cfg.ranging_url is not None
+        if cfg.swarm_url is not None and not cfg.area_origin and self.sc.n_agents > 1:
+            raise ValueError("a team of more than one vehicle needs area_origin (--area-origin LAT,LON,ALT of "
+                             "the area's corner): real homes are metres apart, and without it each vehicle "
+                             "would centre the area on its own home; a lone vehicle flies with --swarm none")
         self.fence = Geofence.from_scenario(self.sc, cfg.alt_min_m, cfg.alt_max_m, cfg.fence_margin_m)
-        self.decider = DecisionMaker(policy, cfg.agent, self.fence, cfg.altitude, cfg.merge_radius_m)
+        self.decider = DecisionMaker(policy, cfg.agent, self.fence, cfg.flight_altitude_m, cfg.merge_radius_m)
         self.start = (float(self.sc.agent_start_m[0]), float(self.sc.agent_start_m[1]))
         self.lattice = LatticeCell(self.start, 1.0, cfg.arrival_tol_m, cfg.resnap_dist_m)
         self.tracker = Tracker(TrackerConfig.from_scenario(self.sc))
@@ -96,8 +107,13 @@ class FlightController:
         self.phase = Phase.TO_START
         self.phase_before_hold = Phase.TO_START
         self.stop_requested = ""
+        self.ended = ""  # why the controller stopped commanding before the end, or ""
         self.all_done = False
+        self.modes = ModeWatch()
+        self.shared_at_s = -math.inf  # autopilot time of the position last shared with the peers (s)
         self.failsafe_cmd_wall_s = -math.inf
+        self.failsafe_sent_wall_s = -math.inf  # the first failsafe command (wall s)
+        link.should_stop = lambda: bool(self.stop_requested)
         self.last_scan_s = -math.inf  # autopilot time of the last scan taken into the tracker (s)
         self.own_detected: list[Detection] = []  # own detections of the current decision
         # results
@@ -146,8 +162,8 @@ class FlightController:
     def setup(self) -> None:
         connect.connect_and_take_control(self)
 
-    def take_control(self) -> None:
-        connect.take_control(self)
+    def take_control(self, rearm: bool = True) -> None:
+        connect.take_control(self, rearm)
 
     def return_and_land(self, timeout_s: float = 60.0) -> None:
         landing.return_and_land(self, timeout_s)
@@ -162,6 +178,28 @@ class FlightController:
     def pump(self, timeout_s: float) -> None:
         """Wait (bounded, wall s) for traffic, then act on everything that came."""
         self.io.pump(timeout_s, self._on_scan, self._on_announcement)
+        if self.swarm is not None:
+            for cmd in self.swarm.take_commands():
+                protocol.on_team_command(self, cmd)
+
+    def check_mode(self) -> bool:
+        """An uncommanded flight mode: stop commanding for good, say so. Returns whether."""
+        s = self.link.state
+        why = self.modes.check(self.link.flavour, s.armed, s.custom_mode, s.heartbeat_wall_s)
+        if not why:
+            return False
+        log.error("vehicle %d: %s; this controller sends nothing more", self.cfg.sysid, why)
+        if self.recorder is not None:
+            self.recorder.log_event("failsafe", why, t_s=None, agent_id=self.cfg.agent)
+        self.end_with(f"mode change to {self.modes.changed_to}")
+        return True
+
+    def end_with(self, reason: str) -> None:
+        """Stop commanding for good (the vehicle belongs to a pilot or its failsafe): phase DONE."""
+        self.setpoints.enabled = False
+        self.modes.stop()
+        self.ended = reason
+        self.phase = Phase.DONE
 
     def _on_scan(self, scan: Scan) -> None:
         protocol.on_scan(self, scan)
@@ -171,21 +209,53 @@ class FlightController:
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        """Fly until done; returns the summary. Never leaves the vehicle without a command."""
+        """Fly until done; returns the summary. Never leaves a flying vehicle without a
+        command: an exception ends with RTL or LAND before it propagates."""
         try:
-            self.setup()
+            try:
+                self.setup()
+            except LinkStopped:
+                log.warning("vehicle %d: %s while connecting", self.cfg.sysid, self.stop_requested)
+                s = self.link.state
+                if s.armed and s.in_air() and self.placement is not None:
+                    self.return_and_land()
+                self.phase = Phase.DONE
             while self.phase != Phase.DONE:
                 self.step()
+        except BaseException as exc:
+            self._emergency(exc)
+            raise
         finally:
             self.close()
         return self.summary()
+
+    def _emergency(self, exc: BaseException) -> None:
+        """On an exception: command RTL or LAND (``failsafe``) if the vehicle is armed and we
+        still command it; never raises (the original error goes on)."""
+        s = self.link.state
+        if not (s.armed and self.setpoints.enabled and self.phase != Phase.DONE):
+            return
+        log.error("vehicle %d: %s: %r; commanding %s", self.cfg.sysid, type(exc).__name__, exc,
+                  self.cfg.failsafe.upper())
+        self.setpoints.enabled = False
+        try:
+            if self.cfg.failsafe == "rtl":
+                self.link.return_to_launch()
+            else:
+                self.link.land()
+            self.stats["emergency_commands"] += 1
+        except Exception as exc2:  # noqa: BLE001 - the original error must propagate
+            log.error("vehicle %d: could not command %s: %r", self.cfg.sysid, self.cfg.failsafe.upper(), exc2)
 
     def step(self) -> None:
         """One loop iteration (public for tests)."""
         cfg = self.cfg
         self.pump(0.01)
         reactions.check_failsafe(self)
+        if self.phase == Phase.DONE or self.check_mode():
+            return
         self.io.check_telemetry(cfg.sysid)
+        protocol.share_position(self)
         if self.phase == Phase.FAILSAFE and self.stop_requested:
             self.phase = Phase.DONE  # the autopilot flies its failsafe; nothing more to command
             return
@@ -202,6 +272,8 @@ class FlightController:
         here = self.own_area()
         if self.phase == Phase.TO_START and here is not None and self.at_start(here):
             self.phase = Phase.READY
+        if self.phase == Phase.READY and cfg.start == "now":
+            protocol.start_now(self)
         if self.phase == Phase.EPISODE:
             protocol.episode_step(self)
         self.setpoints.stream(self.io.ap_now())
@@ -209,7 +281,7 @@ class FlightController:
     def at_start(self, here: tuple[float, float, float]) -> bool:
         """At the start cell and the flight altitude (``here``: area frame, m)."""
         return (math.hypot(here[0] - self.start[0], here[1] - self.start[1]) <= AT_START_TOL_M
-                and abs(here[2] - self.cfg.altitude) <= AT_START_TOL_M)
+                and abs(here[2] - self.cfg.flight_altitude_m) <= AT_START_TOL_M)
 
     # -- the end --------------------------------------------------------------------------------
     def close(self) -> None:
@@ -242,5 +314,15 @@ class FlightController:
             "decision_latency_ms": {"p50": float(np.percentile(lat, 50)) if lat.size else None,
                                     "p99": float(np.percentile(lat, 99)) if lat.size else None},
             "dropped_messages": dropped, "tracker_births": self.tracker.n_births,
-            "stopped_by": self.stop_requested or ("done" if self.all_done else ""),
+            "stopped_by": self.ended or self.stop_requested or ("done" if self.all_done else ""),
+            "exit_code": self.exit_code,
+            "autopilot_sysid": self.link.state.sysid, "flight_altitude_m": self.cfg.flight_altitude_m,
+            "peer_distance_holds": st["peer_distance_holds"], "land_commands": st["land_commands"],
+            "failsafe_commands": st["failsafe_commands"],
         }
+
+    @property
+    def exit_code(self) -> int:
+        """0 when the flight ended as asked (done, steps, a signal); 3 when the controller left
+        the vehicle to someone else (an uncommanded mode, a failsafe it did not resume)."""
+        return 3 if self.ended else 0

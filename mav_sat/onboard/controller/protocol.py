@@ -1,6 +1,13 @@
-"""The decision protocol: episodes begin and end on the world's announcements, and decision
+"""The decision protocol: episodes begin and end on the team's start command, and decision
 ``k`` is taken at ``t_k`` (:func:`mav_sat.onboard.controller.episode.decision_time_s`) on the
 autopilot's clock, once its inputs are in or their waits ran out.
+
+* The team command (:mod:`mav_sat.onboard.start`, from a ground station over the swarm link)
+  says "episode ``e`` starts at UNIX time ``t``"; the start is mapped onto this autopilot's
+  clock through SYSTEM_TIME (``VehicleState.unix_to_boot_s``), or, while the autopilot has no
+  UNIX time yet, through this computer's clock at the latest autopilot message (logged). It
+  then acts as ``EP_START e t0`` below; END ``e`` as ``EP_END e``. With ``start = "now"`` (a
+  lone vehicle) the controller starts an episode itself each time it is at the start cell.
 
 * ``EP_START e t0`` (autopilot time of the start, s) starts episode ``e`` unless it was
   flown, is over, or the controller is not at (or heading for) the start; announced before
@@ -28,6 +35,7 @@ import numpy as np
 from mav_sat.onboard.controller.episode import EpisodeClock
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.link.base import Scan
+from mav_sat.onboard.start import ALL_DONE, START, TeamCommand
 from mav_sat.onboard.swarm import PeerTable, merge_points, report_key
 from mav_sat.onboard.tracker import Tracker
 
@@ -36,27 +44,40 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PEER_POINT_COV", "detected_tracks", "episode_step", "on_announcement", "on_scan", "slow_peers"]
+__all__ = ["PEER_POINT_COV", "detected_tracks", "episode_step", "on_announcement", "on_scan", "on_team_command",
+           "share_position", "slow_peers", "start_now"]
 
 #: Covariance (m^2) given to a peer's reported target position when fused into the tracker.
 PEER_POINT_COV = np.diag([0.25, 0.25])
 #: A scan older than this before a decision's time detects nothing (s).
 SCAN_MAX_AGE_S = 0.25
+#: Own position on the swarm link at most this often (autopilot s).
+SHARE_PERIOD_S = 0.2
+#: ``start = "now"``: the episode starts this long after the vehicle is at the start cell (s).
+START_NOW_DELAY_S = 0.0
 
 Detection = tuple[int, float, float, float, float]  # (track_id, x_m, y_m, vx_m_s, vy_m_s), area frame
 
 
 # -- inputs ----------------------------------------------------------------------------------
 def on_scan(ctl: FlightController, scan: Scan) -> None:
-    """A ranging scan: into the tracker, during an episode."""
+    """A ranging scan: into the tracker, during an episode, with the scan's own time and the
+    vehicle's position at that time (the pose history; the latest position if none), and the
+    full decode (observed and garbled sectors) so only observed sectors count as misses."""
     if not ctl.use_ranging:
         return
     ctl.stats["scans"] += 1
-    here = ctl.own_area()
-    if ctl.phase != Phase.EPISODE or here is None:
+    if ctl.phase != Phase.EPISODE or ctl.placement is None:
+        return
+    if scan.pose is not None:
+        here: tuple[float, float, float] | None = ctl.setpoints.pose_area(scan.pose[0], scan.pose[1], scan.pose[2])
+    else:
+        here = ctl.own_area()
+        ctl.stats["scans_without_pose"] += 1
+    if here is None:
         return
     try:
-        ctl.tracker.step(scan.time_s, here[:2], scan.returns)
+        ctl.tracker.step(scan.time_s, here[:2], scan.decoded if scan.decoded is not None else scan.returns)
     except ValueError as exc:  # clock went backwards (reboot): start over
         log.warning("tracker reset: %s", exc)
         ctl.tracker.reset()
@@ -101,6 +122,48 @@ def on_announcement(ctl: FlightController, name: str, value: int, time_s: float)
     if ctl.recorder is not None:
         ctl.recorder.log_event("episode", f"episode {value} starts at {time_s:.1f} s, first decision "
                                f"k={clock.k_next}", t_s=time_s, agent_id=ctl.cfg.agent, level="INFO")
+
+
+def on_team_command(ctl: FlightController, cmd: TeamCommand) -> None:
+    """The ground station's team command: START on this autopilot's clock, or END."""
+    if cmd.kind != START:
+        on_announcement(ctl, "EP_END", cmd.episode if cmd.episode != ALL_DONE else -1, ctl.io.ap_now())
+        return
+    s = ctl.link.state
+    t0 = s.unix_to_boot_s(cmd.start_unix_s)
+    if t0 is None:  # no UNIX time from the autopilot yet: this computer's clock stands in
+        now = ctl.io.ap_now()
+        if not math.isfinite(now):
+            return
+        t0 = cmd.start_unix_s - (time.time() - now)
+        if not ctl.stats["start_mapped_by_local_clock"]:
+            log.warning("vehicle %d: the autopilot sends no UNIX time (SYSTEM_TIME) yet: episode start "
+                        "mapped with this computer's clock", ctl.cfg.sysid)
+        ctl.stats["start_mapped_by_local_clock"] += 1
+    if cmd.n_decisions and cmd.n_decisions != ctl.sc.horizon_steps and not ctl.stats["team_horizon_mismatch"]:
+        log.warning("vehicle %d: team command says %d decisions, the policy's episodes have %d",
+                    ctl.cfg.sysid, cmd.n_decisions, ctl.sc.horizon_steps)
+        ctl.stats["team_horizon_mismatch"] += 1
+    on_announcement(ctl, "EP_START", cmd.episode, t0)
+
+
+def start_now(ctl: FlightController) -> None:
+    """``start = "now"``: at the start cell, begin the next episode on this autopilot's clock."""
+    e = max(ctl.clock.finished, default=-1) + 1
+    on_announcement(ctl, "EP_START", e, ctl.io.ap_now() + START_NOW_DELAY_S)
+
+
+def share_position(ctl: FlightController) -> None:
+    """Own position (GLOBAL_POSITION_INT) on the swarm link for the peers, every SHARE_PERIOD_S:
+    nothing else on a real mesh tells them where we are."""
+    s = ctl.link.state
+    if ctl.swarm is None or s.geodetic is None or s.geodetic_time_s is None:
+        return
+    if s.geodetic_time_s - ctl.shared_at_s < SHARE_PERIOD_S and s.geodetic_time_s >= ctl.shared_at_s:
+        return
+    ctl.shared_at_s = s.geodetic_time_s
+    lat, lon, amsl, rel = s.geodetic
+    ctl.swarm.send_position(lat, lon, amsl, rel, s.vel_ned, int(round(s.geodetic_time_s * 1000)), s.yaw_rad)
 
 
 def end_episode(ctl: FlightController) -> None:
@@ -183,10 +246,15 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     targets = ctl.decider.known_targets(own_pts, peer_pts)
     here = ctl.own_area()
     cell = ctl.lattice.at_decision(None if here is None else (here[0], here[1]))
-    peers_xy = [(p[0], p[1]) for p in ctl.peers.fresh_positions(now).values()]
+    peers = list(ctl.peers.fresh_positions(now).values())
+    peers_xy = [(p[0], p[1]) for p in peers]
     d = ctl.decider.decide(cell, peers_xy, targets)
-    ctl.lattice.command((d.setpoint.x_m, d.setpoint.y_m))
-    ctl.setpoints.put(d.setpoint)
+    sp = d.setpoint
+    if too_close(peers, (sp.x_m, sp.y_m, sp.altitude_m), ctl.cfg.min_peer_distance_m):
+        sp = ctl.decider.fence_point(*cell)  # stay: the new cell is too close to a peer
+        ctl.stats["peer_distance_holds"] += 1
+    ctl.lattice.command((sp.x_m, sp.y_m))
+    ctl.setpoints.put(sp)
     ctl.latencies_s.append(time.perf_counter() - t0)
     if ctl.recorder is not None:  # after the setpoint went out: logging never delays it
         log_decision(ctl, d, cell)
@@ -202,6 +270,11 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     log.debug("lag %.3f ep %s k=%d at %.3f: cell %s action %d -> %s, known %d, peers %d",
               lag_s, clock.episode, clock.k_next, now, cell, d.action, d.cell, d.n_known, d.n_peers)
     clock.advance()
+
+
+def too_close(peers: list[tuple[float, float, float]], point: tuple[float, float, float], min_m: float) -> bool:
+    """Some peer (area frame, altitude above its home, m) is within ``min_m`` of ``point`` (3-D)."""
+    return any(math.dist(p, point) < min_m for p in peers)
 
 
 def log_decision(ctl: FlightController, d: Any, cell: Any) -> None:

@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["IoPump", "TELEMETRY_STALE_S"]
 
-#: Autopilot time without LOCAL_POSITION_NED (while other messages come) before asking again (s).
+#: Autopilot time without GLOBAL_POSITION_INT (while other messages come) before asking again (s).
 TELEMETRY_STALE_S = 1.0
 #: Wall time between two requests for telemetry (s).
 TELEMETRY_REREQUEST_WALL_S = 2.0
@@ -101,13 +101,13 @@ class IoPump:
     def check_telemetry(self, sysid: int) -> None:
         """Position telemetry must keep coming while the heartbeat does: ask again if not."""
         s = self.link.state
-        if s.time_s is None or s.ned_time_s is None:
+        if s.time_s is None or s.geodetic_time_s is None:
             return
         wall = time.monotonic()
-        if (s.time_s - s.ned_time_s > TELEMETRY_STALE_S
+        if (s.time_s - s.geodetic_time_s > TELEMETRY_STALE_S
                 and wall - self._telemetry_req_wall_s > TELEMETRY_REREQUEST_WALL_S):
             self._telemetry_req_wall_s = wall
             self.stats["telemetry_rerequests"] += 1
-            log.warning("vehicle %d: no LOCAL_POSITION_NED for %.1f s: asking for telemetry again",
-                        sysid, s.time_s - s.ned_time_s)
+            log.warning("vehicle %d: no GLOBAL_POSITION_INT for %.1f s: asking for telemetry again",
+                        sysid, s.time_s - s.geodetic_time_s)
             self.link.request_telemetry()

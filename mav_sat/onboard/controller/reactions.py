@@ -7,9 +7,13 @@ event                      reaction
 ``heartbeat_lost``         phase HOLD: stream the current position (remember the phase)
 ``link_recovered``         back to the start cell, or back on the lattice at the step under
                            way (the decisions missed meanwhile are gone)
-``failsafe_rtl`` / _land   phase FAILSAFE: command RTL or LAND (repeated at most once a second)
-``resumed``                take control again (arm, offboard, fly to the start cell)
-``recovered_staying_safe`` phase DONE: the vehicle is left to its failsafe
+``failsafe_rtl`` / _land   phase FAILSAFE: command RTL or LAND, repeated at most once a second
+                           until a HEARTBEAT shows that mode (never blindly forever)
+``resumed``                (``on_recovery = "resume"``) take control again if the vehicle is
+                           still armed and airborne, never re-arming; otherwise, or if taking
+                           control fails, the vehicle is left to its failsafe: phase DONE,
+                           exit non-zero
+``recovered_staying_safe`` phase DONE: the vehicle is left to its failsafe (exit non-zero)
 =========================  ==================================================================
 
 Every event is logged, recorded (when recording) and counted in ``stats``.
@@ -23,6 +27,7 @@ import time
 from typing import TYPE_CHECKING
 
 from mav_sat.onboard.controller.connect import take_control
+from mav_sat.onboard.controller.modewatch import LAND, RTL, expected_modes
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.link.base import LinkError
 
@@ -56,14 +61,18 @@ def check_failsafe(ctl: FlightController) -> None:
         _recover(ctl)
     elif event.startswith("failsafe_"):
         ctl.phase = Phase.FAILSAFE
+        ctl.failsafe_cmd_wall_s = -math.inf
+        ctl.failsafe_sent_wall_s = -math.inf
         repeat_failsafe_command(ctl)
     elif event == "resumed":
         try:
-            take_control(ctl)
+            take_control(ctl, rearm=False)
         except LinkError as exc:
-            log.warning("could not take control again: %s", exc)
+            log.warning("vehicle %d: could not take control again (%s); leaving it to its failsafe",
+                        ctl.cfg.sysid, exc)
+            ctl.end_with("failsafe: could not take control again")
     elif event == "recovered_staying_safe":
-        ctl.phase = Phase.DONE
+        ctl.end_with("failsafe: link back, vehicle left to its failsafe (on_recovery stay)")
 
 
 def _hold(ctl: FlightController) -> None:
@@ -84,13 +93,29 @@ def _recover(ctl: FlightController) -> None:
             ctl.setpoints.set(*ctl.lattice.cell)
 
 
+def failsafe_confirmed(ctl: FlightController) -> bool:
+    """A HEARTBEAT since the failsafe command shows its mode (RTL or LAND), or the vehicle
+    disarmed: nothing more to send."""
+    s = ctl.link.state
+    what = RTL if ctl.cfg.failsafe == "rtl" else LAND
+    fresh = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > ctl.failsafe_sent_wall_s
+    return fresh and (s.custom_mode in expected_modes(ctl.link.flavour, what) or not s.armed)
+
+
 def repeat_failsafe_command(ctl: FlightController) -> None:
-    """Command the configured failsafe (RTL or LAND), at most once a second of wall time."""
+    """Command the configured failsafe (RTL or LAND), at most once a second of wall time, until
+    a HEARTBEAT confirms it (the link may be gone: then it is repeated while none comes)."""
     wall = time.monotonic()
-    if wall - ctl.failsafe_cmd_wall_s < FAILSAFE_REPEAT_WALL_S:
+    if wall - ctl.failsafe_cmd_wall_s < FAILSAFE_REPEAT_WALL_S or (
+            ctl.failsafe_sent_wall_s > -math.inf and failsafe_confirmed(ctl)):
         return
     ctl.failsafe_cmd_wall_s = wall
+    if ctl.failsafe_sent_wall_s == -math.inf:
+        ctl.failsafe_sent_wall_s = wall
+    ctl.stats["failsafe_commands"] += 1
+    ctl.setpoints.enabled = False  # the autopilot flies the failsafe: no setpoint may fight it
     if ctl.cfg.failsafe == "rtl":
         ctl.link.return_to_launch()
     else:
         ctl.link.land()
+    ctl.modes.expect(ctl.link.flavour, RTL if ctl.cfg.failsafe == "rtl" else LAND, wall)

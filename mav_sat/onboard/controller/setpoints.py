@@ -2,14 +2,20 @@
 
 Every setpoint is fenced (:meth:`mav_sat.onboard.controller.decision.DecisionMaker.fence_point`,
 then checked again by :meth:`mav_sat.onboard.geofence.Geofence.contains` as the last gate),
-converted area frame -> the vehicle's local NED through the area placement
-(:mod:`mav_sat.onboard.frames`), and sent with ``VehicleLink.send_position_ned``. Between new
+converted area frame -> geodetic through the area placement (:mod:`mav_sat.onboard.frames`),
+and sent with ``VehicleLink.send_position_global`` (SET_POSITION_TARGET_GLOBAL_INT, altitude
+above home). Geodetic, because a real autopilot's local NED frame has its origin at the EKF
+origin, not at home (ArduPilot's HOME_POSITION says x = y = z = 0 whatever the offset), so
+local targets would be off by the home-to-origin offset of each vehicle. The own position
+is likewise GLOBAL_POSITION_INT (horizontal through the placement, altitude above home).
+Between new
 setpoints the current one is re-sent every ``period_s`` of autopilot time and at least every
 ``wall_period_s`` of wall time, so an offboard timeout (in simulated time on a sped-up sitl)
 is never hit.
 
 Counts (in the controller's ``stats``): ``setpoints_sent``, ``geofence_clamps``,
-``setpoints_outside_fence`` (the last gate refused one: must stay 0).
+``setpoints_outside_fence`` (the last gate refused one: must stay 0). Once ``enabled`` is
+cleared (someone else has the vehicle) nothing is sent any more.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ class SetpointStream:
     Attributes:
         placement: the area placement (None until the controller knows home).
         setpoint: the current setpoint ``(x_m, y_m, altitude_m)``, area frame, or None.
+        enabled: setpoints go out (cleared for good when the controller stops commanding).
     """
 
     def __init__(self, link: VehicleLink, fence: Geofence, decider: DecisionMaker, stats: Counter[str],
@@ -53,31 +60,38 @@ class SetpointStream:
         self.wall_period_s = wall_period_s
         self.placement: AreaPlacement | None = None
         self.setpoint: tuple[float, float, float] | None = None
+        self.enabled = True
         self._sent_ap_s = -math.inf
         self._sent_wall_s = -math.inf
         self._own_cache: tuple[Any, Any] = (None, None)
-        self._ned_cache: tuple[Any, Any] = (None, None)
+        self._geo_cache: tuple[Any, Any] = (None, None)
 
     # -- frames ----------------------------------------------------------------------------
     def own_area(self) -> tuple[float, float, float] | None:
-        """Own position ``(x_m, y_m, altitude_m)``, area frame (cached per LOCAL_POSITION_NED:
-        the loop asks often); None before the first one or the placement."""
-        ned = self.link.state.ned
-        if ned is None or self.placement is None:
+        """Own position ``(x_m, y_m, altitude_m)``, area frame, altitude above home, from
+        GLOBAL_POSITION_INT (cached per message: the loop asks often); None before the first
+        one or the placement."""
+        geo = self.link.state.geodetic
+        if geo is None or self.placement is None:
             return None
-        if self._own_cache[0] is not ned:
-            x, y, a = self.placement.ned_to_area(*ned)
-            self._own_cache = (ned, (float(x), float(y), float(a)))
+        if self._own_cache[0] is not geo:
+            self._own_cache = (geo, self.pose_area(geo[0], geo[1], geo[3]))
         return self._own_cache[1]
 
-    def to_ned(self, x: float, y: float, alt: float) -> tuple[float, float, float]:
-        """Area frame (m) -> this vehicle's local NED ``(north_m, east_m, down_m)``."""
+    def pose_area(self, lat_deg: float, lon_deg: float, rel_alt_m: float) -> tuple[float, float, float]:
+        """A geodetic position (altitude above home) in the area frame ``(x_m, y_m, altitude_m)``."""
         assert self.placement is not None
-        key = (x, y, alt)
-        if self._ned_cache[0] != key:
-            n, e, d = self.placement.area_to_ned(x, y, alt)
-            self._ned_cache = (key, (float(n), float(e), float(d)))
-        return self._ned_cache[1]
+        x, y, _ = self.placement.geodetic_to_area(lat_deg, lon_deg, 0.0)
+        return (float(x), float(y), float(rel_alt_m))
+
+    def to_global(self, x: float, y: float) -> tuple[float, float]:
+        """Area frame ``(x_m, y_m)`` -> ``(lat_deg, lon_deg)``."""
+        assert self.placement is not None
+        key = (x, y)
+        if self._geo_cache[0] != key:
+            lat, lon, _ = self.placement.area_to_geodetic(x, y, 0.0)
+            self._geo_cache = (key, (float(lat), float(lon)))
+        return self._geo_cache[1]
 
     # -- setpoints -------------------------------------------------------------------------
     def set(self, x: float, y: float) -> None:
@@ -92,14 +106,14 @@ class SetpointStream:
         self.send()
 
     def send(self) -> None:
-        """Send the current setpoint (if any, and only inside the fence)."""
-        if self.setpoint is None:
+        """Send the current setpoint (if any, only inside the fence, and only while enabled)."""
+        if self.setpoint is None or not self.enabled:
             return
         x, y, a = self.setpoint
         if not self.fence.contains(x, y, a):  # cannot happen: the last gate
             self.stats["setpoints_outside_fence"] += 1
             return
-        self.link.send_position_ned(*self.to_ned(x, y, a))
+        self.link.send_position_global(*self.to_global(x, y), a)
         self.stats["setpoints_sent"] += 1
         self._sent_ap_s = self.link.state.time_s or 0.0
         self._sent_wall_s = time.monotonic()
