@@ -153,7 +153,9 @@ def cost_task(payload: dict[str, Any]) -> TaskOutput:
     random legal actions) and of the training kernel (``train_chunk``), paper area."""
     from mav_sat.learning import qlearning
     from mav_sat.learning.engine import SearchTrackSim
+    from mav_sat.learning.kernel_args import kernel_args
     from mav_sat.learning.tiles import TileCoder
+    from mav_sat.learning.training import TrainConfig
 
     n, m, batch, train_episodes = payload["n"], payload["m"], payload["batch"], payload["train_episodes"]
     sc = Config("cost", n, m).scenario()
@@ -176,18 +178,14 @@ def cost_task(payload: dict[str, Any]) -> TaskOutput:
     cc = TileCoderConfig()
     coder = TileCoder.build(cc)
     w = np.zeros((n, cc.n_rows, sc.n_actions), dtype=np.float32)
+    kargs = kernel_args(sc, coder, TrainConfig(reward="D"))  # the paper's hyper-parameters
 
     def chunk(k: int, seed: int) -> float:
         traj = sample_episodes(sc, k, seed).trajectories(sc)
         rand = np.random.default_rng(seed).random((k, sc.horizon_steps, n, 2))
         f = np.empty(k)
         c0 = time.process_time()
-        # the kernel's arguments packed by hand, as in tools/scaling.py before the move (a helper
-        # that builds them from the configuration is being added to qlearning.py separately)
-        qlearning.train_chunk(w, traj, rand, 0, 0.2, 0.99997, 0.3, 0.99997, 0.9, True, sc.share_detections,
-                              sc.detection_radius_m, sc.area_x_m, sc.area_y_m, sc.agent_start_m[0],
-                              sc.agent_start_m[1], sc.action_deltas_m, 0.0, coder.inv_width,
-                              coder.thresholds, coder.mult, coder.salt, cc.bits, f)
+        qlearning.train_chunk(w, traj, rand, 0, *kargs.train, f)
         return time.process_time() - c0
 
     chunk(2, 1)  # compile / load the cached kernel
@@ -283,9 +281,10 @@ def summarise(configs: list[Config], recs: dict[str, dict[str, Any]]) -> list[di
 
 
 def study(configs: list[Config], work: Path, results: Path, jobs: int, command: str,
-          notes: list[str] | None = None, progress: bool = True) -> dict[str, Any]:
+          notes: list[str] | None = None, progress: bool = True, commit: str | None = None) -> dict[str, Any]:
     """Run (or resume) the study and write ``results/scaling.md``, ``scaling_f.png``,
-    ``scaling_cost.png`` and ``work/summary.json``; returns the summary.
+    ``scaling_cost.png`` and ``work/summary.json``; returns the summary. ``commit``: what the
+    report names as the code's commit (default: :func:`~mav_sat.learning.training.git_commit`).
 
     Wall and CPU time (s, this process and its workers) are summed over the calls that did the
     work (``work/timing.json``), so a resumed study reports the time of all its parts.
@@ -295,7 +294,7 @@ def study(configs: list[Config], work: Path, results: Path, jobs: int, command: 
 
     t0 = time.perf_counter()
     load0 = os.getloadavg()
-    commit = git_commit()
+    commit = git_commit() if commit is None else commit
     recs = run_study(tasks_for(configs), work, jobs, progress=progress)
     ru = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     timing = work / "timing.json"
