@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         summary = ctl.summary()
         summary["error"] = str(exc)
-        code = 1
+        code = summary["exit_code"] = 1
     finally:
         for s, h in old.items():
             signal.signal(s, h)
