@@ -141,7 +141,11 @@ class SitlConfig:
         gcs_local_port: Local port of the shared ground-station socket (commands go here).
         swarm_port_base: Companion i listens on host:swarm_port_base+i for swarm traffic.
         swarm_hub_port: Local port of the swarm hub socket (companions send here).
-        swarm_rate_hz: Rate of each vehicle's GLOBAL_POSITION_INT on the swarm links (Hz).
+        swarm_rate_hz: Rate of each vehicle's GLOBAL_POSITION_INT on the swarm links (Hz), with
+            hub_positions.
+        hub_positions: The swarm hub sends every vehicle's GLOBAL_POSITION_INT to the other
+            companions itself. Off by default: on a real mesh nothing does, so each companion
+            sends its own (which the hub relays like any companion traffic).
         area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of area corner (0, 0).
         home_spread_m: Spacing of vehicle homes along x around the agent start (m); 0 puts
             every home at the scenario's agent start, as in the paper.
@@ -196,6 +200,7 @@ class SitlConfig:
     swarm_port_base: int = 14700
     swarm_hub_port: int = 14699
     swarm_rate_hz: float = 5.0
+    hub_positions: bool = False
     area_origin: str = "47.397742,8.545594,488.0"
     home_spread_m: float = 0.0
     ekf_origin_east_m: float = 3.0

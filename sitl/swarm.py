@@ -3,8 +3,9 @@
 One hub socket (``host:swarm_hub_port``) serves every companion; companion ``i`` listens on
 ``host:swarm_port_base + i``. The hub sends companion ``i``:
 
-* every OTHER vehicle's GLOBAL_POSITION_INT, under that vehicle's own sysid and component 1,
-  at ``swarm_rate_hz`` simulated;
+* with ``hub_positions`` only, every OTHER vehicle's GLOBAL_POSITION_INT, under that vehicle's
+  own sysid and component 1, at ``swarm_rate_hz`` simulated (off by default: on a real mesh
+  the companions send their own positions, relayed below);
 * the world's EP_START / EP_END announcements (sent by ``sitl.world`` through senders routed
   here);
 * anything another companion sent to the hub (e.g. ADSB_VEHICLE reports of the targets it
@@ -52,6 +53,7 @@ class SwarmHub:
             for j, ap in enumerate(autopilots)
         ]
         self.interval_ticks = clock.ticks_for(1.0 / cfg.swarm_rate_hz)
+        self.send_positions = cfg.hub_positions
         self.relayed = 0
 
     def announcer_route(self, i: int) -> tuple[Link, FaultSpec | None, Addr | None]:
@@ -59,7 +61,7 @@ class SwarmHub:
         return (self.link, self.faults[i], self.addrs[i])
 
     def tick(self, tick: int) -> None:
-        if tick % self.interval_ticks:
+        if not self.send_positions or tick % self.interval_ticks:
             return
         for j, ap in enumerate(self.aps):
             v = ap.v

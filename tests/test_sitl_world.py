@@ -1,6 +1,7 @@
 """The world over real MAVLink: episode protocol, ground truth, ranging and the swarm hub.
 
-Two ArduPilot-persona vehicles hold still at the agent start (25, 25) at 10 m. Episode 0's
+Two ArduPilot-persona vehicles hold still at the agent start (25, 25), each at its altitude
+layer (10 m and 12 m). Episode 0's
 target 0 flies from (0, 27) to its POI (21, 27) and hovers 4.47 m from them, so it is
 detected from t = 21 s (F = 10), and the ranging sensor sees it at bearing 296.6 degrees
 (sector 59) and 447 cm.
@@ -28,11 +29,12 @@ EPISODES = [
 ]
 
 
-def _takeoff_guided(c: MavClient, sysid: int) -> None:
+def _takeoff_guided(c: MavClient, sysid: int, alt_m: float = 10.0) -> None:
     c.wait("HEARTBEAT", timeout_s=5, sysid=sysid)
+    c.request_streams(sysid)  # a stock ArduCopter streams only HEARTBEAT
     assert c.command(sysid, 176, 1, 4) == 0
     assert c.command(sysid, 400, 1) == 0
-    assert c.command(sysid, 22, 0, 0, 0, 0, 0, 0, 10) == 0
+    assert c.command(sysid, 22, 0, 0, 0, 0, 0, 0, alt_m) == 0
 
 
 def _named(c: MavClient, name: str, sysid: int, cond=None, timeout_s: float = 10.0):
@@ -45,21 +47,29 @@ def test_episode_protocol_truth_ranging_and_swarm(tmp_path):
     ep_file.write_text(json.dumps(EPISODES))
     truth = tmp_path / "truth.jsonl"
     with SitlProcess(["--vehicles", "2", "--autopilot", "ardupilot", "--speedup", "20", "--episodes-file",
-                      str(ep_file), "--truth", str(truth), "--exit-when-done"], log_path=tmp_path / "sitl.log") as s:
+                      str(ep_file), "--truth", str(truth), "--exit-when-done", "--hub-positions"],
+                     log_path=tmp_path / "sitl.log") as s:
         c1, c2 = MavClient(s.ports.offboard_base), MavClient(s.ports.offboard_base + 1)
         comp0 = MavClient(s.ports.swarm_base, sysid=1, compid=191)  # companion of vehicle 0 on the swarm
         comp1 = MavClient(s.ports.swarm_base + 1, sysid=2, compid=191)
         try:
             _takeoff_guided(c1, 1)
-            _takeoff_guided(c2, 2)
+            _takeoff_guided(c2, 2, 12.0)  # vehicle 1's altitude layer: 10 m + 2 m
             start = _named(c1, "EP_START", 1, lambda m: m.value == 0, 15)
             assert start.time_boot_ms % 1000 == 0
             _named(c2, "EP_START", 2, lambda m: m.value == 0 and m.time_boot_ms == start.time_boot_ms)
+            # the team command, as a ground station sends it on the swarm link: the same start in
+            # UNIX time, which SYSTEM_TIME maps onto the vehicle's boot clock
+            team = comp0.wait("COMMAND_INT", lambda m: m.command == 31010 and m.param1 == 0, 5)
+            assert (team.get_srcSystem(), team.target_system, team.frame, team.param2) == (255, 0, 2, 0.0)
+            st = c1.wait("SYSTEM_TIME", lambda m: m.time_unix_usec > 0, 5, sysid=1)
+            unix_minus_boot = st.time_unix_usec / 1e6 - st.time_boot_ms / 1000
+            assert team.x + team.y / 1e6 - unix_minus_boot == pytest.approx(start.time_boot_ms / 1000, abs=2e-3)
             # the swarm: companion 0 gets vehicle 1's position (sysid 2), never its own vehicle's
             comp0.drain()
             g = comp0.wait("GLOBAL_POSITION_INT", timeout_s=3)
             assert g.get_srcSystem() == 2 and g.get_srcComponent() == 1
-            assert abs(g.relative_alt / 1000 - 10.0) < 0.2
+            assert abs(g.relative_alt / 1000 - 12.0) < 0.2  # vehicle 1's layer
             for _ in range(20):
                 assert comp0.wait("GLOBAL_POSITION_INT", timeout_s=3).get_srcSystem() == 2
             _named(comp0, "EP_START", 1, lambda m: m.value == 0)
@@ -125,7 +135,8 @@ def _check_truth(lines: list[dict], e: int, start_s: float, sc: Scenario, eps) -
 
 def test_px4_readiness_needs_offboard_and_announcements_reach_the_gcs(tmp_path):
     """PX4 persona: armed and at the start cell in HOLD is not ready; in OFFBOARD it is."""
-    with SitlProcess(["--vehicles", "1", "--autopilot", "px4", "--speedup", "10", "--flight-alt-m", "8"],
+    with SitlProcess(["--vehicles", "1", "--autopilot", "px4", "--speedup", "10", "--flight-alt-m", "8",
+                      "--ekf-origin-east-m", "0", "--ekf-origin-north-m", "0"],  # local NED (0, 0) = start
                      log_path=tmp_path / "sitl.log") as s:
         c = MavClient(s.ports.offboard_base)
         gcs = MavClient(s.ports.gcs)

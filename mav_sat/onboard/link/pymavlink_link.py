@@ -194,8 +194,8 @@ class PymavlinkLink(VehicleLink):
                     raise LinkError(
                         f"no HEARTBEAT from {who} on {self.url} within {timeout_s} s, but autopilot "
                         f"system(s) {others} are there: set the controller's autopilot_sysid to "
-                        f"{others[0]} (--autopilot-sysid {others[0]}; -1 takes the first one heard), or the autopilot's "
-                        f"MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot) to {self.state.sysid}")
+                        f"{others[0]} (--autopilot-sysid {others[0]}; -1 takes the first one heard), "
+                        f"or the autopilot's MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot) to {self.state.sysid}")
                 raise LinkError(f"no HEARTBEAT from {who} component 1 on "
                                 f"{self.url} within {timeout_s} s; is the autopilot (sitl) running, "
                                 "and is the port / signing key right?")
