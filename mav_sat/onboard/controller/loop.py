@@ -118,6 +118,9 @@ class FlightController:
         self.own_detected: list[Detection] = []  # own detections of the current decision
         # results
         self.latencies_s: list[float] = []
+        #: per decision (from the second of an episode): distance from the cell commanded at the
+        #: previous decision to the autopilot's reported position (m, horizontal)
+        self.arrival_errors_m: list[float] = []
         self.episodes_flown: list[int] = []
 
     # -- state kept by the parts ----------------------------------------------------------------
@@ -294,6 +297,7 @@ class FlightController:
 
     def summary(self) -> dict[str, Any]:
         lat = np.array(self.latencies_s) * 1000.0
+        arr = np.array(self.arrival_errors_m)
         st = self.stats
         dropped = dict(self.link.state.dropped)
         if self.swarm is not None:
@@ -313,6 +317,9 @@ class FlightController:
             "mean_decision_lag_ms": (st["decision_lag_ms_sum"] / st["steps_flown"]) if st["steps_flown"] else None,
             "decision_latency_ms": {"p50": float(np.percentile(lat, 50)) if lat.size else None,
                                     "p99": float(np.percentile(lat, 99)) if lat.size else None},
+            "arrival_error_m": {"p50": float(np.percentile(arr, 50)) if arr.size else None,
+                                "p99": float(np.percentile(arr, 99)) if arr.size else None,
+                                "max": float(arr.max()) if arr.size else None, "n": int(arr.size)},
             "dropped_messages": dropped, "tracker_births": self.tracker.n_births,
             "stopped_by": self.ended or self.stop_requested or ("done" if self.all_done else ""),
             "exit_code": self.exit_code,

@@ -245,6 +245,9 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     own_pts = [(x, y) for _, x, y, _, _ in ctl.own_detected]
     targets = ctl.decider.known_targets(own_pts, peer_pts)
     here = ctl.own_area()
+    if here is not None and ctl.lattice.cell is not None and clock.k_next > 1:
+        # how far the vehicle (as the autopilot reports it) is from the cell commanded last
+        ctl.arrival_errors_m.append(math.hypot(here[0] - ctl.lattice.cell[0], here[1] - ctl.lattice.cell[1]))
     cell = ctl.lattice.at_decision(None if here is None else (here[0], here[1]))
     peers = list(ctl.peers.fresh_positions(now).values())
     peers_xy = [(p[0], p[1]) for p in peers]
