@@ -249,3 +249,31 @@ def test_uncommanded_mode_change_stops_the_controller_without_landing(tmp_path, 
     assert "without our command" in text and s["land_commands"] == 0 and s["failsafe_commands"] == 0
     veh = json.loads(summary)["vehicles"][0]
     assert veh["armed"] is True and veh["mode"] == want, veh
+
+
+def test_sigterm_while_connecting_ends_the_wait(tmp_path, n1_policy):
+    """No autopilot answers: SIGTERM ends the (30 s) wait for its HEARTBEAT at once, exit 0."""
+    ports = port_block(first=39500)
+    log_path = tmp_path / "fly.log"
+    with open(log_path, "w") as err:
+        fly = subprocess.Popen([sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", n1_policy,
+                                "--offboard-port-base", str(ports.offboard_base), "--swarm", "none",
+                                "--start", "now", "--connect-timeout-s", "30", "--json"],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and "connecting to the autopilot" not in log_path.read_text():
+                time.sleep(0.2)
+            time.sleep(1.0)  # in the wait for a HEARTBEAT
+            assert fly.poll() is None, log_path.read_text()[-1000:]
+            t0 = time.monotonic()
+            os.kill(fly.pid, signal.SIGTERM)
+            out, _ = fly.communicate(timeout=20)
+            waited = time.monotonic() - t0
+        finally:
+            if fly.poll() is None:
+                os.kill(fly.pid, signal.SIGKILL)
+                fly.communicate(timeout=5)
+    s = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+    assert fly.returncode == 0 and s["stopped_by"] == "SIGTERM", (s, log_path.read_text()[-1000:])
+    assert waited < 15.0 and "while connecting" in log_path.read_text()

@@ -98,13 +98,24 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.viz import options_from_args, start
 
     cfg = config_from_args(args)
-    recorder = start(options_from_args(args))  # None unless --save/--connect: rerun never imported
-    ctl = build_controller(cfg, recorder)
+    # the handler first: a signal while the policy loads still ends the flight cleanly
+    stop: dict[str, Any] = {"why": "", "ctl": None}
 
     def on_signal(signum: int, _frame: Any) -> None:
-        ctl.stop_requested = signal.Signals(signum).name
+        stop["why"] = signal.Signals(signum).name
+        if stop["ctl"] is not None:
+            stop["ctl"].stop_requested = stop["why"]
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        recorder = start(options_from_args(args))  # None unless --save/--connect: rerun never imported
+        ctl = build_controller(cfg, recorder)
+    except BaseException:
+        for s, h in old.items():
+            signal.signal(s, h)
+        raise
+    stop["ctl"] = ctl
+    ctl.stop_requested = stop["why"]
     try:
         summary = ctl.run()
         code = int(summary["exit_code"])  # 3: the vehicle was left to a pilot or its failsafe

@@ -91,6 +91,7 @@ def area_placement(area_origin: str, home: tuple[float, float, float],
 def connect_and_take_control(ctl: FlightController) -> None:
     """Connect, wait for a healthy vehicle, place the area, open the swarm, take control."""
     cfg = ctl.cfg
+    log.info("vehicle %d: connecting to the autopilot on %s", cfg.sysid, cfg.autopilot_url)
     ctl.link.connect(cfg.connect_timeout_s)
     log.info("vehicle %d: autopilot system %d (%s) on %s", cfg.sysid, ctl.link.state.sysid,
              ctl.link.state.flavour, cfg.autopilot_url)
