@@ -20,7 +20,7 @@ def test_link_faults_heartbeat_kill_and_sensor_blackout(tmp_path):
     args = ["--vehicles", "3", "--autopilot", "px4", "--speedup", "10",
             "--fault", "offboard@0:delay_ms=2000,dup=1", "--fault", "offboard@1:loss=1",
             "--fault", "gcs:corrupt=1", "--fault", "swarm@2:loss=1", "--fault", "ranging@2:loss=1",
-            "--kill-heartbeat", "2@3", "--sensor-blackout", "0@2-4"]
+            "--kill-heartbeat", "2@3", "--sensor-blackout", "0@2-4", "--hub-positions"]
     with SitlProcess(args, log_path=tmp_path / "sitl.log") as s:
         c0 = MavClient(s.ports.offboard_base)
         c1 = MavClient(s.ports.offboard_base + 1)

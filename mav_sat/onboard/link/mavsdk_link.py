@@ -65,11 +65,14 @@ class DirectMessage:
         return self._comp
 
 
-def _global(lat_deg: float, lon_deg: float, rel_alt_m: float) -> Any:
-    """mavsdk's PositionGlobalYaw, altitude relative to home, heading north (mavsdk needs one)."""
+def _global(lat_deg: float, lon_deg: float, rel_alt_m: float, yaw_rad: float | None) -> Any:
+    """mavsdk's PositionGlobalYaw, altitude relative to home. mavsdk always sends a yaw: the
+    current heading (from ATTITUDE) is kept, so the nose is not forced north; north before
+    the first ATTITUDE."""
     from mavsdk.asyncio.plugins.offboard import PositionGlobalYaw
 
-    return PositionGlobalYaw(float(lat_deg), float(lon_deg), float(rel_alt_m), 0.0,
+    yaw_deg = 0.0 if yaw_rad is None else math.degrees(yaw_rad) % 360.0
+    return PositionGlobalYaw(float(lat_deg), float(lon_deg), float(rel_alt_m), yaw_deg,
                              PositionGlobalYaw.AltitudeType.REL_HOME)
 
 
@@ -100,6 +103,7 @@ class MavsdkLink(VehicleLink):
             import mavsdk  # noqa: F401
         except ImportError as exc:
             raise LinkError("the mavsdk backend needs the mavsdk extra: pip install 'mav_sat[mavsdk]'") from exc
+        self._yaw_hold: float | None = None
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, name="mavsdk", daemon=True)
         self._thread.start()
@@ -263,7 +267,8 @@ class MavsdkLink(VehicleLink):
 
     def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
                               timeout_s: float = 5.0) -> None:
-        self._start_offboard(self.offboard.set_position_global(_global(lat_deg, lon_deg, rel_alt_m)), timeout_s)
+        target = _global(lat_deg, lon_deg, rel_alt_m, self._held_yaw())
+        self._start_offboard(self.offboard.set_position_global(target), timeout_s)
 
     def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
         from mavsdk.asyncio.plugins.offboard import PositionNedYaw
@@ -288,11 +293,18 @@ class MavsdkLink(VehicleLink):
                                                                  float(down_m), 0.0)), "setpoint")
         self.sent["SET_POSITION_TARGET_LOCAL_NED"] += 1
 
+    def _held_yaw(self) -> float | None:
+        """The heading to hold: the one at offboard start (a constant: no slow spin)."""
+        if self._yaw_hold is None:
+            self._yaw_hold = self.state.yaw_rad
+        return self._yaw_hold
+
     def send_position_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
                              vel_ned_m_s: tuple[float, float, float] | None = None) -> None:
         """Fire and forget (mavsdk streams the last setpoint itself); mavsdk's global setpoint
         has no velocity feed-forward, so ``vel_ned_m_s`` is not sent."""
-        self._fire(self.offboard.set_position_global(_global(lat_deg, lon_deg, rel_alt_m)), "setpoint")
+        target = _global(lat_deg, lon_deg, rel_alt_m, self._held_yaw())
+        self._fire(self.offboard.set_position_global(target), "setpoint")
         self.sent["SET_POSITION_TARGET_GLOBAL_INT"] += 1
 
     def hold(self) -> None:
