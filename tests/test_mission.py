@@ -157,7 +157,8 @@ def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
     s = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
     assert s["failsafe_events"].get("failsafe_rtl") == 1
     veh = json.loads(summary)["vehicles"][0]
-    assert veh["mode"] in ("RTL", "LAND"), veh
+    # in RTL / LAND, or already home, landed and disarmed (then PX4 shows HOLD again)
+    assert veh["mode"] in ("RTL", "LAND") or not veh["armed"], veh
 
 
 def _fly_alone(tmp_path, policy: str, extra: list[str], until: str | None, timeout_s: float = 90.0):
