@@ -600,3 +600,53 @@ def test_the_controller_runs_from_the_core_install():
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.startswith("ok")
+
+
+def test_mode_watch_allows_the_commanded_modes_after_a_grace():
+    from mav_sat.onboard.controller.modewatch import LAND, OFFBOARD, TAKEOFF, ModeWatch
+    from mav_sat.onboard.link.modes import APM_GUIDED, APM_LOITER, PX4_HOLD, PX4_LAND, PX4_TAKEOFF
+
+    w = ModeWatch(grace_s=1.5)
+    assert w.check("px4", True, PX4_HOLD, 100.0) == ""  # nothing commanded yet
+    w.expect("px4", TAKEOFF, 100.0)
+    assert w.check("px4", True, PX4_TAKEOFF, 102.0) == "" and w.check("px4", True, PX4_HOLD, 102.0) == ""
+    w.expect("px4", OFFBOARD, 110.0)
+    assert w.check("px4", True, PX4_HOLD, 111.0) == ""  # a HEARTBEAT within the grace: old mode
+    assert "HOLD" in w.check("px4", True, PX4_HOLD, 111.6) and w.changed_to == "HOLD"
+    assert w.check("px4", False, PX4_HOLD, 112.0) == ""  # disarmed: nothing to fight
+    w.expect("px4", LAND, 120.0)
+    assert w.check("px4", True, PX4_LAND, 125.0) == ""
+    w.expect("ardupilot", OFFBOARD, 0.0)
+    assert w.check("ardupilot", True, APM_GUIDED, 5.0) == ""
+    assert "LOITER" in w.check("ardupilot", True, APM_LOITER, 5.0)
+    w.stop()
+    assert w.check("ardupilot", True, APM_LOITER, 9.0) == ""
+
+
+def test_landing_sends_land_again_only_while_the_mode_is_not_land(policy):
+    """Issue 11: RTL / LAND are read back from the HEARTBEAT, not re-sent forever."""
+    import time
+
+    from mav_sat.onboard.link.modes import PX4_LAND
+
+    ctl, link = _controller(policy)
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)  # home is (25, 25): straight to landing
+    s = link.state
+    s.armed, s.landed_state = True, 2
+
+    def land():
+        link.commands.append("land")
+        s.custom_mode, s.heartbeat_wall_s = PX4_LAND, time.monotonic() + 0.01  # the autopilot obeys
+
+    link.land = land
+    polls = {"n": 0}
+
+    def poll(timeout_s):
+        polls["n"] += 1
+        s.heartbeat_wall_s = time.monotonic()
+        if polls["n"] > 60:  # ~3 s later: touchdown and disarm
+            s.landed_state, s.armed = 1, False
+        return []
+    link.poll = poll
+    ctl.return_and_land(timeout_s=20.0)
+    assert ctl.phase == Phase.DONE and link.commands.count("land") == 1
