@@ -146,7 +146,9 @@ class SitlConfig:
         hub_positions: The swarm hub sends every vehicle's GLOBAL_POSITION_INT to the other
             companions itself. Off by default: on a real mesh nothing does, so each companion
             sends its own (which the hub relays like any companion traffic).
-        area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of area corner (0, 0).
+        area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of area corner (0, 0);
+            on the command line three numbers LAT LON ALT (negative ones too) or
+            --area-origin=LAT,LON,ALT.
         home_spread_m: Spacing of vehicle homes along x around the agent start (m); 0 puts
             every home at the scenario's agent start, as in the paper.
         ekf_origin_east_m: Where each vehicle's EKF origin (the origin of its

@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="TOML file of controller settings (field names; flags override it)")
-    names = add_dataclass_options(p, ControllerConfig)
+    names = add_dataclass_options(p, ControllerConfig, triples={"area_origin": "LAT LON ALT"})
     p.set_defaults(_fly_names=names)
     from mav_sat.viz import add_recording_args
 
@@ -47,18 +47,20 @@ def load_key(path: str) -> bytes:
 
 def config_from_args(args: argparse.Namespace) -> Any:
     from mav_sat._util.cli_options import overrides_from_args
+    from mav_sat.errors import UsageError, user_values
     from mav_sat.onboard.controller.config import ControllerConfig, load_toml
 
-    base: dict[str, Any] = load_toml(args.config) if args.config else {}
-    cfg = ControllerConfig.from_mapping(base, source=str(args.config or "defaults"))
-    cfg = cfg.replace(**overrides_from_args(args, args._fly_names))
+    with user_values():
+        base: dict[str, Any] = load_toml(args.config) if args.config else {}
+        cfg = ControllerConfig.from_mapping(base, source=str(args.config or "defaults"))
+        cfg = cfg.replace(**overrides_from_args(args, args._fly_names))
     if not cfg.policy:
-        raise ValueError("no policy: give --policy FILE (or policy = \"...\" in the --config file)")
+        raise UsageError("no policy: give --policy FILE (or policy = \"...\" in the --config file)")
     return cfg
 
 
 def load_checked_policy(cfg: Any) -> Any:
-    """The policy, refused (PolicyError, a ValueError) unless it fits the configuration."""
+    """The policy, refused (PolicyError, a UserError) unless it fits the configuration."""
     from mav_sat.learning.scenario import Scenario
     from mav_sat.policy import PolicyError, load_policy
 
@@ -94,6 +96,7 @@ def build_controller(cfg: Any, recorder: Any = None) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mav_sat.errors import UsageError
     from mav_sat.onboard.link.base import LinkError
     from mav_sat.viz import options_from_args, start
 
@@ -107,12 +110,17 @@ def run(args: argparse.Namespace) -> int:
             stop["ctl"].stop_requested = stop["why"]
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    recorder = None
     try:
         recorder = start(options_from_args(args))  # None unless --save/--connect: rerun never imported
         ctl = build_controller(cfg, recorder)
-    except BaseException:
+    except BaseException as exc:
         for s, h in old.items():
             signal.signal(s, h)
+        if recorder is not None:
+            recorder.close()
+        if isinstance(exc, LinkError):  # a connection string that cannot be opened (bad URL, busy port)
+            raise UsageError(str(exc)) from exc
         raise
     stop["ctl"] = ctl
     ctl.stop_requested = stop["why"]
