@@ -180,7 +180,7 @@ class FlightController:
 
     def pump(self, timeout_s: float) -> None:
         """Wait (bounded, wall s) for traffic, then act on everything that came."""
-        self.io.pump(timeout_s, self._on_scan, self._on_announcement)
+        self.io.pump(timeout_s, self._on_scan, self._ignore_announcement)
         if self.swarm is not None:
             for cmd in self.swarm.take_commands():
                 protocol.on_team_command(self, cmd)
@@ -209,6 +209,11 @@ class FlightController:
 
     def _on_announcement(self, name: str, value: int, time_s: float) -> None:
         protocol.on_announcement(self, name, value, time_s)
+
+    def _ignore_announcement(self, name: str, value: int, time_s: float) -> None:
+        """The sitl world's older NAMED_VALUE_INT EP_START / EP_END: not acted on (no real
+        autopilot sends them; episodes start on the team command only), counted."""
+        self.stats["named_announcements_ignored"] += 1
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
