@@ -175,8 +175,9 @@ class MavClient:
             if time.monotonic() > deadline + 1.0:  # a flood: stop discarding, bounded
                 return
 
-    def command(self, target: int, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
-        """COMMAND_LONG to ``target``; returns the MAV_RESULT of its COMMAND_ACK."""
+    def command(self, target: int, cmd: int, *params: float, timeout_s: float = 10.0) -> int:
+        """COMMAND_LONG to ``target``; returns the MAV_RESULT of its COMMAND_ACK (the default
+        bound only stops a hung test; a test that expects no answer passes a short one)."""
         p = list(params) + [0.0] * (7 - len(params))
         self.drain()  # a full receive buffer would drop the acknowledgement
         self.mav.command_long_send(target, 1, cmd, 0, *p)

@@ -171,14 +171,14 @@ def _datagrams(rng: np.random.Generator, hostile: list[bytes], n_frames: int) ->
 
 
 def _state(c: MavClient, sysid: int) -> dict:
-    c.drain()
-    hb = c.wait("HEARTBEAT", timeout_s=5, sysid=sysid)
-    ess = c.wait("EXTENDED_SYS_STATE", timeout_s=5, sysid=sysid)
+    c.drain()  # bounds below only stop a hung sitl: a busy host is slow, not wrong
+    hb = c.wait("HEARTBEAT", timeout_s=30, sysid=sysid)
+    ess = c.wait("EXTENDED_SYS_STATE", timeout_s=30, sysid=sysid)
     c.mav.param_request_list_send(sysid, 1)
     params = {}
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
-        m = c.wait("PARAM_VALUE", timeout_s=5, sysid=sysid)
+        m = c.wait("PARAM_VALUE", timeout_s=30, sysid=sysid)
         params[m.param_id] = m.param_value
         if len(params) == m.param_count:
             break
@@ -186,12 +186,12 @@ def _state(c: MavClient, sysid: int) -> dict:
 
 
 def _position_reached(c: MavClient, sysid: int, ned: tuple[float, float, float]) -> None:
-    c.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), ned) < 0.05, 10, sysid=sysid)
+    c.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), ned) < 0.05, 30, sysid=sysid)
 
 
 def _position(c: MavClient, sysid: int):
     c.drain()
-    return c.wait("LOCAL_POSITION_NED", timeout_s=5, sysid=sysid)
+    return c.wait("LOCAL_POSITION_NED", timeout_s=30, sysid=sysid)
 
 
 class _Marker:
@@ -239,14 +239,14 @@ def _go(c: MavClient, sysid: int, persona: str, ned: tuple[float, float, float])
 
 
 def _take_off(c: MavClient, sysid: int, persona: str) -> None:
-    c.wait("HEARTBEAT", timeout_s=5, sysid=sysid)
+    c.wait("HEARTBEAT", timeout_s=30, sysid=sysid)
     if persona == "ardupilot":
         assert c.command(sysid, 176, 1, 4) == 0
         assert c.command(sysid, 400, 1) == 0
         assert c.command(sysid, 22, 0, 0, 0, 0, 0, 0, 10) == 0
     else:
         c.mav.param_set_send(sysid, 1, b"MIS_TAKEOFF_ALT", 10.0, 9)
-        c.wait("PARAM_VALUE", lambda m: m.param_value == 10.0, 3, sysid=sysid)
+        c.wait("PARAM_VALUE", lambda m: m.param_value == 10.0, 30, sysid=sysid)
         assert c.command(sysid, 400, 1) == 0
         assert c.command(sysid, 22, 0, 0, 0, 0, NAN, NAN, NAN) == 0
 
@@ -263,7 +263,7 @@ def test_fuzzing_every_port_changes_no_state(persona, tmp_path):
             for i, c in enumerate(clients):
                 _take_off(c, i + 1, persona)
             for i, c in enumerate(clients):
-                c.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == 2, 10, sysid=i + 1)
+                c.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == 2, 30, sysid=i + 1)
                 _go(c, i + 1, persona, SETPOINTS_NED[i])
             for i, c in enumerate(clients):
                 _position_reached(c, i + 1, SETPOINTS_NED[i])

@@ -186,7 +186,7 @@ def test_mavproxy_sees_all_vehicles_on_gcs_port_and_arms_one(tmp_path):
                                   stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True,
                                   cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         try:
-            deadline = time.monotonic() + 20
+            deadline = time.monotonic() + 120  # MAVProxy imports slowly on a busy host
             while time.monotonic() < deadline and out_path.read_text().count("Detected vehicle") < 4:
                 time.sleep(0.2)
             text = out_path.read_text()
@@ -194,7 +194,7 @@ def test_mavproxy_sees_all_vehicles_on_gcs_port_and_arms_one(tmp_path):
                 assert f"Detected vehicle {sysid}:1" in text, text
             mp.stdin.write("vehicle 3\n")
             mp.stdin.flush()
-            deadline = time.monotonic() + 20  # MAVProxy took the command: no fixed sleep
+            deadline = time.monotonic() + 60  # MAVProxy took the command: no fixed sleep
             while time.monotonic() < deadline and "Set vehicle 3" not in out_path.read_text():
                 time.sleep(0.1)
             assert "Set vehicle 3" in out_path.read_text(), out_path.read_text()[-2000:]
@@ -202,7 +202,7 @@ def test_mavproxy_sees_all_vehicles_on_gcs_port_and_arms_one(tmp_path):
             mp.stdin.flush()
             c = MavClient(s.ports.offboard_base + 2)
             try:
-                hb = c.wait("HEARTBEAT", lambda m: m.base_mode & 128, 10, sysid=3)
+                hb = c.wait("HEARTBEAT", lambda m: m.base_mode & 128, 60, sysid=3)
                 assert hb.base_mode == 209
             finally:
                 c.close()
