@@ -259,3 +259,28 @@ def test_unsigned_frames_accepted_only_where_configured():
     finally:
         unsigned.close()
         link.close()
+
+
+def test_timesync_maps_unix_time_when_the_autopilot_has_none():
+    """Issue 11, mismatch 3: no GPS time (SYSTEM_TIME says 0): the companion's TIMESYNC round
+    trip places this computer's UNIX clock on the autopilot's boot clock."""
+    port = _free_port()
+    link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
+    ap = _sender(port, 1, 1)
+    boot0 = time.monotonic() - 42.0  # the autopilot booted 42 s ago
+    try:
+        link.open()
+        ap.mav.heartbeat_send(2, 12, 1, 0, 3, 3)
+        ap.mav.system_time_send(0, 42_000)  # no UNIX time yet
+        link.connect(3.0)
+        deadline = time.monotonic() + 5.0
+        while link.state.timesync_unix_minus_boot_s is None and time.monotonic() < deadline:
+            link.poll(0.05)
+            for m in _recv_all(ap, 0.05):
+                if m.get_type() == "TIMESYNC" and m.tc1 == 0:  # answer as an autopilot does
+                    ap.mav.timesync_send(int((time.monotonic() - boot0) * 1e9), m.ts1)
+        assert link.state.unix_minus_boot_s is None
+        assert link.state.unix_to_boot_s(time.time()) == pytest.approx(time.monotonic() - boot0, abs=0.2)
+    finally:
+        ap.close()
+        link.close()

@@ -5,7 +5,8 @@ autopilot's clock, once its inputs are in or their waits ran out.
 * The team command (:mod:`mav_sat.onboard.start`, from a ground station over the swarm link)
   says "episode ``e`` starts at UNIX time ``t``"; the start is mapped onto this autopilot's
   clock through SYSTEM_TIME (``VehicleState.unix_to_boot_s``), or, while the autopilot has no
-  UNIX time yet, through this computer's clock at the latest autopilot message (logged). It
+  UNIX time yet, through a TIMESYNC round trip with this computer's clock, or lacking both,
+  this computer's clock at the latest autopilot message (logged). It
   then acts as ``EP_START e t0`` below; END ``e`` as ``EP_END e``. With ``start = "now"`` (a
   lone vehicle) the controller starts an episode itself each time it is at the start cell.
 

@@ -180,6 +180,10 @@ class VehicleState:
         home_local_ned: HOME_POSITION ``(x, y, z)``: home relative to the EKF origin (m).
         ekf_origin: ``(lat_deg, lon_deg, amsl_m)`` from GPS_GLOBAL_ORIGIN, or None.
         yaw_rad: heading from ATTITUDE (rad, clockwise from north), or None.
+        timesync_unix_minus_boot_s: the same offset from TIMESYNC (this computer's UNIX clock
+            at the round trip's middle minus the autopilot's ``tc1``), for an autopilot without
+            UNIX time (no GPS time yet), or None.
+        timesync_sent: our pending TIMESYNC requests, ``ts1`` -> (UNIX s, monotonic s) sent.
         unix_minus_boot_s: UNIX time minus autopilot time from the latest SYSTEM_TIME with a
             UNIX time (s), or None.
         poses: short history ``(time_s, lat_deg, lon_deg, rel_alt_m, yaw_rad)``.
@@ -209,6 +213,8 @@ class VehicleState:
     ekf_origin: tuple[float, float, float] | None = None
     yaw_rad: float | None = None
     unix_minus_boot_s: float | None = None
+    timesync_unix_minus_boot_s: float | None = None
+    timesync_sent: dict[int, tuple[float, float]] = field(default_factory=dict)
     poses: deque[tuple[float, float, float, float, float]] = field(default_factory=lambda: deque(maxlen=200))
     landed_state: int = 0
     other_autopilots: set[int] = field(default_factory=set)
@@ -236,10 +242,12 @@ class VehicleState:
         return mode_name(self.flavour, self.custom_mode)
 
     def unix_to_boot_s(self, unix_s: float) -> float | None:
-        """A UNIX time (s) on this autopilot's clock (s), through SYSTEM_TIME; None if unknown."""
-        if self.unix_minus_boot_s is None:
+        """A UNIX time (s) on this autopilot's clock (s), through SYSTEM_TIME (the autopilot's
+        own UNIX time), else TIMESYNC (this computer's); None if neither is known."""
+        off = self.unix_minus_boot_s if self.unix_minus_boot_s is not None else self.timesync_unix_minus_boot_s
+        if off is None:
             return None
-        return unix_s - self.unix_minus_boot_s
+        return unix_s - off
 
     def pose_at(self, time_s: float) -> tuple[float, float, float, float] | None:
         """``(lat_deg, lon_deg, rel_alt_m, yaw_rad)`` of the history entry nearest ``time_s``
@@ -481,6 +489,12 @@ class VehicleLink(abc.ABC):
             if msg.time_unix_usec >= UNIX_USEC_MIN:  # 0 until the autopilot has GPS time
                 s.advance_time(msg.time_boot_ms / 1000.0)
                 s.unix_minus_boot_s = msg.time_unix_usec / 1e6 - msg.time_boot_ms / 1000.0
+        elif mtype == "TIMESYNC":
+            sent = s.timesync_sent.pop(int(msg.ts1), None)
+            if sent is not None and msg.tc1 > 0:  # the autopilot's answer to one of ours
+                unix_sent, mono_sent = sent
+                rtt = time.monotonic() - mono_sent
+                s.timesync_unix_minus_boot_s = unix_sent + rtt / 2.0 - msg.tc1 / 1e9
         elif mtype == "EXTENDED_SYS_STATE":
             s.landed_state = int(msg.landed_state)
         elif mtype == "COMMAND_ACK":

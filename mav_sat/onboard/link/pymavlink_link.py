@@ -226,7 +226,8 @@ class PymavlinkLink(VehicleLink):
             raise LinkError("link not open; call connect() first")
         events: list[Scan | Announcement] = []
         if self.state.heartbeat_wall_s is not None:  # only once we know whom we speak to
-            self.send_heartbeat_if_due()
+            if self.send_heartbeat_if_due() and self.state.unix_minus_boot_s is None:
+                self._send_timesync()
         if timeout_s > 0:
             try:
                 select.select([self.conn.fd], [], [], timeout_s)
@@ -272,6 +273,16 @@ class PymavlinkLink(VehicleLink):
         result = self.command(cmd, *params, timeout_s=timeout_s)
         if result != MAV_RESULT_ACCEPTED:
             raise LinkError(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result}")
+
+    def _send_timesync(self) -> None:
+        """TIMESYNC request (tc1 0, ts1 our monotonic ns), once a second while the autopilot
+        has no UNIX time of its own: its answer maps our UNIX clock onto its boot clock."""
+        s = self.state
+        ts1 = time.monotonic_ns()
+        s.timesync_sent = {k: v for k, v in s.timesync_sent.items() if ts1 - k < 5_000_000_000}
+        s.timesync_sent[ts1] = (time.time(), ts1 / 1e9)
+        self.conn.mav.timesync_send(0, ts1)
+        self.sent["TIMESYNC"] += 1
 
     def _send_heartbeat(self) -> None:
         self.conn.mav.heartbeat_send(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
