@@ -42,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
                           eval_episodes=args.eval_episodes, base_seed=args.seed,
                           overrides=parse_overrides(args.overrides), filter_size=args.filter_size)
     cfg.grid()  # validate before starting workers
-    backend = make_backend(args.backend, workers=args.workers, address=args.address)
+    backend = make_backend(args.backend, workers=args.workers, address=args.address,
+                           ship_code=args.ray_ship_code)
     command = _command_line(sys.argv)
     try:
         table = reproduce(cfg, args.run_dir, args.out, backend, retries=args.retries,

@@ -34,6 +34,9 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
                         "(the 'ray' extra)")
     p.add_argument("--address", default=None,
                    help="Ray cluster address (e.g. 'auto', 'ray://head:10001'); default: start a local Ray")
+    p.add_argument("--ray-ship-code", action=argparse.BooleanOptionalAction, default=True,
+                   help="with --address: send this mav_sat to the cluster's nodes (Ray runtime_env "
+                        "py_modules); --no-ray-ship-code for nodes whose image has the package")
     p.add_argument("--workers", type=int, default=None,
                    help="processes (local) or CPUs of a local Ray; None: every core")
     p.add_argument("--retries", type=int, default=2, help="times a failed task is tried again")
@@ -64,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     grid = Grid(agents=tuple(args.agents), rewards=tuple(args.reward), runs=args.runs,
                 episodes=args.episodes, targets=args.targets, base_seed=args.seed,
                 final_eval_episodes=args.eval_episodes, overrides=parse_overrides(args.overrides))
-    backend = make_backend(args.backend, workers=args.workers, address=args.address)
+    backend = make_backend(args.backend, workers=args.workers, address=args.address,
+                           ship_code=args.ray_ship_code)
     out: Path = args.out
     report = run_tasks(grid.train_tasks(), out, backend, retries=args.retries,
                        progress=not args.no_progress, desc=f"sweep ({args.backend})",
@@ -72,7 +76,10 @@ def run(args: argparse.Namespace) -> int:
     rows = cell_summary(grid, report.results)
     summary = {"out": str(out), "tasks": len(report.results) + len(report.failed),
                "ran": len(report.ran), "skipped": len(report.skipped), "failed": report.failed,
-               "wall_s": round(report.wall_s, 2), "task_cpu_s": round(report.task_cpu_s, 2), "cells": rows}
+               "wall_s": round(report.wall_s, 2), "task_cpu_s": round(report.task_cpu_s, 2),
+               "retried": {k: report.results[k]["run"]["attempts"] for k in report.ran
+                           if report.results[k]["run"]["attempts"] > 1},
+               "stored_twice": len(report.ran) - len(set(report.ran)), "cells": rows}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     if args.json:
         print(json.dumps(summary))

@@ -8,10 +8,26 @@ worker or the order: the same sweep gives the same weights, bit for bit, on eith
 * :class:`LocalBackend`: ``ProcessPoolExecutor`` with ``spawn`` workers (fresh interpreters,
   as Ray's are; no state inherited by ``fork``), one per core by default. The compiled
   kernels come from numba's on-disk cache, so a worker pays the compile once per machine.
-* :class:`RayBackend`: the optional ``ray`` extra. Connects to ``address`` (``"auto"`` or
-  ``"ray://host:10001"``), or starts a local instance when no address is given, and shuts
-  down only an instance it started. Each task asks for one CPU. Retries are the driver's
-  (``max_retries=0`` here), so a failure is reported the same way on both backends.
+* :class:`RayBackend`: the optional ``ray`` extra. Connects to ``address`` (``"auto"``,
+  ``"HOST:PORT"``, ``"ray://HOST:10001"``), or starts a local instance on 127.0.0.1 when no
+  address is given, and shuts down only an instance it started. With an address the driver
+  ships its mav_sat in the job's runtime environment (``py_modules``): a node needs the
+  dependencies (numpy, numba, scipy, highspy, Ray) at the driver's versions, not the package.
+  Before any task, one small task per node (:mod:`.nodecheck`) compares the node's Python,
+  libraries and mav_sat source with the driver's: a node that cannot import this mav_sat stops
+  the sweep with one line saying which node and why; other version differences are one
+  warning line. Each task asks for one CPU.
+
+Results travel back: a task returns its policy bytes and metrics to the driver, which alone
+writes ``--out`` (:func:`mav_sat.experiments.sweep.engine.write_result`); a worker node on
+another machine never needs the driver's disk.
+
+Retries are the engine's, not Ray's (``max_retries=0``): when a node dies (its raylet killed,
+the machine lost) every task that ran there, or whose result was still in that node's object
+store, fails in the driver with a Ray error; :func:`~mav_sat.experiments.sweep.engine.run_tasks`
+submits it again, Ray places it on a live node, and the driver writes it once when it returns.
+One retry policy for both backends (``--retries``, counted in each result's ``attempts``),
+and a task's result depends only on its payload, so a retried task gives the same weights.
 """
 
 from __future__ import annotations
@@ -22,6 +38,7 @@ import multiprocessing
 import os
 from typing import Any
 
+from mav_sat.experiments.sweep import nodecheck
 from mav_sat.experiments.sweep.engine import TaskFn, execute
 
 log = logging.getLogger(__name__)
@@ -73,15 +90,40 @@ class LocalBackend:
 
 
 class RayBackend:
-    """Tasks on a Ray cluster (a local one when ``address`` is None)."""
+    """Tasks on a Ray cluster (a local one when ``address`` is None).
+
+    Args:
+        address: A running cluster (``"auto"``, ``"HOST:PORT"`` of the head's GCS, or
+            ``"ray://HOST:10001"``); None starts a local instance on 127.0.0.1.
+        num_cpus: CPUs of a local instance (None: every core).
+        ship_code: With ``address``, send the driver's mav_sat to the cluster in the job's
+            runtime environment (``py_modules``), so nodes need only the dependencies. False for
+            clusters built from an image that has the package.
+        check_timeout_s: How long the first check task on each node may take (it waits for
+            the node to set up the runtime environment and start a worker).
+    """
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, ship_code: bool = True,
+                 check_timeout_s: float = 300.0) -> None:
         self.address = address
         self.num_cpus = num_cpus
+        self.ship_code = ship_code
+        self.check_timeout_s = check_timeout_s
+        self.nodes: list[dict[str, Any]] = []
         self._started = False
         self._remote: Any = None
+
+    def runtime_env(self) -> dict[str, Any] | None:
+        """The job's runtime environment: the driver's mav_sat as a py_module (without bytecode
+        and numba caches, which each node builds for itself), or None (nothing shipped)."""
+        if self.address is None or not self.ship_code:
+            return None
+        pkg = nodecheck.package_dir()
+        if pkg is None:  # cannot happen while this module runs, but say so if it does
+            raise RuntimeError("the driver cannot find its own mav_sat package to ship")
+        return {"py_modules": [str(pkg)], "excludes": [f"{d}/" for d in nodecheck.EXCLUDED_DIRS]}
 
     def __enter__(self) -> RayBackend:
         try:
@@ -91,11 +133,17 @@ class RayBackend:
         if not ray.is_initialized():
             if self.address is None:
                 ray.init(num_cpus=self.num_cpus or default_workers(), include_dashboard=False,
-                         logging_level=logging.WARNING)
+                         _node_ip_address="127.0.0.1", logging_level=logging.WARNING)
             else:
-                ray.init(address=self.address, logging_level=logging.WARNING)
+                ray.init(address=self.address, runtime_env=self.runtime_env(), logging_level=logging.WARNING)
             self._started = True
+        try:
+            self.nodes = check_nodes(self.check_timeout_s)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
         log.info("ray cluster resources: %s", ray.cluster_resources())
+        # retries are the engine's (see the module docstring): a lost node fails the task here
         self._remote = ray.remote(num_cpus=1, max_retries=0)(execute)
         return self
 
@@ -115,12 +163,66 @@ class RayBackend:
         pass
 
 
-def make_backend(name: str, workers: int | None = None, address: str | None = None) -> LocalBackend | RayBackend:
+def check_nodes(timeout_s: float) -> list[dict[str, Any]]:
+    """Run one small task on every alive node that has CPUs and compare what it computes with
+    against the driver (:mod:`.nodecheck`); returns the nodes' environments.
+
+    A node that cannot import mav_sat, or imports another mav_sat source, would fail every task
+    or give other weights under this code's version: that raises. Other differences (Python,
+    numpy, numba, Ray, ...) are logged as one warning line: the sweep runs, but its weights may
+    differ from a run elsewhere.
+
+    Raises:
+        ValueError: no node has CPUs, or a node's mav_sat is missing or different.
+        TimeoutError: a node did not answer within ``timeout_s``.
+    """
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    ray.cloudpickle.register_pickle_by_value(nodecheck)  # runs where mav_sat is missing, too
+    nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) > 0]
+    if not nodes:
+        raise ValueError("the Ray cluster has no alive node with CPUs; start a worker node with "
+                         "'ray start --address HEAD:PORT' (see docs/cluster.md)")
+    probe = ray.remote(num_cpus=0, max_retries=0)(nodecheck.node_environment)
+    refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote()
+            for n in nodes]
+    ready, pending = ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
+    if pending:
+        raise TimeoutError(f"{len(pending)} of {len(refs)} Ray node(s) did not run the environment check "
+                           f"within {timeout_s:.0f} s; see the nodes' logs (runtime_env_setup-*.log)")
+    envs = ray.get(refs)
+    for env, n in zip(envs, nodes, strict=True):  # the address the node joined with, not the host's first one
+        env["node_ip"] = n.get("NodeManagerAddress", env["node_ip"])
+    driver = nodecheck.environment()
+    fatal, other = [], []
+    for env in envs:
+        problems = nodecheck.mismatches(driver, env)
+        code = [p for p in problems if p.startswith("mav_sat")]
+        if code:
+            fatal.append(nodecheck.describe(env, problems))
+        elif problems:
+            other.append(nodecheck.describe(env, problems))
+    if fatal:
+        raise ValueError("Ray node(s) cannot run this mav_sat: " + " | ".join(fatal)
+                         + "; ship the code (drop --no-ray-ship-code) or install this mav_sat on every node")
+    if other:
+        log.warning("Ray node(s) differ from the driver, weights may differ from a run elsewhere: %s",
+                    " | ".join(other))
+    log.info("ray: %d node(s) with CPUs checked, mav_sat source sha256 %s", len(envs),
+             (driver["mav_sat"] or {}).get("source_sha256", "?")[:12])
+    return envs
+
+
+def make_backend(name: str, workers: int | None = None, address: str | None = None,
+                 ship_code: bool = True) -> LocalBackend | RayBackend:
     """The backend called ``name`` (``"local"`` or ``"ray"``)."""
     if name == "local":
         if address is not None:
             raise ValueError("--address is for the ray backend; drop it or use --backend ray")
         return LocalBackend(workers)
     if name == "ray":
-        return RayBackend(address, num_cpus=workers)
+        if address is not None and workers is not None:
+            raise ValueError("--workers sets the CPUs of a local Ray; a cluster's are its nodes' (drop --workers)")
+        return RayBackend(address, num_cpus=workers, ship_code=ship_code)
     raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")

@@ -1,0 +1,193 @@
+"""A real multi-node Ray cluster on this machine, for the cluster tests.
+
+Every node is its own ``ray start --block`` process on 127.0.0.1, started in its own process
+group and stopped by killing that group (never ``ray stop``, which would end every Ray process
+on the machine, other people's included). The head has no CPUs, so every task runs on a worker
+node. Worker nodes run from a second virtual environment that has the project's dependencies
+at the same versions but not mav_sat (:func:`make_env_without_mav_sat`), as a machine of a
+real cluster would, and can be started in a private mount namespace where a directory of the
+driver's (the sweep's ``--out``) is covered by an empty tmpfs: a task that wrote there would
+write into the node's own empty directory, never into the driver's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import psutil
+
+START_TIMEOUT_S = 90.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def make_env_without_mav_sat(root: Path) -> Path:
+    """A virtual environment under ``root`` whose site-packages links every distribution of
+    this interpreter's (the project venv's) except mav_sat and its editable finder; returns its
+    python. Raises RuntimeError if mav_sat can still be imported there."""
+    base_python = Path(sys.base_prefix) / "bin" / f"python{sys.version_info.major}.{sys.version_info.minor}"
+    venv = root / "venv"
+    subprocess.run([str(base_python), "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    python = venv / "bin" / "python"
+    site = Path(subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               check=True, capture_output=True, text=True, timeout=60).stdout.strip())
+    ours = Path(sysconfig.get_paths()["purelib"])
+    for entry in ours.iterdir():
+        name = entry.name
+        if name.startswith("__editable__") or name.startswith("mav_sat") or name == "__pycache__":
+            continue
+        if name.endswith(".pth") and "mav_sat" in entry.read_text(errors="replace"):
+            continue
+        link = site / name
+        if not link.exists():
+            link.symlink_to(entry)
+    probe = subprocess.run([str(python), "-c", "import mav_sat"], cwd=root, capture_output=True, text=True,
+                           timeout=60, env=clean_env())
+    if probe.returncode == 0:
+        raise RuntimeError(f"mav_sat is importable in {venv}; the worker node would not need the shipped code")
+    deps = subprocess.run([str(python), "-c", "import numpy, numba, ray, scipy"], cwd=root, capture_output=True,
+                          text=True, timeout=120, env=clean_env())
+    if deps.returncode != 0:
+        raise RuntimeError(f"{venv} lacks a dependency: {deps.stderr.strip().splitlines()[-1:]}")
+    return python
+
+
+def clean_env() -> dict[str, str]:
+    """This process's environment without what would let a node import the driver's code."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_") and k != "PYTHONPATH"}
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    return env
+
+
+@dataclass
+class Node:
+    """One ``ray start --block`` process (the leader of its own process group)."""
+
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+
+    def raylet_pid(self) -> int:
+        for child in psutil.Process(self.proc.pid).children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                if child.name() == "raylet":
+                    return child.pid
+        raise RuntimeError(f"node {self.name}: no raylet among the children of pid {self.proc.pid}")
+
+    def kill_raylet(self) -> int:
+        pid = self.raylet_pid()
+        os.kill(pid, signal.SIGKILL)
+        return pid
+
+    def stop(self) -> None:
+        """SIGKILL the node's process group and any of its processes that left the group."""
+        try:
+            family = psutil.Process(self.proc.pid).children(recursive=True)
+        except psutil.Error:
+            family = []
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        for p in family:
+            with contextlib.suppress(psutil.Error):
+                p.kill()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(timeout=30)
+
+
+class LocalCluster:
+    """Head (0 CPUs, project python) plus worker nodes (1 CPU each, python without mav_sat)."""
+
+    def __init__(self, root: Path | None = None) -> None:
+        # short: Ray's socket paths under the temp dir must fit in 107 bytes
+        self.root = Path(tempfile.mkdtemp(prefix="mr", dir="/tmp")) if root is None else root
+        self.port = free_port()
+        self.address = f"127.0.0.1:{self.port}"
+        self.nodes: list[Node] = []
+        self.worker_python: Path | None = None
+
+    def _ports(self) -> list[str]:
+        return ["--node-manager-port", str(free_port()), "--object-manager-port", str(free_port()),
+                "--dashboard-agent-listen-port", str(free_port()), "--dashboard-agent-grpc-port", str(free_port()),
+                "--metrics-export-port", str(free_port()), "--runtime-env-agent-port", str(free_port())]
+
+    def _start(self, name: str, argv: list[str], prefix: list[str] = ()) -> Node:  # type: ignore[assignment]
+        log = self.root / f"{name}.log"
+        with open(log, "wb") as fh:
+            proc = subprocess.Popen([*prefix, *argv], stdout=fh, stderr=subprocess.STDOUT, cwd=self.root,
+                                    env=clean_env(), start_new_session=True)
+        node = Node(name, proc, log)
+        self.nodes.append(node)
+        return node
+
+    def start_head(self) -> Node:
+        tmp = self.root / "h"
+        argv = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--num-cpus", "0",
+                "--node-ip-address", "127.0.0.1", "--port", str(self.port), "--include-dashboard", "false",
+                "--ray-client-server-port", str(free_port()), "--temp-dir", str(tmp), "--disable-usage-stats",
+                *self._ports(), "--block"]
+        node = self._start("head", argv)
+        self.wait_for_nodes(1)
+        return node
+
+    def add_worker(self, name: str, num_cpus: int = 1, hide: Path | None = None) -> Node:
+        """A worker node; ``hide``: a directory the node sees as an empty tmpfs."""
+        if self.worker_python is None:
+            self.worker_python = make_env_without_mav_sat(self.root / "env")
+        tmp = self.root / name
+        argv = [str(self.worker_python), "-m", "ray.scripts.scripts", "start", "--address", self.address,
+                "--num-cpus", str(num_cpus), "--node-ip-address", "127.0.0.1", "--temp-dir", str(tmp),
+                "--disable-usage-stats", *self._ports(), "--block"]
+        prefix: list[str] = []
+        if hide is not None:
+            hide.mkdir(parents=True, exist_ok=True)
+            script = 'mount -t tmpfs tmpfs "$0" && exec "$@"'
+            prefix = ["unshare", "--mount", "--propagation", "private", "sh", "-c", script, str(hide)]
+        alive = self.alive_nodes()
+        node = self._start(name, argv, prefix)
+        self.wait_for_nodes(alive + 1)
+        return node
+
+    def alive_nodes(self) -> int:
+        """Nodes the GCS lists as alive. Asked with Ray's GCS client (not public API, used only as
+        a readiness probe): the test process must not become a driver of the cluster."""
+        from ray._raylet import GcsClient
+        from ray.core.generated.gcs_pb2 import GcsNodeInfo
+
+        try:
+            info = GcsClient(address=self.address).get_all_node_info(timeout=5)
+        except Exception:  # the GCS is not up yet
+            return 0
+        return sum(n.state == GcsNodeInfo.ALIVE for n in info.values())
+
+    def wait_for_nodes(self, n: int) -> None:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            for node in self.nodes:
+                if node.proc.poll() is not None:
+                    raise RuntimeError(f"ray node {node.name} exited ({node.proc.returncode}): "
+                                       f"{node.log.read_text(errors='replace')[-2000:]}")
+            if self.alive_nodes() >= n:
+                return
+            time.sleep(0.5)
+        raise TimeoutError(f"{n} ray node(s) not alive at {self.address} within {START_TIMEOUT_S} s")
+
+    def stop(self) -> None:
+        for node in reversed(self.nodes):
+            node.stop()
+        self.nodes.clear()
+        shutil.rmtree(self.root, ignore_errors=True)
