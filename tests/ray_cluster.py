@@ -110,7 +110,15 @@ class Node:
 
 
 class LocalCluster:
-    """Head (0 CPUs, project python) plus worker nodes (1 CPU each, python without mav_sat)."""
+    """Head (0 CPUs, project python) plus worker nodes (1 CPU each, python without mav_sat),
+    all in one private network namespace whose only interface is loopback.
+
+    Why a namespace: Ray 2.6x replaces ``--node-ip-address 127.0.0.1`` by the host's routable
+    address (``resolve_ip_for_localhost``) and its servers listen on every interface; inside
+    ``unshare --net`` the host's address does not exist, so every node registers as 127.0.0.1
+    and nothing is reachable from, or sent to, outside. The head's ``unshare`` creates the
+    namespace; workers and drivers join it with ``nsenter`` (:meth:`command`).
+    """
 
     def __init__(self, root: Path | None = None) -> None:
         # short: Ray's socket paths under the temp dir must fit in 107 bytes
@@ -119,16 +127,23 @@ class LocalCluster:
         self.address = f"127.0.0.1:{self.port}"
         self.nodes: list[Node] = []
         self.worker_python: Path | None = None
+        self._netns: str | None = None
 
     def _ports(self) -> list[str]:
         return ["--node-manager-port", str(free_port()), "--object-manager-port", str(free_port()),
                 "--dashboard-agent-listen-port", str(free_port()), "--dashboard-agent-grpc-port", str(free_port()),
                 "--metrics-export-port", str(free_port()), "--runtime-env-agent-port", str(free_port())]
 
-    def _start(self, name: str, argv: list[str], prefix: list[str] = ()) -> Node:  # type: ignore[assignment]
+    def command(self, argv: list[str]) -> list[str]:
+        """``argv`` run inside the cluster's network namespace."""
+        if self._netns is None:
+            raise RuntimeError("start the head first")
+        return ["nsenter", f"--net={self._netns}", *argv]
+
+    def _start(self, name: str, argv: list[str]) -> Node:
         log = self.root / f"{name}.log"
         with open(log, "wb") as fh:
-            proc = subprocess.Popen([*prefix, *argv], stdout=fh, stderr=subprocess.STDOUT, cwd=self.root,
+            proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, cwd=self.root,
                                     env=clean_env(), start_new_session=True)
         node = Node(name, proc, log)
         self.nodes.append(node)
@@ -140,7 +155,9 @@ class LocalCluster:
                 "--node-ip-address", "127.0.0.1", "--port", str(self.port), "--include-dashboard", "false",
                 "--ray-client-server-port", str(free_port()), "--temp-dir", str(tmp), "--disable-usage-stats",
                 *self._ports(), "--block"]
-        node = self._start("head", argv)
+        netns = ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh"]
+        node = self._start("head", [*netns, *argv])
+        self._netns = f"/proc/{node.proc.pid}/ns/net"
         self.wait_for_nodes(1)
         return node
 
@@ -152,39 +169,47 @@ class LocalCluster:
         argv = [str(self.worker_python), "-m", "ray.scripts.scripts", "start", "--address", self.address,
                 "--num-cpus", str(num_cpus), "--node-ip-address", "127.0.0.1", "--temp-dir", str(tmp),
                 "--disable-usage-stats", *self._ports(), "--block"]
-        prefix: list[str] = []
         if hide is not None:
             hide.mkdir(parents=True, exist_ok=True)
-            script = 'mount -t tmpfs tmpfs "$0" && exec "$@"'
-            prefix = ["unshare", "--mount", "--propagation", "private", "sh", "-c", script, str(hide)]
-        alive = self.alive_nodes()
-        node = self._start(name, argv, prefix)
-        self.wait_for_nodes(alive + 1)
+            argv = ["unshare", "--mount", "--propagation", "private", "sh", "-c",
+                    'mount -t tmpfs tmpfs "$0" && exec "$@"', str(hide), *argv]
+        node = self._start(name, self.command(argv))
+        self.wait_for_nodes(sum(n.proc.poll() is None for n in self.nodes))
         return node
 
-    def alive_nodes(self) -> int:
-        """Nodes the GCS lists as alive. Asked with Ray's GCS client (not public API, used only as
-        a readiness probe): the test process must not become a driver of the cluster."""
-        from ray._raylet import GcsClient
-        from ray.core.generated.gcs_pb2 import GcsNodeInfo
-
-        try:
-            info = GcsClient(address=self.address).get_all_node_info(timeout=5)
-        except Exception:  # the GCS is not up yet
-            return 0
-        return sum(n.state == GcsNodeInfo.ALIVE for n in info.values())
-
     def wait_for_nodes(self, n: int) -> None:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            for node in self.nodes:
-                if node.proc.poll() is not None:
-                    raise RuntimeError(f"ray node {node.name} exited ({node.proc.returncode}): "
-                                       f"{node.log.read_text(errors='replace')[-2000:]}")
-            if self.alive_nodes() >= n:
-                return
-            time.sleep(0.5)
-        raise TimeoutError(f"{n} ray node(s) not alive at {self.address} within {START_TIMEOUT_S} s")
+        """Until the GCS lists ``n`` alive nodes. Asked by a probe process inside the namespace
+        with Ray's GCS client (not public API; a readiness probe only, so that this process
+        never becomes a driver of the cluster)."""
+        probe = (
+            "import sys, time\n"
+            "from ray._raylet import GcsClient\n"
+            "from ray.core.generated.gcs_pb2 import GcsNodeInfo\n"
+            f"deadline = time.monotonic() + {START_TIMEOUT_S}\n"
+            "while time.monotonic() < deadline:\n"
+            "    try:\n"
+            f"        info = GcsClient(address='{self.address}').get_all_node_info(timeout=5)\n"
+            f"        if sum(i.state == GcsNodeInfo.ALIVE for i in info.values()) >= {n}:\n"
+            "            sys.exit(0)\n"
+            "    except Exception:\n"
+            "        pass\n"
+            "    time.sleep(0.5)\n"
+            "sys.exit(1)\n")
+        proc = subprocess.Popen(self.command([sys.executable, "-c", probe]), env=clean_env(), cwd=self.root,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            while proc.poll() is None:
+                for node in self.nodes:
+                    if node.proc.poll() is not None:
+                        raise RuntimeError(f"ray node {node.name} exited ({node.proc.returncode}): "
+                                           f"{node.log.read_text(errors='replace')[-2000:]}")
+                time.sleep(0.5)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(timeout=10)
+        if proc.returncode != 0:
+            raise TimeoutError(f"{n} ray node(s) not alive at {self.address} within {START_TIMEOUT_S} s")
 
     def stop(self) -> None:
         for node in reversed(self.nodes):
