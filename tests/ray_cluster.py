@@ -67,6 +67,11 @@ def make_env_without_mav_sat(root: Path) -> Path:
     return python
 
 
+def loopback_only(argv: list[str]) -> list[str]:
+    """``argv`` run in a new network namespace whose only interface is loopback (brought up)."""
+    return ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *argv]
+
+
 def clean_env() -> dict[str, str]:
     """This process's environment without what would let a node import the driver's code."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_") and k != "PYTHONPATH"}
@@ -155,8 +160,7 @@ class LocalCluster:
                 "--node-ip-address", "127.0.0.1", "--port", str(self.port), "--include-dashboard", "false",
                 "--ray-client-server-port", str(free_port()), "--temp-dir", str(tmp), "--disable-usage-stats",
                 *self._ports(), "--block"]
-        netns = ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh"]
-        node = self._start("head", [*netns, *argv])
+        node = self._start("head", loopback_only(argv))
         self._netns = f"/proc/{node.proc.pid}/ns/net"
         self.wait_for_nodes(1)
         return node

@@ -9,8 +9,10 @@ worker or the order: the same sweep gives the same weights, bit for bit, on eith
   as Ray's are; no state inherited by ``fork``), one per core by default. The compiled
   kernels come from numba's on-disk cache, so a worker pays the compile once per machine.
 * :class:`RayBackend`: the optional ``ray`` extra. Connects to ``address`` (``"auto"``,
-  ``"HOST:PORT"``, ``"ray://HOST:10001"``), or starts a local instance on 127.0.0.1 when no
-  address is given, and shuts down only an instance it started. With an address the driver
+  ``"HOST:PORT"``, ``"ray://HOST:10001"``), or starts a local instance when no address is
+  given, and shuts down only an instance it started. (Ray 2.6x registers a node under the
+  host's routable address even when told 127.0.0.1 and listens on every interface; to keep a
+  Ray on loopback, run it in a network namespace that has only loopback, as the tests do.) With an address the driver
   ships its mav_sat in the job's runtime environment (``py_modules``): a node needs the
   dependencies (numpy, numba, scipy, highspy, Ray) at the driver's versions, not the package.
   Before any task, one small task per node (:mod:`.nodecheck`) compares the node's Python,
@@ -94,7 +96,7 @@ class RayBackend:
 
     Args:
         address: A running cluster (``"auto"``, ``"HOST:PORT"`` of the head's GCS, or
-            ``"ray://HOST:10001"``); None starts a local instance on 127.0.0.1.
+            ``"ray://HOST:10001"``); None starts a local instance.
         num_cpus: CPUs of a local instance (None: every core).
         ship_code: With ``address``, send the driver's mav_sat to the cluster in the job's
             runtime environment (``py_modules``), so nodes need only the dependencies. False for
@@ -133,7 +135,7 @@ class RayBackend:
         if not ray.is_initialized():
             if self.address is None:
                 ray.init(num_cpus=self.num_cpus or default_workers(), include_dashboard=False,
-                         _node_ip_address="127.0.0.1", logging_level=logging.WARNING)
+                         logging_level=logging.WARNING)
             else:
                 ray.init(address=self.address, runtime_env=self.runtime_env(), logging_level=logging.WARNING)
             self._started = True
@@ -209,7 +211,8 @@ def check_nodes(timeout_s: float) -> list[dict[str, Any]]:
     if other:
         log.warning("Ray node(s) differ from the driver, weights may differ from a run elsewhere: %s",
                     " | ".join(other))
-    log.info("ray: %d node(s) with CPUs checked, mav_sat source sha256 %s", len(envs),
+    log.info("ray: %d node(s) with CPUs checked (%s), mav_sat source sha256 %s", len(envs),
+             ", ".join(sorted(str(e["node_ip"]) for e in envs)),
              (driver["mav_sat"] or {}).get("source_sha256", "?")[:12])
     return envs
 
