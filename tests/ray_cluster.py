@@ -27,7 +27,7 @@ from pathlib import Path
 
 import psutil
 
-START_TIMEOUT_S = 90.0
+START_TIMEOUT_S = 180.0  # a loaded 2-core machine has taken 25 s per node
 
 
 def free_port() -> int:
@@ -213,7 +213,9 @@ class LocalCluster:
                 proc.kill()
             proc.wait(timeout=10)
         if proc.returncode != 0:
-            raise TimeoutError(f"{n} ray node(s) not alive at {self.address} within {START_TIMEOUT_S} s")
+            last = self.nodes[-1]
+            raise TimeoutError(f"{n} ray node(s) not alive at {self.address} within {START_TIMEOUT_S} s; "
+                               f"{last.name}'s log ends: {last.log.read_text(errors='replace')[-1500:]}")
 
     def stop(self) -> None:
         for node in reversed(self.nodes):
