@@ -67,6 +67,16 @@ def make_env_without_mav_sat(root: Path) -> Path:
     return python
 
 
+def namespaces_missing() -> str | None:
+    """Why this process cannot create the network and mount namespaces the cluster needs, or
+    None if it can (root, or CAP_SYS_ADMIN, with unshare and nsenter installed)."""
+    for tool in ("unshare", "nsenter", "ip"):
+        if shutil.which(tool) is None:
+            return f"{tool} is not installed"
+    r = subprocess.run(["unshare", "--net", "--mount", "true"], capture_output=True, text=True, timeout=30)
+    return None if r.returncode == 0 else f"unshare --net --mount failed: {r.stderr.strip()}"
+
+
 def loopback_only(argv: list[str]) -> list[str]:
     """``argv`` run in a new network namespace whose only interface is loopback (brought up)."""
     return ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *argv]
@@ -76,6 +86,7 @@ def clean_env() -> dict[str, str]:
     """This process's environment without what would let a node import the driver's code."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_") and k != "PYTHONPATH"}
     env["RAY_USAGE_STATS_ENABLED"] = "0"
+    env["RAY_raylet_start_wait_time_s"] = str(int(START_TIMEOUT_S))  # the default 30 s is short on a loaded machine
     return env
 
 

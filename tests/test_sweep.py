@@ -183,7 +183,10 @@ def test_local_and_ray_give_identical_weights(tmp_path: Path) -> None:
     """A local Ray instance (started by the backend, shut down by it when the driver ends),
     pinned to loopback: the driver runs in a network namespace whose only interface is lo."""
     pytest.importorskip("ray")
-    from ray_cluster import loopback_only
+    from ray_cluster import loopback_only, namespaces_missing
+
+    if (why := namespaces_missing()) is not None:
+        pytest.skip(f"pinning Ray to loopback needs a network namespace: {why}")
 
     grid = tiny_grid(agents=(2,), rewards=("G", "D"), runs=2, base_seed=11)
     local = run_tasks(grid.train_tasks(), tmp_path / "local", LocalBackend(2), progress=False)
@@ -207,3 +210,22 @@ def test_local_and_ray_give_identical_weights(tmp_path: Path) -> None:
     assert json.loads(result_path(tmp_path / "ray", k).read_text())["run"]["backend"] == "ray"
     # different seeds do give different weights (the comparison is not vacuous)
     assert not np.array_equal(a[grid.train_key(2, "D", 0)], a[grid.train_key(2, "D", 1)])
+
+
+def test_node_check_names_every_difference_in_one_line() -> None:
+    from mav_sat.experiments.sweep import nodecheck
+
+    driver = nodecheck.environment()
+    assert driver["mav_sat"] is not None and driver["packages"]["numpy"] == np.__version__
+    assert nodecheck.mismatches(driver, driver) == []
+    node = {**driver, "python": "3.10.0", "packages": {**driver["packages"], "numpy": "1.26.4", "numba": None},
+            "mav_sat": None, "node_ip": "10.0.0.2", "node_id": "abcdef0123456789"}
+    problems = nodecheck.mismatches(driver, node)
+    assert problems == [f"python 3.10.0 (driver {driver['python']})", f"numpy 1.26.4 (driver {np.__version__})",
+                        f"numba missing (driver {driver['packages']['numba']})", "mav_sat cannot be imported"]
+    line = nodecheck.describe(node, problems)
+    assert line.startswith("node 10.0.0.2 (id abcdef01): python 3.10.0") and "\n" not in line
+    other = {**driver, "mav_sat": {"path": "/srv/old/mav_sat", "source_sha256": "0" * 64}}
+    assert nodecheck.mismatches(driver, other) == [
+        f"mav_sat at /srv/old/mav_sat has other source (sha256 000000000000, driver "
+        f"{driver['mav_sat']['source_sha256'][:12]})"]

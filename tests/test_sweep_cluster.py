@@ -30,7 +30,7 @@ from mav_sat.policy import load_policy
 
 pytest.importorskip("ray")
 
-from ray_cluster import LocalCluster, Node  # noqa: E402 (after the importorskip)
+from ray_cluster import LocalCluster, Node, namespaces_missing  # noqa: E402 (after the importorskip)
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 SWEEP = ["--agents", "2", "--reward", "G,D", "--runs", "2", "--episodes", "300", "--seed", "3",
@@ -50,6 +50,8 @@ def weights(out: Path, tasks: list[Task]) -> dict[str, bytes]:
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[LocalCluster]:
+    if (why := namespaces_missing()) is not None:
+        pytest.skip(f"a loopback-only cluster needs network and mount namespaces: {why}")
     c = LocalCluster()
     try:
         c.start_head()
