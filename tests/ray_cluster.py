@@ -27,6 +27,9 @@ from pathlib import Path
 
 import psutil
 
+#: Per node; Ray's default (30 % of RAM, in /dev/shm) for each of several nodes on one machine
+#: is more than the machine has. Sweep results are about 0.5 MB each.
+OBJECT_STORE_BYTES = 200 * 1024 * 1024
 START_TIMEOUT_S = 180.0  # a loaded 2-core machine has taken 25 s per node
 
 
@@ -146,7 +149,8 @@ class LocalCluster:
         self._netns: str | None = None
 
     def _ports(self) -> list[str]:
-        return ["--node-manager-port", str(free_port()), "--object-manager-port", str(free_port()),
+        return ["--object-store-memory", str(OBJECT_STORE_BYTES),
+                "--node-manager-port", str(free_port()), "--object-manager-port", str(free_port()),
                 "--dashboard-agent-listen-port", str(free_port()), "--dashboard-agent-grpc-port", str(free_port()),
                 "--metrics-export-port", str(free_port()), "--runtime-env-agent-port", str(free_port())]
 
