@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shlex
 import sys
 from pathlib import Path
@@ -46,8 +47,9 @@ def run(args: argparse.Namespace) -> int:
                            ship_code=args.ray_ship_code)
     command = _command_line(sys.argv)
     try:
-        table = reproduce(cfg, args.run_dir, args.out, backend, retries=args.retries,
-                          progress=not args.no_progress, command=command)
+        with contextlib.redirect_stdout(sys.stderr):  # Ray's cluster events: see commands/sweep.py
+            table = reproduce(cfg, args.run_dir, args.out, backend, retries=args.retries,
+                              progress=not args.no_progress, command=command)
     except RuntimeError as exc:
         print(f"mav-sat reproduce: {exc}", file=sys.stderr)
         return 1

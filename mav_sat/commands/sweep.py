@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections.abc import Callable
@@ -70,9 +71,12 @@ def run(args: argparse.Namespace) -> int:
     backend = make_backend(args.backend, workers=args.workers, address=args.address,
                            ship_code=args.ray_ship_code)
     out: Path = args.out
-    report = run_tasks(grid.train_tasks(), out, backend, retries=args.retries,
-                       progress=not args.no_progress, desc=f"sweep ({args.backend})",
-                       manifest={"grid": grid.to_dict(), "backend": args.backend})
+    # Ray prints a cluster's events (a node lost, ...) on the driver's stdout: send them to
+    # stderr with the other diagnostics, so stdout carries only the summary (--json stays JSON)
+    with contextlib.redirect_stdout(sys.stderr):
+        report = run_tasks(grid.train_tasks(), out, backend, retries=args.retries,
+                           progress=not args.no_progress, desc=f"sweep ({args.backend})",
+                           manifest={"grid": grid.to_dict(), "backend": args.backend})
     rows = cell_summary(grid, report.results)
     summary = {"out": str(out), "tasks": len(report.results) + len(report.failed),
                "ran": len(report.ran), "skipped": len(report.skipped), "failed": report.failed,
