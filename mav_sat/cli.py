@@ -1,8 +1,11 @@
 """The ``mav-sat`` command: a thin dispatcher over ``mav_sat.commands``.
 
 ``main(argv)`` is importable and returns an exit code, so tests call it in-process.
-Errors a user can fix (bad arguments, bad files) print one clear line and exit 2; nothing
-is half-written when they happen.
+Errors a user can fix (:class:`mav_sat.errors.UserError`: bad arguments, bad files, a missing
+extra) and the environment's refusals (``OSError``: a file that cannot be read or written, a
+port in use) print one clear line and exit 2 (with ``-v`` the traceback too); nothing is
+half-written when they happen. Any other exception is a bug: its traceback is printed, always,
+and the exit code is 1.
 """
 
 from __future__ import annotations
@@ -11,7 +14,14 @@ import argparse
 import importlib
 import logging
 import sys
+import traceback
 from collections.abc import Sequence
+
+from mav_sat import __version__
+from mav_sat._util.cli_options import HelpFormatter, attach_negative_values
+from mav_sat.errors import UserError
+
+__all__ = ["COMMANDS", "UserError", "build_parser", "main", "parse_args"]
 
 #: Sub-commands, in help order; each names its module in ``mav_sat.commands``.
 COMMANDS: tuple[str, ...] = (
@@ -26,42 +36,63 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
-class UserError(Exception):
-    """An error the user can fix; printed without a traceback."""
-
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``mav-sat`` parser; with ``only``, just that command gets its options (the others
+    are listed, empty), so a command does not pay for importing the others' configurations
+    (``fly``'s pulls in the controller, filterpy and scipy)."""
     parser = argparse.ArgumentParser(
         prog="mav-sat",
         description="Cooperative search and track of rogue drones (Valianti et al.): "
         "train, evaluate, optimise, fly.",
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output (-v info, -vv debug); tracebacks of user errors too")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         mod = importlib.import_module(f"mav_sat.commands.{name.replace('-', '_')}")
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP,
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-        mod.add_arguments(p)
+                           formatter_class=HelpFormatter)
+        if only is None or only == name:
+            mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
 
 
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The parsed command line (``sys.argv[1:]`` when ``argv`` is None); an option's value
+    may start with a minus (``--area-origin -35.36,149.16,584``, ``--q-init -1e-3``)."""
+    args = attach_negative_values(sys.argv[1:] if argv is None else argv)
+    # the command is the first word that is not an option (the top-level options take no value)
+    command = next((a for a in args if not a.startswith("-")), None)
+    return build_parser(command if command in COMMANDS else None).parse_args(args)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     try:
         return int(args._run(args) or 0)
-    except (UserError, ValueError, FileNotFoundError) as exc:
-        print(f"mav-sat {args.command}: error: {exc}", file=sys.stderr)
+    except (UserError, OSError) as exc:
+        if args.verbose:
+            traceback.print_exc()
+        print(f"mav-sat {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"mav-sat {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: say where it came from, always
+        traceback.print_exc()
+        print(f"mav-sat {args.command}: internal error (a bug, not your input; please report it with "
+              f"the traceback above): {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 if __name__ == "__main__":

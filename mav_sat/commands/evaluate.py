@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 HELP = "score a policy file's greedy team on episodes (sampled from a seed, or an episodes file)"
 
@@ -46,27 +47,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from mav_sat.errors import UsageError, user_values
     from mav_sat.experiments.paper import paper_value
     from mav_sat.learning.episodes import resolve_episodes
     from mav_sat.learning.training import evaluate_policy
     from mav_sat.policy import load_policy
 
     if args.episodes is not None and args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     from mav_sat.viz import options_from_args
 
     if args.record_episodes < 1:
-        raise ValueError(f"--record-episodes must be >= 1, got {args.record_episodes}")
+        raise UsageError(f"--record-episodes must be >= 1, got {args.record_episodes}")
     if not args.p1_time_limit > 0:
-        raise ValueError(f"--p1-time-limit must be > 0 s, got {args.p1_time_limit}")
+        raise UsageError(f"--p1-time-limit must be > 0 s, got {args.p1_time_limit}")
     rec_options = options_from_args(args)
     policy = load_policy(args.policy)
-    episodes = resolve_episodes(policy.scenario, args.episodes, args.seed, args.episodes_file)
+    with user_values():
+        episodes = resolve_episodes(policy.scenario, args.episodes, args.seed, args.episodes_file)
     f = evaluate_policy(policy, episodes)
     recorded = _record(rec_options, policy, episodes, args.record_episodes, args.record_p1)
     n = policy.scenario.n_agents
     paper = paper_value(n, policy.reward) if policy.scenario.n_targets == 2 else None
-    result = {
+    result: dict[str, Any] = {
         "policy": str(args.policy), "agents": n, "targets": policy.scenario.n_targets,
         "reward": policy.reward, "mean_f": float(np.mean(f)), "std_f": float(np.std(f)),
         "n_episodes": int(f.size), "max_f": policy.scenario.max_f,
@@ -75,8 +78,9 @@ def run(args: argparse.Namespace) -> int:
         {"seed": 12345 if args.seed is None else args.seed},
         "paper_mean_f": paper[0] if paper else None, "paper_std_f": paper[1] if paper else None,
     }
-    if args.p1:
-        result.update(_p1(policy, episodes, f, args.p1_time_limit))
+    p1 = _p1(policy, episodes, f, args.p1_time_limit) if args.p1 else None
+    if p1:
+        result.update(p1)
     if recorded:
         result["recording"] = recorded
     if args.json:
@@ -89,11 +93,11 @@ def run(args: argparse.Namespace) -> int:
     if paper:
         print(f"  paper, Table 1 (N={n}, {policy.reward}): {paper[0]:.2f} ± {paper[1]:.2f} "
               f"(std over 20 training runs)")
-    if args.p1:
-        print(f"  P1 (optimum, known trajectories) on the same episodes: {result['p1_mean_f']:.2f} "
-              f"({result['p1_method']}, max gap {100 * result['p1_gap_max']:.2f} %); "
-              + (f"F / P1 = {100 * result['f_over_p1']:.1f} %" if result["f_over_p1"] is not None
-                 else "F / P1 undefined (P1 = 0)"))
+    if p1:
+        ratio = p1["f_over_p1"]
+        print(f"  P1 (optimum, known trajectories) on the same episodes: {p1['p1_mean_f']:.2f} "
+              f"({p1['p1_method']}, max gap {100 * p1['p1_gap_max']:.2f} %); "
+              + (f"F / P1 = {100 * ratio:.1f} %" if ratio is not None else "F / P1 undefined (P1 = 0)"))
     if recorded:
         print(f"  recorded {recorded['episodes']} episode(s) ({', '.join(recorded['labels'])})"
               + (f": open it with  rerun {recorded['save']}" if recorded.get("save") else ""))

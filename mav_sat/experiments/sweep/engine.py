@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from mav_sat._util.fileio import atomic_write_bytes, atomic_write_text
+from mav_sat.errors import UserError
 
 log = logging.getLogger(__name__)
 RESULT_VERSION = 1
@@ -78,7 +79,7 @@ class Task:
     code_version: str = ""
 
 
-class SweepMismatchError(ValueError):
+class SweepMismatchError(UserError, ValueError):
     """A result file in the sweep directory belongs to a different task definition."""
 
 
