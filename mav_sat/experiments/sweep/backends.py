@@ -40,11 +40,17 @@ import multiprocessing
 import os
 from typing import Any
 
+from mav_sat.errors import UserError
 from mav_sat.experiments.sweep import nodecheck
 from mav_sat.experiments.sweep.engine import TaskFn, execute
 
 log = logging.getLogger(__name__)
 BACKENDS = ("local", "ray")
+
+
+class ClusterError(UserError, ValueError):
+    """A Ray cluster that cannot run this sweep: no node with CPUs, a node that cannot import
+    this mav_sat, or Ray missing. Printed as one line by ``mav-sat``."""
 
 
 def default_workers() -> int:
@@ -131,7 +137,7 @@ class RayBackend:
         try:
             import ray
         except ImportError as exc:
-            raise ValueError("the ray backend needs Ray: pip install 'mav_sat[ray]'") from exc
+            raise ClusterError("the ray backend needs Ray: pip install 'mav_sat[ray]'") from exc
         if not ray.is_initialized():
             if self.address is None:
                 ray.init(num_cpus=self.num_cpus or default_workers(), include_dashboard=False,
@@ -175,7 +181,7 @@ def check_nodes(timeout_s: float) -> list[dict[str, Any]]:
     differ from a run elsewhere.
 
     Raises:
-        ValueError: no node has CPUs, or a node's mav_sat is missing or different.
+        ClusterError: no node has CPUs, or a node's mav_sat is missing or different.
         TimeoutError: a node did not answer within ``timeout_s``.
     """
     import ray
@@ -184,7 +190,7 @@ def check_nodes(timeout_s: float) -> list[dict[str, Any]]:
     ray.cloudpickle.register_pickle_by_value(nodecheck)  # runs where mav_sat is missing, too
     nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) > 0]
     if not nodes:
-        raise ValueError("the Ray cluster has no alive node with CPUs; start a worker node with "
+        raise ClusterError("the Ray cluster has no alive node with CPUs; start a worker node with "
                          "'ray start --address HEAD:PORT' (see docs/cluster.md)")
     probe = ray.remote(num_cpus=0, max_retries=0)(nodecheck.node_environment)
     refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote()
@@ -206,7 +212,7 @@ def check_nodes(timeout_s: float) -> list[dict[str, Any]]:
         elif problems:
             other.append(nodecheck.describe(env, problems))
     if fatal:
-        raise ValueError("Ray node(s) cannot run this mav_sat: " + " | ".join(fatal)
+        raise ClusterError("Ray node(s) cannot run this mav_sat: " + " | ".join(fatal)
                          + "; ship the code (drop --no-ray-ship-code) or install this mav_sat on every node")
     if other:
         log.warning("Ray node(s) differ from the driver, weights may differ from a run elsewhere: %s",
