@@ -175,13 +175,23 @@ class MavClient:
             if time.monotonic() > deadline + 1.0:  # a flood: stop discarding, bounded
                 return
 
-    def command(self, target: int, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
-        """COMMAND_LONG to ``target``; returns the MAV_RESULT of its COMMAND_ACK."""
+    def command(self, target: int, cmd: int, *params: float, timeout_s: float = 10.0) -> int:
+        """COMMAND_LONG to ``target``; returns the MAV_RESULT of its COMMAND_ACK (the default
+        bound only stops a hung test; a test that expects no answer passes a short one)."""
         p = list(params) + [0.0] * (7 - len(params))
         self.drain()  # a full receive buffer would drop the acknowledgement
         self.mav.command_long_send(target, 1, cmd, 0, *p)
         ack = self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout_s, sysid=target)
         return int(ack.result)
+
+    def request_streams(self, target: int, hz: float = 10.0,
+                        ids: tuple[int, ...] = (1, 2, 30, 32, 33, 242, 245)) -> None:
+        """SET_MESSAGE_INTERVAL for each message id (default SYS_STATUS, SYSTEM_TIME, ATTITUDE,
+        LOCAL_POSITION_NED, GLOBAL_POSITION_INT, HOME_POSITION, EXTENDED_SYS_STATE) at ``hz``:
+        an ArduCopter (and the sitl's ArduPilot persona) streams only HEARTBEAT until asked."""
+        for mid in ids:
+            if self.command(target, 511, mid, 1e6 / hz) != 0:
+                raise RuntimeError(f"SET_MESSAGE_INTERVAL {mid} refused by system {target}")
 
     def close(self) -> None:
         self.conn.close()

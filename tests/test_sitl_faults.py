@@ -20,7 +20,7 @@ def test_link_faults_heartbeat_kill_and_sensor_blackout(tmp_path):
     args = ["--vehicles", "3", "--autopilot", "px4", "--speedup", "10",
             "--fault", "offboard@0:delay_ms=2000,dup=1", "--fault", "offboard@1:loss=1",
             "--fault", "gcs:corrupt=1", "--fault", "swarm@2:loss=1", "--fault", "ranging@2:loss=1",
-            "--kill-heartbeat", "2@3", "--sensor-blackout", "0@2-4"]
+            "--kill-heartbeat", "2@3", "--sensor-blackout", "0@2-4", "--hub-positions"]
     # every client listens before the sitl starts: vehicle 2's heartbeats of t = 0..3 s (simulated)
     # last 0.3 s of wall time, however slowly the sitl's process starts on a busy host
     ports = port_block()
@@ -93,7 +93,8 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
     key_file = tmp_path / "key.hex"
     key_file.write_text(key.hex())
     with SitlProcess(["--vehicles", "1", "--autopilot", "ardupilot", "--speedup", "10",
-                      "--signing-key", str(key_file)], log_path=tmp_path / "sitl.log") as s:
+                      "--signing-key", str(key_file), "--ekf-origin-east-m", "3", "--ekf-origin-north-m", "-2"],
+                     log_path=tmp_path / "sitl.log") as s:
         port = s.ports.offboard_base
         intruder = MavClient(port)
         try:
@@ -114,8 +115,10 @@ def test_signing_rejects_clients_without_the_key(tmp_path):
         try:
             hb = owner.wait("HEARTBEAT", timeout_s=3, sysid=1)
             assert not hb.base_mode & 128 and hb.custom_mode == 0  # still disarmed, STABILIZE
+            owner.request_streams(1, ids=(32,))  # a stock ArduCopter streams only HEARTBEAT
             p = owner.wait("LOCAL_POSITION_NED", timeout_s=3, sysid=1)
-            assert (p.x, p.y, p.z) == (0.0, 0.0, 0.0)
+            # on the ground at home, 3 m west and 2 m north of the EKF origin
+            assert (p.x, p.y, p.z) == (2.0, -3.0, 0.0)
             # one more unsigned message now that the owner listens: the next 10 s (simulated) report
             # comes to it, whenever the reports of the intruder's ones went out on this host
             raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
