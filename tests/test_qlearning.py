@@ -16,10 +16,10 @@ from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 from mav_sat.learning.training import TrainConfig
 
 
-@pytest.mark.parametrize(("n", "m", "reward", "share", "empty"),
-                         [(2, 2, "D", True, 0.0), (4, 2, "G", True, 0.0), (3, 3, "D", False, -5.0),
-                          (4, 2, "D", True, 70.0)])
-def test_kernel_equals_reference_weights_and_scores(n, m, reward, share, empty):
+@pytest.mark.parametrize(("n", "m", "reward", "share", "empty", "shaping"),
+                         [(2, 2, "D", True, 0.0, 0.0), (4, 2, "G", True, 0.0, 0.0), (3, 3, "D", False, -5.0, 0.0),
+                          (4, 2, "D", True, 70.0, 0.0), (3, 4, "D", True, 0.0, 0.05)])
+def test_kernel_equals_reference_weights_and_scores(n, m, reward, share, empty, shaping):
     sc = Scenario(n_agents=n, n_targets=m, share_detections=share,
                   target_entry="all_sides" if m > 2 else "west_east")
     coder = TileCoder.build(TileCoderConfig(bits=5))
@@ -32,10 +32,11 @@ def test_kernel_equals_reference_weights_and_scores(n, m, reward, share, empty):
     f_kernel = np.empty(e)
     hyper = (0.5, 0.999, 0.4, 0.999, 0.9)
     cfg = TrainConfig(reward=reward, alpha0=hyper[0], alpha_decay=hyper[1], epsilon0=hyper[2],
-                      epsilon_decay=hyper[3], gamma=hyper[4], empty_distance_m=empty)
+                      epsilon_decay=hyper[3], gamma=hyper[4], empty_distance_m=empty,
+                      shaping_per_m=shaping)
     args = kernel_args(sc, coder, cfg)
     ql.train_chunk(w_kernel, traj, rand, 7, *args.train, f_kernel)
-    f_ref = ref.train_reference(sc, coder, w_ref, traj, rand, 7, *hyper, reward, empty)
+    f_ref = ref.train_reference(sc, coder, w_ref, traj, rand, 7, *hyper, reward, empty, shaping)
     assert np.any(w_kernel != 0.01), "training changed nothing: the test would prove nothing"
     np.testing.assert_array_equal(w_kernel, w_ref)
     np.testing.assert_array_equal(f_kernel, f_ref)
@@ -76,7 +77,8 @@ def test_legal_mask_at_corner():
 
 # kernel parameter name -> field of HyperArgs / SceneArgs (the kernel's names are short)
 KERNEL_NAMES = {"alpha0": "alpha0", "alpha_decay": "alpha_decay", "eps0": "epsilon0", "eps_decay": "epsilon_decay",
-                "gamma": "gamma", "reward_d": "reward_d", "share": "share_detections", "r0": "detection_radius_m",
+                "gamma": "gamma", "reward_d": "reward_d",
+                "shaping_per_m": "shaping_per_m", "share": "share_detections", "r0": "detection_radius_m",
                 "area_x": "area_x_m", "area_y": "area_y_m", "start_x": "start_x_m", "start_y": "start_y_m",
                 "deltas": "action_deltas_m", "empty_dist": "empty_distance_m", "inv_width": "inv_width",
                 "thr": "thresholds", "mult": "mult", "salt": "salt", "bits": "bits"}
@@ -96,9 +98,9 @@ def test_kernel_args_come_from_the_configuration():
                   share_detections=False)
     coder = TileCoder.build(TileCoderConfig(bits=6))
     cfg = TrainConfig(reward="G", alpha0=0.5, alpha_decay=0.9, epsilon0=0.1, epsilon_decay=0.8, gamma=0.7,
-                      empty_distance_m=-3.0)
+                      empty_distance_m=-3.0, shaping_per_m=0.25)
     hyper, scene = kernel_args(sc, coder, cfg)
-    assert hyper == (0.5, 0.9, 0.1, 0.8, 0.7, False)
+    assert hyper == (0.5, 0.9, 0.1, 0.8, 0.7, False, 0.25)
     assert (scene.share_detections, scene.detection_radius_m, scene.area_x_m, scene.area_y_m, scene.start_x_m,
             scene.start_y_m, scene.empty_distance_m, scene.bits) == (False, 4.0, 60.0, 50.0, 10.0, 20.0, -3.0, 6)
     np.testing.assert_array_equal(scene.action_deltas_m, sc.action_deltas_m)

@@ -42,6 +42,7 @@ class HyperArgs(NamedTuple):
         epsilon_decay: Per-episode decay of epsilon.
         gamma: Discount factor.
         reward_d: True for the difference reward D, False for the global reward G.
+        shaping_per_m: Potential-based shaping weight (reward per metre; 0 = the paper).
     """
 
     alpha0: float
@@ -50,6 +51,7 @@ class HyperArgs(NamedTuple):
     epsilon_decay: float
     gamma: float
     reward_d: bool
+    shaping_per_m: float
 
 
 class SceneArgs(NamedTuple):
@@ -89,7 +91,7 @@ class SceneArgs(NamedTuple):
 
 
 #: ``train_chunk``'s arguments between ``ep0`` and ``out_f``: ``(*HyperArgs, *SceneArgs)``.
-TrainArgs = tuple[float, float, float, float, float, bool,
+TrainArgs = tuple[float, float, float, float, float, bool, float,
                   bool, float, float, float, float, float, np.ndarray, float,
                   np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]
 
@@ -132,5 +134,6 @@ def kernel_args(scenario: Scenario, coder: TileCoder, config: TrainConfig) -> Ke
     hyper-parameters (``train_chunk`` only) and :func:`scene_args` with its ``empty_distance_m``."""
     hyper = HyperArgs(
         alpha0=float(config.alpha0), alpha_decay=float(config.alpha_decay), epsilon0=float(config.epsilon0),
-        epsilon_decay=float(config.epsilon_decay), gamma=float(config.gamma), reward_d=config.reward == "D")
+        epsilon_decay=float(config.epsilon_decay), gamma=float(config.gamma), reward_d=config.reward == "D",
+        shaping_per_m=float(config.shaping_per_m))
     return KernelArgs(hyper, scene_args(scenario, coder, config.empty_distance_m))

@@ -7,10 +7,13 @@ and learns from its own reward (G or D, see ``mav_sat.learning.rewards``) by Q-l
     delta = r_j + gamma * max_{a' legal} Q_j(s', a') - Q_j(s, a)      (no bootstrap at t = T)
     w_j[row_k(s), a] += (alpha_e / n_tilings) * delta                 for each active row k
 
-with ``alpha_e = alpha0 * alpha_decay**e`` and ``epsilon_e = epsilon0 * epsilon_decay**e`` at
-episode ``e``. Actions are epsilon-greedy over the legal actions (moves that stay inside the
-area); greedy ties are broken uniformly at random in training and by the lowest action index
-in evaluation (the inference rule, so evaluation equals flying).
+where ``r_j`` may carry a potential-based shaping term ``gamma Phi_j(s') - Phi_j(s)``
+(``shaping_per_m > 0``; :func:`_potential`, a training-only signal from the true target
+positions; 0, the paper, leaves the reward as it is), with
+``alpha_e = alpha0 * alpha_decay**e`` and ``epsilon_e = epsilon0 * epsilon_decay**e`` at episode ``e``.
+Actions are epsilon-greedy over the legal actions (moves that stay inside the area); greedy
+ties are broken uniformly at random in training and by the lowest action index in evaluation
+(the inference rule, so evaluation equals flying).
 
 Randomness is data: the caller passes, per episode, the target trajectories and two uniforms
 per agent and step (``u0`` decides explore or exploit, ``u1`` picks among the candidates), so
@@ -20,6 +23,7 @@ numbers and must produce identical weights. numba compiles it (the ``train`` ext
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -291,6 +295,25 @@ def _detect(pos: np.ndarray, targets: np.ndarray, r0: float, det: np.ndarray, co
 detect_k = _inline(_detect)
 
 
+def _potential(j: int, pos: np.ndarray, targets: np.ndarray, det: np.ndarray, counts: np.ndarray,
+               per_m: float) -> float:
+    """Shaping potential of agent ``j`` (training only, reads the true target positions):
+    ``Phi_j = -per_m * min_i |a_j - x_i|`` over the targets that no *other* agent detects
+    (``counts[i] - det[j, i] == 0``); 0 when every target is covered by another agent."""
+    best = np.inf
+    for i in range(targets.shape[0]):
+        if counts[i] - (1 if det[j, i] else 0) == 0:
+            dx = pos[j, 0] - targets[i, 0]
+            dy = pos[j, 1] - targets[i, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            if d < best:
+                best = d
+    return 0.0 if best == np.inf else -per_m * best
+
+
+potential_k = _inline(_potential)
+
+
 def _observe(pos: np.ndarray, targets: np.ndarray, det: np.ndarray, counts: np.ndarray, share: bool,
              empty_dist: float, inv_width: np.ndarray, thr: np.ndarray, mult: np.ndarray,
              salt: np.ndarray, bits: int, w: np.ndarray, known: np.ndarray, feat: np.ndarray,
@@ -321,7 +344,7 @@ observe_k = _inline(_observe)
 def _train_chunk(
     w: np.ndarray, traj: np.ndarray, rand: np.ndarray, ep0: int,
     alpha0: float, alpha_decay: float, eps0: float, eps_decay: float, gamma: float,
-    reward_d: bool, share: bool, r0: float, area_x: float, area_y: float,
+    reward_d: bool, shaping_per_m: float, share: bool, r0: float, area_x: float, area_y: float,
     start_x: float, start_y: float, deltas: np.ndarray, empty_dist: float,
     inv_width: np.ndarray, thr: np.ndarray, mult: np.ndarray, salt: np.ndarray, bits: int,
     out_f: np.ndarray,
@@ -349,6 +372,9 @@ def _train_chunk(
     n_legal = np.zeros(n, dtype=np.int64)
     act = np.empty(n, dtype=np.int64)
     rew = np.empty(n)
+    phi_cur = np.zeros(n)
+    phi_nxt = np.zeros(n)
+    shaped = shaping_per_m != 0.0
     for e in range(traj.shape[0]):
         alpha = alpha0 * alpha_decay ** (ep0 + e)
         eps = eps0 * eps_decay ** (ep0 + e)
@@ -358,6 +384,9 @@ def _train_chunk(
             pos[j, 1] = start_y
             n_legal[j] = legal_mask_k(start_x, start_y, deltas, area_x, area_y, legal[j])
         detect_k(pos, traj[e, 0], r0, det, counts)
+        if shaped:
+            for j in range(n):
+                phi_cur[j] = potential_k(j, pos, traj[e, 0], det, counts, shaping_per_m)
         observe_k(pos, traj[e, 0], det, counts, share, empty_dist, inv_width, thr, mult, salt,
                   bits, w, known, feat, hbuf, rows_cur, q_cur)
         f_total = 0.0
@@ -379,6 +408,9 @@ def _train_chunk(
                     rew[j] = d
                 else:
                     rew[j] = g
+                if shaped:  # potential-based shaping: r + gamma Phi(s') - Phi(s)
+                    phi_nxt[j] = potential_k(j, pos, traj[e, t], det, counts, shaping_per_m)
+                    rew[j] += gamma * phi_nxt[j] - phi_cur[j]
             observe_k(pos, traj[e, t], det, counts, share, empty_dist, inv_width, thr, mult, salt,
                       bits, w, known, feat, hbuf, rows_nxt, q_nxt)
             for j in range(n):
@@ -404,6 +436,7 @@ def _train_chunk(
                 q_nxt[j, a_j] = acc
             rows_cur, rows_nxt = rows_nxt, rows_cur
             q_cur, q_nxt = q_nxt, q_cur
+            phi_cur, phi_nxt = phi_nxt, phi_cur
         out_f[e] = f_total
 
 

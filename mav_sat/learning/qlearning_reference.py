@@ -59,7 +59,7 @@ def _observe(scenario: Scenario, coder: TileCoder, w: np.ndarray, agents: np.nda
 def train_reference(
     scenario: Scenario, coder: TileCoder, w: np.ndarray, traj: np.ndarray, rand: np.ndarray,
     ep0: int, alpha0: float, alpha_decay: float, eps0: float, eps_decay: float, gamma: float,
-    reward: str, empty_distance_m: float,
+    reward: str, empty_distance_m: float, shaping_per_m: float = 0.0,
 ) -> np.ndarray:
     """Same contract as ``mav_sat.learning.qlearning.train_chunk``; returns F per episode."""
     n, n_t = scenario.n_agents, coder.config.n_tilings
@@ -72,13 +72,18 @@ def train_reference(
         agents = np.tile(start, (n, 1))
         det = detection_matrix(agents, traj[e, 0], scenario.detection_radius_m)
         rows, q = _observe(scenario, coder, w, agents, traj[e, 0], det, empty_distance_m)
+        phi = potential(agents, traj[e, 0], det, shaping_per_m)
         for t in range(1, horizon + 1):
             acts = [epsilon_greedy(q[j], legal_actions(scenario, agents[j]), eps,
                                    rand[e, t - 1, j, 0], rand[e, t - 1, j, 1]) for j in range(n)]
             agents = agents + scenario.action_deltas_m[acts]
             det = detection_matrix(agents, traj[e, t], scenario.detection_radius_m)
             f_out[e] += global_reward(det)
-            r = agent_rewards(det, reward)
+            r = agent_rewards(det, reward).astype(np.float64)
+            if shaping_per_m != 0.0:
+                phi2 = potential(agents, traj[e, t], det, shaping_per_m)
+                r = r + (gamma * phi2 - phi)
+                phi = phi2
             rows2, q2 = _observe(scenario, coder, w, agents, traj[e, t], det, empty_distance_m)
             for j in range(n):
                 target = float(r[j])
@@ -91,6 +96,14 @@ def train_reference(
                 q2[j, acts[j]] = q_values(w[j], rows2[j])[acts[j]]
             rows, q = rows2, q2
     return f_out
+
+
+def potential(agents: np.ndarray, targets: np.ndarray, det: np.ndarray, per_m: float) -> np.ndarray:
+    """``Phi_j = -per_m * min |a_j - x_i|`` over the targets no other agent detects (0 if none)."""
+    others = det.sum(axis=0)[None, :] - det  # (N, M): detectors of target i other than j
+    dist = np.sqrt(((agents[:, None, :] - targets[None, :, :]) ** 2).sum(axis=-1))
+    d = np.where(others == 0, dist, np.inf).min(axis=1)
+    return np.where(np.isfinite(d), -per_m * d, 0.0)
 
 
 def greedy_reference(scenario: Scenario, coder: TileCoder, w: np.ndarray, traj: np.ndarray,

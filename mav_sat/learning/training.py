@@ -62,6 +62,12 @@ class TrainConfig:
         eval_every: Greedy evaluation of the team every this many episodes (the curve).
         eval_episodes: Number of fixed evaluation episodes for the curve.
         eval_seed: Seed of the curve's evaluation episodes.
+        shaping_per_m: Weight of the potential-based shaping added to the reward during
+            training, ``gamma Phi(s') - Phi(s)`` with ``Phi_j = -shaping_per_m * (distance of
+            agent j to the nearest target no other agent detects)`` (true positions, a
+            training-only signal; the policy's state is unchanged). 0 is the paper.
+        method: Name of the learning method, stored in the policy metadata: ``"paper"`` (the
+            paper's hyper-parameters) or a name of ``mav_sat.learning.methods.METHODS``.
     """
 
     reward: str = "D"
@@ -78,6 +84,8 @@ class TrainConfig:
     eval_every: int = 2000
     eval_episodes: int = 200
     eval_seed: int = 2024
+    shaping_per_m: float = 0.0
+    method: str = "paper"
 
     def __post_init__(self) -> None:
         need = requirement("invalid TrainConfig")
@@ -92,6 +100,10 @@ class TrainConfig:
         need(0 <= self.gamma < 1, f"gamma must be in [0, 1), got {self.gamma!r}")
         need(np.isfinite(self.q_init), f"q_init must be finite, got {self.q_init!r}")
         need(np.isfinite(self.empty_distance_m), "empty_distance_m must be finite")
+        need(np.isfinite(self.shaping_per_m) and self.shaping_per_m >= 0,
+             f"shaping_per_m must be finite and >= 0, got {self.shaping_per_m!r}")
+        need(isinstance(self.method, str) and self.method.replace("_", "").isalnum(),
+             f"method must be a name of letters, digits and '_', got {self.method!r}")
         for name in ("chunk_episodes", "eval_every", "eval_episodes"):
             v = getattr(self, name)
             need(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v!r}")
