@@ -8,6 +8,13 @@ with the rewards asked, scores every run's greedy team on the same 1000 evaluati
 under ``--work`` (resume; a code change recomputes).
 
     python tools/ablation.py --agents 2,4 --seeds 4 --work runs/ablation
+
+``--beyond`` runs the issue-15 study instead: each change of
+``mav_sat.experiments.ablation.BEYOND_VARIANTS`` on the scaling configurations named by
+``--configs`` (seeds 1..``--seeds``), with P1 on the same evaluation episodes, written as a
+Markdown table to ``--out``:
+
+    python tools/ablation.py --beyond --configs n4_m4 --seeds 2 --work runs/beyond --out results/beyond_ablation.md
 """
 
 from __future__ import annotations
@@ -16,8 +23,17 @@ import argparse
 import logging
 from pathlib import Path
 
-from mav_sat.experiments.ablation import VARIANTS, run_ablation, table_markdown, tasks_for
-from mav_sat.experiments.sweep import default_workers
+from mav_sat._util.fileio import atomic_write_text
+from mav_sat.experiments.ablation import (
+    BEYOND_VARIANTS,
+    VARIANTS,
+    beyond_table,
+    beyond_tasks,
+    run_ablation,
+    table_markdown,
+    tasks_for,
+)
+from mav_sat.experiments.sweep import LocalBackend, default_workers, run_tasks
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,7 +44,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", default="all", help="comma-separated variant numbers (1-based) or 'all'")
     ap.add_argument("--workers", type=int, default=default_workers(), help="worker processes")
     ap.add_argument("--work", type=Path, default=Path("runs/ablation"), help="task results (resume from here)")
+    ap.add_argument("--beyond", action="store_true", help="the issue-15 study (BEYOND_VARIANTS, against P1)")
+    ap.add_argument("--configs", default="n4_m4", help="--beyond: comma-separated scaling configurations")
+    ap.add_argument("--out", type=Path, default=None, help="--beyond: also write the table to this file")
     args = ap.parse_args(argv)
+    if args.beyond:
+        return _beyond(ap, args)
     names = list(VARIANTS)
     try:
         agents = [int(n) for n in args.agents.split(",")]
@@ -47,6 +68,30 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     rows = run_ablation(tasks, args.work, args.workers)
     print("\n" + table_markdown(rows, names, agents, rewards), end="")
+    return 0
+
+
+def _beyond(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    names = list(BEYOND_VARIANTS)
+    if args.variants != "all":
+        try:
+            names = [names[int(i) - 1] for i in args.variants.split(",")]
+        except (ValueError, IndexError):
+            ap.error(f"--variants: numbers 1..{len(names)} or 'all'")
+    configs = args.configs.split(",")
+    try:
+        tasks = beyond_tasks(names, configs, list(range(1, args.seeds + 1)))
+    except ValueError as exc:
+        ap.error(str(exc))
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    report = run_tasks(tasks, args.work, LocalBackend(args.workers), progress=True, desc="beyond")
+    if report.failed:
+        print(f"{len(report.failed)} task(s) failed; see {args.work / 'failed.json'}; run again to retry")
+        return 1
+    table = beyond_table([report.results[t.key]["metrics"] for t in tasks], names, configs)
+    if args.out is not None:
+        atomic_write_text(args.out, table)
+    print("\n" + table, end="")
     return 0
 
 

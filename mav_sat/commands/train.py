@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -41,13 +42,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from mav_sat.learning.episodes import sample_episodes
+    from mav_sat.learning.methods import configs_for
     from mav_sat.learning.training import Trainer, evaluate_policy, remove_quietly, sidecar_paths, write_curve
     from mav_sat.policy import save_policy
 
     scenario = Scenario(n_agents=args.agents, n_targets=args.targets,
                         **overrides_from_args(args, _SCENARIO_FIELDS))
-    config = TrainConfig(**overrides_from_args(args, _TRAIN_FIELDS))
-    coder_cfg = TileCoderConfig(**overrides_from_args(args, _CODER_FIELDS))
+    train_over = overrides_from_args(args, _TRAIN_FIELDS)
+    config, coder_cfg = configs_for(train_over.pop("method", "paper"), scenario, **train_over)
+    coder_cfg = dataclasses.replace(coder_cfg, **overrides_from_args(args, _CODER_FIELDS))
     if args.checkpoint_every < 1:
         raise ValueError("--checkpoint-every must be >= 1")
     out: Path = args.out

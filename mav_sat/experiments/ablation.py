@@ -120,3 +120,92 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
                 if f:
                     lines.append(f"| {v} | {n} | {r} | {np.mean(f):.2f} ± {np.std(f):.2f} | {len(f)} |")
     return "\n".join(lines) + "\n"
+
+
+# -- beyond the paper (issue 15): each change on the larger configurations, against P1 --------
+#: name -> (TrainConfig overrides, TileCoderConfig overrides, method); the method's recipe
+#: (``mav_sat.learning.methods.configs_for``) is built first, the overrides go on top of it.
+BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
+    "paper (100,000 episodes)": ({}, {}, "paper"),
+    "paper, 2^10 rows per tiling": ({}, {"bits": 10}, "paper"),
+    "paper, empty quadrant distance 70 m": ({"empty_distance_m": 70.0}, {}, "paper"),
+    "paper, gamma 0.97": ({"gamma": 0.97}, {}, "paper"),
+    "paper, 300,000 episodes, decays stretched": ({"episodes": 300_000, "alpha_decay": 0.99999,
+                                                   "epsilon_decay": 0.99999}, {}, "paper"),
+    "paper + shaping 0.05 / m": ({"shaping_per_m": 0.05}, {}, "paper"),
+    "scaled (widths, budget, decays, shaping)": ({}, {}, "scaled"),
+    "scaled without shaping": ({"shaping_per_m": 0.0}, {}, "scaled"),
+}
+
+
+def beyond_task(payload: dict[str, Any]) -> TaskOutput:
+    """Train one seed of a beyond variant on a scaling configuration; greedy F on the
+    configuration's evaluation episodes (seed :data:`mav_sat.experiments.scaling.EVAL_SEED`)."""
+    import dataclasses
+
+    from mav_sat.experiments.scaling import EVAL_SEED as SCALING_EVAL_SEED
+    from mav_sat.experiments.scaling import Config
+    from mav_sat.learning.episodes import sample_episodes
+    from mav_sat.learning.methods import configs_for
+    from mav_sat.learning.training import Trainer, evaluate_policy
+
+    cfg = Config.from_dict(payload["config"])
+    sc = cfg.scenario()
+    tr, tc, method = payload["train"], payload["coder"], payload["method"]
+    train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20, **tr)
+    trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
+    t0 = time.process_time()
+    state = trainer.run()
+    cpu = time.process_time() - t0
+    f = evaluate_policy(trainer.policy(state), sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED))
+    return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1),
+                               "episodes": train_cfg.episodes})
+
+
+def beyond_tasks(names: list[str], configs: list[str], seeds: list[int]) -> list[Task]:
+    """One task per (variant, configuration of ``mav_sat.experiments.scaling.CONFIGS``, seed);
+    key ``beyond/<variant slug>/<config>/seed<s>``, plus one P1 task per configuration.
+
+    Raises:
+        ValueError: an unknown variant or configuration name, or no seed.
+    """
+    from mav_sat.experiments.scaling import CONFIGS, p1_task
+
+    by_name = {c.name: c for c in CONFIGS}
+    unknown = [v for v in names if v not in BEYOND_VARIANTS] + [c for c in configs if c not in by_name]
+    if unknown or not seeds:
+        raise ValueError(f"unknown variant(s) or configuration(s) {unknown} (or no seeds); variants: "
+                         f"{list(BEYOND_VARIANTS)}; configurations: {list(by_name)}")
+    version = code_version(beyond_task)
+    tasks = [Task(f"beyond/p1/{c}", p1_task, {"config": by_name[c].to_dict(), "eval_episodes":
+                                               by_name[c].eval_episodes}, 1.0, code_version(p1_task))
+             for c in configs]
+    for v in names:
+        tr, tc, method = BEYOND_VARIANTS[v]
+        for c in configs:
+            cfg = by_name[c]
+            for s in seeds:
+                payload = {"variant": v, "config": cfg.to_dict(), "seed": s, "train": tr, "coder": tc,
+                           "method": method}
+                tasks.append(Task(f"beyond/{slug(v)}/{c}/seed{s}", beyond_task, payload,
+                                  float(cfg.n * cfg.horizon), version))
+    return tasks
+
+
+def beyond_table(results: list[dict[str, Any]], names: list[str], configs: list[str]) -> str:
+    """F (mean ± std over seeds, min seed), F / P1 and the seeds, one line per variant and
+    configuration; ``results`` are the metrics of :func:`beyond_tasks`' tasks."""
+    p1 = {r["config"]: r["p1_mean"] for r in results if r.get("kind") == "p1"}
+    lines = ["| change | configuration | F (mean ± std over seeds) | min seed / mean | P1 | F / P1 | seeds | "
+             "train CPU s per seed |", "|---|---|---|---|---|---|---|---|"]
+    for v in names:
+        for c in configs:
+            rs = [r for r in results if r.get("variant") == v and r.get("config") == c]
+            if not rs:
+                continue
+            f = np.array([r["mean_f"] for r in rs])
+            cpu = np.mean([r["cpu_s"] for r in rs])
+            lines.append(f"| {v} | {c} | {f.mean():.2f} ± {f.std():.2f} | {f.min() / f.mean():.3f} | "
+                         f"{p1[c]:.2f} | {100 * f.mean() / p1[c]:.1f} % | {len(f)} | {cpu:.0f} |")
+    return "\n".join(lines) + "\n"

@@ -259,11 +259,15 @@ class Trainer:
                 "wall_s": round(st.wall_s, 3)}
 
     def policy(self, st: RunState, evaluation: dict[str, Any] | None = None) -> Policy:
+        from mav_sat.learning.methods import DEVIATIONS  # methods builds on this module
+
+        method = {"name": self.config.method,
+                  "deviation": DEVIATIONS.get(self.config.method, "unknown method")}
         return Policy(scenario=self.scenario, coder_config=self.coder_config, weights=st.weights,
                       reward=self.config.reward, empty_distance_m=self.config.empty_distance_m,
                       train_config=self.config.to_dict(), seed=self.config.seed, commit=git_commit(),
                       evaluation=evaluation or {},
-                      extra={"train_wall_s": round(st.wall_s, 2)})
+                      extra={"train_wall_s": round(st.wall_s, 2), "method": method})
 
 
 def greedy_scores(scenario: Scenario, coder: TileCoder, weights: np.ndarray, traj: np.ndarray,

@@ -1,0 +1,86 @@
+"""Learning methods (issue 15): the paper stays the default, ``scaled`` changes training only,
+its policy file names the method and flies through the onboard decision path unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.methods import DEVIATIONS, PAPER_DECAY, PAPER_EPISODES, configs_for
+from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.tiles import TileCoderConfig
+from mav_sat.learning.training import TrainConfig, Trainer
+from mav_sat.onboard.controller.decision import DecisionMaker
+from mav_sat.onboard.geofence import Geofence
+from mav_sat.policy import load_policy, save_policy
+
+pytest.importorskip("numba", reason="training needs numba (the train extra)")
+
+
+def test_paper_is_the_default_method_and_unchanged():
+    cfg, coder = configs_for("paper", Scenario(), seed=3)
+    assert cfg == TrainConfig(seed=3) and coder == TileCoderConfig()
+    assert cfg.method == "paper" and cfg.shaping_per_m == 0.0
+
+
+def test_scaled_widens_tiles_with_the_area_and_stretches_the_decays():
+    sc = Scenario(n_agents=8, n_targets=4, area_x_m=100.0, area_y_m=100.0, agent_start_m=(50.0, 50.0),
+                  horizon_steps=60, target_entry="all_sides")
+    cfg, coder = configs_for("scaled", sc, seed=1)
+    assert coder.length_width_m == 50.0 and coder.bits == TileCoderConfig().bits
+    assert cfg.method == "scaled" and cfg.shaping_per_m > 0
+    assert cfg.episodes == 2 * configs_for("scaled", Scenario())[0].episodes
+    # the schedules end where the paper's end after its 100,000 episodes
+    assert cfg.alpha_decay ** cfg.episodes == pytest.approx(PAPER_DECAY ** PAPER_EPISODES, rel=1e-6)
+    assert cfg.epsilon_decay ** cfg.episodes == pytest.approx(PAPER_DECAY ** PAPER_EPISODES, rel=1e-6)
+    short, _ = configs_for("scaled", sc, episodes=1000)
+    assert short.episodes == 1000 and short.alpha_decay < cfg.alpha_decay
+
+
+def test_unknown_method_is_refused_by_name():
+    with pytest.raises(ValueError, match="unknown learning method 'nope'"):
+        configs_for("nope", Scenario())
+    with pytest.raises(ValueError, match="shaping_per_m"):
+        TrainConfig(shaping_per_m=-1.0)
+
+
+def _train(sc: Scenario, cfg: TrainConfig, coder: TileCoderConfig):
+    trainer = Trainer(sc, cfg, coder)
+    return trainer, trainer.run()
+
+
+def test_shaping_changes_training_and_zero_shaping_is_the_paper():
+    sc = Scenario(n_agents=2, n_targets=3, target_entry="all_sides")
+    base = dict(episodes=60, chunk_episodes=30, eval_every=60, eval_episodes=5, seed=4)
+    _, paper = _train(sc, TrainConfig(**base), TileCoderConfig())
+    _, zero = _train(sc, TrainConfig(**base, shaping_per_m=0.0, method="scaled"), TileCoderConfig())
+    _, shaped = _train(sc, TrainConfig(**base, shaping_per_m=0.05), TileCoderConfig())
+    np.testing.assert_array_equal(paper.weights, zero.weights)
+    assert not np.array_equal(paper.weights, shaped.weights)
+
+
+def test_scaled_policy_round_trips_and_flies_through_the_decision_path(tmp_path):
+    sc = Scenario(n_agents=3, n_targets=4, area_x_m=100.0, area_y_m=100.0, agent_start_m=(50.0, 50.0),
+                  horizon_steps=40, target_entry="all_sides")
+    cfg, coder = configs_for("scaled", sc, episodes=40, seed=2, chunk_episodes=20, eval_every=40,
+                             eval_episodes=5)
+    trainer, st = _train(sc, cfg, coder)
+    path = tmp_path / "scaled.npz"
+    save_policy(trainer.policy(st), path)
+    pol = load_policy(path)
+    assert pol.extra["method"] == {"name": "scaled", "deviation": DEVIATIONS["scaled"]}
+    assert pol.train_config["method"] == "scaled" and pol.train_config["shaping_per_m"] == cfg.shaping_per_m
+    assert pol.coder_config.length_width_m == 50.0
+    np.testing.assert_array_equal(pol.weights, st.weights)
+    # the onboard decision equals the learning side's greedy action on real episode states
+    traj = sample_episodes(sc, 3, 9).trajectories(sc)
+    fence = Geofence.from_scenario(sc, 2.0, 30.0)
+    rng = np.random.default_rng(0)
+    for e in range(3):
+        agents = rng.uniform(10.0, 90.0, (3, 2)).round()
+        targets = traj[e, 5]  # near the sides: no two merged by the decision path
+        for j in range(3):
+            dm = DecisionMaker(pol, j, fence, 10.0)
+            d = dm.decide(agents[j], np.delete(agents, j, axis=0), targets)
+            assert d.action == pol.act(j, agents, targets, np.ones(len(targets), bool))
