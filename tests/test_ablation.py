@@ -40,3 +40,23 @@ def test_tiny_run_and_table(tmp_path: Path) -> None:
     assert again == rows
     md = ablation.table_markdown(rows, ["gamma 0.95"], [2], ["D"])
     assert f"| gamma 0.95 | 2 | D | {rows[0]['mean_f']:.2f} ± 0.00 | 1 |" in md
+
+
+def test_beyond_tasks_name_variant_config_seed_and_refuse_unknown_names(tmp_path: Path) -> None:
+    names = ["paper (100,000 episodes)", "scaled (widths, budget, decays, shaping)"]
+    tasks = ablation.beyond_tasks(names, ["n4_m4"], [1, 2], policy_dir=tmp_path)
+    assert [t.key for t in tasks][:2] == ["beyond/p1/n4_m4", "beyond/paper_100_000_episodes/n4_m4/seed1"]
+    assert len(tasks) == 1 + 2 * 2 and {t.payload.get("method") for t in tasks[1:]} == {"paper", "scaled"}
+    assert tasks[-1].payload["policy_out"] == str(tmp_path / "scaled_widths_budget_decays_shaping/n4_m4_seed2.npz")
+    with pytest.raises(ValueError, match="unknown variant"):
+        ablation.beyond_tasks(["nope"], ["n4_m4"], [1])
+    with pytest.raises(ValueError, match="n9_m9"):
+        ablation.beyond_tasks(names, ["n9_m9"], [1])
+
+
+def test_beyond_table_ratios_and_min_seed() -> None:
+    rows = [{"kind": "p1", "config": "n4_m4", "p1_mean": 100.0}]
+    rows += [{"variant": "v", "config": "n4_m4", "seed": s, "mean_f": f, "cpu_s": 10.0}
+             for s, f in ((1, 80.0), (2, 90.0))]
+    table = ablation.beyond_table(rows, ["v"], ["n4_m4"])
+    assert "| v | n4_m4 | 85.00 ± 5.00 | 0.941 | 100.00 | 85.0 % | 2 | 10 |" in table

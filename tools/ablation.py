@@ -12,7 +12,7 @@ under ``--work`` (resume; a code change recomputes).
 ``--beyond`` runs the issue-15 study instead: each change of
 ``mav_sat.experiments.ablation.BEYOND_VARIANTS`` on the scaling configurations named by
 ``--configs`` (seeds 1..``--seeds``), with P1 on the same evaluation episodes, written as a
-Markdown table to ``--out``:
+Markdown table to ``--out``; every run's policy is kept under ``--work``/policies:
 
     python tools/ablation.py --beyond --configs n4_m4 --seeds 2 --work runs/beyond --out results/beyond_ablation.md
 """
@@ -80,7 +80,7 @@ def _beyond(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             ap.error(f"--variants: numbers 1..{len(names)} or 'all'")
     configs = args.configs.split(",")
     try:
-        tasks = beyond_tasks(names, configs, list(range(1, args.seeds + 1)))
+        tasks = beyond_tasks(names, configs, list(range(1, args.seeds + 1)), policy_dir=args.work / "policies")
     except ValueError as exc:
         ap.error(str(exc))
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

@@ -148,24 +148,32 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     from mav_sat.learning.episodes import sample_episodes
     from mav_sat.learning.methods import configs_for
     from mav_sat.learning.training import Trainer, evaluate_policy
+    from mav_sat.policy import save_policy
 
     cfg = Config.from_dict(payload["config"])
     sc = cfg.scenario()
     tr, tc, method = payload["train"], payload["coder"], payload["method"]
     train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20, **tr)
     trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
-    t0 = time.process_time()
+    t0, w0 = time.process_time(), time.perf_counter()
     state = trainer.run()
-    cpu = time.process_time() - t0
-    f = evaluate_policy(trainer.policy(state), sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED))
+    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    policy = trainer.policy(state)
+    f = evaluate_policy(policy, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED))
+    if payload.get("policy_out"):
+        policy.evaluation = {"mean_f": float(f.mean()), "std_f": float(f.std()), "n_episodes": int(f.size),
+                             "episodes_seed": SCALING_EVAL_SEED}
+        save_policy(policy, Path(payload["policy_out"]))
     return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
-                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1),
-                               "episodes": train_cfg.episodes})
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                               "episodes": train_cfg.episodes, "policy": payload.get("policy_out")})
 
 
-def beyond_tasks(names: list[str], configs: list[str], seeds: list[int]) -> list[Task]:
+def beyond_tasks(names: list[str], configs: list[str], seeds: list[int],
+                 policy_dir: Path | None = None) -> list[Task]:
     """One task per (variant, configuration of ``mav_sat.experiments.scaling.CONFIGS``, seed);
-    key ``beyond/<variant slug>/<config>/seed<s>``, plus one P1 task per configuration.
+    key ``beyond/<variant slug>/<config>/seed<s>``, plus one P1 task per configuration. With
+    ``policy_dir`` each run also writes its policy to ``policy_dir/<variant slug>/<config>_seed<s>.npz``.
 
     Raises:
         ValueError: an unknown variant or configuration name, or no seed.
@@ -187,7 +195,8 @@ def beyond_tasks(names: list[str], configs: list[str], seeds: list[int]) -> list
             cfg = by_name[c]
             for s in seeds:
                 payload = {"variant": v, "config": cfg.to_dict(), "seed": s, "train": tr, "coder": tc,
-                           "method": method}
+                           "method": method,
+                           "policy_out": str(policy_dir / slug(v) / f"{c}_seed{s}.npz") if policy_dir else None}
                 tasks.append(Task(f"beyond/{slug(v)}/{c}/seed{s}", beyond_task, payload,
                                   float(cfg.n * cfg.horizon), version))
     return tasks
