@@ -22,7 +22,8 @@ from mav_sat.experiments import provenance
 from mav_sat.learning import qlearning as ql
 from mav_sat.learning import qlearning_reference as ref
 from mav_sat.learning.episodes import sample_episodes
-from mav_sat.learning.kernel_args import kernel_args
+from mav_sat.learning.kernel_args import KernelArgs, kernel_args
+from mav_sat.learning.methods import configs_for
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 from mav_sat.learning.training import TrainConfig
@@ -46,16 +47,24 @@ def main(argv: list[str] | None = None) -> int:
     shape = (sc.n_agents, coder.config.n_rows, sc.n_actions)
     cfg = TrainConfig(reward="D")  # the paper's hyper-parameters
     kargs = kernel_args(sc, coder, cfg)
-    w = np.zeros(shape, np.float32)
-    ql.train_chunk(w, traj[:2], rand[:2], 0, *kargs.train, np.empty(2))  # compile
-    best = np.inf
-    for _ in range(args.repeats):
+
+    def kernel_cpu_s(kargs: KernelArgs) -> float:
         w = np.zeros(shape, np.float32)
-        t0 = time.process_time()
-        ql.train_chunk(w, traj, rand, 0, *kargs.train, np.empty(e))
-        best = min(best, time.process_time() - t0)
+        ql.train_chunk(w, traj[:2], rand[:2], 0, *kargs.train, np.empty(2))  # compile
+        best = np.inf
+        for _ in range(args.repeats):
+            w = np.zeros(shape, np.float32)
+            t0 = time.process_time()
+            ql.train_chunk(w, traj, rand, 0, *kargs.train, np.empty(e))
+            best = min(best, time.process_time() - t0)
+        return best
+
     steps = e * sc.horizon_steps * sc.n_agents
-    k_rate = steps / best
+    k_rate = steps / kernel_cpu_s(kargs)
+    # the 'scaled' method (issue 15) on the same episodes: same state and tile coder on this
+    # area, plus the shaping potential per agent-step
+    scaled_cfg, scaled_coder = configs_for("scaled", sc, reward="D")
+    s_rate = steps / kernel_cpu_s(kernel_args(sc, TileCoder.build(scaled_coder), scaled_cfg))
 
     r = args.reference_episodes
     w_ref = np.zeros(shape, np.float32)
@@ -70,11 +79,14 @@ def main(argv: list[str] | None = None) -> int:
              f"{args.repeats})",
              f"plain reference: {r_rate / 1e6:.6f} M agent-steps/s per core ({r} episodes), measured in the same run",
              f"ratio kernel / reference: {ratio:,.0f}x",
+             f"method 'scaled' (shaping {scaled_cfg.shaping_per_m} / m): {s_rate / 1e6:.3f} M agent-steps/s per core; "
+             f"cost per agent-step scaled / paper: {k_rate / s_rate:.2f}",
              f"target 1.5 M agent-steps/s per core: {'met' if k_rate >= 1.5e6 else 'NOT met'} "
              f"({k_rate / 1.5e6:.2f} of target)"]
     print("\n  ".join(lines))
     figures = {"kernel_agent_steps_per_cpu_s": k_rate, "reference_agent_steps_per_cpu_s": r_rate,
-               "ratio_kernel_to_reference": ratio, "target_agent_steps_per_cpu_s": 1.5e6,
+               "ratio_kernel_to_reference": ratio, "scaled_agent_steps_per_cpu_s": s_rate,
+               "cost_ratio_scaled_to_paper": k_rate / s_rate, "target_agent_steps_per_cpu_s": 1.5e6,
                "target_met": bool(k_rate >= 1.5e6)}
     config = {"agents": sc.n_agents, "reward": "D", "episodes": e, "reference_episodes": r, "repeats": args.repeats,
               "tilings": coder.config.n_tilings, "bits": coder.config.bits, "clock": "time.process_time"}
