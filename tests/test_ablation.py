@@ -43,11 +43,12 @@ def test_tiny_run_and_table(tmp_path: Path) -> None:
 
 
 def test_beyond_tasks_name_variant_config_seed_and_refuse_unknown_names(tmp_path: Path) -> None:
-    names = ["paper (100,000 episodes)", "scaled (widths, budget, decays, shaping)"]
+    names = ["paper (100,000 episodes)", "scaled (tile widths with the area, shaping 0.05 / m)"]
     tasks = ablation.beyond_tasks(names, ["n4_m4"], [1, 2], policy_dir=tmp_path)
     assert [t.key for t in tasks][:2] == ["beyond/p1/n4_m4", "beyond/paper_100_000_episodes/n4_m4/seed1"]
     assert len(tasks) == 1 + 2 * 2 and {t.payload.get("method") for t in tasks[1:]} == {"paper", "scaled"}
-    assert tasks[-1].payload["policy_out"] == str(tmp_path / "scaled_widths_budget_decays_shaping/n4_m4_seed2.npz")
+    want = tmp_path / "scaled_tile_widths_with_the_area_shaping_0_05_m" / "n4_m4_seed2.npz"
+    assert tasks[-1].payload["policy_out"] == str(want)
     with pytest.raises(ValueError, match="unknown variant"):
         ablation.beyond_tasks(["nope"], ["n4_m4"], [1])
     with pytest.raises(ValueError, match="n9_m9"):

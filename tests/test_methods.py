@@ -24,18 +24,18 @@ def test_paper_is_the_default_method_and_unchanged():
     assert cfg.method == "paper" and cfg.shaping_per_m == 0.0
 
 
-def test_scaled_widens_tiles_with_the_area_and_stretches_the_decays():
+def test_scaled_widens_tiles_with_the_area_and_stretches_the_decays_of_another_budget():
     sc = Scenario(n_agents=8, n_targets=4, area_x_m=100.0, area_y_m=100.0, agent_start_m=(50.0, 50.0),
                   horizon_steps=60, target_entry="all_sides")
     cfg, coder = configs_for("scaled", sc, seed=1)
     assert coder.length_width_m == 50.0 and coder.bits == TileCoderConfig().bits
     assert cfg.method == "scaled" and cfg.shaping_per_m > 0
-    assert cfg.episodes == 2 * configs_for("scaled", Scenario())[0].episodes
-    # the schedules end where the paper's end after its 100,000 episodes
-    assert cfg.alpha_decay ** cfg.episodes == pytest.approx(PAPER_DECAY ** PAPER_EPISODES, rel=1e-6)
-    assert cfg.epsilon_decay ** cfg.episodes == pytest.approx(PAPER_DECAY ** PAPER_EPISODES, rel=1e-6)
-    short, _ = configs_for("scaled", sc, episodes=1000)
-    assert short.episodes == 1000 and short.alpha_decay < cfg.alpha_decay
+    assert cfg.episodes == PAPER_EPISODES and cfg.alpha_decay == pytest.approx(PAPER_DECAY, rel=1e-12)
+    # another budget: the schedules end where the paper's end after its 100,000 episodes
+    long, _ = configs_for("scaled", sc, episodes=300_000)
+    assert long.alpha_decay ** long.episodes == pytest.approx(PAPER_DECAY ** PAPER_EPISODES, rel=1e-6)
+    assert long.epsilon_decay ** long.episodes == pytest.approx(PAPER_DECAY ** PAPER_EPISODES, rel=1e-6)
+    assert long.alpha_decay > cfg.alpha_decay
 
 
 def test_unknown_method_is_refused_by_name():

@@ -29,7 +29,7 @@ NAMES = {"n4_m4": "n4_m4", "n8_m4": "n8_m4", "n16_m8": "n16_m8", "n8_m4_100m_t60
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("runs/beyond"))
-    ap.add_argument("--variant", default="scaled_widths_budget_decays_shaping", help="variant slug")
+    ap.add_argument("--variant", default="scaled_tile_widths_with_the_area_shaping_0_05_m", help="variant slug")
     ap.add_argument("--configs", default="n4_m4,n8_m4")
     ap.add_argument("--seed", type=int, default=1, help="the seed shipped (fixed, not chosen on a score)")
     ap.add_argument("--dest", type=Path, default=Path("policies/beyond"))

@@ -133,8 +133,12 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "paper, 300,000 episodes, decays stretched": ({"episodes": 300_000, "alpha_decay": 0.99999,
                                                    "epsilon_decay": 0.99999}, {}, "paper"),
     "paper + shaping 0.05 / m": ({"shaping_per_m": 0.05}, {}, "paper"),
-    "scaled (widths, budget, decays, shaping)": ({}, {}, "scaled"),
-    "scaled without shaping": ({"shaping_per_m": 0.0}, {}, "scaled"),
+    "paper + shaping 0.2 / m": ({"shaping_per_m": 0.2}, {}, "paper"),
+    "paper + shaping 0.05 / m, 300,000 episodes": ({"shaping_per_m": 0.05, "episodes": 300_000,
+                                                   "alpha_decay": 0.99999, "epsilon_decay": 0.99999},
+                                                  {}, "paper"),
+    "paper, length tiles 50 m": ({}, {"length_width_m": 50.0}, "paper"),
+    "scaled (tile widths with the area, shaping 0.05 / m)": ({}, {}, "scaled"),
 }
 
 

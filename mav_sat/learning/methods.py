@@ -10,10 +10,12 @@ and the tile coder's widths, which the policy file records. The method's name go
 it changes from the paper.
 
 * ``paper``: the paper's hyper-parameters unchanged (the default of ``mav-sat train``).
-* ``scaled``: tile widths along lengths scaled with the area (25 m per 50 m of side), a training
-  budget of ``episodes_per_30_steps`` episodes per 30 steps of horizon with the step-size and
-  exploration decays stretched so they end where the paper's end after 100,000 episodes, and
-  potential-based shaping (``TrainConfig.shaping_per_m``, training only).
+* ``scaled``: tile widths along lengths scaled with the area (25 m per 50 m of side) and
+  potential-based shaping (``TrainConfig.shaping_per_m``, training only), on the paper's budget
+  of 100,000 episodes; a different ``episodes`` stretches the step-size and exploration decays
+  so they end where the paper's end after its 100,000 episodes. (A budget scaled with the
+  horizon was measured and dropped: with shaping it gained within seed noise at N = 4, M = 4
+  for three times the training time; ``results/beyond_ablation.md``.)
 
 numpy only (plus the project's config modules); never imports MAVLink code.
 """
@@ -30,21 +32,19 @@ from mav_sat.learning.training import TrainConfig
 PAPER_EPISODES = 100_000
 PAPER_DECAY = 0.99997
 PAPER_AREA_M = 50.0
-PAPER_HORIZON = 30
 
 #: What each method changes from the paper (stored in the policy metadata).
 DEVIATIONS: dict[str, str] = {
     "paper": "none: the paper's hyper-parameters and tile coder",
-    "scaled": ("tile length width 25 m x (area side / 50 m); episodes scaled with the horizon "
-               "(T / 30) x the budget, decays stretched to end at the paper's final alpha and epsilon; "
+    "scaled": ("tile length width 25 m x (area side / 50 m); the paper's 100,000 episodes (another "
+               "budget stretches the decays to end at the paper's final alpha and epsilon); "
                "potential-based shaping during training only (Phi_j = -shaping_per_m x distance to the "
                "nearest target no other agent detects, true positions); state, tile hash and policy "
                "format unchanged"),
 }
 METHODS = tuple(DEVIATIONS)
 
-#: The ``scaled`` recipe's defaults.
-SCALED_EPISODES_PER_30_STEPS = 300_000
+#: The ``scaled`` recipe's shaping weight (reward per metre).
 SCALED_SHAPING_PER_M = 0.05
 
 
@@ -52,7 +52,7 @@ def configs_for(method: str, scenario: Scenario, **train_overrides: Any) -> tupl
     """The training and tile-coder configuration of ``method`` for ``scenario``.
 
     ``train_overrides`` are further :class:`TrainConfig` fields (``seed``, ``reward``, and for
-    ``scaled`` also ``episodes``, which then replaces the scaled budget; the decays follow it).
+    ``scaled`` also ``episodes``; the decays follow it).
 
     Raises:
         ValueError: an unknown method.
@@ -64,7 +64,7 @@ def configs_for(method: str, scenario: Scenario, **train_overrides: Any) -> tupl
     side = max(scenario.area_x_m, scenario.area_y_m)
     coder = TileCoderConfig(length_width_m=TileCoderConfig().length_width_m * side / PAPER_AREA_M)
     over = dict(train_overrides)
-    episodes = int(over.pop("episodes", round(SCALED_EPISODES_PER_30_STEPS * scenario.horizon_steps / PAPER_HORIZON)))
+    episodes = int(over.pop("episodes", PAPER_EPISODES))
     decay = PAPER_DECAY ** (PAPER_EPISODES / episodes)
     base = TrainConfig(episodes=episodes, alpha_decay=decay, epsilon_decay=decay,
                        shaping_per_m=SCALED_SHAPING_PER_M, method=method)
