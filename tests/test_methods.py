@@ -3,6 +3,8 @@ its policy file names the method and flies through the onboard decision path unc
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -84,3 +86,23 @@ def test_scaled_policy_round_trips_and_flies_through_the_decision_path(tmp_path)
             dm = DecisionMaker(pol, j, fence, 10.0)
             d = dm.decide(agents[j], np.delete(agents, j, axis=0), targets)
             assert d.action == pol.act(j, agents, targets, np.ones(len(targets), bool))
+
+
+@pytest.mark.parametrize("name", ["n4_m4", "n8_m4", "n16_m8", "n8_m4_area100"])
+def test_shipped_beyond_policies_name_their_method_and_fly_through_the_decision_path(name):
+    pol = load_policy(Path(__file__).resolve().parent.parent / "policies" / "beyond" / f"{name}.npz")
+    assert pol.extra["method"] == {"name": "scaled", "deviation": DEVIATIONS["scaled"]}
+    assert pol.train_config["method"] == "scaled" and pol.train_config["shaping_per_m"] > 0
+    sc = pol.scenario
+    assert pol.coder_config.length_width_m == 25.0 * sc.area_x_m / 50.0
+    fence = Geofence.from_scenario(sc, 2.0, 30.0)
+    rng = np.random.default_rng(5)
+    n, m = sc.n_agents, sc.n_targets
+    agents = rng.integers(5, int(sc.area_x_m) - 5, (n, 2)).astype(float)
+    targets = np.array([[sc.area_x_m * (i + 1) / (m + 1), sc.area_y_m / 3.0] for i in range(m)])
+    actions = []
+    for j in range(n):
+        d = DecisionMaker(pol, j, fence, 10.0).decide(agents[j], np.delete(agents, j, axis=0), targets)
+        assert d.action == pol.act(j, agents, targets, np.ones(m, bool))
+        actions.append(d.action)
+    assert len(set(actions)) > 1, "every agent chose the same action: the check would prove little"
