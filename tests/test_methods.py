@@ -106,3 +106,15 @@ def test_shipped_beyond_policies_name_their_method_and_fly_through_the_decision_
         assert d.action == pol.act(j, agents, targets, np.ones(m, bool))
         actions.append(d.action)
     assert len(set(actions)) > 1, "every agent chose the same action: the check would prove little"
+
+
+def test_train_cli_method_scaled_writes_a_scaled_policy(tmp_path):
+    from mav_sat.cli import main
+
+    out = tmp_path / "s.npz"
+    assert main(["train", "--agents", "2", "--targets", "4", "--target-entry", "all_sides", "--area-x-m", "100",
+                 "--area-y-m", "100", "--method", "scaled", "--episodes", "60", "--chunk-episodes", "30",
+                 "--eval-every", "60", "--eval-final", "5", "--no-progress", "--out", str(out)]) == 0
+    pol = load_policy(out)
+    assert pol.extra["method"]["name"] == "scaled" and pol.coder_config.length_width_m == 50.0
+    assert pol.train_config["episodes"] == 60 and pol.train_config["shaping_per_m"] > 0
