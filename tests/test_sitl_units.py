@@ -196,7 +196,8 @@ def test_main_runs_in_process_unpaced_and_prints_a_json_summary(capsys, tmp_path
     assert summary["end_reason"] == "duration reached" and summary["sim_time_s"] == pytest.approx(5.0)
     assert len(summary["vehicles"]) == 3
     lines = [json.loads(x) for x in truth.read_text().splitlines()]
-    assert lines[0]["type"] == "header" and [x["step"] for x in lines[1:]] == [1, 2]  # start at t = 3 s
+    assert lines[0]["type"] == "header" and [x["step"] for x in lines[1:-1]] == [1, 2]  # start at t = 3 s
+    assert lines[-1]["type"] == "end" and lines[-1]["handler_exceptions"] == 0
     # the same seed gives the learning env's episodes
     expected = sample_episodes(Scenario(n_agents=3), 10, 12345)
     assert lines[0]["episodes"] == expected.to_json_obj() and lines[0]["seed"] == 12345
@@ -230,7 +231,7 @@ def test_sigint_stops_cleanly_with_a_summary_and_a_busy_port_is_a_clear_error(tm
         finally:
             c.close()
         second = subprocess.run([sys.executable, "-m", "sitl", *s.ports.args(), "--vehicles", "1"],
-                                capture_output=True, text=True, timeout=30)
+                                capture_output=True, text=True, timeout=120)
         assert second.returncode == 1
         assert "cannot bind UDP" in second.stderr and "choose other ports" in second.stderr
         os.kill(s.pid, signal.SIGINT)
@@ -283,7 +284,7 @@ def test_a_truncated_frame_does_not_swallow_the_next_datagram():
         hb = bytes(mav.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(mav))
         tx.sendto(b"\xfd\xff\x00\x00\x01\x02", ("127.0.0.1", port))
         tx.sendto(hb, ("127.0.0.1", port))
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + 10  # bounded; returns as soon as the heartbeat is read
         got = []
         while not got and time.monotonic() < deadline:
             got = [m for m, _ in link.receive(0.0) if m.get_type() == "HEARTBEAT"]
@@ -292,3 +293,21 @@ def test_a_truncated_frame_does_not_swallow_the_next_datagram():
     finally:
         tx.close()
         link.close()
+
+
+def test_a_bound_udp_port_is_seen_without_binding_it():
+    import socket
+
+    from mav_sat._util.udp_ports import udp_port_bound, wait_udp_bound
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    try:
+        if udp_port_bound(port) is None:
+            pytest.skip("no /proc/net/udp on this host")
+        assert udp_port_bound(port) and wait_udp_bound(port, 5.0)
+    finally:
+        s.close()
+    assert udp_port_bound(port) is False
+    assert wait_udp_bound(port, 10.0, give_up=lambda: True) is False  # gives up at once

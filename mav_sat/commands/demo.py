@@ -28,8 +28,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
+
     import numpy as np
 
+    from mav_sat.errors import UsageError
     from mav_sat.experiments.mission import MissionConfig, run_mission
     from mav_sat.experiments.paper import paper_value
     from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
@@ -37,7 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.policy import load_policy
 
     if args.seeded < 0:
-        raise ValueError(f"--seeded must be >= 0, got {args.seeded}")
+        raise UsageError(f"--seeded must be >= 0, got {args.seeded}")
+    if not (args.speedup > 0 and math.isfinite(args.speedup)):
+        raise UsageError(f"--speedup must be > 0, got {args.speedup}")
     policy = load_policy(args.policy)
     sc = policy.scenario
     parts = [fig3_episode()] + ([sample_episodes(sc, args.seeded, 12345)] if args.seeded else [])
@@ -66,8 +71,9 @@ def run(args: argparse.Namespace) -> int:
     if paper_d and paper_p1:
         print(f"paper, Table 1 (N={sc.n_agents}): {policy.reward} {paper_d[0]:.2f}, P1 {paper_p1[0]:.2f} "
               f"(means over 1000s of episodes)")
-    print(f"wall time {result['wall_time_s']:.0f} s; setpoints outside the geofence: "
-          f"{result['setpoints_outside_fence']}; logs in {out / 'work'}")
+    print(f"wall time {result['wall_time_s']:.0f} s; physics ticks with a vehicle outside the area (sitl "
+          f"truth): {result['outside_area_samples']}; sitl handler exceptions: {result['handler_exceptions']}; "
+          f"logs in {out / 'work'}")
     if record and Path(record).exists():
         print(f"recording: {record}   open it with:  rerun {record}")
     if len(flown) < len(episodes):

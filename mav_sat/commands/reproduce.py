@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shlex
 import sys
 from pathlib import Path
 
 from mav_sat.commands.sweep import add_backend_arguments, csv_list
+from mav_sat.errors import user_values
 
 HELP = ("reproduce the paper's evaluation (20 runs x N in {2, 4} x reward in {G, D}, P1 on the same "
         "episodes): results/table1.{md,json} and fig2-4 PNGs; resumes after an interruption")
@@ -38,15 +40,18 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
     from mav_sat.experiments.sweep import make_backend, parse_overrides
 
-    cfg = ReproduceConfig(runs=args.runs, episodes=args.episodes, agents=tuple(args.agents),
-                          eval_episodes=args.eval_episodes, base_seed=args.seed,
-                          overrides=parse_overrides(args.overrides), filter_size=args.filter_size)
-    cfg.grid()  # validate before starting workers
-    backend = make_backend(args.backend, workers=args.workers, address=args.address)
+    with user_values():
+        cfg = ReproduceConfig(runs=args.runs, episodes=args.episodes, agents=tuple(args.agents),
+                              eval_episodes=args.eval_episodes, base_seed=args.seed,
+                              overrides=parse_overrides(args.overrides), filter_size=args.filter_size)
+        cfg.grid().train_tasks()  # validate every run's configuration before starting workers
+        backend = make_backend(args.backend, workers=args.workers, address=args.address,
+                               ship_code=args.ray_ship_code)
     command = _command_line(sys.argv)
     try:
-        table = reproduce(cfg, args.run_dir, args.out, backend, retries=args.retries,
-                          progress=not args.no_progress, command=command)
+        with contextlib.redirect_stdout(sys.stderr):  # Ray's cluster events: see commands/sweep.py
+            table = reproduce(cfg, args.run_dir, args.out, backend, retries=args.retries,
+                              progress=not args.no_progress, command=command)
     except RuntimeError as exc:
         print(f"mav-sat reproduce: {exc}", file=sys.stderr)
         return 1
