@@ -8,7 +8,7 @@ and learns from its own reward (G or D, see ``mav_sat.learning.rewards``) by Q-l
     w_j[row_k(s), a] += (alpha_e / n_tilings) * delta                 for each active row k
 
 where ``r_j`` may carry a potential-based shaping term ``gamma Phi_j(s') - Phi_j(s)``
-(``shaping_per_m > 0``; :func:`_potential`, a training-only signal from the true target
+(``shaping_per_m > 0``; :func:`mav_sat.learning.shaping.potential`, a training-only signal from the true target
 positions; 0, the paper, leaves the reward as it is), with
 ``alpha_e = alpha0 * alpha_decay**e`` and ``epsilon_e = epsilon0 * epsilon_decay**e`` at episode ``e``.
 Actions are epsilon-greedy over the legal actions (moves that stay inside the area); greedy
@@ -23,7 +23,6 @@ numbers and must produce identical weights. numba compiles it (the ``train`` ext
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -31,6 +30,7 @@ import numpy as np
 
 from mav_sat._util.jit import HAVE_NUMBA, njit
 from mav_sat.learning.features import N_FEATURES, _agent_features
+from mav_sat.learning.shaping import _potential
 from mav_sat.learning.tiles import tile_rows_into as tile_rows_k
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -293,22 +293,6 @@ def _detect(pos: np.ndarray, targets: np.ndarray, r0: float, det: np.ndarray, co
 
 
 detect_k = _inline(_detect)
-
-
-def _potential(j: int, pos: np.ndarray, targets: np.ndarray, det: np.ndarray, counts: np.ndarray,
-               per_m: float) -> float:
-    """Shaping potential of agent ``j`` (training only, reads the true target positions):
-    ``Phi_j = -per_m * min_i |a_j - x_i|`` over the targets that no *other* agent detects
-    (``counts[i] - det[j, i] == 0``); 0 when every target is covered by another agent."""
-    best = np.inf
-    for i in range(targets.shape[0]):
-        if counts[i] - (1 if det[j, i] else 0) == 0:
-            dx = pos[j, 0] - targets[i, 0]
-            dy = pos[j, 1] - targets[i, 1]
-            d = math.sqrt(dx * dx + dy * dy)
-            if d < best:
-                best = d
-    return 0.0 if best == np.inf else -per_m * best
 
 
 potential_k = _inline(_potential)

@@ -15,6 +15,7 @@ import numpy as np
 from mav_sat.learning.features import known_targets, team_features
 from mav_sat.learning.rewards import agent_rewards, detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.shaping import potential
 from mav_sat.learning.tiles import TileCoder, tile_rows
 
 
@@ -96,14 +97,6 @@ def train_reference(
                 q2[j, acts[j]] = q_values(w[j], rows2[j])[acts[j]]
             rows, q = rows2, q2
     return f_out
-
-
-def potential(agents: np.ndarray, targets: np.ndarray, det: np.ndarray, per_m: float) -> np.ndarray:
-    """``Phi_j = -per_m * min |a_j - x_i|`` over the targets no other agent detects (0 if none)."""
-    others = det.sum(axis=0)[None, :] - det  # (N, M): detectors of target i other than j
-    dist = np.sqrt(((agents[:, None, :] - targets[None, :, :]) ** 2).sum(axis=-1))
-    d = np.where(others == 0, dist, np.inf).min(axis=1)
-    return np.where(np.isfinite(d), -per_m * d, 0.0)
 
 
 def greedy_reference(scenario: Scenario, coder: TileCoder, w: np.ndarray, traj: np.ndarray,
