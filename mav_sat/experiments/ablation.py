@@ -140,6 +140,7 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "paper, length tiles 50 m": ({}, {"length_width_m": 50.0}, "paper"),
     "scaled (tile widths with the area, shaping 0.05 / m)": ({}, {}, "scaled"),
     "scaled, shaping 0.1 / m": ({"shaping_per_m": 0.1}, {}, "scaled"),
+    "scaled, 2^8 rows per tiling": ({}, {"bits": 8}, "scaled"),
 }
 
 
