@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     beyond: dict[str, float] = {}
     for line in args.beyond.read_text().splitlines():
         c = _cells(line)
-        if len(c) == 8 and c[5].endswith("%"):
+        if len(c) == 8 and c[5].endswith("%"):  # a later row of a configuration replaces an earlier one
             beyond[c[1]] = float(c[5].rstrip(" %")) / 100
     import matplotlib
 
@@ -52,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     x = range(len(names))
     ax.bar([i - 0.2 for i in x], [paper[n] for n, _, _ in names], 0.4, label="paper's method", color="0.6")
-    ax.bar([i + 0.2 for i in x], [beyond.get(n, 0.0) for n, _, _ in names], 0.4, label="scaled (issue 15)",
-           color="C0")
+    ax.bar([i + 0.2 for i in x], [beyond.get(n, 0.0) for n, _, _ in names], 0.4,
+           label="scaled (issue 15; N16 M8 with 2^8 rows)", color="C0")
     for i, (n, _, target) in enumerate(names):
         ax.hlines(target, i - 0.45, i + 0.45, colors="C3", linestyles="--", label="target" if i == 0 else None)
         if n not in beyond:
