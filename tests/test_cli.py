@@ -139,7 +139,7 @@ def test_help_shows_each_default_once(argv, capsys):
 
 def test_help_of_generated_options_shows_the_dataclass_default(capsys):
     text = help_text(["mav-sat", "fly"], capsys)
-    assert "--altitude ALTITUDE Flight altitude above home (m). (default: 10.0)" in text
+    assert re.search(r"--altitude ALTITUDE Flight altitude above home of agent 0 \(m\).*\(default: 10\.0\)", text), text
     assert "--area-origin LAT LON ALT Geodetic position" in text
     text = help_text(["mav-sat", "train"], capsys)
     assert "--checkpoint-every EPISODES" in text and "(default: 10000)" in text

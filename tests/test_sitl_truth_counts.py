@@ -100,10 +100,12 @@ def test_a_vehicle_pushed_outside_the_area_is_counted_by_its_true_position(sitl,
         _take_off(sitl, c0, 1)
         _take_off(sitl, c1, 2)
         assert sitl.world.outside_area_samples == [0, 0]  # takeoff at home (25, 25): inside
-        # vehicle 0: 30 m west of home (x = -5 m, 5 m outside); vehicle 1: 20 m west (x = 5 m, inside)
-        c0.mav.set_position_target_local_ned_send(0, 1, 1, FRAME_LOCAL_NED, MASK_POS, 0, -30, -10,
+        # vehicle 0: 30 m west of home (x = -5 m, 5 m outside); vehicle 1: 20 m west (x = 5 m, inside).
+        # LOCAL_NED is relative to the EKF origin, which the fake puts off home as real firmware does
+        east0, north0 = sitl.cfg.ekf_origin_east_m, sitl.cfg.ekf_origin_north_m
+        c0.mav.set_position_target_local_ned_send(0, 1, 1, FRAME_LOCAL_NED, MASK_POS, -north0, -30 - east0, -10,
                                                   0, 0, 0, 0, 0, 0, 0, 0)
-        c1.mav.set_position_target_local_ned_send(0, 2, 1, FRAME_LOCAL_NED, MASK_POS, 0, -20, -10,
+        c1.mav.set_position_target_local_ned_send(0, 2, 1, FRAME_LOCAL_NED, MASK_POS, -north0, -20 - east0, -10,
                                                   0, 0, 0, 0, 0, 0, 0, 0)
         _deliver(sitl, sitl.offboard[0], c0, 1)
         _deliver(sitl, sitl.offboard[1], c1, 1)
