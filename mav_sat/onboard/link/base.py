@@ -30,7 +30,11 @@ System id: ``sysid`` 0 means "learn it": the first autopilot HEARTBEAT (componen
 ground station or companion) on the link fixes it (MAV_SYS_ID / SYSID_THISMAV default to 1
 on real firmware; see docs/deploy.md).
 
-Imports: numpy and ``mav_sat.onboard.ranging`` only (no MAVLink library: the backends bring theirs).
+The state and the event types (:class:`VehicleState`, :class:`Scan`, :class:`Announcement`)
+live in :mod:`mav_sat.onboard.link.state`; this module re-exports them.
+
+Imports: numpy, ``mav_sat.onboard.link.*`` and ``mav_sat.onboard.ranging`` only (no MAVLink
+library: the backends bring theirs).
 """
 
 from __future__ import annotations
@@ -38,9 +42,8 @@ from __future__ import annotations
 import abc
 import math
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -60,6 +63,15 @@ from mav_sat.onboard.link.modes import (
     PX4_POSCTL,
     PX4_RTL,
     mode_name,
+)
+from mav_sat.onboard.link.state import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    UNIX_USEC_MIN,
+    Announcement,
+    Scan,
+    VehicleState,
 )
 from mav_sat.onboard.link.validate import (
     AUTOPILOT_COMPONENT_ID,
@@ -89,9 +101,6 @@ __all__ = [
     "PX4_HOLD", "PX4_LAND", "PX4_OFFBOARD", "PX4_POSCTL", "PX4_RTL",
 ]
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 #: Telemetry the controller asks for (message name -> Hz, in the autopilot's time), with
 #: SET_MESSAGE_INTERVAL only: ArduPilot's REQUEST_DATA_STREAM resets a whole group of
@@ -107,10 +116,6 @@ TELEMETRY_RATES_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0,           # UNIX <-> autopilot clock (team start, UNIX-stamped scans)
 }
 
-#: OBSTACLE_DISTANCE.time_usec at or above this (2001-09-09 in UNIX us) is UNIX time.
-UNIX_USEC_MIN = 10 ** 15
-#: Poses kept for looking up where the vehicle was when a scan was taken (s of autopilot time).
-POSE_HISTORY_S = 5.0
 
 
 class LinkStopped(Exception):
@@ -120,169 +125,6 @@ class LinkStopped(Exception):
 class LinkError(RuntimeError):
     """The link cannot do what was asked (no vehicle, command denied, timeout); the message
     says what was expected, what came, and what to check."""
-
-
-@dataclass(frozen=True)
-class Scan:
-    """One decoded ranging scan (OBSTACLE_DISTANCE from component 158).
-
-    Attributes:
-        time_s: autopilot time of the scan (s) (a UNIX ``time_usec`` mapped through SYSTEM_TIME).
-        returns: ``(K, 2)`` ``(range_m, bearing_rad)``, bearing clockwise from north (a
-            body-frame scan already rotated by the vehicle's yaw at ``time_s``).
-        decoded: the full decode (observed sectors, unknown / garbled counts), or None.
-        pose: the vehicle's ``(lat_deg, lon_deg, rel_alt_m, yaw_rad)`` at ``time_s`` (the
-            nearest pose of the short history), or None when none is known.
-    """
-
-    time_s: float
-    returns: np.ndarray
-    decoded: Any = None
-    pose: tuple[float, float, float, float] | None = None
-
-
-@dataclass(frozen=True)
-class Announcement:
-    """A NAMED_VALUE_INT from the world (``EP_START`` / ``EP_END``) or a peer.
-
-    Attributes:
-        name: the name (``"EP_START"``, ``"EP_END"``, ...).
-        value: the integer value (episode number; ``EP_END -1``: all done).
-        time_s: its ``time_boot_ms`` in s (EP_START: the episode's start time).
-        sysid, compid: source.
-    """
-
-    name: str
-    value: int
-    time_s: float
-    sysid: int = 0
-    compid: int = 0
-
-
-@dataclass
-class VehicleState:
-    """What the link knows about its vehicle. Updated by :meth:`VehicleLink.poll`.
-
-    Attributes:
-        sysid: the autopilot's MAVLink system id (only its messages are accepted).
-        time_s: latest autopilot time seen (s), or None.
-        heartbeat_wall_s: monotonic time of the last HEARTBEAT, or None.
-        heartbeat_time_s: autopilot time at the last HEARTBEAT, or None.
-        autopilot: HEARTBEAT.autopilot (3 ArduPilot, 12 PX4), or None.
-        armed, base_mode, custom_mode: from the last HEARTBEAT.
-        ned: ``(north_m, east_m, down_m)`` from LOCAL_POSITION_NED (relative to the EKF
-            origin, not home), or None.
-        ned_time_s: autopilot time of ``ned``.
-        vel_ned: ``(vn, ve, vd)`` m/s.
-        geodetic: ``(lat_deg, lon_deg, amsl_m, rel_alt_m)`` from GLOBAL_POSITION_INT, or None.
-        geodetic_time_s: autopilot time of ``geodetic``.
-        home: ``(lat_deg, lon_deg, amsl_m)`` from HOME_POSITION, or None.
-        home_local_ned: HOME_POSITION ``(x, y, z)``: home relative to the EKF origin (m).
-        ekf_origin: ``(lat_deg, lon_deg, amsl_m)`` from GPS_GLOBAL_ORIGIN, or None.
-        yaw_rad: heading from ATTITUDE (rad, clockwise from north), or None.
-        timesync_unix_minus_boot_s: the same offset from TIMESYNC (this computer's UNIX clock
-            at the round trip's middle minus the autopilot's ``tc1``), for an autopilot without
-            UNIX time (no GPS time yet), or None.
-        timesync_sent: our pending TIMESYNC requests, ``ts1`` -> (UNIX s, monotonic s) sent.
-        unix_minus_boot_s: UNIX time minus autopilot time from the latest SYSTEM_TIME with a
-            UNIX time (s), or None.
-        poses: short history ``(time_s, lat_deg, lon_deg, rel_alt_m, yaw_rad)``.
-        landed_state: EXTENDED_SYS_STATE.landed_state (0 unknown, 1 ground, 2 air, 3, 4).
-        other_autopilots: sysids of autopilot HEARTBEATs that were not ours (for the error
-            that says which sysid to configure).
-        received: messages accepted, by type.
-        dropped: messages dropped, by reason.
-        ack: last COMMAND_ACK result by command id.
-    """
-
-    sysid: int
-    time_s: float | None = None
-    heartbeat_wall_s: float | None = None
-    heartbeat_time_s: float | None = None
-    autopilot: int | None = None
-    armed: bool = False
-    base_mode: int = 0
-    custom_mode: int = 0
-    ned: tuple[float, float, float] | None = None
-    ned_time_s: float | None = None
-    vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    geodetic: tuple[float, float, float, float] | None = None
-    geodetic_time_s: float | None = None
-    home: tuple[float, float, float] | None = None
-    home_local_ned: tuple[float, float, float] | None = None
-    ekf_origin: tuple[float, float, float] | None = None
-    yaw_rad: float | None = None
-    unix_minus_boot_s: float | None = None
-    timesync_unix_minus_boot_s: float | None = None
-    timesync_sent: dict[int, tuple[float, float]] = field(default_factory=dict)
-    poses: deque[tuple[float, float, float, float, float]] = field(default_factory=lambda: deque(maxlen=200))
-    landed_state: int = 0
-    other_autopilots: set[int] = field(default_factory=set)
-    received: Counter[str] = field(default_factory=Counter)
-    dropped: Counter[str] = field(default_factory=Counter)
-    ack: dict[int, int] = field(default_factory=dict)
-
-    @property
-    def flavour(self) -> str | None:
-        if self.autopilot == MAV_AUTOPILOT_PX4:
-            return PX4
-        if self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-            return ARDUPILOT
-        return None
-
-    def offboard_active(self) -> bool:
-        """PX4 in OFFBOARD, or ArduPilot in GUIDED."""
-        if self.flavour == ARDUPILOT:
-            return self.custom_mode == APM_GUIDED
-        return self.custom_mode == PX4_OFFBOARD
-
-    @property
-    def mode(self) -> str:
-        """The flight mode of the last HEARTBEAT, by name."""
-        return mode_name(self.flavour, self.custom_mode)
-
-    def unix_to_boot_s(self, unix_s: float) -> float | None:
-        """A UNIX time (s) on this autopilot's clock (s), through SYSTEM_TIME (the autopilot's
-        own UNIX time), else TIMESYNC (this computer's); None if neither is known."""
-        off = self.unix_minus_boot_s if self.unix_minus_boot_s is not None else self.timesync_unix_minus_boot_s
-        if off is None:
-            return None
-        return unix_s - off
-
-    def pose_at(self, time_s: float) -> tuple[float, float, float, float] | None:
-        """``(lat_deg, lon_deg, rel_alt_m, yaw_rad)`` of the history entry nearest ``time_s``
-        (autopilot s), if one lies within 0.5 s; None otherwise."""
-        best = None
-        for p in reversed(self.poses):
-            if best is None or abs(p[0] - time_s) < abs(best[0] - time_s):
-                best = p
-            elif p[0] < time_s:
-                break
-        if best is None or abs(best[0] - time_s) > 0.5:
-            return None
-        return best[1], best[2], best[3], best[4]
-
-    def _record_pose(self) -> None:
-        if self.geodetic is None or self.geodetic_time_s is None or self.yaw_rad is None:
-            return
-        t = self.geodetic_time_s
-        while self.poses and (self.poses[-1][0] > t or t - self.poses[0][0] > POSE_HISTORY_S):
-            if self.poses[-1][0] > t:  # clock went back (reboot): start over
-                self.poses.clear()
-                break
-            self.poses.popleft()
-        self.poses.append((t, self.geodetic[0], self.geodetic[1], self.geodetic[3], self.yaw_rad))
-
-    def in_air(self) -> bool:
-        """EXTENDED_SYS_STATE says so, or the altitude above home (GLOBAL_POSITION_INT) is > 0.5 m."""
-        if self.landed_state in (2, 3, 4):
-            return True
-        return self.geodetic is not None and self.geodetic[3] > 0.5
-
-    def advance_time(self, t_s: float) -> None:
-        """Move the autopilot clock forward (a jump back of > 5 s is a reboot: accepted)."""
-        if self.time_s is None or t_s >= self.time_s or t_s < self.time_s - 5.0:
-            self.time_s = t_s
 
 
 class VehicleLink(abc.ABC):
