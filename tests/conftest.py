@@ -21,3 +21,7 @@ def paper2() -> Scenario:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
+
+
+# Real-firmware fixtures (px4_sih, arducopter): skipped with one line where the firmware is absent.
+from firmware_fixtures import arducopter, px4_sih  # noqa: E402, F401  (tests/ is on sys.path)

@@ -1,0 +1,88 @@
+"""Pytest fixtures for tests against real firmware (PX4 SIH, ArduCopter SITL).
+
+``px4_sih`` and ``arducopter`` each give a started :class:`FirmwareInstance` in a network
+namespace of its own, on a test instance number, with a fresh work folder that is deleted
+afterwards; a test that asks for one is skipped with one line when that firmware (or
+``unshare``) is missing. :func:`connect` opens a pymavlink connection *inside* the namespace
+(bounded retries) and waits for the autopilot's HEARTBEAT. Tests using them carry
+``@pytest.mark.firmware``.
+
+Speed-ups: ``MAV_SAT_PX4_SPEEDUP`` / ``MAV_SAT_ARDUCOPTER_SPEEDUP`` (read when the fixture
+runs) override the defaults below, measured to stay reliable on a loaded 2-core host.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from mav_sat.experiments.firmware import TEST_INSTANCES, FirmwareInstance, find_firmware
+from mav_sat.experiments.netns import NetNamespace, namespaces_unavailable
+
+PX4_SPEEDUP = 1.0
+ARDUCOPTER_SPEEDUP = 1.0
+GCS_SYSID = 245  # a ground station's system id (as mavsdk and QGC use)
+GCS_COMPID = 190
+_instances = itertools.cycle(TEST_INSTANCES)
+
+
+def _start(kind: str, speedup: float, **kwargs: Any) -> Iterator[FirmwareInstance]:
+    why = namespaces_unavailable()
+    if why:
+        pytest.skip(f"real-firmware test: {why}")
+    fw, reason = find_firmware(kind)
+    if fw is None:
+        pytest.skip(f"real-firmware test: {reason}")
+    ns = NetNamespace()
+    inst = FirmwareInstance(fw, ns, next(_instances), speedup=speedup, **kwargs)
+    try:
+        yield inst.start()
+    finally:
+        inst.stop()
+        ns.close()
+
+
+@pytest.fixture
+def px4_sih() -> Iterator[FirmwareInstance]:
+    yield from _start("px4-sih", float(os.environ.get("MAV_SAT_PX4_SPEEDUP", PX4_SPEEDUP)))
+
+
+@pytest.fixture
+def arducopter() -> Iterator[FirmwareInstance]:
+    yield from _start("arducopter", float(os.environ.get("MAV_SAT_ARDUCOPTER_SPEEDUP", ARDUCOPTER_SPEEDUP)))
+
+
+def connect(inst: FirmwareInstance, url: str | None = None, timeout_s: float = 30.0,
+            source_system: int = GCS_SYSID, source_component: int = GCS_COMPID) -> Any:
+    """A pymavlink connection made inside ``inst``'s namespace, after the autopilot's first HEARTBEAT.
+
+    TCP (ArduCopter) is retried until the server listens; every wait ends by ``timeout_s``.
+    """
+    url = url or inst.companion_url
+    deadline = time.monotonic() + timeout_s
+    conn = None
+    while conn is None:
+        try:
+            with inst.netns.entered():
+                conn = mavutil.mavlink_connection(url, source_system=source_system,
+                                                  source_component=source_component, autoreconnect=False)
+        except OSError:
+            if time.monotonic() > deadline or not inst.running():
+                raise TimeoutError(f"cannot connect to {inst.kind} on {url} within {timeout_s} s:\n"
+                                   f"{inst.log_tail()}") from None
+            time.sleep(0.2)
+    while True:
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+        if hb is not None and hb.get_srcSystem() == inst.sysid and hb.get_srcComponent() == 1:
+            conn.target_system, conn.target_component = inst.sysid, 1
+            return conn
+        if time.monotonic() > deadline or not inst.running():
+            conn.close()
+            raise TimeoutError(f"no HEARTBEAT from {inst.kind} sysid {inst.sysid} on {url} within {timeout_s} s:\n"
+                               f"{inst.log_tail()}")
