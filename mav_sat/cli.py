@@ -23,6 +23,8 @@ COMMANDS: tuple[str, ...] = (
     "reproduce",
     "fly",
     "mission",
+    "start",
+    "signing-setup",
 )
 
 

@@ -24,4 +24,10 @@ def rng() -> np.random.Generator:
 
 
 # Real-firmware fixtures (px4_sih, arducopter): skipped with one line where the firmware is absent.
-from firmware_fixtures import arducopter, px4_sih  # noqa: E402, F401  (tests/ is on sys.path)
+from firmware_fixtures import arducopter, fold_skip_report, px4_sih  # noqa: E402, F401  (tests/ is on sys.path)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):  # type: ignore[no-untyped-def]
+    outcome = yield
+    fold_skip_report(item, outcome.get_result())

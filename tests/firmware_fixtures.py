@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from mav_sat.experiments.firmware import TEST_INSTANCES, FirmwareInstance, find_firmware
+from mav_sat.experiments.firmware import KINDS, TEST_INSTANCES, FirmwareInstance, find_firmware
 from mav_sat.experiments.netns import NetNamespace, namespaces_unavailable
 
 PX4_SPEEDUP = 1.0
@@ -32,13 +32,19 @@ GCS_COMPID = 190
 _instances = itertools.cycle(TEST_INSTANCES)
 
 
+def missing_reason() -> str:
+    """One line naming everything missing for the real-firmware tests ("" when nothing is).
+
+    Every fixture skips with this same line, so pytest's summary folds all such skips into one.
+    """
+    why = [namespaces_unavailable() or ""] + [find_firmware(kind)[1] for kind in KINDS]
+    return "; ".join(w for w in why if w)
+
+
 def _start(kind: str, speedup: float, **kwargs: Any) -> Iterator[FirmwareInstance]:
-    why = namespaces_unavailable()
-    if why:
-        pytest.skip(f"real-firmware test: {why}")
-    fw, reason = find_firmware(kind)
-    if fw is None:
-        pytest.skip(f"real-firmware test: {reason}")
+    fw, _ = find_firmware(kind)
+    if fw is None or namespaces_unavailable():
+        pytest.skip(f"real-firmware tests: {missing_reason()}")
     ns = NetNamespace()
     inst = FirmwareInstance(fw, ns, next(_instances), speedup=speedup, **kwargs)
     try:
@@ -46,6 +52,14 @@ def _start(kind: str, speedup: float, **kwargs: Any) -> Iterator[FirmwareInstanc
     finally:
         inst.stop()
         ns.close()
+
+
+def fold_skip_report(item: Any, report: Any) -> None:
+    """Report every real-firmware skip at one place, so that ``-ra`` prints it on one line."""
+    longrepr = report.longrepr
+    if (report.skipped and item.get_closest_marker("firmware") is not None and isinstance(longrepr, tuple)
+            and "real-firmware tests:" in str(longrepr[2])):
+        report.longrepr = (__file__, _start.__code__.co_firstlineno, longrepr[2])
 
 
 @pytest.fixture

@@ -1,0 +1,119 @@
+"""``mav-sat start``: a ground station starts an episode on the whole team, stamped in UNIX time.
+
+Sends the team start of :mod:`mav_sat.onboard.start` (COMMAND_INT, command 31010) over the swarm
+link, every ``--resend`` seconds, until every vehicle ``1..--vehicles`` has acknowledged it, or
+until ``--timeout`` seconds after the start instant. Without ``--vehicles`` it sends until the start
+instant and waits for no one. Several ``--swarm`` URLs send to several links (e.g. one per
+companion where there is no mesh). Exit 0 when everyone expected acknowledged, 1 otherwise (the
+line says who did not; those who did start anyway).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from typing import Any
+
+HELP = "start an episode on every companion at one UNIX instant (ground station, over the swarm link)"
+
+log = logging.getLogger("mav_sat.start")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--swarm", action="append", required=True, metavar="URL",
+                   help="pymavlink connection string of the swarm link (repeat for several), e.g. "
+                        "udpout:127.0.0.1:14699 (the sitl's hub) or a mesh radio's serial device")
+    p.add_argument("--at", default="+3", metavar="WHEN",
+                   help="start instant: UNIX seconds, +S (S seconds from now) or now")
+    p.add_argument("--episode", type=int, default=0, help="episode number")
+    p.add_argument("--dt", type=float, default=0.0, metavar="S",
+                   help="decision period the start assumes (0: each policy's own)")
+    p.add_argument("--vehicles", type=int, default=0, metavar="N",
+                   help="wait for the acknowledgements of vehicles 1..N (0: wait for none)")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                   help="keep sending this long after the start instant while acknowledgements are missing")
+    p.add_argument("--resend", type=float, default=0.5, metavar="S", help="re-send period (s)")
+    p.add_argument("--signing-key", default="", metavar="FILE", help="MAVLink 2 signing key of the swarm")
+    p.add_argument("--source-system", type=int, default=255, help="our system id (a ground station's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def parse_when(text: str, now_unix_s: float) -> float:
+    """``now``, ``+S`` or absolute UNIX seconds -> UNIX seconds."""
+    t = text.strip().lower()
+    try:
+        if t == "now":
+            return now_unix_s
+        if t.startswith("+"):
+            return now_unix_s + float(t[1:])
+        return float(t)
+    except ValueError:
+        raise ValueError(f"--at must be UNIX seconds, +S or now, got {text!r}") from None
+
+
+def send_until_acknowledged(conns: list[Any], start: Any, vehicles: int, deadline_unix_s: float,
+                            resend_s: float) -> tuple[set[int], int]:
+    """Broadcast ``start`` on every connection until sysids ``1..vehicles`` acknowledged it, or
+    (``vehicles == 0``) until the start instant; returns (who acknowledged, how many sends)."""
+    from mav_sat.onboard.start import MAV_RESULT_ACCEPTED, TEAM_START_CMD, send_team_start
+
+    want = set(range(1, vehicles + 1))
+    acked: set[int] = set()
+    sends = 0
+    stop_at = deadline_unix_s if vehicles else start.start_unix_s
+    next_send = 0.0
+    while True:
+        now = time.time()
+        if (vehicles and want <= acked) or now >= stop_at:
+            break
+        if now >= next_send:
+            for c in conns:
+                send_team_start(c, start)
+            sends += 1
+            next_send = now + resend_s
+        for c in conns:
+            msg = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=min(0.05, max(0.001, stop_at - now)))
+            if (msg is not None and msg.command == TEAM_START_CMD and msg.result == MAV_RESULT_ACCEPTED
+                    and msg.target_system == c.mav.srcSystem):
+                acked.add(msg.get_srcSystem())
+    return acked, sends
+
+
+def run(args: argparse.Namespace) -> int:
+    from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
+    from mav_sat.onboard.signing import load_signing_key
+    from mav_sat.onboard.start import TeamStart
+
+    now = time.time()
+    start = TeamStart(args.episode, parse_when(args.at, now), args.dt)
+    for name in ("timeout", "resend"):
+        v = getattr(args, name)
+        if not v > 0:
+            raise ValueError(f"--{name} must be > 0 s, got {v}")
+    if not 0 <= args.vehicles <= 254:
+        raise ValueError(f"--vehicles must be in 0..254, got {args.vehicles}")
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    conns = []
+    try:
+        for url in args.swarm:
+            try:
+                conns.append(mavlink2_connection(url, args.source_system, 190, key, autoreconnect=False))
+            except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds for a bad URL / busy port
+                raise ValueError(f"cannot open swarm link {url!r}: {exc}") from exc
+        acked, sends = send_until_acknowledged(conns, start, args.vehicles,
+                                               max(start.start_unix_s, now) + args.timeout, args.resend)
+    finally:
+        for c in conns:
+            c.close()
+    missing = sorted(set(range(1, args.vehicles + 1)) - acked)
+    out = {"episode": start.episode, "start_unix_s": start.start_unix_s, "sends": sends,
+           "acknowledged": sorted(acked), "missing": missing}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"mav-sat start: episode {start.episode} at UNIX {start.start_unix_s:.3f} "
+              f"({start.start_unix_s - now:+.1f} s), sent {sends} times; acknowledged by "
+              f"{sorted(acked) or 'none'}" + (f"; NOT by {missing}" if missing else ""))
+    return 1 if missing else 0
