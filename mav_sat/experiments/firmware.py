@@ -187,6 +187,8 @@ class FirmwareInstance:
         params: parameters set at start (PX4: PX4_PARAM_NAME; ArduCopter: an extra defaults file).
         home: (lat_deg, lon_deg, alt_m AMSL), or None for the firmware's default home.
         workdir: the instance's work folder (made fresh under the system temp folder if None).
+        sysid_override: MAVLink system id, if not instance + 1 (PX4: MAV_SYS_ID; ArduCopter:
+            --sysid), e.g. 1 (both stacks' default on a real vehicle) on a test instance number.
     """
 
     firmware: Firmware
@@ -196,6 +198,7 @@ class FirmwareInstance:
     params: Mapping[str, float | int] = field(default_factory=dict)
     home: tuple[float, float, float] | None = None
     workdir: Path | None = None
+    sysid_override: int | None = None
     proc: subprocess.Popen[Any] | None = field(default=None, init=False)
     _log: IO[bytes] | None = field(default=None, init=False, repr=False)
     _own_workdir: bool = field(default=False, init=False, repr=False)
@@ -206,7 +209,7 @@ class FirmwareInstance:
 
     @property
     def sysid(self) -> int:
-        return self.instance + 1
+        return self.instance + 1 if self.sysid_override is None else self.sysid_override
 
     @property
     def companion_url(self) -> str:
@@ -233,7 +236,12 @@ class FirmwareInstance:
             self._own_workdir = True
         else:
             self.workdir.mkdir(parents=True, exist_ok=True)
-        argv, env, cwd = self.firmware.argv_env(self.instance, self.workdir, self.speedup, self.params, self.home)
+        params = dict(self.params)
+        if self.sysid_override is not None and self.kind == "px4-sih":
+            params["MAV_SYS_ID"] = self.sysid_override
+        argv, env, cwd = self.firmware.argv_env(self.instance, self.workdir, self.speedup, params, self.home)
+        if self.sysid_override is not None and self.kind == "arducopter":
+            argv[argv.index("--sysid") + 1] = str(self.sysid_override)
         self._log = open(self.log_path, "wb")  # noqa: SIM115 -- closed in stop()
         self.proc = self.netns.popen(argv, cwd=cwd, env={**os.environ, **env}, stdout=self._log,
                                      stderr=subprocess.STDOUT)

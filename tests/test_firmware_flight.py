@@ -1,0 +1,168 @@
+"""``mav-sat fly`` on real PX4 SIH and real ArduCopter: a whole flight, and the safe behaviours.
+
+One autopilot per firmware for the whole module (booting ArduCopter to a usable EKF takes ~40 s),
+with sysid 1 (both stacks' default, the controller's agent 0) on a test instance number; every test
+leaves it landed and disarmed. The controller runs as a child process in the autopilot's network
+namespace, exactly as a user starts it; a test's ground station (sysid 245) on the autopilot's
+other link records what the autopilot itself reports, and plays the pilot (mode changes, LAND).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import pytest
+from firmware_fixtures import PX4_SPEEDUP, _start, connect
+from firmware_flight import APM_GUIDED, APM_LOITER, MAV_TYPE_ONBOARD_CONTROLLER, PX4_OFFBOARD, Fly, Gcs, Relay, area_xy
+
+from mav_sat.policy import load_policy
+
+pytestmark = pytest.mark.firmware
+
+POLICY = "policies/n4_d.npz"
+SCENARIO = load_policy(os.path.join(os.path.dirname(__file__), "..", POLICY)).scenario
+ALTITUDE_M = 10.0
+#: What the controller cannot do yet (fw-ctrl's fixes of issue 11): these xfail strictly until merged.
+NOT_YET = pytest.mark.xfail(strict=True, reason="needs fw-ctrl: --start now, mode watch, heartbeat, "
+                                                "signals during connect/takeoff/return, on_recovery stay")
+
+
+@pytest.fixture(scope="module", params=["px4-sih", "arducopter"])
+def autopilot(request):
+    speedup = float(os.environ.get("MAV_SAT_PX4_SPEEDUP" if request.param == "px4-sih" else
+                                   "MAV_SAT_ARDUCOPTER_SPEEDUP", PX4_SPEEDUP))
+    for inst in _start(request.param, speedup, sysid_override=1):
+        if inst.kind == "arducopter":  # it boots on (and opens SERIAL1) once SERIAL0 has had a client
+            connect(inst).close()
+        yield inst
+
+
+@pytest.fixture
+def gcs(autopilot):
+    g = Gcs(autopilot)
+    yield g
+    g.land_and_wait_disarmed()  # the next test finds it on the ground
+    g.close()
+
+
+@pytest.fixture
+def start_fly(autopilot, gcs):
+    """``start_fly(*args)`` starts ``mav-sat fly``; every one still running is stopped by PID afterwards."""
+    started = []
+
+    def start(*args):
+        started.append(Fly(autopilot, *args))
+        return started[-1]
+
+    yield start
+    for f in started:
+        f.stop()
+
+
+def fly_args(url, steps=30, *extra):
+    return ["--policy", POLICY, "--agent", "0", "--autopilot", url, "--swarm", "none", "--ranging", "none",
+            "--start", "now", "--steps", str(steps), "--altitude", str(ALTITUDE_M), "--json", *extra]
+
+
+def airborne(s):
+    return s.armed() and bool(s.positions) and s.positions[-1][3] > ALTITUDE_M - 1.0
+
+
+def offboard(kind, mode):
+    return mode == (PX4_OFFBOARD if kind == "px4-sih" else APM_GUIDED)
+
+
+@NOT_YET
+def test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_heartbeat(autopilot, gcs, start_fly):
+    fly = start_fly(*fly_args(autopilot.companion_url))
+    code = fly.wait(300.0)
+    assert code == 0, f"mav-sat fly exited {code}:\n{fly.tail()}"
+    summary = json.loads(fly.stdout.strip().splitlines()[-1])
+    assert summary["steps_flown"] == 30
+    assert gcs.wait(lambda s: not s.armed() and s.landed_state == 1, 30.0), "not landed and disarmed at the end"
+    s = gcs.seen
+    assert s.home is not None and len(s.positions) > 100
+    outside = [(x, y) for _, lat, lon, _ in s.positions
+               for x, y in [area_xy(s, lat, lon, SCENARIO.agent_start_m)]
+               if not (0 <= x <= SCENARIO.area_x_m and 0 <= y <= SCENARIO.area_y_m)]
+    assert not outside, f"{len(outside)} reported positions outside the area, e.g. {outside[:3]}"
+    hbs = [t for t, _, typ, _ in s.companion_heartbeats if typ == MAV_TYPE_ONBOARD_CONTROLLER]
+    assert len(hbs) >= 20, "the companion's ONBOARD_CONTROLLER HEARTBEAT did not reach the ground station"
+    rate = (len(hbs) - 1) / (hbs[-1] - hbs[0])
+    assert 0.7 <= rate <= 1.5, f"companion HEARTBEAT at {rate:.2f} Hz, expected 1 Hz"
+
+
+@NOT_YET
+def test_a_mode_change_by_the_pilot_stops_the_controller_without_rearming(autopilot, gcs, start_fly):
+    fly = start_fly(*fly_args(autopilot.companion_url))
+    assert gcs.wait(airborne, 120.0, fly), f"never airborne:\n{fly.tail()}"
+    time.sleep(5.0)  # into the episode
+    gcs.set_mode(4, 3, APM_LOITER)  # PX4 HOLD (AUTO_LOITER); ArduCopter LOITER
+    t_change = time.monotonic()
+    code = fly.wait(30.0)
+    assert code not in (0, None), f"controller should exit non-zero after the mode change, got {code}:\n{fly.tail()}"
+    assert any("mode" in ln.lower() for ln in fly.lines), "the controller did not say why it stopped"
+    gcs.wait(lambda s: False, 5.0)
+    later = [m for t, _, m in gcs.seen.heartbeats if t > t_change + 2.0]
+    assert later and not any(offboard(autopilot.kind, m) for m in later), "the controller took the vehicle back"
+    assert len(gcs.seen.arm_events()) == 1, "re-armed after the pilot took over"
+
+
+@NOT_YET
+def test_a_heartbeat_loss_failsafe_that_recovers_never_rearms_a_landed_vehicle(autopilot, gcs, start_fly):
+    relay = Relay(autopilot, 24600)
+    try:
+        fly = start_fly(*fly_args(relay.url))
+        assert gcs.wait(airborne, 120.0, fly), f"never airborne:\n{fly.tail()}"
+        time.sleep(4.0)
+        relay.cut()  # the companion link is lost both ways
+        time.sleep(4.0)  # the controller holds, then commands its failsafe (which cannot arrive)
+        assert gcs.land_and_wait_disarmed(90.0), "the pilot's LAND did not land and disarm the vehicle"
+        arms = len(gcs.seen.arm_events())
+        relay.mend()
+        t_mend = time.monotonic()
+        code = fly.wait(30.0)
+        assert code is not None, f"the controller did not exit after the link came back:\n{fly.tail()}"
+        gcs.wait(lambda s: False, max(0.0, t_mend + 10.0 - time.monotonic()))
+        assert len(gcs.seen.arm_events()) == arms and not gcs.seen.armed(), "re-armed a landed vehicle"
+    finally:
+        relay.close()
+
+
+@NOT_YET
+def test_sigterm_while_connecting_is_honoured_at_once(autopilot, start_fly):
+    args = fly_args("udpin:0.0.0.0:24700")  # nothing sends there
+    fly = start_fly(*args[:args.index("--start")], *args[args.index("--start") + 2:])
+    time.sleep(2.0)
+    assert fly.proc.poll() is None, f"exited before the signal:\n{fly.tail()}"
+    fly.signal(signal.SIGTERM)
+    code = fly.wait(5.0)
+    assert code is not None, f"still connecting 5 s after SIGTERM:\n{fly.tail()}"
+
+
+@NOT_YET
+def test_sigterm_during_takeoff_lands_without_finishing_the_climb(autopilot, gcs, start_fly):
+    fly = start_fly(*fly_args(autopilot.companion_url))
+    assert gcs.wait(lambda s: s.armed() and bool(s.positions) and 1.0 < s.positions[-1][3] < 5.0, 120.0, fly), \
+        f"never saw the climb:\n{fly.tail()}"
+    t_sig = time.monotonic()
+    fly.signal(signal.SIGTERM)
+    code = fly.wait(90.0)
+    assert code is not None, f"not done 90 s after SIGTERM:\n{fly.tail()}"
+    assert gcs.wait(lambda s: not s.armed(), 30.0), "not disarmed after the SIGTERM landing"
+    top = max(alt for t, _, _, alt in gcs.seen.positions if t > t_sig + 2.0)
+    assert top < ALTITUDE_M - 1.0, f"climbed on to {top:.1f} m after SIGTERM"
+
+
+@NOT_YET
+def test_sigterm_during_the_return_still_lands(autopilot, gcs, start_fly):
+    fly = start_fly(*fly_args(autopilot.companion_url, 2))
+    assert fly.wait_said("returning", 150.0), f"never returned:\n{fly.tail()}"
+    fly.signal(signal.SIGTERM)
+    code = fly.wait(60.0)
+    assert code is not None, f"not done 60 s after SIGTERM in the return:\n{fly.tail()}"
+    assert gcs.wait(lambda s: not s.armed() and s.landed_state == 1, 60.0), "not landed after the return"
+    assert len(gcs.seen.arm_events()) == 1
