@@ -13,7 +13,7 @@ import json
 import time
 
 import pytest
-from firmware_fixtures import connect
+from firmware_fixtures import _start, connect
 from firmware_helpers import M, command_long, wait_for
 
 from mav_sat.cli import main
@@ -125,3 +125,37 @@ def test_signing_setup_refuses_a_wrong_key_file_in_one_line(tmp_path, capsys):
     assert main(["signing-setup", "--key", str(bad), "--autopilot", "udpin:127.0.0.1:1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "expected 32 raw bytes or 64 hex digits" in err
+
+
+@pytest.mark.xfail(strict=True, reason="needs fw-ctrl: mav-sat fly --start now (issue 11)")
+@pytest.mark.parametrize("kind", ["px4-sih", "arducopter"])
+def test_a_signed_flight_after_signing_setup(kind, tmp_path):
+    """The controller flies with ``--signing-key`` the key that ``mav-sat signing-setup`` put on the
+    autopilot (ArduCopter: on SERIAL1, where signing is enforced); sysid 1 = agent 0."""
+
+    instances = _start(kind, 1.0, sysid_override=1)
+    inst = next(instances)
+    try:
+        _signed_flight(inst, kind, tmp_path)
+    finally:
+        instances.close()
+
+
+def _signed_flight(inst, kind, tmp_path):
+    from firmware_flight import Fly
+
+    key_file = _key_file(tmp_path)
+    if kind == "arducopter":
+        connect(inst).close()  # SERIAL0's first client lets it boot on
+    code, out = _signing_setup(inst, key_file, inst.companion_url)
+    assert code == 0 and out["ok"], out
+    url = inst.gcs_url if kind == "arducopter" else inst.companion_url
+    fly = Fly(inst, "--policy", "policies/n4_d.npz", "--agent", "0",
+              "--autopilot", url, "--swarm", "none", "--ranging", "none", "--start", "now", "--steps", "3",
+              "--signing-key", str(key_file), "--json")
+    try:
+        code = fly.wait(240.0)
+        assert code == 0, f"signed flight exited {code}:\n{fly.tail()}"
+        assert json.loads(fly.stdout.strip().splitlines()[-1])["steps_flown"] == 3
+    finally:
+        fly.stop()

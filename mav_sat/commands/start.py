@@ -1,11 +1,11 @@
-"""``mav-sat start``: a ground station starts an episode on the whole team, stamped in UNIX time.
+"""``mav-sat start``: a ground station starts (or ends) an episode on the whole team, stamped in UNIX time.
 
-Sends the team start of :mod:`mav_sat.onboard.start` (COMMAND_INT, command 31010) over the swarm
-link, every ``--resend`` seconds, until every vehicle ``1..--vehicles`` has acknowledged it, or
-until ``--timeout`` seconds after the start instant. Without ``--vehicles`` it sends until the start
-instant and waits for no one. Several ``--swarm`` URLs send to several links (e.g. one per
-companion where there is no mesh). Exit 0 when everyone expected acknowledged, 1 otherwise (the
-line says who did not; those who did start anyway).
+Sends the team command of :mod:`mav_sat.onboard.start` (COMMAND_INT 31010: START of episode e
+at a UNIX instant, or END) over the swarm link, every ``--resend`` seconds, until every vehicle
+``1..--vehicles`` has acknowledged it, or until ``--timeout`` seconds after the start instant.
+Without ``--vehicles`` it sends until the start instant and waits for no one. Several ``--swarm``
+URLs send to several links (e.g. one per companion where there is no mesh). Exit 0 when
+everyone expected acknowledged, 1 otherwise (the line says who did not; those who did act on it).
 """
 
 from __future__ import annotations
@@ -28,8 +28,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--at", default="+3", metavar="WHEN",
                    help="start instant: UNIX seconds, +S (S seconds from now) or now")
     p.add_argument("--episode", type=int, default=0, help="episode number")
-    p.add_argument("--dt", type=float, default=0.0, metavar="S",
-                   help="decision period the start assumes (0: each policy's own)")
+    p.add_argument("--decisions", type=int, default=0, metavar="K",
+                   help="decisions in the episode (0: the scenario's horizon)")
+    p.add_argument("--end", action="store_true",
+                   help="END the episode now instead (with --episode -1: all done, return and land)")
     p.add_argument("--vehicles", type=int, default=0, metavar="N",
                    help="wait for the acknowledgements of vehicles 1..N (0: wait for none)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
@@ -53,16 +55,17 @@ def parse_when(text: str, now_unix_s: float) -> float:
         raise ValueError(f"--at must be UNIX seconds, +S or now, got {text!r}") from None
 
 
-def send_until_acknowledged(conns: list[Any], start: Any, vehicles: int, deadline_unix_s: float,
+def send_until_acknowledged(conns: list[Any], cmd: Any, vehicles: int, deadline_unix_s: float,
                             resend_s: float) -> tuple[set[int], int]:
-    """Broadcast ``start`` on every connection until sysids ``1..vehicles`` acknowledged it, or
-    (``vehicles == 0``) until the start instant; returns (who acknowledged, how many sends)."""
-    from mav_sat.onboard.start import MAV_RESULT_ACCEPTED, TEAM_START_CMD, send_team_start
+    """Send the team command ``cmd`` on every connection until sysids ``1..vehicles`` acknowledged
+    it, or (``vehicles == 0``) until its start instant; returns (who acknowledged, how many sends)."""
+    from mav_sat.onboard.start import MAV_RESULT_ACCEPTED, TEAM_COMMAND, send_team_command
 
     want = set(range(1, vehicles + 1))
     acked: set[int] = set()
     sends = 0
-    stop_at = deadline_unix_s if vehicles else start.start_unix_s
+    # with no one to wait for: until the start instant, and at least a few copies
+    stop_at = deadline_unix_s if vehicles else max(cmd.start_unix_s, time.time() + 2.5 * resend_s)
     next_send = 0.0
     while True:
         now = time.time()
@@ -70,13 +73,13 @@ def send_until_acknowledged(conns: list[Any], start: Any, vehicles: int, deadlin
             break
         if now >= next_send:
             for c in conns:
-                send_team_start(c, start)
+                send_team_command(c.mav, cmd.kind, cmd.episode, cmd.start_unix_s, cmd.n_decisions)
             sends += 1
             next_send = now + resend_s
         for c in conns:
             msg = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=min(0.05, max(0.001, stop_at - now)))
-            if (msg is not None and msg.command == TEAM_START_CMD and msg.result == MAV_RESULT_ACCEPTED
-                    and msg.target_system == c.mav.srcSystem):
+            if (msg is not None and msg.command == TEAM_COMMAND and msg.result == MAV_RESULT_ACCEPTED
+                    and msg.result_param2 == cmd.episode and msg.target_system == c.mav.srcSystem):
                 acked.add(msg.get_srcSystem())
     return acked, sends
 
@@ -84,10 +87,11 @@ def send_until_acknowledged(conns: list[Any], start: Any, vehicles: int, deadlin
 def run(args: argparse.Namespace) -> int:
     from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
     from mav_sat.onboard.signing import load_signing_key
-    from mav_sat.onboard.start import TeamStart
+    from mav_sat.onboard.start import END, START, TeamCommand
 
     now = time.time()
-    start = TeamStart(args.episode, parse_when(args.at, now), args.dt)
+    when = now if args.end else parse_when(args.at, now)
+    start = TeamCommand(END if args.end else START, args.episode, when, args.decisions)
     for name in ("timeout", "resend"):
         v = getattr(args, name)
         if not v > 0:
@@ -108,12 +112,13 @@ def run(args: argparse.Namespace) -> int:
         for c in conns:
             c.close()
     missing = sorted(set(range(1, args.vehicles + 1)) - acked)
-    out = {"episode": start.episode, "start_unix_s": start.start_unix_s, "sends": sends,
-           "acknowledged": sorted(acked), "missing": missing}
+    out = {"command": "end" if args.end else "start", "episode": start.episode,
+           "start_unix_s": start.start_unix_s, "sends": sends, "acknowledged": sorted(acked), "missing": missing}
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"mav-sat start: episode {start.episode} at UNIX {start.start_unix_s:.3f} "
+        what = "END of" if args.end else "START of"
+        print(f"mav-sat start: {what} episode {start.episode} at UNIX {start.start_unix_s:.3f} "
               f"({start.start_unix_s - now:+.1f} s), sent {sends} times; acknowledged by "
               f"{sorted(acked) or 'none'}" + (f"; NOT by {missing}" if missing else ""))
     return 1 if missing else 0
