@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import signal
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -41,10 +42,16 @@ def missing_reason() -> str:
     return "; ".join(w for w in why if w)
 
 
+def _interrupt(signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _start(kind: str, speedup: float, **kwargs: Any) -> Iterator[FirmwareInstance]:
     fw, _ = find_firmware(kind)
     if fw is None or namespaces_unavailable():
         pytest.skip(f"real-firmware tests: {missing_reason()}")
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # a timeout's SIGTERM still stops the autopilots
+        signal.signal(signal.SIGTERM, _interrupt)
     ns = NetNamespace()
     inst = FirmwareInstance(fw, ns, next(_instances), speedup=speedup, **kwargs)
     try:
