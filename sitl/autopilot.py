@@ -15,7 +15,7 @@ gives the origin; HOME_POSITION.x/y/z is home relative to it on PX4 and 0 on Ard
 the real ones). Geodetic through ``sitl.geodesy``. The ArduPilot persona streams nothing but
 HEARTBEAT until asked (a stock ArduCopter); the PX4 persona streams by default.
 
-Imports: pymavlink (via ``sitl.link``), ``sitl.*``; never the controller.
+Imports: pymavlink (via ``sitl.link``), ``sitl.*``, ``mav_sat._util.validate``; never the controller.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import math
 from collections import Counter
 from typing import Any
 
+from mav_sat._util.validate import lat_lon_in_range
 from sitl.config import FaultSpec, SitlConfig
 from sitl.geodesy import AreaGeodesy
 from sitl.link import Addr, Link, Sender
@@ -294,7 +295,7 @@ class Autopilot:
 
     def _global_to_setpoint(self, lat: float, lon: float, alt: float, frame: int,
                             yaw: float | None) -> Setpoint | None:
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        if not lat_lon_in_range(lat, lon):
             self._reject("setpoint_absurd")
             return None
         if frame in (FRAME_GLOBAL, FRAME_GLOBAL_INT):
