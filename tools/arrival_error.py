@@ -4,10 +4,11 @@ For each autopilot: start it (real firmware in a network namespace of its own, t
 ``python -m sitl`` on free loopback ports), take off to 10 m, fly agent 0's first ``--steps``
 moves of ``policies/n4_d.npz`` (greedy, seeded episodes) one per second of autopilot time with
 position-only setpoints, and measure at each next decision the distance between the commanded
-cell and the position the autopilot reports (mav_sat.experiments.arrival). Writes one JSON file.
+cell and the position the autopilot reports (mav_sat.experiments.arrival). Writes
+results/<name>.json and .md (mav_sat.experiments.provenance; a dirty tree is refused).
 
-    nice -n 19 python tools/arrival_error.py --out results/arrival_error.json
-    python tools/arrival_error.py --only arducopter --param WPNAV_JERK=5 --out results/arrival_ac_jerk5.json
+    nice -n 19 python tools/arrival_error.py
+    nice -n 19 python tools/arrival_error.py --only arducopter --param WPNAV_ACCEL=800 --name arrival_error_ac_tuned
 """
 
 from __future__ import annotations
@@ -15,14 +16,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import platform
-import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-from mav_sat._util.fileio import atomic_write_text
+from mav_sat.experiments import provenance
 from mav_sat.experiments.arrival import fly_moves, policy_moves
 from mav_sat.experiments.firmware import FirmwareInstance, find_firmware
 from mav_sat.experiments.netns import NetNamespace
@@ -102,8 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", action="append", choices=KINDS, help="measure only these (repeat)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="autopilot parameter at start (real firmware only; repeat)")
-    p.add_argument("--out", default="results/arrival_error.json")
+    p.add_argument("--name", default="arrival_error", help="result name: results/<name>.json and .md")
+    provenance.add_result_options(p)
     args = p.parse_args(argv)
+    run = provenance.start_cli(args.name, args, argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     moves = policy_moves(args.policy, args.agent, args.steps, args.seed)
     params = _params(args.param)
@@ -113,12 +113,13 @@ def main(argv: list[str] | None = None) -> int:
         res = measure(kind, moves, params if not kind.startswith("fake-") else {})
         logging.info("%s: %s", kind, {k: res.get(k) for k in ("all", "after_1m", "after_3m", "settle_3s_m")})
         results.append(res)
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    doc = {"what": "arrival error: |commanded cell - reported position| at the next decision (dt 1 s)",
-           "policy": args.policy, "agent": args.agent, "steps": args.steps, "seed": args.seed,
-           "command": " ".join(["tools/arrival_error.py", *(argv if argv is not None else sys.argv[1:])]),
-           "commit": commit, "host": platform.node(), "results": results}
-    atomic_write_text(Path(args.out), json.dumps(doc, indent=1) + "\n")
+    lines = [f"{r['kind']} {r.get('params') or 'defaults'}: all p50 {r['all']['p50_m']} m / p99 {r['all']['p99_m']} m; "
+             f"after 1 m steps p50 {r['after_1m']['p50_m']} / p99 {r['after_1m']['p99_m']} m, after 3 m steps "
+             f"p50 {r['after_3m']['p50_m']} / p99 {r['after_3m']['p99_m']} m; 3 s after the last {r['settle_3s_m']} m"
+             for r in results if "all" in r]
+    config = {"what": "arrival error: |commanded cell - reported position| at the next decision",
+              "policy": args.policy, "agent": args.agent, "steps": args.steps, "seed": args.seed, "params": params}
+    provenance.write_result(run, {"results": results}, lines, args.results, config)
     print(json.dumps([{k: r.get(k) for k in ("kind", "params", "all", "after_1m", "after_3m", "settle_3s_m",
                                               "skipped")} for r in results], indent=1))
     return 0
