@@ -141,14 +141,19 @@ class SitlConfig:
         gcs_local_port: Local port of the shared ground-station socket (commands go here).
         swarm_port_base: Companion i listens on host:swarm_port_base+i for swarm traffic.
         swarm_hub_port: Local port of the swarm hub socket (companions send here).
-        swarm_rate_hz: Rate of each vehicle's GLOBAL_POSITION_INT on the swarm links (Hz).
+        swarm_rate_hz: Rate of each vehicle's GLOBAL_POSITION_INT on the swarm links (Hz), with
+            hub_positions.
+        hub_positions: The swarm hub sends every vehicle's GLOBAL_POSITION_INT to the other
+            companions itself. Off by default: on a real mesh nothing does, so each companion
+            sends its own (which the hub relays like any companion traffic).
         area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of area corner (0, 0).
         home_spread_m: Spacing of vehicle homes along x around the agent start (m); 0 puts
             every home at the scenario's agent start, as in the paper.
         ekf_origin_east_m: Where each vehicle's EKF origin (the origin of its
             LOCAL_POSITION_NED and of SET_POSITION_TARGET_LOCAL_NED) lies east of its home (m).
             Real autopilots set the origin at the first GPS fix and home at arming, so the
-            two differ: set it to catch a client that takes home for the origin.
+            two differ: non-zero by default, so that a client taking home for the origin
+            is caught.
             GPS_GLOBAL_ORIGIN gives it; PX4's HOME_POSITION.x/y/z is home relative to it,
             ArduPilot's is always 0.
         ekf_origin_north_m: ... and north of its home (m).
@@ -195,11 +200,12 @@ class SitlConfig:
     swarm_port_base: int = 14700
     swarm_hub_port: int = 14699
     swarm_rate_hz: float = 5.0
+    hub_positions: bool = False
     area_origin: str = "47.397742,8.545594,488.0"
     home_spread_m: float = 0.0
-    ekf_origin_east_m: float = 0.0
-    ekf_origin_north_m: float = 0.0
-    alt_layer_m: float = 0.0
+    ekf_origin_east_m: float = 3.0
+    ekf_origin_north_m: float = -2.0
+    alt_layer_m: float = 2.0
     apm_streams: str = "stock"
     apm_throttle_low: bool = False
     physics_dt_s: float = 0.01

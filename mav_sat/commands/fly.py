@@ -3,7 +3,13 @@
 Options are generated from :class:`mav_sat.onboard.controller.ControllerConfig`; ``--config FILE``
 reads a TOML file first and flags override it. The policy must match the controller's
 configuration (team size, targets, action set) or the controller refuses to fly and says why.
-SIGINT / SIGTERM make it return home and land before it exits.
+SIGINT / SIGTERM make it return home and land before it exits (also while it connects, takes
+off or returns).
+
+Exit codes: 0 the flight ended as asked (done, ``--steps`` reached, a signal); 1 an autopilot
+link error (the summary's ``error`` says which); 3 the controller stopped commanding because
+someone else has the vehicle (a flight mode it did not command, or a failsafe it did not
+resume from): it never re-arms or fights a pilot.
 """
 
 from __future__ import annotations
@@ -92,21 +98,32 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.viz import options_from_args, start
 
     cfg = config_from_args(args)
-    recorder = start(options_from_args(args))  # None unless --save/--connect: rerun never imported
-    ctl = build_controller(cfg, recorder)
+    # the handler first: a signal while the policy loads still ends the flight cleanly
+    stop: dict[str, Any] = {"why": "", "ctl": None}
 
     def on_signal(signum: int, _frame: Any) -> None:
-        ctl.stop_requested = signal.Signals(signum).name
+        stop["why"] = signal.Signals(signum).name
+        if stop["ctl"] is not None:
+            stop["ctl"].stop_requested = stop["why"]
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        recorder = start(options_from_args(args))  # None unless --save/--connect: rerun never imported
+        ctl = build_controller(cfg, recorder)
+    except BaseException:
+        for s, h in old.items():
+            signal.signal(s, h)
+        raise
+    stop["ctl"] = ctl
+    ctl.stop_requested = stop["why"]
+    try:
         summary = ctl.run()
-        code = 0
+        code = int(summary["exit_code"])  # 3: the vehicle was left to a pilot or its failsafe
     except LinkError as exc:
         log.error("%s", exc)
         summary = ctl.summary()
         summary["error"] = str(exc)
-        code = 1
+        code = summary["exit_code"] = 1
     finally:
         for s, h in old.items():
             signal.signal(s, h)

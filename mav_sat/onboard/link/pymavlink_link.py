@@ -38,6 +38,7 @@ from mav_sat.onboard.link.base import (
     TELEMETRY_RATES_HZ,
     Announcement,
     LinkError,
+    LinkStopped,
     Scan,
     VehicleLink,
 )
@@ -184,6 +185,8 @@ class PymavlinkLink(VehicleLink):
         self.open()
         deadline = time.monotonic() + timeout_s
         while self.state.heartbeat_wall_s is None:
+            if self.should_stop():
+                raise LinkStopped(f"stopped while waiting for the first HEARTBEAT on {self.url}")
             if time.monotonic() >= deadline:
                 who = f"system {self.state.sysid}" if self.state.sysid else "any autopilot"
                 others = sorted(self.state.other_autopilots)
@@ -191,8 +194,8 @@ class PymavlinkLink(VehicleLink):
                     raise LinkError(
                         f"no HEARTBEAT from {who} on {self.url} within {timeout_s} s, but autopilot "
                         f"system(s) {others} are there: set the controller's autopilot_sysid to "
-                        f"{others[0]} (--autopilot-sysid; 0 takes the first one heard), or the autopilot's "
-                        f"MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot) to {self.state.sysid}")
+                        f"{others[0]} (--autopilot-sysid {others[0]}; -1 takes the first one heard), "
+                        f"or the autopilot's MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot) to {self.state.sysid}")
                 raise LinkError(f"no HEARTBEAT from {who} component 1 on "
                                 f"{self.url} within {timeout_s} s; is the autopilot (sitl) running, "
                                 "and is the port / signing key right?")
