@@ -29,6 +29,8 @@ M_SET_MESSAGE_INTERVAL = 511
 M_DO_SET_MODE = 176
 M_NAV_LAND = 21
 MAV_TYPE_ONBOARD_CONTROLLER = 18
+#: Wait this long on the ground after a landing before the next flight (s).
+REARM_PAUSE_S = 5.0
 #: custom_mode numbers the tests use
 PX4_HOLD = (4 << 16) | (3 << 24)
 PX4_OFFBOARD = 6 << 16
@@ -158,6 +160,9 @@ class Gcs:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and self._error is None:
             if self.seen.heartbeats and not self.seen.armed():
+                # PX4 refuses to arm (MAV_RESULT 1, temporarily) for a moment after it has landed:
+                # a pilot does not relaunch within a second either
+                time.sleep(REARM_PAUSE_S)
                 return True
             self.land()
             self.wait(lambda s: bool(s.heartbeats) and not s.armed(), 3.0)

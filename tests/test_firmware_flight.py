@@ -25,12 +25,19 @@ pytestmark = pytest.mark.firmware
 POLICY = "policies/n4_d.npz"
 SCENARIO = load_policy(os.path.join(os.path.dirname(__file__), "..", POLICY)).scenario
 ALTITUDE_M = 10.0
-#: What the controller cannot do yet (fw-ctrl's loop fixes of issue 11): strict xfail until merged.
-NEEDS_START_NOW = pytest.mark.xfail(strict=True, reason="fw-ctrl: the loop does not act on --start now yet "
-                                                        "(0 decisions)")
-NEEDS_MODE_WATCH = pytest.mark.xfail(strict=True, reason="fw-ctrl: the loop does not watch the mode yet")
-NEEDS_SIGNALS_IN_TAKEOFF = pytest.mark.xfail(strict=True, reason="fw-ctrl: SIGTERM is not honoured during "
-                                                                 "takeoff yet (the climb is finished first)")
+#: What fails on real firmware today, per (test, firmware): strict xfail, so the lead sees when it is
+#: fixed (fw-ctrl's controller work of issue 11). Each reason is what the last run showed.
+KNOWN_GAPS: dict[tuple[str, str], str] = {
+    GAPS_PLACEHOLDER
+}
+
+
+@pytest.fixture(autouse=True)
+def _known_gap(request):
+    kind = request.node.callspec.params.get("autopilot") if hasattr(request.node, "callspec") else None
+    reason = KNOWN_GAPS.get((request.node.originalname, kind))
+    if reason:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=f"{kind}: {reason}"))
 
 
 @pytest.fixture(scope="module", params=["px4-sih", "arducopter"])
@@ -78,7 +85,6 @@ def offboard(kind, mode):
     return mode == (PX4_OFFBOARD if kind == "px4-sih" else APM_GUIDED)
 
 
-@NEEDS_START_NOW
 def test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_heartbeat(autopilot, gcs, start_fly):
     fly = start_fly(*fly_args(autopilot.companion_url))
     code = fly.wait(200.0)  # takeoff <= 60 s, 30 decisions, return and land <= 90 s
@@ -98,7 +104,6 @@ def test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_hear
     assert 0.7 <= rate <= 1.5, f"companion HEARTBEAT at {rate:.2f} Hz, expected 1 Hz"
 
 
-@NEEDS_MODE_WATCH
 def test_a_mode_change_by_the_pilot_stops_the_controller_without_rearming(autopilot, gcs, start_fly):
     fly = start_fly(*fly_args(autopilot.companion_url))
     assert gcs.wait(airborne, 120.0, fly), f"never airborne:\n{fly.tail()}"
@@ -144,7 +149,6 @@ def test_sigterm_while_connecting_is_honoured_at_once(autopilot, start_fly):
     assert code is not None, f"still connecting 5 s after SIGTERM:\n{fly.tail()}"
 
 
-@NEEDS_SIGNALS_IN_TAKEOFF
 def test_sigterm_during_takeoff_lands_without_finishing_the_climb(autopilot, gcs, start_fly):
     fly = start_fly(*fly_args(autopilot.companion_url))
     assert gcs.wait(lambda s: s.armed() and bool(s.positions) and 1.0 < s.positions[-1][3] < 5.0, 120.0, fly), \
@@ -158,7 +162,6 @@ def test_sigterm_during_takeoff_lands_without_finishing_the_climb(autopilot, gcs
     assert top < ALTITUDE_M - 1.0, f"climbed on to {top:.1f} m after SIGTERM"
 
 
-@NEEDS_START_NOW
 def test_sigterm_during_the_return_still_lands(autopilot, gcs, start_fly):
     fly = start_fly(*fly_args(autopilot.companion_url, 2))
     assert fly.wait_said("returning", 150.0), f"never returned:\n{fly.tail()}"

@@ -127,7 +127,6 @@ def test_signing_setup_refuses_a_wrong_key_file_in_one_line(tmp_path, capsys):
     assert err.count("\n") == 0 and "expected 32 raw bytes or 64 hex digits" in err
 
 
-@pytest.mark.xfail(strict=True, reason="needs fw-ctrl: mav-sat fly --start now (issue 11)")
 @pytest.mark.parametrize("kind", ["px4-sih", "arducopter"])
 def test_a_signed_flight_after_signing_setup(kind, tmp_path):
     """The controller flies with ``--signing-key`` the key that ``mav-sat signing-setup`` put on the
