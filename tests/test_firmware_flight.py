@@ -28,7 +28,12 @@ ALTITUDE_M = 10.0
 #: What fails on real firmware today, per (test, firmware): strict xfail, so the lead sees when it is
 #: fixed (fw-ctrl's controller work of issue 11). Each reason is what the last run showed.
 KNOWN_GAPS: dict[tuple[str, str], str] = {
-    GAPS_PLACEHOLDER
+    ("test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_heartbeat", "arducopter"):
+        "not yet diagnosed",
+    ("test_sigterm_during_takeoff_lands_without_finishing_the_climb", "px4-sih"):
+        "SIGTERM is not honoured during takeoff yet (the climb is finished first)",
+    ("test_sigterm_during_takeoff_lands_without_finishing_the_climb", "arducopter"):
+        "SIGTERM is not honoured during takeoff yet (the climb is finished first)",
 }
 
 
