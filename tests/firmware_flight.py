@@ -125,6 +125,8 @@ class Gcs:
         elif comp != 1:
             return
         elif t == "GLOBAL_POSITION_INT":
+            if msg.lat == 0 and msg.lon == 0:  # ArduPilot's "no position yet"
+                return
             s.positions.append((wall, int(msg.lat), int(msg.lon), msg.relative_alt / 1000.0))
         elif t == "HOME_POSITION":
             s.home = (int(msg.latitude), int(msg.longitude), msg.altitude / 1000.0)

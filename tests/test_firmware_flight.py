@@ -28,10 +28,6 @@ ALTITUDE_M = 10.0
 #: What fails on real firmware today, per (test, firmware): strict xfail, so the lead sees when it is
 #: fixed (fw-ctrl's controller work of issue 11). Each reason is what the last run showed.
 KNOWN_GAPS: dict[tuple[str, str], str] = {
-    ("test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_heartbeat", "arducopter"):
-        "not yet diagnosed",
-    ("test_sigterm_during_takeoff_lands_without_finishing_the_climb", "px4-sih"):
-        "SIGTERM is not honoured during takeoff yet (the climb is finished first)",
     ("test_sigterm_during_takeoff_lands_without_finishing_the_climb", "arducopter"):
         "SIGTERM is not honoured during takeoff yet (the climb is finished first)",
 }
@@ -39,20 +35,36 @@ KNOWN_GAPS: dict[tuple[str, str], str] = {
 
 @pytest.fixture(autouse=True)
 def _known_gap(request):
-    kind = request.node.callspec.params.get("autopilot") if hasattr(request.node, "callspec") else None
+    kind = request.node.callspec.params.get("firmware") if hasattr(request.node, "callspec") else None
     reason = KNOWN_GAPS.get((request.node.originalname, kind))
     if reason:
         request.applymarker(pytest.mark.xfail(strict=True, reason=f"{kind}: {reason}"))
 
 
+def _speedup(kind):
+    return float(os.environ.get("MAV_SAT_PX4_SPEEDUP" if kind == "px4-sih" else "MAV_SAT_ARDUCOPTER_SPEEDUP",
+                                PX4_SPEEDUP))
+
+
 @pytest.fixture(scope="module", params=["px4-sih", "arducopter"])
-def autopilot(request):
-    speedup = float(os.environ.get("MAV_SAT_PX4_SPEEDUP" if request.param == "px4-sih" else
-                                   "MAV_SAT_ARDUCOPTER_SPEEDUP", PX4_SPEEDUP))
-    for inst in _start(request.param, speedup, sysid_override=1):
-        if inst.kind == "arducopter":  # it boots on (and opens SERIAL1) once SERIAL0 has had a client
-            connect(inst).close()
-        yield inst
+def firmware(request):
+    """``(kind, shared instance)``: one ArduCopter for the module (~40 s to a usable EKF); PX4 boots
+    in seconds, so each test gets a fresh one (``autopilot``)."""
+    if request.param == "px4-sih":
+        yield request.param, None
+        return
+    for inst in _start(request.param, _speedup(request.param), sysid_override=1):
+        connect(inst).close()  # ArduCopter boots on (and opens SERIAL1) once SERIAL0 has had a client
+        yield request.param, inst
+
+
+@pytest.fixture
+def autopilot(firmware):
+    kind, shared = firmware
+    if shared is not None:
+        yield shared
+    else:
+        yield from _start(kind, _speedup(kind), sysid_override=1)
 
 
 @pytest.fixture
