@@ -31,14 +31,21 @@ KNOWN_GAPS: dict[tuple[str, str], str] = {
     ("test_sigterm_during_takeoff_lands_without_finishing_the_climb", "arducopter"):
         "SIGTERM is not honoured during takeoff yet (the climb is finished first)",
 }
+#: Failing in some runs only: not strict (a strict xfail would make CI flaky), to be fixed, not kept.
+FLAKY_GAPS: dict[tuple[str, str], str] = {
+    ("test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_heartbeat", "px4-sih"):
+        "PX4 overshoots the area's west edge by up to 0.75 m at the geofence (fence_margin_m 0) in 1 of 2 runs",
+}
 
 
 @pytest.fixture(autouse=True)
 def _known_gap(request):
     kind = request.node.callspec.params.get("firmware") if hasattr(request.node, "callspec") else None
-    reason = KNOWN_GAPS.get((request.node.originalname, kind))
-    if reason:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=f"{kind}: {reason}"))
+    key = (request.node.originalname, kind)
+    if key in KNOWN_GAPS:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=f"{kind}: {KNOWN_GAPS[key]}"))
+    elif key in FLAKY_GAPS:
+        request.applymarker(pytest.mark.xfail(strict=False, reason=f"{kind}: {FLAKY_GAPS[key]}"))
 
 
 def _speedup(kind):
