@@ -88,16 +88,14 @@ def test_signed_link_ignores_unsigned_and_wrongly_signed_traffic():
     try:
         unsigned.mav.local_position_ned_send(1000, 5.0, 5.0, -10.0, 0, 0, 0)
         wrong.mav.local_position_ned_send(1000, 6.0, 6.0, -10.0, 0, 0, 0)
-        time.sleep(0.1)
-        link.poll(0.1)
+        assert _poll_until(link, lambda: link.state.dropped["bad_data"] >= 2, 10.0)  # both seen, both refused
         assert link.state.ned is None
-        assert link.state.dropped["bad_data"] >= 2
         right.mav.local_position_ned_send(1000, 7.0, 7.0, -10.0, 0, 0, 0)
         assert _poll_until(link, lambda: link.state.ned is not None)
         assert link.state.ned == (7.0, 7.0, -10.0)
         # what the link sends is signed: a receiver with the key accepts it, one without refuses
         link.send_position_ned(1.0, 2.0, -10.0)
-        m = right.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", blocking=True, timeout=2.0)
+        m = right.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", blocking=True, timeout=10.0)
         assert m is not None and m._signed
     finally:
         for c in (unsigned, wrong, right):
@@ -260,4 +258,29 @@ def test_unsigned_frames_accepted_only_where_configured():
         assert _poll_until(link, lambda: link.state.ned == (5.0, 5.0, -10.0))
     finally:
         unsigned.close()
+        link.close()
+
+
+def test_timesync_maps_unix_time_when_the_autopilot_has_none():
+    """Issue 11, mismatch 3: no GPS time (SYSTEM_TIME says 0): the companion's TIMESYNC round
+    trip places this computer's UNIX clock on the autopilot's boot clock."""
+    port = _free_port()
+    link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
+    ap = _sender(port, 1, 1)
+    boot0 = time.monotonic() - 42.0  # the autopilot booted 42 s ago
+    try:
+        link.open()
+        ap.mav.heartbeat_send(2, 12, 1, 0, 3, 3)
+        ap.mav.system_time_send(0, 42_000)  # no UNIX time yet
+        link.connect(3.0)
+        deadline = time.monotonic() + 5.0
+        while link.state.timesync_unix_minus_boot_s is None and time.monotonic() < deadline:
+            link.poll(0.05)
+            for m in _recv_all(ap, 0.05):
+                if m.get_type() == "TIMESYNC" and m.tc1 == 0:  # answer as an autopilot does
+                    ap.mav.timesync_send(int((time.monotonic() - boot0) * 1e9), m.ts1)
+        assert link.state.unix_minus_boot_s is None
+        assert link.state.unix_to_boot_s(time.time()) == pytest.approx(time.monotonic() - boot0, abs=0.2)
+    finally:
+        ap.close()
         link.close()

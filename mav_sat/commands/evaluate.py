@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 HELP = "score a policy file's greedy team on episodes (sampled from a seed, or an episodes file)"
 
@@ -46,27 +47,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from mav_sat.errors import UsageError, user_values
     from mav_sat.experiments.paper import paper_value
     from mav_sat.learning.episodes import resolve_episodes
     from mav_sat.learning.training import evaluate_policy
     from mav_sat.policy import load_policy
 
     if args.episodes is not None and args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     from mav_sat.viz import options_from_args
 
     if args.record_episodes < 1:
-        raise ValueError(f"--record-episodes must be >= 1, got {args.record_episodes}")
+        raise UsageError(f"--record-episodes must be >= 1, got {args.record_episodes}")
     if not args.p1_time_limit > 0:
-        raise ValueError(f"--p1-time-limit must be > 0 s, got {args.p1_time_limit}")
+        raise UsageError(f"--p1-time-limit must be > 0 s, got {args.p1_time_limit}")
     rec_options = options_from_args(args)
     policy = load_policy(args.policy)
-    episodes = resolve_episodes(policy.scenario, args.episodes, args.seed, args.episodes_file)
+    with user_values():
+        episodes = resolve_episodes(policy.scenario, args.episodes, args.seed, args.episodes_file)
     f = evaluate_policy(policy, episodes)
     recorded = _record(rec_options, policy, episodes, args.record_episodes, args.record_p1)
     n = policy.scenario.n_agents
     paper = paper_value(n, policy.reward) if policy.scenario.n_targets == 2 else None
-    result = {
+    result: dict[str, Any] = {
         "policy": str(args.policy), "agents": n, "targets": policy.scenario.n_targets,
         "reward": policy.reward, "mean_f": float(np.mean(f)), "std_f": float(np.std(f)),
         "n_episodes": int(f.size), "max_f": policy.scenario.max_f,

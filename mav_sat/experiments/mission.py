@@ -8,6 +8,14 @@ wait, SIGKILL), and returns the sitl's ground-truth F per episode beside the sim
 F for the same episodes and policy (``mav_sat.learning.training.evaluate_policy``). The episodes are
 written to an episodes file that both sides read, so they are the same by construction.
 
+Safety figures come from the sitl, not from the code they check: ``outside_area_samples`` is
+the number of physics ticks (summed over vehicles) a vehicle's TRUE position was outside the
+area, ``handler_exceptions`` the exceptions the sitl raised while handling a message (a bug of
+the fake); both are None when the sitl left no summary. ``setpoints_outside_fence`` is the
+controllers' own count of setpoints their last gate refused, kept for comparison. A mission
+whose ground truth stops growing for ``STALL_S`` of wall time (the world waits for a vehicle
+that will never be ready) ends early with ``stalled`` true.
+
 Faults (``--faults``): ``noise=SIGMA_M`` (range noise), ``loss=P`` and ``delay_ms=D`` (on
 every vehicle's offboard, ranging and swarm links, simulated ms), ``dup=P``, ``corrupt=P``,
 ``dropout=P`` (missed returns), ``false=P`` (false returns per sector),
@@ -41,7 +49,13 @@ SITL_AREA_ORIGIN = "47.397742,8.545594,488.0"
 
 __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
 
-ROOT = Path(__file__).resolve().parent.parent
+#: Wall seconds without a new ground-truth line after which a mission counts as stalled (the
+#: world waits for every vehicle to be ready; one that will never be, e.g. dropped out of
+#: offboard, would hold the mission until its deadline).
+STALL_S = 300.0
+#: The repository: the child processes run there (``python -m sitl``). Every path handed to
+#: them is made absolute first, so relative paths mean the caller's working folder.
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)
@@ -207,6 +221,15 @@ def _truth_episodes(path: Path) -> list[dict[str, Any]]:
     return out
 
 
+def _truth_started(path: Path) -> bool:
+    """Whether the sitl has written its truth header (it does so as its loop starts)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.readline().endswith(b"\n")
+    except OSError:
+        return False
+
+
 def _truth_current_episode(path: Path) -> tuple[int, int] | None:
     """(episode, step) of the last scored step in the truth file, or None."""
     last = None
@@ -242,7 +265,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     sc = policy.scenario
     episodes = resolve_episodes(sc, cfg.episodes, cfg.seed, cfg.episodes_file)
     sim_f = evaluate_policy(policy, episodes)
-    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_mission_"))
+    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_mission_")).resolve()
     work.mkdir(parents=True, exist_ok=True)
     ep_file = work / "episodes.json"
     save_episodes_file(ep_file, episodes)
@@ -256,8 +279,10 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
                 "--swarm-hub-port", str(p["hub"]), "--swarm-port-base", str(p["swarm"]),
                 *cfg.faults.sitl_args(), *cfg.extra_sitl_args]
     if cfg.signing_key:
-        sitl_cmd += ["--signing-key", cfg.signing_key]
+        sitl_cmd += ["--signing-key", str(Path(cfg.signing_key).resolve())]
     ctl_key = cfg.signing_key if cfg.controller_signing_key is None else cfg.controller_signing_key
+    ctl_key = str(Path(ctl_key).resolve()) if ctl_key else ""
+    policy_path = str(Path(cfg.policy).resolve())
 
     rec_parts: list[Path] = []
     rec_args: dict[str, list[str]] = {}
@@ -287,7 +312,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         origin_args = ["--area-origin", origin]
 
     def fly_cmd(i: int) -> list[str]:
-        c = [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", str(cfg.policy), "--agent", str(i),
+        c = [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", policy_path, "--agent", str(i),
              "--backend", cfg.backend, "--flavour", cfg.autopilot, "--vehicles", str(cfg.vehicles),
              "--targets", str(sc.n_targets), "--offboard-port-base", str(p["offboard"]),
              "--swarm-port-base", str(p["swarm"]), "--json", *origin_args, *cfg.extra_fly_args]
@@ -296,8 +321,11 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         return c + rec_args.get(f"uav_{i}", [])
 
     n_ep = len(episodes)
+    # A bound that only stops a hung mission (the loop ends when the episodes are flown): three
+    # times an episode's wall time at the requested speed-up, which a busy host may not reach.
     t_ep_wall = (sc.horizon_steps * sc.dt_s + 15.0) / cfg.speedup + 5.0
-    deadline = time.monotonic() + 60.0 + n_ep * t_ep_wall
+    deadline = time.monotonic() + 60.0 + 3.0 * n_ep * t_ep_wall
+    stalled = False
     procs: list[_Proc] = []
     ctls: list[_Proc] = []
     restarted: list[dict[str, Any]] = []
@@ -305,7 +333,11 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     sitl = _Proc("sitl", sitl_cmd, work / "sitl.out", work / "sitl.log")
     procs.append(sitl)
     try:
-        time.sleep(0.5)
+        # running (its truth header is written once its sockets are bound and its loop starts) or
+        # gone, however slowly a busy host starts the process: a bounded wait, not a fixed sleep
+        up_deadline = time.monotonic() + 120.0
+        while sitl.alive() and time.monotonic() < up_deadline and not _truth_started(truth):
+            time.sleep(0.05)
         if not sitl.alive():  # e.g. a port already taken: say so instead of waiting for nothing
             sitl.stop()
             tail = (work / "sitl.log").read_text(errors="replace")[-800:]
@@ -315,11 +347,20 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
             ctls.append(c)
             procs.append(c)
         killed = False
+        truth_size, grew_at = -1, time.monotonic()
         while time.monotonic() < deadline:
             done = _truth_episodes(truth)
             if len(done) >= n_ep:
                 break
             if not sitl.alive():
+                break
+            size = truth.stat().st_size if truth.exists() else 0
+            if size != truth_size:
+                truth_size, grew_at = size, time.monotonic()
+            elif time.monotonic() - grew_at > STALL_S:  # e.g. a vehicle left offboard: never ready
+                stalled = True
+                log.warning("the mission stalled: no ground truth for %.0f s after %d episode(s)", STALL_S,
+                            len(done))
                 break
             if cfg.faults.kill is not None and not killed:
                 agent, ep = cfg.faults.kill
@@ -340,7 +381,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
                 break
             time.sleep(0.2)
         # the controllers land and exit by themselves after the sitl's "all done"
-        land_deadline = time.monotonic() + 30.0 / cfg.speedup + 15.0
+        land_deadline = time.monotonic() + 3.0 * (30.0 / cfg.speedup + 15.0)
         while time.monotonic() < land_deadline and any(c.alive() for c in ctls):
             time.sleep(0.1)
     finally:
@@ -361,7 +402,12 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     sitl_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
     sim_mean_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
     ctl_summaries = [c.last_json() for c in ctls]
+    # the controllers' own count of setpoints their last gate refused (zero by construction)
     outside = sum((s or {}).get("setpoints_outside_fence", 0) for s in ctl_summaries)
+    # the sitl's truth: physics ticks a vehicle was outside the area, and exceptions raised while
+    # it handled a message (None when the sitl left no summary: a crash, not a zero)
+    outside_per_vehicle = sitl_summary.get("outside_area_samples")
+    handler_exceptions = sitl_summary.get("handler_exceptions")
     rejected: dict[str, int] = {}
     for v in sitl_summary.get("vehicles", []):
         for k, n in v.get("rejected", {}).items():
@@ -373,11 +419,16 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         "sitl_mean_f": sitl_mean, "sim_mean_f": float(np.mean(sim_f)),
         "sim_mean_f_flown": sim_mean_flown,
         "ratio": (sitl_mean / sim_mean_flown) if sitl_mean is not None and sim_mean_flown else None,
-        "per_episode": per_episode, "setpoints_outside_fence": outside,
+        "per_episode": per_episode,
+        "outside_area_samples": None if outside_per_vehicle is None else int(sum(outside_per_vehicle)),
+        "outside_area_samples_per_vehicle": outside_per_vehicle,
+        "outside_area_max_m": sitl_summary.get("outside_area_max_m"),
+        "handler_exceptions": handler_exceptions,
+        "setpoints_outside_fence": outside,
         "sitl_rejected": rejected, "sitl_signature_rejected": sitl_summary.get("signature_rejected"),
         "sitl_vehicles": sitl_summary.get("vehicles"),
         "controllers": ctl_summaries, "restarted": restarted, "exit_codes": codes,
-        "wall_time_s": round(wall, 2), "workdir": str(work),
+        "stalled": stalled, "wall_time_s": round(wall, 2), "workdir": str(work),
     }
 
 

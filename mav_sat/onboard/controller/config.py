@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from mav_sat._util.validate import requirement
+from mav_sat.onboard.frames import GeodeticOrigin
 
-__all__ = ["ControllerConfig", "load_toml", "FAILSAFES", "RECOVERIES"]
+__all__ = ["ControllerConfig", "load_toml", "parse_area_origin", "FAILSAFES", "RECOVERIES"]
 
 FAILSAFES = ("rtl", "land")
 RECOVERIES = ("resume", "stay")
@@ -47,9 +48,11 @@ class ControllerConfig:
             none to fly search-only (no detections).
         backend: MAVLink library of the autopilot link: pymavlink or mavsdk.
         flavour: Autopilot flavour px4 or ardupilot; empty to take it from the HEARTBEAT.
-        area_origin: Geodetic position LAT,LON,ALT of the area corner (0, 0); empty places the
-            area so that the vehicle's home is the scenario's agent start (a lone vehicle
-            only: real homes are metres apart, so a team with a swarm link needs it).
+        area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of the area corner
+            (0, 0); on the command line three numbers LAT LON ALT (negative ones too) or
+            --area-origin=LAT,LON,ALT. Empty places the area so that the vehicle's home is the
+            scenario's agent start (a lone vehicle only: real homes are metres apart, so a
+            team with a swarm link needs it).
         start: When episodes start: team (on the ground station's team command over the swarm
             link, mav-sat start) or now (a lone vehicle: one episode as soon as it is at the
             start cell).
@@ -188,6 +191,11 @@ class ControllerConfig:
         for name in ("offboard_port_base", "swarm_port_base"):
             p = getattr(self, name)
             need(isinstance(p, int) and 1024 <= p + self.agent <= 65535, f"{name} {p} + agent is not a port")
+        if self.area_origin:  # checked here, so a bad origin is refused before connecting
+            try:
+                parse_area_origin(self.area_origin)
+            except ValueError as exc:
+                need(False, str(exc))
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -242,6 +250,16 @@ class ControllerConfig:
                 raise ValueError(f"{source}: {k} must be {typ.__name__}, got {v!r}")
             kw[k] = v
         return cls(**kw)
+
+
+def parse_area_origin(text: str) -> GeodeticOrigin:
+    """``"LAT,LON,ALT"`` (deg, deg, m AMSL) -> :class:`GeodeticOrigin`, which checks the
+    ranges; ``ValueError`` for anything else."""
+    try:
+        lat, lon, alt = (float(p) for p in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"area_origin must be LAT,LON,ALT (deg, deg, m), got {text!r}") from None
+    return GeodeticOrigin(lat, lon, alt)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
