@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from mav_sat.errors import UsageError
+
 HELP = "put a MAVLink 2 signing key on an autopilot (SETUP_SIGNING with the key file's exact bytes)"
 
 #: MAVLink signing epoch: 2015-01-01T00:00:00Z as UNIX time (s).
@@ -100,7 +102,7 @@ def setup_signing(conn: Any, key: bytes, sysid: int = 0, disable: bool = False, 
     hb = _first_heartbeat(conn, sysid, timeout_s)
     sysid = hb.get_srcSystem()
     if hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
-        raise ValueError(f"system {sysid} is armed: autopilots ignore SETUP_SIGNING while armed; disarm first")
+        raise UsageError(f"system {sysid} is armed: autopilots ignore SETUP_SIGNING while armed; disarm first")
     now = time.time() if now_unix_s is None else now_unix_s
     accept_all: Any = lambda _mav, _msg_id: True  # noqa: E731 - count signed and unsigned alike
     if disable:  # PX4 takes a blank key only when it comes signed with the key it has
@@ -143,17 +145,17 @@ def run(args: argparse.Namespace) -> int:
 
     key = load_signing_key(args.key)
     if not 1 <= args.source_system <= 255:
-        raise ValueError(f"--source-system must be in 1..255, got {args.source_system}")
+        raise UsageError(f"--source-system must be in 1..255, got {args.source_system}")
     if not 0 <= args.sysid <= 255:
-        raise ValueError(f"--sysid must be in 0..255, got {args.sysid}")
+        raise UsageError(f"--sysid must be in 0..255, got {args.sysid}")
     try:
         conn = mavlink2_connection(args.autopilot, args.source_system, 190, None, autoreconnect=False)
     except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds for a bad URL / busy port
-        raise ValueError(f"cannot open {args.autopilot!r}: {exc}") from exc
+        raise UsageError(f"cannot open {args.autopilot!r}: {exc}") from exc
     try:
         res = setup_signing(conn, key, args.sysid, args.disable, args.timeout)
     except TimeoutError as exc:
-        raise ValueError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     finally:
         conn.close()
     ok = res.acknowledged

@@ -16,6 +16,8 @@ import logging
 import time
 from typing import Any
 
+from mav_sat.errors import UsageError
+
 HELP = "start an episode on every companion at one UNIX instant (ground station, over the swarm link)"
 
 log = logging.getLogger("mav_sat.start")
@@ -42,6 +44,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+class _NoWire:
+    """Takes a command and sends nothing (to run the team command's checks up front)."""
+
+    def command_int_send(self, *_args: Any) -> None:
+        pass
+
+
 def parse_when(text: str, now_unix_s: float) -> float:
     """``now``, ``+S`` or absolute UNIX seconds -> UNIX seconds."""
     t = text.strip().lower()
@@ -52,7 +61,7 @@ def parse_when(text: str, now_unix_s: float) -> float:
             return now_unix_s + float(t[1:])
         return float(t)
     except ValueError:
-        raise ValueError(f"--at must be UNIX seconds, +S or now, got {text!r}") from None
+        raise UsageError(f"--at must be UNIX seconds, +S or now, got {text!r}") from None
 
 
 def send_until_acknowledged(conns: list[Any], cmd: Any, vehicles: int, deadline_unix_s: float,
@@ -87,17 +96,21 @@ def send_until_acknowledged(conns: list[Any], cmd: Any, vehicles: int, deadline_
 def run(args: argparse.Namespace) -> int:
     from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
     from mav_sat.onboard.signing import load_signing_key
-    from mav_sat.onboard.start import END, START, TeamCommand
+    from mav_sat.onboard.start import END, START, TeamCommand, send_team_command
 
     now = time.time()
     when = now if args.end else parse_when(args.at, now)
     start = TeamCommand(END if args.end else START, args.episode, when, args.decisions)
+    try:  # the team command's own checks (episode, UNIX time), before any socket is opened
+        send_team_command(_NoWire(), start.kind, start.episode, start.start_unix_s, start.n_decisions)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     for name in ("timeout", "resend"):
         v = getattr(args, name)
         if not v > 0:
-            raise ValueError(f"--{name} must be > 0 s, got {v}")
+            raise UsageError(f"--{name} must be > 0 s, got {v}")
     if not 0 <= args.vehicles <= 254:
-        raise ValueError(f"--vehicles must be in 0..254, got {args.vehicles}")
+        raise UsageError(f"--vehicles must be in 0..254, got {args.vehicles}")
     key = load_signing_key(args.signing_key) if args.signing_key else None
     conns = []
     try:
@@ -105,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 conns.append(mavlink2_connection(url, args.source_system, 190, key, autoreconnect=False))
             except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds for a bad URL / busy port
-                raise ValueError(f"cannot open swarm link {url!r}: {exc}") from exc
+                raise UsageError(f"cannot open swarm link {url!r}: {exc}") from exc
         acked, sends = send_until_acknowledged(conns, start, args.vehicles,
                                                max(start.start_unix_s, now) + args.timeout, args.resend)
     finally:
