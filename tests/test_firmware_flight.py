@@ -70,8 +70,29 @@ def autopilot(firmware):
     kind, shared = firmware
     if shared is not None:
         yield shared
-    else:
-        yield from _start(kind, _speedup(kind), sysid_override=1)
+        return
+    for inst in _start(kind, _speedup(kind), sysid_override=1):
+        _wait_ready(inst)
+        yield inst
+
+
+def _wait_ready(inst, timeout_s=60.0):
+    """Wait, as a pilot would, until PX4 says it is ready (HEARTBEAT system_status STANDBY) and has
+    a global position: the controller started earlier gets its arming refused (MAV_RESULT 1)."""
+    conn = connect(inst, url=inst.gcs_url, timeout_s=timeout_s)
+    try:
+        deadline = time.monotonic() + timeout_s
+        standby = position = False
+        while not (standby and position) and time.monotonic() < deadline:
+            m = conn.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT"], blocking=True, timeout=0.5)
+            if m is None or m.get_srcSystem() != inst.sysid:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                standby = standby or (m.get_srcComponent() == 1 and m.system_status == 3)
+            else:
+                position = position or (m.lat != 0 or m.lon != 0)
+    finally:
+        conn.close()
 
 
 @pytest.fixture
