@@ -1,0 +1,129 @@
+"""Arrival error of the policy's lattice moves on real PX4 SIH, real ArduCopter and the fake.
+
+For each autopilot: start it (real firmware in a network namespace of its own, the fake as
+``python -m sitl`` on free loopback ports), take off to 10 m, fly agent 0's first ``--steps``
+moves of ``policies/n4_d.npz`` (greedy, seeded episodes) one per second of autopilot time with
+position-only setpoints, and measure at each next decision the distance between the commanded
+cell and the position the autopilot reports (mav_sat.experiments.arrival). Writes
+results/<name>.json and .md (mav_sat.experiments.provenance; a dirty tree is refused).
+
+    nice -n 19 python tools/arrival_error.py
+    nice -n 19 python tools/arrival_error.py --only arducopter --param WPNAV_ACCEL=800 --name arrival_error_ac_tuned
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from typing import Any
+
+from mav_sat.experiments import provenance
+from mav_sat.experiments.arrival import fly_moves, policy_moves
+from mav_sat.experiments.firmware import FirmwareInstance, find_firmware
+from mav_sat.experiments.netns import NetNamespace
+from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
+
+KINDS = ("px4-sih", "arducopter", "fake-px4", "fake-ardupilot")
+
+
+def _connect(url: str, sysid: int, netns: NetNamespace | None, timeout_s: float = 60.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if netns is not None:
+                with netns.entered():
+                    conn = mavlink2_connection(url, 245, 190, None, autoreconnect=False)
+            else:
+                conn = mavlink2_connection(url, 245, 190, None, autoreconnect=False)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.3)
+    hb = None
+    while hb is None and time.monotonic() < deadline:
+        m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+        if m is not None and m.get_srcSystem() == sysid and m.get_srcComponent() == 1:
+            hb = m
+    if hb is None:
+        raise TimeoutError(f"no HEARTBEAT from system {sysid} on {url} within {timeout_s} s")
+    return conn
+
+
+def _params(pairs: list[str]) -> dict[str, float]:
+    out = {}
+    for p in pairs:
+        name, _, val = p.partition("=")
+        try:
+            out[name.strip()] = float(val)
+        except ValueError:
+            raise SystemExit(f"--param must be NAME=VALUE, got {p!r}") from None
+    return out
+
+
+def measure(kind: str, moves: list[tuple[float, float]], params: dict[str, float]) -> dict[str, Any]:
+    if kind.startswith("fake-"):
+        from sitl.testing import SitlProcess
+
+        persona = kind.split("-", 1)[1]
+        with SitlProcess(["--vehicles", "1", "--autopilot", persona, "--speedup", "1", "--no-start-when-ready",
+                          "--autostart-delay-s", "100000"]) as sitl:
+            conn = _connect(f"udpin:127.0.0.1:{sitl.ports.offboard_base}", 1, None)
+            try:
+                return {"kind": kind, "params": params, **fly_moves(conn, 1, moves).stats()}
+            finally:
+                conn.close()
+    fw, why = find_firmware(kind)
+    if fw is None:
+        return {"kind": kind, "skipped": why}
+    with NetNamespace() as ns:
+        inst = FirmwareInstance(fw, ns, 9, params=params).start()
+        try:
+            conn = _connect(inst.companion_url, inst.sysid, ns)
+            try:
+                return {"kind": kind, "params": params, **fly_moves(conn, inst.sysid, moves).stats()}
+            finally:
+                conn.close()
+        finally:
+            inst.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default="policies/n4_d.npz")
+    p.add_argument("--agent", type=int, default=0)
+    p.add_argument("--steps", type=int, default=30)
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--only", action="append", choices=KINDS, help="measure only these (repeat)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="autopilot parameter at start (real firmware only; repeat)")
+    p.add_argument("--name", default="arrival_error", help="result name: results/<name>.json and .md")
+    provenance.add_result_options(p)
+    args = p.parse_args(argv)
+    run = provenance.start_cli(args.name, args, argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    moves = policy_moves(args.policy, args.agent, args.steps, args.seed)
+    params = _params(args.param)
+    results = []
+    for kind in args.only or KINDS:
+        logging.info("measuring %s", kind)
+        res = measure(kind, moves, params if not kind.startswith("fake-") else {})
+        logging.info("%s: %s", kind, {k: res.get(k) for k in ("all", "after_1m", "after_3m", "settle_3s_m")})
+        results.append(res)
+    lines = [f"{r['kind']} {r.get('params') or 'defaults'}: all p50 {r['all']['p50_m']} m / p99 {r['all']['p99_m']} m; "
+             f"after 1 m steps p50 {r['after_1m']['p50_m']} / p99 {r['after_1m']['p99_m']} m, after 3 m steps "
+             f"p50 {r['after_3m']['p50_m']} / p99 {r['after_3m']['p99_m']} m; 3 s after the last {r['settle_3s_m']} m"
+             for r in results if "all" in r]
+    config = {"what": "arrival error: |commanded cell - reported position| at the next decision",
+              "policy": args.policy, "agent": args.agent, "steps": args.steps, "seed": args.seed, "params": params}
+    provenance.write_result(run, {"results": results}, lines, args.results, config)
+    print(json.dumps([{k: r.get(k) for k in ("kind", "params", "all", "after_1m", "after_3m", "settle_3s_m",
+                                              "skipped")} for r in results], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
