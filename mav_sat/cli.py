@@ -33,6 +33,8 @@ COMMANDS: tuple[str, ...] = (
     "reproduce",
     "fly",
     "mission",
+    "start",
+    "signing-setup",
 )
 
 

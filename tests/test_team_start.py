@@ -1,0 +1,83 @@
+"""``mav-sat start``: a ground station's team command (mav_sat.onboard.start) reaches companions over
+real pymavlink sockets on loopback UDP, and their acknowledgements say who has it."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+from mav_sat.cli import main
+from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
+from mav_sat.onboard.start import END, START, TeamCommand, ack_team_command, parse_team_command
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _companion(port: int, sysid: int, key: bytes, got: list[TeamCommand], stop: threading.Event) -> None:
+    """A companion's swarm socket that acknowledges team commands (as the controller does)."""
+    conn = mavlink2_connection(f"udpin:127.0.0.1:{port}", sysid, 192, key)
+    while not stop.is_set():
+        msg = conn.recv_match(type="COMMAND_INT", blocking=True, timeout=0.1)
+        cmd = parse_team_command(msg, sysid) if msg is not None else None
+        if isinstance(cmd, TeamCommand):
+            got.append(cmd)
+            ack_team_command(conn.mav, cmd, True)
+    conn.close()
+
+
+def test_mav_sat_start_is_acknowledged_by_every_vehicle_and_says_who_is_missing(capsys, tmp_path):
+    key_file = tmp_path / "k"
+    key_file.write_text("ab" * 32)
+    key = bytes.fromhex("ab" * 32)
+    ports = [_free_port(), _free_port()]
+    got: list[list[TeamCommand]] = [[], []]
+    stop = threading.Event()
+    threads = [threading.Thread(target=_companion, args=(p, i + 1, key, got[i], stop)) for i, p in enumerate(ports)]
+    for t in threads:
+        t.start()
+    try:
+        time.sleep(0.2)
+        at = time.time() + 2.0
+        argv = ["start", "--at", f"{at:.6f}", "--episode", "3", "--vehicles", "2", "--timeout", "3",
+                "--signing-key", str(key_file), "--json"]
+        for p in ports:
+            argv += ["--swarm", f"udpout:127.0.0.1:{p}"]
+        assert main(argv) == 0
+        out = json.loads(capsys.readouterr().out.strip())
+        assert out["acknowledged"] == [1, 2] and out["missing"] == []
+        for g in got:  # signed with the key, or the companions would not have taken it
+            assert g and g[0].kind == START and g[0].episode == 3 and abs(g[0].start_unix_s - at) < 2e-6
+        # a team of 3 where vehicle 3 is not there: exit 1, and the line says who is missing
+        argv[argv.index("--vehicles") + 1] = "3"
+        argv[argv.index("--at") + 1] = "now"
+        argv[argv.index("--timeout") + 1] = "1"
+        assert main(argv) == 1
+        assert json.loads(capsys.readouterr().out.strip())["missing"] == [3]
+        # END of the episode, to no one in particular: sent a few times, the companions take it
+        argv = ["start", "--end", "--episode", "3", "--signing-key", str(key_file), "--json", "--resend", "0.2",
+                "--swarm", f"udpout:127.0.0.1:{ports[0]}"]
+        assert main(argv) == 0
+        assert json.loads(capsys.readouterr().out.strip())["sends"] >= 2
+        time.sleep(0.3)
+        assert any(c.kind == END and c.episode == 3 for c in got[0])
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=5)
+
+
+def test_mav_sat_start_refuses_bad_input_in_one_line(capsys):
+    assert main(["start", "--swarm", "udpout:127.0.0.1:9", "--at", "soon"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--at must be UNIX seconds, +S or now" in err
+    assert main(["start", "--swarm", "udpout:127.0.0.1:9", "--at", "1000"]) == 2  # 1970: not a set clock
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "UNIX seconds" in err
