@@ -126,6 +126,12 @@ class Vehicle:
         self.target_vel = (vx_m_s, vy_m_s, vz_up_m_s)
         self.target_yaw = _wrap(yaw_rad)
 
+    def _passes_target(self, x: float, y: float, step_x: float, step_y: float) -> bool:
+        """Whether a horizontal step from (x, y) reaches or passes the target along the line to it."""
+        ex, ey = self.target_xy[0] - x, self.target_xy[1] - y
+        d2 = ex * ex + ey * ey
+        return d2 > 0.0 and step_x * ex + step_y * ey >= d2
+
     def _braking_point(self) -> tuple[float, float]:
         speed = math.hypot(self.vx, self.vy)
         if speed < 1e-6:
@@ -175,8 +181,13 @@ class Vehicle:
         vdz = max(-lim.descent_rate_m_s, min(lim.climb_rate_m_s, vdz))
         dvz_max = lim.vertical_accel_m_s2 * dt_s
         vz += max(-dvz_max, min(dvz_max, vdz - vz))
-        x += vx * dt_s
-        y += vy * dt_s
+        if control == _POSITION and self._passes_target(x, y, vx * dt_s, vy * dt_s):
+            # the braking law v = sqrt(2 a d) never overshoots in continuous time; its Euler step
+            # would (by ~4 cm at 10 m/s): arrive instead, so a cell on the area's edge stays inside
+            (x, y), vx, vy = self.target_xy, 0.0, 0.0
+        else:
+            x += vx * dt_s
+            y += vy * dt_s
         alt += vz * dt_s
         if (control == _POSITION and abs(self.target_xy[0] - x) < SNAP_M
                 and abs(self.target_xy[1] - y) < SNAP_M and abs(self.target_alt - alt) < SNAP_M

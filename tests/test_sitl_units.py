@@ -311,3 +311,27 @@ def test_a_bound_udp_port_is_seen_without_binding_it():
         s.close()
     assert udp_port_bound(port) is False
     assert wait_udp_bound(port, 10.0, give_up=lambda: True) is False  # gives up at once
+
+
+@pytest.mark.parametrize("dt_s", [0.005, 0.01, 0.05])
+@pytest.mark.parametrize("step_m", [1.0, 3.0])
+def test_position_steps_never_pass_the_target(dt_s, step_m):
+    """A lattice step to a cell on the area's edge must not carry the fake vehicle past it: the
+    Euler step of the braking law overshot by ~4 cm at 10 ms ticks, which the world's truth
+    counter saw as positions outside the area."""
+    from sitl.vehicle import Vehicle
+
+    v = Vehicle(0, (0.0, 0.0), VehicleLimits())
+    v.arm()
+    v.takeoff(10.0)
+    for _ in range(int(20 / dt_s)):
+        v.step(dt_s)
+    worst = -math.inf
+    for k in range(1, 6):
+        target = step_m * k
+        v.goto(target, 0.0, 10.0, None)
+        for _ in range(int(1.5 / dt_s)):
+            v.step(dt_s)
+            worst = max(worst, v.x - target)
+        assert v.x == pytest.approx(target, abs=0.01)
+    assert worst <= 1e-9, f"passed the target by {worst:.4f} m"
