@@ -186,7 +186,7 @@ def test_a_heartbeat_loss_failsafe_that_recovers_never_rearms_a_landed_vehicle(a
 
 def test_sigterm_while_connecting_is_honoured_at_once(autopilot, start_fly):
     args = fly_args("udpin:0.0.0.0:24700")  # nothing sends there
-    fly = start_fly(*args[:args.index("--start")], *args[args.index("--start") + 2:])
+    fly = start_fly(*args)
     time.sleep(2.0)
     assert fly.proc.poll() is None, f"exited before the signal:\n{fly.tail()}"
     fly.signal(signal.SIGTERM)
