@@ -54,6 +54,15 @@ def _free(port: int) -> bool:
         s.close()
 
 
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that the kernel just handed out (free now; bind it soon)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
 def port_block(first: int = 24000, size: int = 50, tries: int = 200) -> Ports:
     """A block of ``size`` consecutive free UDP ports at or above ``first``.
 

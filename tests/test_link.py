@@ -15,17 +15,12 @@ from mav_sat.onboard.link.base import LinkError, VehicleState, check_message
 from mav_sat.onboard.link.mavsdk_link import DirectMessage, to_mavsdk_url
 from mav_sat.onboard.link.pymavlink_link import PymavlinkLink, mavlink2_connection
 from mav_sat.onboard.swarm import PeerTable, SwarmLink, icao_address
+from sitl.testing import free_udp_port
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _sender(port: int, sysid: int, compid: int, key: bytes | None = None):
@@ -42,7 +37,7 @@ def _poll_until(link, pred, timeout_s=3.0):
 
 
 def test_hostile_autopilot_traffic_is_dropped_and_counted():
-    port = _free_port()
+    port = free_udp_port()
     link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
     link.open()
     good = _sender(port, 1, 1)
@@ -79,7 +74,7 @@ def test_hostile_autopilot_traffic_is_dropped_and_counted():
 
 
 def test_signed_link_ignores_unsigned_and_wrongly_signed_traffic():
-    port = _free_port()
+    port = free_udp_port()
     link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1, signing_key=KEY)
     link.open()
     unsigned = _sender(port, 1, 1)
@@ -104,7 +99,7 @@ def test_signed_link_ignores_unsigned_and_wrongly_signed_traffic():
 
 
 def test_swarm_link_drops_what_is_not_a_teammates_report():
-    port = _free_port()
+    port = free_udp_port()
     table = PeerTable(own_sysid=1, n_agents=3, stale_s=2.0)
     place = placement_for_home(47.397742, 8.545594, 488.0, (25.0, 25.0))
     swarm = SwarmLink(f"udpin:127.0.0.1:{port}", 1, table, place)
@@ -172,7 +167,7 @@ def test_companion_heartbeat_learnt_sysid_and_set_message_interval_only():
     """Issue 11, mismatches 10, 11, 14: the companion's own 1 Hz ONBOARD_CONTROLLER HEARTBEAT
     under the sysid learnt from the autopilot's; telemetry asked for with SET_MESSAGE_INTERVAL
     only (ArduPilot's REQUEST_DATA_STREAM would reset a whole group)."""
-    port = _free_port()
+    port = free_udp_port()
     link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=0, flavour="ardupilot")
     ap = _sender(port, 3, 1)
     try:
@@ -199,7 +194,7 @@ def test_companion_heartbeat_learnt_sysid_and_set_message_interval_only():
 
 
 def test_no_heartbeat_from_our_sysid_names_the_one_that_is_there():
-    port = _free_port()
+    port = free_udp_port()
     link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=2)
     ap = _sender(port, 1, 1)
     try:
@@ -217,7 +212,7 @@ def test_unix_stamped_body_frame_scan_mapped_through_system_time_and_turned_by_y
     """Issue 11, mismatches 4 and 5: an OBSTACLE_DISTANCE stamped in UNIX time (as ArduPilot
     reads it) does not move the autopilot clock; it is placed on it through SYSTEM_TIME, and a
     BODY_FRD scan is turned by the vehicle's heading at its time."""
-    port = _free_port()
+    port = free_udp_port()
     link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
     link.open()
     ap = _sender(port, 1, 1)
@@ -249,7 +244,7 @@ def test_unix_stamped_body_frame_scan_mapped_through_system_time_and_turned_by_y
 
 
 def test_unsigned_frames_accepted_only_where_configured():
-    port = _free_port()
+    port = free_udp_port()
     link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1, signing_key=KEY, accept_unsigned=True)
     link.open()
     unsigned = _sender(port, 1, 1)
@@ -264,7 +259,7 @@ def test_unsigned_frames_accepted_only_where_configured():
 def test_timesync_maps_unix_time_when_the_autopilot_has_none():
     """Issue 11, mismatch 3: no GPS time (SYSTEM_TIME says 0): the companion's TIMESYNC round
     trip places this computer's UNIX clock on the autopilot's boot clock."""
-    port = _free_port()
+    port = free_udp_port()
     link = PymavlinkLink(f"udpin:127.0.0.1:{port}", sysid=1)
     ap = _sender(port, 1, 1)
     boot0 = time.monotonic() - 42.0  # the autopilot booted 42 s ago

@@ -4,21 +4,13 @@ real pymavlink sockets on loopback UDP, and their acknowledgements say who has i
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 
 from mav_sat.cli import main
 from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
 from mav_sat.onboard.start import END, START, TeamCommand, ack_team_command, parse_team_command
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from sitl.testing import free_udp_port
 
 
 def _companion(port: int, sysid: int, key: bytes, got: list[TeamCommand], stop: threading.Event) -> None:
@@ -37,7 +29,7 @@ def test_mav_sat_start_is_acknowledged_by_every_vehicle_and_says_who_is_missing(
     key_file = tmp_path / "k"
     key_file.write_text("ab" * 32)
     key = bytes.fromhex("ab" * 32)
-    ports = [_free_port(), _free_port()]
+    ports = [free_udp_port(), free_udp_port()]
     got: list[list[TeamCommand]] = [[], []]
     stop = threading.Event()
     threads = [threading.Thread(target=_companion, args=(p, i + 1, key, got[i], stop)) for i, p in enumerate(ports)]
