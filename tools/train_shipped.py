@@ -7,6 +7,10 @@ copies the seed best on validation to ``policies/`` with its learning curve, and
 Markdown table for ``policies/README.md`` (test scores of all seeds, so the selection is in
 plain view). The test episodes never take part in the choice.
 
+Each file records the commit that trained it, so the tool refuses a dirty tree, trains every
+seed of every configuration before it copies anything to ``--dest`` (a copy dirties the tree),
+and trains again a seed file in ``--work`` that another commit made.
+
     python tools/train_shipped.py --seeds 5
 
 ``--configs`` trains other configurations instead, each ``N:M:REWARD`` (targets from all
@@ -27,12 +31,22 @@ import numpy as np
 
 from mav_sat.cli import main as cli
 from mav_sat.learning.episodes import sample_episodes
-from mav_sat.learning.training import evaluate_policy, sidecar_paths
+from mav_sat.learning.training import evaluate_policy, git_commit, sidecar_paths
 from mav_sat.policy import load_policy
 
 CONFIGS = [(2, "G"), (2, "D"), (4, "G"), (4, "D")]
 VALIDATION_SEED = 777
 TEST_SEED = 12345
+
+
+def _clean_commit() -> str:
+    """HEAD of this tree, or exit: a shipped file names the commit that trained it, so the
+    tree must be clean (``runs/`` is git-ignored; nothing else may be changed)."""
+    commit = git_commit()
+    if commit == "unknown" or commit.endswith("+dirty"):
+        raise SystemExit(f"error: the source tree is {'no git checkout' if commit == 'unknown' else 'dirty'} "
+                         f"({commit}); commit first: each shipped file records the commit that trained it")
+    return commit
 
 
 def main() -> None:
@@ -43,6 +57,7 @@ def main() -> None:
     ap.add_argument("--configs", default=None,
                     help="N:M:REWARD,... instead of the paper's four (all sides when M > 2)")
     args = ap.parse_args()
+    commit = _clean_commit()
     rows = []
     configs = [(n, 2, r, f"n{n}_{r.lower()}", []) for n, r in CONFIGS]
     if args.configs:
@@ -51,17 +66,30 @@ def main() -> None:
             n_s, m_s, r = item.split(":")
             extra = ["--targets", m_s] + (["--target-entry", "all_sides"] if int(m_s) > 2 else [])
             configs.append((int(n_s), int(m_s), r.upper(), f"n{n_s}_m{m_s}_{r.lower()}", extra))
-    for n, m, reward, name, extra in configs:
-        results = []
+    # every seed of every configuration is trained before anything is copied to --dest: a copy
+    # changes the tree, and a training after it would record a +dirty commit
+    trained: dict[str, list[tuple[int, Path, list[str]]]] = {}
+    for n, _m, reward, name, extra in configs:
         for seed in range(1, args.seeds + 1):
             out = args.work / f"{name}_s{seed}.npz"
             cmd = ["train", "--agents", str(n), *extra, "--reward", reward, "--episodes", "100000",
                    "--seed", str(seed), "--out", str(out), "--no-progress"]
+            if out.exists() and load_policy(out).commit != commit:  # from other code: train again
+                print(f"{out} was trained on {load_policy(out).commit}, not {commit}: training it again", flush=True)
+                out.unlink()
             if not out.exists():
                 t0 = time.perf_counter()
                 if cli(cmd) != 0:
                     raise SystemExit(f"training failed: mav-sat {' '.join(cmd)}")
                 print(f"{name} seed {seed}: {time.perf_counter() - t0:.1f} s", flush=True)
+            trained.setdefault(name, []).append((seed, out, cmd))
+    for _n, _m, _r, name, _e in configs:
+        for _seed, out, _cmd in trained[name]:
+            if load_policy(out).commit != commit:
+                raise SystemExit(f"error: {out} records commit {load_policy(out).commit}, not {commit}")
+    for n, m, reward, name, extra in configs:
+        results = []
+        for seed, out, cmd in trained[name]:
             pol = load_policy(out)
             val = evaluate_policy(pol, sample_episodes(pol.scenario, 1000, VALIDATION_SEED))
             test = evaluate_policy(pol, sample_episodes(pol.scenario, 1000, TEST_SEED))
