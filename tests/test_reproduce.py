@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import select
 import shutil
 import signal
 import subprocess
 import sys
-import time
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -63,23 +65,64 @@ def test_reproduce_writes_table_and_figures(fresh: tuple[Path, dict]) -> None:
     assert "| 4 | D |" in md and "Wall time" in md and "CPU time" in md
 
 
+#: The child of the interrupt test: ``mav-sat reproduce`` whose driver, once it has stored its
+#: second task result, says so on the pipe whose descriptor is argv[1] and waits there. The
+#: test's Ctrl-C lands in that wait, so the run cannot finish before the signal however busy
+#: the host is (no timing involved), and exactly two results are stored when it stops.
+GATED_REPRODUCE = textwrap.dedent("""
+    import os, sys, time
+    from mav_sat.cli import main
+    from mav_sat.experiments.sweep import engine
+    stored = []
+    write_result = engine.write_result
+
+    def write_then_wait(*args, **kwargs):
+        result = write_result(*args, **kwargs)
+        stored.append(result)
+        if len(stored) == 2:
+            os.write(GATE_FD, b"stored 2\\n")
+            time.sleep(600)  # the Ctrl-C arrives here
+        return result
+
+    GATE_FD = int(sys.argv[1])
+    engine.write_result = write_then_wait
+    sys.exit(main(sys.argv[2:]))
+""")
+
+
+def _read_pipe(fd: int, timeout_s: float) -> bytes:
+    """What a child wrote to a pipe, or b"" if nothing came within the (generous) bound."""
+    ready, _, _ = select.select([fd], [], [], timeout_s)
+    return os.read(fd, 100) if ready else b""
+
+
 def test_interrupted_reproduction_resumes_to_the_same_table(fresh: tuple[Path, dict], tmp_path: Path) -> None:
     _, table = fresh
     runs, out = tmp_path / "runs", tmp_path / "results"
-    cmd = [sys.executable, "-m", "mav_sat.cli", "reproduce", "--runs", "2", "--episodes", "1000",
+    gate_r, gate_w = os.pipe()
+    cmd = [sys.executable, "-c", GATED_REPRODUCE, str(gate_w), "reproduce", "--runs", "2", "--episodes", "1000",
            "--eval-episodes", "60", "--seed", "3", "--filter-size", "3", "--run-dir", str(runs),
            "--out", str(out), "--workers", "2", "--no-progress", "--allow-dirty"]
     for s in TINY_SET:
         cmd += ["--set", s]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 300  # bounded; a busy host only makes the wait longer
-    while time.monotonic() < deadline and len(list(runs.glob("train/*/*.json"))) < 2:
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole process group, as a terminal does
-    proc.communicate(timeout=300)
+    with open(tmp_path / "stderr.txt", "wb") as err:
+        proc = subprocess.Popen(cmd, start_new_session=True, stdout=err, stderr=err, pass_fds=(gate_w,))
+    os.close(gate_w)
+    try:
+        line = _read_pipe(gate_r, 300.0)  # bounded; a busy host only makes the wait longer
+        assert line == b"stored 2\n", (line, (tmp_path / "stderr.txt").read_text())
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole process group, as a terminal does
+        proc.communicate(timeout=300)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # nothing of the group outlives the test
+        os.close(gate_r)
+    stderr = (tmp_path / "stderr.txt").read_text()
+    assert proc.returncode == 130, stderr
+    assert stderr.strip().splitlines()[-1] == "mav-sat reproduce: interrupted", stderr
+    assert not (out / "table1.json").exists()
     done = len(list(runs.glob("*/*/*.json")))
-    assert proc.returncode != 0 and not (out / "table1.json").exists()
-    assert 2 <= done < 14
+    assert done == 2  # exactly the results stored before the interrupt
     resumed = reproduce(TINY, runs, out, LocalBackend(2), progress=False)
     assert resumed["timing"]["tasks_resumed"] == done
     assert resumed["timing"]["tasks_run"] == 14 - done
