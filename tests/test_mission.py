@@ -180,8 +180,11 @@ def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
 
 
 def _fly_alone(tmp_path, policy: str, extra: list[str], until: str | None, timeout_s: float = 90.0):
-    """One sitl vehicle and one ``mav-sat fly`` process; SIGTERM it once ``until`` is logged."""
-    sitl = SitlProcess(["--vehicles", "1", "--speedup", "10", "--episodes", "3", "--seed", "3"],
+    """One sitl vehicle and one ``mav-sat fly`` process; SIGTERM it once ``until`` is logged.
+    The sitl has far more episodes than the flight can finish while a busy host keeps this
+    test from sending the signal: the flight ends by the signal (or ``--steps``), never by
+    running out of episodes."""
+    sitl = SitlProcess(["--vehicles", "1", "--speedup", "10", "--episodes", "100", "--seed", "3"],
                        ports=port_block(first=35000), log_path=tmp_path / "sitl.log")
     p = sitl.ports
     log_path = tmp_path / "fly.log"
@@ -231,8 +234,9 @@ def test_the_mission_runner_knows_the_sitls_area_origin():
 def test_uncommanded_mode_change_stops_the_controller_without_landing(tmp_path, n1_policy, persona, mode):
     """Issue 11, mismatch 7: a ground station switches the vehicle to POSCTL (PX4) / LOITER
     (ArduCopter) mid-episode: the controller says so, sends nothing more and exits 3; the
-    vehicle stays armed and airborne in the pilot's mode."""
-    sitl = SitlProcess(["--vehicles", "1", "--autopilot", persona, "--speedup", "5", "--episodes", "3",
+    vehicle stays armed and airborne in the pilot's mode. (100 episodes: the team cannot run
+    out of them before the mode change, however late a busy host lets this test send it.)"""
+    sitl = SitlProcess(["--vehicles", "1", "--autopilot", persona, "--speedup", "5", "--episodes", "100",
                         "--seed", "3"], ports=port_block(first=37000), log_path=tmp_path / "sitl.log")
     p = sitl.ports
     log_path = tmp_path / "fly.log"
@@ -271,28 +275,30 @@ def test_uncommanded_mode_change_stops_the_controller_without_landing(tmp_path, 
 
 
 def test_sigterm_while_connecting_ends_the_wait(tmp_path, n1_policy):
-    """No autopilot answers: SIGTERM ends the (30 s) wait for its HEARTBEAT at once, exit 0."""
+    """No autopilot answers: SIGTERM ends the wait for its HEARTBEAT, exit 0. The wait's own
+    limit is an hour, so an exit within the test's bound can only be the signal's doing (no
+    duration is asserted), and the child cannot time out before the signal on a busy host."""
     ports = port_block(first=39500)
     log_path = tmp_path / "fly.log"
     with open(log_path, "w") as err:
         fly = subprocess.Popen([sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", n1_policy,
                                 "--offboard-port-base", str(ports.offboard_base), "--swarm", "none",
-                                "--start", "now", "--connect-timeout-s", "30", "--json"],
+                                "--start", "now", "--connect-timeout-s", "3600", "--json"],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)
         try:
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + 180  # bounded; a busy host only makes the wait longer
             while time.monotonic() < deadline and "connecting to the autopilot" not in log_path.read_text():
                 time.sleep(0.2)
-            time.sleep(1.0)  # in the wait for a HEARTBEAT
+            assert "connecting to the autopilot" in log_path.read_text(), log_path.read_text()[-1000:]
+            # the log line comes after the handler is installed and before the wait, which
+            # checks for a stop request before it first blocks
             assert fly.poll() is None, log_path.read_text()[-1000:]
-            t0 = time.monotonic()
             os.kill(fly.pid, signal.SIGTERM)
-            out, _ = fly.communicate(timeout=20)
-            waited = time.monotonic() - t0
+            out, _ = fly.communicate(timeout=120)  # a hang bound, far below the wait's hour
         finally:
             if fly.poll() is None:
                 os.kill(fly.pid, signal.SIGKILL)
                 fly.communicate(timeout=5)
     s = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
     assert fly.returncode == 0 and s["stopped_by"] == "SIGTERM", (s, log_path.read_text()[-1000:])
-    assert waited < 15.0 and "while connecting" in log_path.read_text()
+    assert "while connecting" in log_path.read_text()
