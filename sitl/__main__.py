@@ -1,7 +1,10 @@
 """``python -m sitl`` / ``mav-sat-sitl``: the command line of the sitl.
 
-``main(argv)`` is importable and returns an exit code (0 ok, 2 bad arguments or files,
-1 a socket could not be bound), so tests call it in-process. Options are generated from
+``main(argv)`` is importable and returns an exit code, so tests call it in-process: 0 ok;
+2 for an error the user can fix (a :class:`mav_sat.errors.UserError`: bad arguments, files,
+keys; or a file that cannot be opened), printed as one line (with ``-v`` the traceback too);
+1 when a socket cannot be bound, one line; any other exception is a bug: its traceback is
+printed, always, and the exit code is 1. Options are generated from
 ``sitl.config.SitlConfig`` and ``VehicleLimits``, the recording flags from ``mav_sat.viz``
 (rerun is imported only when ``--save`` or ``--connect`` is given); SIGINT and SIGTERM stop
 the loop cleanly and print the summary (``--json``: as JSON on stdout).
@@ -15,13 +18,14 @@ import json
 import logging
 import signal
 import sys
+import traceback
 from collections.abc import Sequence
 from typing import Any
 
 from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
-from mav_sat.learning.episodes import EpisodesFileError, load_episodes_file, sample_episodes
+from mav_sat.errors import UsageError, UserError, user_values
+from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
-from mav_sat.viz import VizUnavailable
 from mav_sat.viz.options import add_recording_args, options_from_args, start
 from sitl.config import (
     LINK_KINDS,
@@ -91,18 +95,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
+        return _run(args)
+    except (UserError, OSError) as exc:
+        if args.verbose:
+            traceback.print_exc()
+        print(f"mav-sat-sitl: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # a bug: say where it came from, always
+        traceback.print_exc()
+        print(f"mav-sat-sitl: internal error (a bug, not your input; please report it with the traceback "
+              f"above): {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _run(args: argparse.Namespace) -> int:
+    with user_values():  # the options' values: a refusal is the user's to fix
         cfg = config_from_args(args)
-        if args.episodes is not None and cfg.episodes_file:
-            raise ValueError("give either --episodes-file or --episodes/--seed, not both")
         scenario = Scenario(n_agents=cfg.vehicles, n_targets=cfg.targets,
                             **overrides_from_args(args, args._sc_names))
-        if cfg.episodes_file:
-            episodes = load_episodes_file(cfg.episodes_file, scenario)
-        else:
-            episodes = sample_episodes(scenario, cfg.episodes, cfg.seed)
-    except (ValueError, EpisodesFileError) as exc:
-        print(f"mav-sat-sitl: error: {exc}", file=sys.stderr)
-        return 2
+    if args.episodes is not None and cfg.episodes_file:
+        raise UsageError("give either --episodes-file or --episodes/--seed, not both")
+    if cfg.episodes_file:
+        episodes = load_episodes_file(cfg.episodes_file, scenario)  # EpisodesFileError: a UserError
+    else:
+        episodes = sample_episodes(scenario, cfg.episodes, cfg.seed)
 
     from sitl.sim import Sitl  # after validation: keeps --help and bad arguments fast
 
@@ -110,18 +130,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         truth = stack.enter_context(open(cfg.truth, "w", encoding="utf-8")) if cfg.truth else None
         try:
             sim = Sitl(cfg, scenario, episodes, truth)
-        except ValueError as exc:
-            print(f"mav-sat-sitl: error: {exc}", file=sys.stderr)
-            return 2
-        except OSError as exc:
-            print(f"mav-sat-sitl: error: {exc}", file=sys.stderr)
+        except OSError as exc:  # a port in use: one line, exit 1 (see the module docstring)
+            print(f"mav-sat-sitl: error: {_one_line(exc)}", file=sys.stderr)
             return 1
         stack.callback(sim.close)
-        try:
-            recorder = start(options_from_args(args))
-        except (ValueError, VizUnavailable) as exc:
-            print(f"mav-sat-sitl: error: {exc}", file=sys.stderr)
-            return 2
+        recorder = start(options_from_args(args))  # UsageError / VizUnavailable: UserErrors
         if recorder is not None:
             sim.world.recorder = recorder
             stack.callback(recorder.close)

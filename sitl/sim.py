@@ -26,6 +26,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from mav_sat.errors import ConfigError
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.onboard.signing import load_signing_key
@@ -73,7 +74,7 @@ class Sitl:
         self.clock = SimClock(cfg.physics_dt_s, cfg.speedup)
         ratio = scenario.dt_s / cfg.physics_dt_s
         if abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(f"--physics-dt-s {cfg.physics_dt_s} must divide the scenario's dt_s {scenario.dt_s}")
+            raise ConfigError(f"--physics-dt-s {cfg.physics_dt_s} must divide the scenario's dt_s {scenario.dt_s}")
         self.key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
         self.geo = AreaGeodesy(*parse_area_origin(cfg.area_origin))
         n = cfg.vehicles
