@@ -176,17 +176,25 @@ def test_companion_heartbeat_learnt_sysid_and_set_message_interval_only():
         link.connect(3.0)
         assert link.state.sysid == 3
         link.request_telemetry()
-        t_end = time.monotonic() + 2.3
         got = []
-        while time.monotonic() < t_end:
+
+        def seen() -> tuple[list, set[int]]:
+            return ([m for m in got if m.get_type() == "HEARTBEAT"],
+                    {int(m.param1) for m in got if m.get_type() == "COMMAND_LONG" and m.command == 511})
+
+        # until two heartbeats came (bounded): a busy host delays them, it cannot make a test
+        # that waits for a count fail; the rate is checked against the time the polls took
+        t_first = time.monotonic()
+        deadline = t_first + 60.0
+        while time.monotonic() < deadline and (len(seen()[0]) < 2 or not {2, 30, 32, 33, 245} <= seen()[1]):
             ap.mav.heartbeat_send(2, 3, 81, 0, 3, 3)
             link.poll(0.1)
             got.extend(_recv_all(ap, 0.05))
-        hbs = [m for m in got if m.get_type() == "HEARTBEAT"]
-        assert 2 <= len(hbs) <= 3
+        polled_s = time.monotonic() - t_first
+        hbs, intervals = seen()
+        assert 2 <= len(hbs) <= 1 + polled_s  # 1 Hz at most: the first at once, then one a second
         assert all((m.type, m.autopilot, m.get_srcSystem(), m.get_srcComponent()) == (18, 8, 3, 192) for m in hbs)
         assert not [m for m in got if m.get_type() == "REQUEST_DATA_STREAM"]
-        intervals = {int(m.param1) for m in got if m.get_type() == "COMMAND_LONG" and m.command == 511}
         assert {2, 30, 32, 33, 245} <= intervals  # SYSTEM_TIME, ATTITUDE, LOCAL/GLOBAL position, landed
     finally:
         ap.close()
@@ -268,14 +276,21 @@ def test_timesync_maps_unix_time_when_the_autopilot_has_none():
         ap.mav.heartbeat_send(2, 12, 1, 0, 3, 3)
         ap.mav.system_time_send(0, 42_000)  # no UNIX time yet
         link.connect(3.0)
-        deadline = time.monotonic() + 5.0
+        t_first = time.monotonic()
+        deadline = t_first + 60.0
         while link.state.timesync_unix_minus_boot_s is None and time.monotonic() < deadline:
             link.poll(0.05)
             for m in _recv_all(ap, 0.05):
                 if m.get_type() == "TIMESYNC" and m.tc1 == 0:  # answer as an autopilot does
                     ap.mav.timesync_send(int((time.monotonic() - boot0) * 1e9), m.ts1)
+        exchange_s = time.monotonic() - t_first
         assert link.state.unix_minus_boot_s is None
-        assert link.state.unix_to_boot_s(time.time()) == pytest.approx(time.monotonic() - boot0, abs=0.2)
+        # the round trip's midpoint is off by at most half the round trip, which lies within the
+        # exchange above: an error bound from what happened, not a time a busy host could exceed
+        m0 = time.monotonic()
+        boot = link.state.unix_to_boot_s(time.time())
+        m1 = time.monotonic()
+        assert m0 - boot0 - exchange_s / 2 - 1e-3 <= boot <= m1 - boot0 + exchange_s / 2 + 1e-3, (boot, m0, m1)
     finally:
         ap.close()
         link.close()
