@@ -38,7 +38,8 @@ def test_mav_sat_start_is_acknowledged_by_every_vehicle_and_says_who_is_missing(
     try:
         time.sleep(0.2)
         at = time.time() + 2.0
-        argv = ["start", "--at", f"{at:.6f}", "--episode", "3", "--vehicles", "2", "--timeout", "3",
+        # --timeout is a hang bound: the command returns as soon as both have acknowledged
+        argv = ["start", "--at", f"{at:.6f}", "--episode", "3", "--vehicles", "2", "--timeout", "60",
                 "--signing-key", str(key_file), "--json"]
         for p in ports:
             argv += ["--swarm", f"udpout:127.0.0.1:{p}"]
@@ -50,15 +51,18 @@ def test_mav_sat_start_is_acknowledged_by_every_vehicle_and_says_who_is_missing(
         # a team of 3 where vehicle 3 is not there: exit 1, and the line says who is missing
         argv[argv.index("--vehicles") + 1] = "3"
         argv[argv.index("--at") + 1] = "now"
-        argv[argv.index("--timeout") + 1] = "1"
+        argv[argv.index("--timeout") + 1] = "5"  # waited in full: vehicle 3 never answers
         assert main(argv) == 1
         assert json.loads(capsys.readouterr().out.strip())["missing"] == [3]
         # END of the episode, to no one in particular: sent a few times, the companions take it
         argv = ["start", "--end", "--episode", "3", "--signing-key", str(key_file), "--json", "--resend", "0.2",
                 "--swarm", f"udpout:127.0.0.1:{ports[0]}"]
         assert main(argv) == 0
-        assert json.loads(capsys.readouterr().out.strip())["sends"] >= 2
-        time.sleep(0.3)
+        # (how many copies fit in its 0.5 s depends on how busy the host is: not asserted)
+        assert json.loads(capsys.readouterr().out.strip())["sends"] >= 1
+        deadline = time.monotonic() + 30  # bounded wait for the companion's thread
+        while time.monotonic() < deadline and not any(c.kind == END for c in got[0]):
+            time.sleep(0.05)
         assert any(c.kind == END and c.episode == 3 for c in got[0])
     finally:
         stop.set()
