@@ -1,6 +1,7 @@
 """The README's results table says what the stored results say (mav_sat.experiments.results_table).
 
-Reads README.md, results/*.json and the shipped policies' metadata; runs no benchmark.
+Reads README.md, results/*.json and the shipped policies' metadata; runs no benchmark. Every
+stored result and shipped policy names a clean commit of this branch's history.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from mav_sat.experiments.results_table import (
     rewrite_measured,
     source_commit,
 )
+from mav_sat.policy import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -77,25 +79,34 @@ def _git(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=30)
 
 
-#: Stored results that must come from a clean commit of this history: the benchmarks', Table 1's
-#: (``mav-sat reproduce``) and the scaling study's (``tools/scaling.py``, whose commit is in its .md).
-CLEAN_RESULTS = (*BENCHMARKS, "table1", "scaling")
+#: Stored results that must come from a clean commit of this history: every results/*.json (the
+#: benchmarks', Table 1's from ``mav-sat reproduce``, ...), the scaling study's (``tools/scaling.py``,
+#: whose commit is in its .md) and every shipped policy (its metadata's commit).
+CLEAN_RESULTS = (*sorted(f"results/{p.name}" for p in (ROOT / "results").glob("*.json")), "results/scaling.md",
+                 *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "policies").rglob("*.npz")))
 _SCALING_COMMIT = re.compile(
     r"^Command: `python tools/scaling\.py[^`]*` \(commit (?P<commit>[0-9a-f]{40}(?:\+dirty)?|unknown)\)", flags=re.M)
 
 
+def test_the_clean_commit_check_covers_the_benchmarks_table1_and_the_policies():
+    assert {f"results/{n}.json" for n in (*BENCHMARKS, "table1", "bench_decision_hook")} <= set(CLEAN_RESULTS)
+    assert {"policies/n2_d.npz", "policies/n4_d.npz", "policies/n8_m4_d.npz"} <= set(CLEAN_RESULTS)
+
+
 def _stored_commit(name: str) -> tuple[str, bool]:
-    if name == "scaling":
-        m = _SCALING_COMMIT.search((ROOT / "results" / "scaling.md").read_text(encoding="utf-8"))
+    if name == "results/scaling.md":
+        m = _SCALING_COMMIT.search((ROOT / name).read_text(encoding="utf-8"))
         assert m, "results/scaling.md names no commit in its Command line"
         return source_commit({"commit": m.group("commit")})
-    return source_commit(json.loads((ROOT / "results" / f"{name}.json").read_text()))
+    if name.endswith(".npz"):
+        return source_commit({"commit": load_policy(ROOT / name).commit})
+    return source_commit(json.loads((ROOT / name).read_text()))
 
 
 @pytest.mark.parametrize("name", CLEAN_RESULTS)
 def test_each_stored_result_comes_from_a_clean_commit_of_this_history(name):
     sha, dirty = _stored_commit(name)
-    assert not dirty, f"results/{name} was measured on a dirty tree ({sha})"
+    assert not dirty, f"{name} was made on a dirty tree ({sha})"
     try:
         if _git("rev-parse", "--git-dir").returncode != 0:
             pytest.skip("not a git checkout: the commit cannot be looked up")
@@ -105,4 +116,4 @@ def test_each_stored_result_comes_from_a_clean_commit_of_this_history(name):
             _git("cat-file", "-e", f"{sha}^{{commit}}").returncode != 0:
         pytest.skip("shallow clone: the measured commit is not here")
     assert _git("merge-base", "--is-ancestor", sha, "HEAD").returncode == 0, \
-        f"results/{name} was measured on {sha}, which is not in this branch's history"
+        f"{name} was made on {sha}, which is not in this branch's history"
