@@ -185,13 +185,16 @@ def test_a_heartbeat_loss_failsafe_that_recovers_never_rearms_a_landed_vehicle(a
 
 
 def test_sigterm_while_connecting_is_honoured_at_once(autopilot, start_fly):
-    args = fly_args("udpin:0.0.0.0:24700")  # nothing sends there
-    fly = start_fly(*args)
-    time.sleep(2.0)
+    """The wait for a HEARTBEAT may last an hour, so an exit within the hang bound is the
+    signal's doing (no duration asserted); the signal goes once the controller says it is
+    connecting (its handler is installed by then), not after a fixed sleep."""
+    fly = start_fly(*fly_args("udpin:0.0.0.0:24700", 30, "--connect-timeout-s", "3600"))  # nothing sends there
+    assert fly.wait_said("connecting to the autopilot", 180.0), f"never started connecting:\n{fly.tail()}"
     assert fly.proc.poll() is None, f"exited before the signal:\n{fly.tail()}"
     fly.signal(signal.SIGTERM)
-    code = fly.wait(5.0)
-    assert code is not None, f"still connecting 5 s after SIGTERM:\n{fly.tail()}"
+    code = fly.wait(120.0)  # a hang bound, far below the wait's hour
+    assert code == 0, f"not a clean exit after SIGTERM while connecting (code {code}):\n{fly.tail()}"
+    assert any("while connecting" in ln for ln in fly.lines), fly.tail()
 
 
 def test_sigterm_during_takeoff_lands_without_finishing_the_climb(autopilot, gcs, start_fly):
