@@ -9,6 +9,11 @@ results/<name>.json and .md (mav_sat.experiments.provenance; a dirty tree is ref
 
     nice -n 19 python tools/arrival_error.py
     nice -n 19 python tools/arrival_error.py --only arducopter --param WPNAV_ACCEL=800 --name arrival_error_ac_tuned
+    nice -n 19 python tools/arrival_error.py --pattern edge      # results/edge_overshoot.json
+
+Every result also gives the *excursion*: how far the reported position went outside the box of
+the cells commanded so far (the overshoot a fence margin must absorb; ``--pattern edge`` flies
+full-speed 3 m runs that stop, in all four directions, its worst case).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import time
 from typing import Any
 
 from mav_sat.experiments import provenance
-from mav_sat.experiments.arrival import fly_moves, policy_moves
+from mav_sat.experiments.arrival import edge_moves, fly_moves, policy_moves
 from mav_sat.experiments.firmware import FirmwareInstance, find_firmware
 from mav_sat.experiments.netns import NetNamespace
 from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
@@ -100,28 +105,39 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", action="append", choices=KINDS, help="measure only these (repeat)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="autopilot parameter at start (real firmware only; repeat)")
-    p.add_argument("--name", default="arrival_error", help="result name: results/<name>.json and .md")
+    p.add_argument("--pattern", choices=("policy", "edge"), default="policy",
+                   help="policy: the policy's first --steps moves; edge: full-speed 3 m runs that stop "
+                        "(mav_sat.experiments.arrival.edge_moves)")
+    p.add_argument("--name", default=None,
+                   help="result name: results/<name>.json and .md (default arrival_error, or edge_overshoot "
+                        "with --pattern edge)")
     provenance.add_result_options(p)
     args = p.parse_args(argv)
+    if args.name is None:
+        args.name = "edge_overshoot" if args.pattern == "edge" else "arrival_error"
     run = provenance.start_cli(args.name, args, argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    moves = policy_moves(args.policy, args.agent, args.steps, args.seed)
+    moves = edge_moves() if args.pattern == "edge" else policy_moves(args.policy, args.agent, args.steps, args.seed)
     params = _params(args.param)
     results = []
     for kind in args.only or KINDS:
         logging.info("measuring %s", kind)
         res = measure(kind, moves, params if not kind.startswith("fake-") else {})
-        logging.info("%s: %s", kind, {k: res.get(k) for k in ("all", "after_1m", "after_3m", "settle_3s_m")})
+        logging.info("%s: %s", kind, {k: res.get(k) for k in ("all", "after_1m", "after_3m", "settle_3s_m",
+                                                              "excursion_max_m")})
         results.append(res)
     lines = [f"{r['kind']} {r.get('params') or 'defaults'}: all p50 {r['all']['p50_m']} m / p99 {r['all']['p99_m']} m; "
              f"after 1 m steps p50 {r['after_1m']['p50_m']} / p99 {r['after_1m']['p99_m']} m, after 3 m steps "
-             f"p50 {r['after_3m']['p50_m']} / p99 {r['after_3m']['p99_m']} m; 3 s after the last {r['settle_3s_m']} m"
+             f"p50 {r['after_3m']['p50_m']} / p99 {r['after_3m']['p99_m']} m; 3 s after the last {r['settle_3s_m']} m; "
+             f"largest excursion outside the commanded cells' box {r['excursion_max_m']} m"
              for r in results if "all" in r]
-    config = {"what": "arrival error: |commanded cell - reported position| at the next decision",
+    config = {"what": "arrival error: |commanded cell - reported position| at the next decision; excursion: "
+                      "largest distance outside the box of the cells commanded so far",
+              "pattern": args.pattern,
               "policy": args.policy, "agent": args.agent, "steps": args.steps, "seed": args.seed, "params": params}
     provenance.write_result(run, {"results": results}, lines, args.results, config)
     print(json.dumps([{k: r.get(k) for k in ("kind", "params", "all", "after_1m", "after_3m", "settle_3s_m",
-                                              "skipped")} for r in results], indent=1))
+                                              "excursion_max_m", "skipped")} for r in results], indent=1))
     return 0
 
 

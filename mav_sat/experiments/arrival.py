@@ -13,6 +13,13 @@ The moves are flown around the point where the vehicle hovers after takeoff (are
 y = north), so the EKF origin does not matter here. The tool ``tools/arrival_error.py`` runs it
 on real PX4 SIH, real ArduCopter and the fake and writes ``results/arrival_error.json``.
 
+The *excursion* is how far the reported position ever went outside the box of the cells
+commanded so far (per axis, m): the overshoot a geofence margin must absorb, since a cell on
+the area's edge is the extreme of every box that contains it. :func:`edge_moves` is the
+worst case the policy's moves allow: 3 m moves every step along each axis (3 m/s, the
+fastest the lattice goes), then a stop, in all four directions; ``tools/arrival_error.py
+--pattern edge`` flies it (``results/edge_overshoot.json``).
+
 Imports: numpy, pymavlink (through the connection passed in), ``mav_sat.learning``, ``mav_sat.policy``.
 """
 
@@ -35,6 +42,17 @@ LOCAL_POSITION_NED_ID = 32
 EXTENDED_SYS_STATE_ID = 245
 PX4_AUTOPILOT = 12
 ARDUPILOT_AUTOPILOT = 3
+
+
+def edge_moves(run_steps: int = 8, stop_steps: int = 4) -> list[tuple[float, float]]:
+    """West ``run_steps`` x 3 m, stop, east twice as far (past the start), stop, then the same
+    south and north: four full-speed (3 m/s) approaches to a new extreme, each followed by
+    ``stop_steps`` decisions of "stay", in which the overshoot shows."""
+    out: list[tuple[float, float]] = []
+    for d in ((-3.0, 0.0), (3.0, 0.0), (0.0, -3.0), (0.0, 3.0)):
+        n = run_steps if d[0] + d[1] < 0 else 2 * run_steps
+        out += [d] * n + [(0.0, 0.0)] * stop_steps
+    return out
 
 
 def policy_moves(policy_path: str, agent: int, steps: int, seed: int = 12345) -> list[tuple[float, float]]:
@@ -64,12 +82,15 @@ class ArrivalRun:
             do not occur in the paper's action set).
         settle_m: distance from the last cell 3 s (autopilot time) after the last decision.
         takeoff_s: wall time from the first arming attempt to hovering at the altitude (s).
+        excursion_m: the largest distance (m) the reported position went outside the box of
+            the cells commanded so far, along either axis (see the module docstring).
     """
 
     errors_m: list[float] = field(default_factory=list)
     step_m: list[float] = field(default_factory=list)
     settle_m: float = math.nan
     takeoff_s: float = math.nan
+    excursion_m: float = 0.0
 
     def stats(self) -> dict[str, Any]:
         err, step = np.asarray(self.errors_m), np.asarray(self.step_m)
@@ -83,6 +104,7 @@ class ArrivalRun:
         return {"all": pct(err), "after_0m": pct(err[step < 0.5]),
                 "after_1m": pct(err[(step > 0.5) & (step < 2)]), "after_3m": pct(err[step >= 2]),
                 "settle_3s_m": round(self.settle_m, 3), "takeoff_s": round(self.takeoff_s, 1),
+                "excursion_max_m": round(self.excursion_m, 3),
                 "errors_m": [round(e, 3) for e in self.errors_m], "step_m": self.step_m}
 
 
@@ -97,6 +119,24 @@ class _Vehicle:
         self.autopilot: int | None = None
         self.armed = False
         self.acks: dict[int, int] = {}
+        #: ``[n_min, n_max, e_min, e_max]`` of the cells commanded so far (None: not measuring)
+        self.box: list[float] | None = None
+        self.excursion_m = 0.0
+
+    def command_cell(self, n: float, e: float) -> None:
+        """Widen the commanded box by the cell ``(n, e)`` (local NED, m)."""
+        if self.box is None:
+            self.box = [n, n, e, e]
+        else:
+            b = self.box
+            b[0], b[1], b[2], b[3] = min(b[0], n), max(b[1], n), min(b[2], e), max(b[3], e)
+
+    def _measure(self) -> None:
+        if self.box is None or self.ned is None:
+            return
+        n, e = self.ned[0], self.ned[1]
+        b = self.box
+        self.excursion_m = max(self.excursion_m, b[0] - n, n - b[1], b[2] - e, e - b[3])
 
     def pump(self, timeout_s: float = 0.02) -> None:
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
@@ -106,6 +146,7 @@ class _Vehicle:
                 if t == "LOCAL_POSITION_NED":
                     self.ned = (float(msg.x), float(msg.y), float(msg.z))
                     self.time_s = msg.time_boot_ms / 1000.0
+                    self._measure()
                 elif t == "HEARTBEAT":
                     self.autopilot = int(msg.autopilot)
                     self.armed = bool(msg.base_mode & 128)
@@ -188,6 +229,7 @@ def fly_moves(conn: Any, sysid: int, moves_m: list[tuple[float, float]], dt_s: f
     assert v.time_s is not None
     t0 = v.time_s + 0.5
     cell = (n0, e0)
+    v.command_cell(*cell)
     for k in range(len(moves_m) + 1):
         t_dec = t0 + k * dt_s
         _wait(v, lambda t=t_dec: v.time_s is not None and v.time_s >= t, 10.0 * dt_s + 10.0,
@@ -200,10 +242,12 @@ def fly_moves(conn: Any, sysid: int, moves_m: list[tuple[float, float]], dt_s: f
         dx, dy = moves_m[k]
         run.step_m.append(round(math.hypot(dx, dy), 3))
         cell = (cell[0] + dy, cell[1] + dx)  # area y = north, x = east
+        v.command_cell(*cell)
         v.setpoint(cell[0], cell[1], d_hover)
     t_end = t0 + len(moves_m) * dt_s + 3.0
     _wait(v, lambda: v.time_s is not None and v.time_s >= t_end, 20.0,
           tick=lambda: v.setpoint(cell[0], cell[1], d_hover), what="settling")
     assert v.ned is not None
     run.settle_m = math.hypot(v.ned[0] - cell[0], v.ned[1] - cell[1])
+    run.excursion_m = v.excursion_m
     return run
