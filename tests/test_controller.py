@@ -650,3 +650,44 @@ def test_landing_sends_land_again_only_while_the_mode_is_not_land(policy):
     link.poll = poll
     ctl.return_and_land(timeout_s=20.0)
     assert ctl.phase == Phase.DONE and link.commands.count("land") == 1
+
+
+def test_a_boundary_cell_stays_the_policys_cell_and_is_flown_margin_inside(policy):
+    """Issue 11 (PX4 went 0.75 m past the west edge): with fence_margin_m the vehicle is sent
+    margin_m inside the area for a cell on its edge, while the policy's cell stays the paper's
+    lattice cell (boundary included), so its next state is the one it was trained on."""
+    from mav_sat.onboard.controller import protocol
+
+    ctl, link = _controller(policy, start="now", fence_margin_m=1.0)
+    # a cell next to an edge from which the greedy policy steps onto the edge
+    found = None
+    for side in range(4):
+        for i in range(3, 48):
+            for off in (1.0, 3.0):
+                x, y = [(off, i), (50 - off, i), (i, off), (i, 50 - off)][side]
+                d = ctl.decider.decide((float(x), float(y)), [], [])
+                if d.cell[0] in (0.0, 50.0) or d.cell[1] in (0.0, 50.0):
+                    found = ((float(x), float(y)), d.cell)
+                    break
+            if found:
+                break
+        if found:
+            break
+    assert found, "no cell next to an edge from which the policy steps onto it"
+    start, edge_cell = found
+    _at(ctl, link, *start, 10.0, 99.0)
+    ctl.phase, ctl.clock.reported = Phase.EPISODE, True
+    ctl.clock.begin(0, 99.0, 99.0)
+    ctl.lattice.reset(start)
+    link.state.time_s = 99.0
+    protocol.decide(ctl, 0, 99.0)
+    assert ctl.lattice.cell == edge_cell  # the policy's cell, on the edge
+    sx, sy, _ = _sent_area(ctl, link)
+    want = (min(max(edge_cell[0], 1.0), 49.0), min(max(edge_cell[1], 1.0), 49.0))
+    assert (sx, sy) == want and want != edge_cell  # flown 1 m inside
+    # the vehicle arrives where it was sent: on time, no resnap, no arrival error
+    _at(ctl, link, *want, 10.0, 100.0)
+    ctl.clock.advance()
+    protocol.decide(ctl, 0, 100.0)
+    assert ctl.lattice.late == 0 and ctl.lattice.resnaps == 0
+    assert ctl.arrival_errors_m[-1] == pytest.approx(0.0, abs=1e-6)

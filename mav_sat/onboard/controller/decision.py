@@ -11,8 +11,12 @@ State, exactly as in training (``mav_sat.learning.features``: ``agent_features``
   for this decision, merged when closer than ``merge_radius_m``; positions = estimates.
 
 The setpoint is ``cell + delta(action)`` and then passes :meth:`mav_sat.onboard.geofence.Geofence.clamp`
-(area box and altitude band) whatever came in: a non-finite cell, an out-of-range action or
-a policy error gives "stay" at the last safe setpoint, never a point outside the fence.
+(area box shrunk by the fence margin, and the altitude band) whatever came in: a non-finite
+cell, an out-of-range action or a policy error gives "stay" at the last safe setpoint, never
+a point outside the fence. The new *cell* stays the policy's (``Decision.cell``, on the paper's
+lattice, boundary cells included): a cell within the margin of a side is flown at
+:meth:`DecisionMaker.target_of` it, ``fence_margin_m`` inside, so the vehicle's overshoot
+stays inside the area while the policy's state is what it was trained on.
 """
 
 from __future__ import annotations
@@ -116,6 +120,20 @@ class DecisionMaker:
         c = self.fence.clamp(x_m, y_m, self.altitude_m, fallback=self.last_safe)
         self.last_safe = (c.x_m, c.y_m, c.altitude_m)
         return c
+
+    def target_of(self, cell: Sequence[float]) -> tuple[float, float]:
+        """Where the vehicle is sent for the lattice cell ``cell``: the cell itself, or, for a
+        cell within the fence margin of a side, the nearest point ``margin_m`` inside it (the
+        cell stays the policy's: a cell on the area's edge is a legal cell of the paper's
+        lattice; only the vehicle keeps clear of the edge, by the margin that absorbs its
+        overshoot). Pure: does not touch ``last_safe``."""
+        c = self.fence.clamp(float(cell[0]), float(cell[1]), self.altitude_m, fallback=self.last_safe)
+        return c.x_m, c.y_m
+
+    def in_area(self, cell: Sequence[float]) -> bool:
+        """Whether ``cell`` lies in the policy's area (the paper's lattice: boundary included)."""
+        x, y = float(cell[0]), float(cell[1])
+        return 0.0 <= x <= self.fence.area_x_m and 0.0 <= y <= self.fence.area_y_m
 
     def decide(self, own_cell: Sequence[float], peers_xy: object, targets_xy: object) -> Decision:
         """The decision at the current state (see module docstring)."""

@@ -246,18 +246,26 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     own_pts = [(x, y) for _, x, y, _, _ in ctl.own_detected]
     targets = ctl.decider.known_targets(own_pts, peer_pts)
     here = ctl.own_area()
-    if here is not None and ctl.lattice.cell is not None and clock.k_next > 1:
-        # how far the vehicle (as the autopilot reports it) is from the cell commanded last
-        ctl.arrival_errors_m.append(math.hypot(here[0] - ctl.lattice.cell[0], here[1] - ctl.lattice.cell[1]))
-    cell = ctl.lattice.at_decision(None if here is None else (here[0], here[1]))
+    actual = None if here is None else (here[0], here[1])
+    if actual is not None and ctl.lattice.cell is not None:
+        # a cell within the fence margin was flown at its target, margin_m inside: measure
+        # from there, and compare with the cell as if the vehicle were on it
+        tx, ty = ctl.decider.target_of(ctl.lattice.cell)
+        if clock.k_next > 1:  # how far the vehicle (as the autopilot reports it) is from where it was sent
+            ctl.arrival_errors_m.append(math.hypot(actual[0] - tx, actual[1] - ty))
+        actual = (actual[0] + ctl.lattice.cell[0] - tx, actual[1] + ctl.lattice.cell[1] - ty)
+    cell = ctl.lattice.at_decision(actual)
     peers = list(ctl.peers.fresh_positions(now).values())
     peers_xy = [(p[0], p[1]) for p in peers]
     d = ctl.decider.decide(cell, peers_xy, targets)
     sp = d.setpoint
+    # the policy's new cell (boundary cells are legal) unless the decision fell back
+    new_cell = d.cell if ctl.decider.in_area(d.cell) else (sp.x_m, sp.y_m)
     if too_close(peers, (sp.x_m, sp.y_m, sp.altitude_m), ctl.cfg.min_peer_distance_m):
         sp = ctl.decider.fence_point(*cell)  # stay: the new cell is too close to a peer
+        new_cell = cell
         ctl.stats["peer_distance_holds"] += 1
-    ctl.lattice.command((sp.x_m, sp.y_m))
+    ctl.lattice.command(new_cell)
     ctl.setpoints.put(sp)
     ctl.latencies_s.append(time.perf_counter() - t0)
     if ctl.recorder is not None:  # after the setpoint went out: logging never delays it
