@@ -116,6 +116,7 @@ class Autopilot:
         home_amsl = geo.to_geodetic(self.v.home_xy[0], self.v.home_xy[1], 0.0)[2]
         if isinstance(persona, Px4Persona):
             persona.home_amsl_m = home_amsl
+        persona.refuse_arming_for(cfg.arm_refuse_s)
 
     # -- incoming -----------------------------------------------------------------------
     def addressed_to_me(self, msg: Any, broadcast_ok: bool = False) -> bool:

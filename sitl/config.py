@@ -177,6 +177,9 @@ class SitlConfig:
             empty for no signing.
         setpoint_timeout_s: An offboard setpoint stream is lost when no setpoint came for
             this long in simulated time and in wall time (PX4 persona drops to HOLD).
+        arm_refuse_s: Refuse arming (MAV_RESULT_TEMPORARILY_REJECTED) for this long in
+            simulated time after boot and after each disarm, as real PX4 does while its
+            pre-flight checks have not passed (s; 0: arm at once).
         json: Print the shutdown summary as JSON on stdout.
     """
 
@@ -218,6 +221,7 @@ class SitlConfig:
     fault_seed: int = 0
     signing_key: str = ""
     setpoint_timeout_s: float = 1.0
+    arm_refuse_s: float = 0.0
     json: bool = False
     limits: VehicleLimits = field(default_factory=VehicleLimits)
     faults: tuple[tuple[str, int | None, FaultSpec], ...] = ()
@@ -262,6 +266,8 @@ class SitlConfig:
             need(0 <= v <= 1, f"--{name.replace('_', '-')} must be a probability, got {v}")
         need(self.home_spread_m >= 0, f"--home-spread-m must be >= 0, got {self.home_spread_m}")
         need(self.setpoint_timeout_s > 0, f"--setpoint-timeout-s must be > 0, got {self.setpoint_timeout_s}")
+        need(math.isfinite(self.arm_refuse_s) and self.arm_refuse_s >= 0,
+             f"--arm-refuse-s must be >= 0, got {self.arm_refuse_s}")
         parse_area_origin(self.area_origin)
         for i, _ in self.kill_heartbeat:
             need(0 <= i < self.vehicles, f"--kill-heartbeat vehicle {i} is not in 0..{self.vehicles - 1}")

@@ -112,6 +112,10 @@ class Persona:
         self.rtl_alt_m = 0.0
         self.mode = self.boot_mode()
         self.mode_changed = False
+        #: Arming is refused (TEMPORARILY_REJECTED) for this long (simulated s) after boot and
+        #: after each disarm, as PX4's pre-flight checks do (``--arm-refuse-s``; 0: never).
+        self.arm_refuse_s = 0.0
+        self.refuse_arm_until_s = 0.0
 
     # -- to be provided by personas ------------------------------------------------------
     def default_params(self) -> dict[str, Param]:
@@ -177,23 +181,32 @@ class Persona:
         """A setpoint came within ``within_s`` in simulated OR wall time."""
         return self.last_setpoint_at is not None and not both_elapsed(self.last_setpoint_at, now, within_s)
 
+    def refuse_arming_for(self, seconds: float) -> None:
+        """Refuse arming for the first ``seconds`` simulated s from boot and after each disarm."""
+        self.arm_refuse_s = self.refuse_arm_until_s = float(seconds)
+
     def do_arm(self, now: Now) -> int:
         if self.v.armed:
             return ACCEPTED
         if not self.v.on_ground:
             return DENIED
+        if now.sim_s < self.refuse_arm_until_s:
+            self.text("Arming denied: pre-flight checks not passed yet", SEV_WARNING)
+            return TEMPORARILY_REJECTED
         self.v.arm()
         self.armed_on_ground_at = now
         self.text("Arming motors")
         return ACCEPTED
 
-    def do_disarm(self, reason: str = "") -> int:
+    def do_disarm(self, reason: str = "", now: Now | None = None) -> int:
         if not self.v.armed:
             return ACCEPTED
         if not self.v.on_ground:
             self.text("Disarming denied: vehicle in air", SEV_WARNING)
             return DENIED
         self.v.disarm()
+        if now is not None:
+            self.refuse_arm_until_s = now.sim_s + self.arm_refuse_s
         self.armed_on_ground_at = None
         self.touchdown_at = None
         self.text("Disarming motors" + (f" ({reason})" if reason else ""))
@@ -227,10 +240,10 @@ class Persona:
         if not v.armed:
             return
         if v.on_ground and self.touchdown_at is not None and now.sim_s - self.touchdown_at >= land_disarm_s:
-            self.do_disarm("auto-disarm after landing")
+            self.do_disarm("auto-disarm after landing", now)
         elif (v.on_ground and v.control.name in ("IDLE", "POSITION") and v.target_alt <= 0.3
               and both_elapsed(self.armed_on_ground_at, now, preflight_disarm_s)):
-            self.do_disarm("auto-disarm: no takeoff")
+            self.do_disarm("auto-disarm: no takeoff", now)
         if not v.on_ground:
             self.armed_on_ground_at = None
             self.touchdown_at = None

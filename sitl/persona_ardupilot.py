@@ -123,7 +123,7 @@ class ArduPilotPersona(Persona):
                     return FAILED
                 return self.do_arm(now)
             if p[0] == 0.0:
-                return self.do_disarm("forced" if p[1] == FORCE_MAGIC else "")
+                return self.do_disarm("forced" if p[1] == FORCE_MAGIC else "", now)
             return DENIED
         if cmd == CMD_DO_SET_MODE:
             if not has_flag(p[0], FLAG_CUSTOM_MODE_ENABLED) or not (0 <= p[1] <= 255):
@@ -169,7 +169,7 @@ class ArduPilotPersona(Persona):
         if self.mode == RTL:
             self.step_rtl()
         if "touchdown" in events and self.mode in (LAND, RTL):
-            self.do_disarm("landed")
+            self.do_disarm("landed", now)
             if self.mode == RTL:
                 self.mode = LAND
         self.step_common(now, events, land_disarm_s=self.param("DISARM_DELAY"),

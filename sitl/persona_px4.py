@@ -122,7 +122,7 @@ class Px4Persona(Persona):
                     return DENIED
                 return self.do_arm(now)
             if p[0] == 0.0:
-                return self.do_disarm("forced" if p[1] == FORCE_MAGIC else "")
+                return self.do_disarm("forced" if p[1] == FORCE_MAGIC else "", now)
             return DENIED
         if cmd == CMD_DO_SET_MODE:
             if not has_flag(p[0], FLAG_CUSTOM_MODE_ENABLED):

@@ -691,3 +691,94 @@ def test_a_boundary_cell_stays_the_policys_cell_and_is_flown_margin_inside(polic
     protocol.decide(ctl, 0, 100.0)
     assert ctl.lattice.late == 0 and ctl.lattice.resnaps == 0
     assert ctl.arrival_errors_m[-1] == pytest.approx(0.0, abs=1e-6)
+
+
+# -- arming retries and signals during take-off (issue 11) ---------------------------------
+def _refusing_arm(link, refusals, retriable=True):
+    """``link.arm`` refuses ``refusals`` times (as PX4 right after boot), then arms."""
+    from mav_sat.onboard.link.base import CommandRefused
+
+    calls = {"n": 0}
+
+    def arm():
+        calls["n"] += 1
+        link.commands.append("arm")
+        if calls["n"] <= refusals:
+            raise CommandRefused("arming refused by system 1: MAV_RESULT 1 (TEMPORARILY_REJECTED)", "arming", 1,
+                                 retriable)
+        link.state.armed = True
+    link.arm = arm
+    return calls
+
+
+def test_arming_refused_for_a_while_is_asked_again_until_it_passes(policy):
+    from mav_sat.onboard.controller.connect import arm
+
+    ctl, link = _controller(policy, arm_retry_s=10.0)
+    _refusing_arm(link, 2)
+    arm(ctl)
+    assert link.state.armed and link.commands.count("arm") == 3 and ctl.stats["arm_refusals"] == 2
+
+
+def test_arming_gives_up_when_the_bound_runs_out_or_the_refusal_is_final(policy):
+    from mav_sat.onboard.controller.connect import arm
+    from mav_sat.onboard.link.base import CommandRefused
+
+    ctl, link = _controller(policy, arm_retry_s=2.0)
+    _refusing_arm(link, 100)
+    with pytest.raises(CommandRefused, match="still refused after 2 s .2 attempts"):
+        arm(ctl)
+    assert not link.state.armed and link.commands.count("arm") == 2
+    ctl, link = _controller(policy, arm_retry_s=10.0)
+    _refusing_arm(link, 100, retriable=False)  # e.g. MAV_RESULT UNSUPPORTED: asking again cannot help
+    with pytest.raises(CommandRefused, match="MAV_RESULT 1"):
+        arm(ctl)
+    assert link.commands.count("arm") == 1
+
+
+def test_a_signal_while_arming_is_retried_never_arms(policy):
+    from mav_sat.onboard.controller.connect import arm
+    from mav_sat.onboard.link.base import LinkStopped
+
+    ctl, link = _controller(policy, arm_retry_s=30.0)
+    _refusing_arm(link, 1)
+    polls = {"n": 0}
+
+    def poll(timeout_s):
+        polls["n"] += 1
+        ctl.stop_requested = "SIGTERM"  # the signal comes in the wait before the next attempt
+        return []
+    link.poll = poll
+    with pytest.raises(LinkStopped, match="SIGTERM before arming"):
+        arm(ctl)
+    assert link.commands.count("arm") == 1 and not link.state.armed
+
+
+def test_a_signal_during_take_off_lands_where_it_is_without_a_setpoint(policy):
+    """ArduCopter (issue 11): SIGTERM in the climb, the reported position 1.2 m from home (GPS
+    noise): no setpoint at the flight altitude may go out (it would finish the climb), LAND now."""
+    ctl, link = _controller(policy)
+    link.flavour = "ardupilot"
+    hx, hy = ctl.placement.home_area_m
+    _at(ctl, link, hx + 1.2, hy, 0.0, 10.0)
+    s = link.state
+    n = {"polls": 0}
+
+    def poll(timeout_s):
+        n["polls"] += 1
+        if s.armed and "takeoff" in link.commands and n["polls"] == 3:
+            _at(ctl, link, hx + 1.2, hy, 3.0, 12.0)
+            s.landed_state = 3  # climbing
+            ctl.stop_requested = "SIGTERM"
+        if "land" in link.commands:
+            s.armed, s.landed_state = False, 1  # the autopilot lands and disarms
+        return []
+    link.poll = poll
+
+    def arm():
+        link.commands.append("arm")
+        s.armed = True
+    link.arm = arm
+    ctl.take_control()
+    assert "land" in link.commands and link.sent_global == [], link.sent_global
+    assert ctl.phase == Phase.DONE

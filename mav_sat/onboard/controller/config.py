@@ -96,6 +96,9 @@ class ControllerConfig:
             and fly on, only if it is still armed and airborne: never re-arm) or stay (leave the
             vehicle to its failsafe and exit).
         takeoff_timeout_s: Wait at most this long (wall s) to reach the flight altitude.
+        arm_retry_s: While the autopilot refuses to arm (PX4 for a few seconds after boot and
+            after a landing, ArduPilot while a pre-arm check fails), ask again every 1.5 s for
+            at most this long (wall s); 0 gives up at the first refusal.
         return_speed_m_s: The slowest ground speed expected on the way home (m/s): the return
             may take distance / this + 30 s before the controller lands where it is.
         connect_timeout_s: Wait at most this long (wall s) for the first HEARTBEAT.
@@ -143,6 +146,7 @@ class ControllerConfig:
     failsafe_delay_s: float = 3.0
     on_recovery: str = "stay"
     takeoff_timeout_s: float = 60.0
+    arm_retry_s: float = 30.0
     return_speed_m_s: float = 1.0
     connect_timeout_s: float = 30.0
     healthy_timeout_s: float = 60.0
@@ -169,7 +173,7 @@ class ControllerConfig:
                      "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
                      "heartbeat_timeout_wall_s", "failsafe_delay_s", "connect_timeout_s",
-                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "takeoff_timeout_s",
+                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "takeoff_timeout_s", "arm_retry_s",
                      "return_speed_m_s"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0,

@@ -7,9 +7,17 @@ area on Earth (:func:`area_placement`), open the swarm link, then :func:`take_co
 and take off when on the ground (ArduCopter: GUIDED first, the link does it), wait (bounded
 by ``takeoff_timeout_s``) for this agent's altitude layer, enter offboard (PX4 OFFBOARD /
 ArduPilot GUIDED) at the current position, send the start cell. A signal (SIGTERM) ends every
-wait: while connecting the link raises :class:`~mav_sat.onboard.link.base.LinkStopped`, during
-the take-off the controller goes straight to landing. After a failsafe, take-control never
-arms: a vehicle that landed and disarmed is left on the ground.
+wait: while connecting (and while arming is retried) the link raises
+:class:`~mav_sat.onboard.link.base.LinkStopped`, during the take-off the controller lands
+where it is (the climb is vertical above home; a flight "home" at the flight altitude would
+finish the climb). After a failsafe, take-control never arms: a vehicle that landed and
+disarmed is left on the ground.
+
+Arming: an autopilot that refuses for a while (PX4 for a few seconds after boot and after a
+landing, while its pre-flight checks run: MAV_RESULT TEMPORARILY_REJECTED; ArduPilot's pre-arm
+checks: FAILED) is asked again every ``ARM_RETRY_PERIOD_S`` for up to ``arm_retry_s`` (wall
+s), each time through the link's own arming rules (ArduCopter: GUIDED first); the vehicle is
+never armed once a signal came, and the controller says why it gives up.
 
 Placement: with ``area_origin`` the area's corner is that geodetic point; without it the area
 is placed so that the vehicle's home (on the ground) is the scenario's agent start
@@ -28,7 +36,7 @@ from typing import TYPE_CHECKING
 from mav_sat.onboard.controller.modewatch import OFFBOARD, TAKEOFF
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin, earth_radii_m
-from mav_sat.onboard.link.base import LinkError, VehicleState
+from mav_sat.onboard.link.base import CommandRefused, LinkError, LinkStopped, VehicleState
 from mav_sat.onboard.swarm import SwarmLink
 
 if TYPE_CHECKING:
@@ -36,11 +44,13 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["area_placement", "connect_and_take_control", "home_of", "parse_origin", "placement_for_home",
+__all__ = ["arm", "area_placement", "connect_and_take_control", "home_of", "parse_origin", "placement_for_home",
            "take_control"]
 
 #: Reached the flight altitude when within this (m).
 TAKEOFF_ALT_TOL_M = 0.5
+#: Ask again this often while the autopilot refuses to arm (wall s).
+ARM_RETRY_PERIOD_S = 1.5
 
 
 def parse_origin(text: str) -> GeodeticOrigin:
@@ -111,6 +121,44 @@ def connect_and_take_control(ctl: FlightController) -> None:
     take_control(ctl)
 
 
+def arm(ctl: FlightController) -> None:
+    """Arm, asking again while the autopilot refuses for a while (see the module docstring).
+
+    Raises:
+        LinkStopped: a signal came before the vehicle was armed.
+        CommandRefused: a refusal that will not pass, or ``arm_retry_s`` ran out.
+    """
+    cfg = ctl.cfg
+    deadline = time.monotonic() + cfg.arm_retry_s
+    tries = 0
+    while True:
+        if ctl.stop_requested:
+            raise LinkStopped(f"{ctl.stop_requested} before arming")
+        tries += 1
+        try:
+            ctl.link.arm()
+            if tries > 1:
+                log.info("vehicle %d: armed at attempt %d", cfg.sysid, tries)
+            return
+        except CommandRefused as exc:
+            left = deadline - time.monotonic()
+            if not exc.retriable or left < ARM_RETRY_PERIOD_S:
+                if exc.retriable:
+                    raise CommandRefused(
+                        f"vehicle {cfg.sysid}: arming still refused after {cfg.arm_retry_s:.0f} s ({tries} attempts, "
+                        f"last: {exc}); check the autopilot's pre-flight / pre-arm messages (STATUSTEXT, e.g. "
+                        "in a ground station)", exc.what, exc.result, False) from exc
+                raise
+            if tries == 1:
+                log.warning("vehicle %d: %s; asking again every %.1f s for up to %.0f s (autopilots refuse "
+                            "for a while after boot or a landing)", cfg.sysid, exc, ARM_RETRY_PERIOD_S,
+                            cfg.arm_retry_s)
+            ctl.stats["arm_refusals"] += 1
+        wait_until = time.monotonic() + ARM_RETRY_PERIOD_S
+        while time.monotonic() < wait_until and not ctl.stop_requested:
+            ctl.pump(0.05)
+
+
 def take_control(ctl: FlightController, rearm: bool = True) -> None:
     """Arm and take off if needed (never when ``rearm`` is False: after a failsafe), enter
     offboard at the current position, head for the start cell.
@@ -125,15 +173,15 @@ def take_control(ctl: FlightController, rearm: bool = True) -> None:
         if not rearm:
             raise LinkError(f"vehicle {cfg.sysid} is not armed and airborne (armed {s.armed}, mode {s.mode}): "
                             "it is not taken off again after a failsafe")
-        ctl.link.arm()
+        arm(ctl)
         ctl.link.takeoff(alt)
         ctl.modes.expect(ctl.link.flavour, TAKEOFF, time.monotonic())
         deadline = time.monotonic() + cfg.takeoff_timeout_s
         while True:
             ctl.pump(0.02)
             if ctl.stop_requested:
-                log.warning("vehicle %d: %s during take-off: landing", cfg.sysid, ctl.stop_requested)
-                ctl.return_and_land()
+                log.warning("vehicle %d: %s during take-off: landing where it is", cfg.sysid, ctl.stop_requested)
+                ctl.return_and_land(go_home=False)
                 return
             if ctl.check_mode():
                 return

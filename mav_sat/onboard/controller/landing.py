@@ -44,8 +44,10 @@ def return_timeout_s(distance_m: float, return_speed_m_s: float) -> float:
     return distance_m / return_speed_m_s + RETURN_MARGIN_S
 
 
-def return_and_land(ctl: FlightController, timeout_s: float = 60.0) -> None:
-    """Fly home at the flight altitude, land, wait (bounded) for the touchdown."""
+def return_and_land(ctl: FlightController, timeout_s: float = 60.0, go_home: bool = True) -> None:
+    """Fly home at the flight altitude (unless ``go_home`` is False: land where it is, e.g.
+    during the take-off, whose climb a setpoint at the flight altitude would finish), land,
+    wait (bounded) for the touchdown."""
     reason = ctl.stop_requested or ("all episodes done" if ctl.all_done else "steps reached")
     log.info("vehicle %d: returning and landing (%s)", ctl.cfg.sysid, reason)
     ctl.phase = Phase.RETURNING
@@ -55,7 +57,7 @@ def return_and_land(ctl: FlightController, timeout_s: float = 60.0) -> None:
     here = ctl.own_area()
     dist = math.hypot(here[0] - hx, here[1] - hy) if here is not None else 0.0
     s = ctl.link.state
-    if s.armed and s.in_air() and dist >= HOME_TOL_M and ctl.setpoints.enabled:
+    if go_home and s.armed and s.in_air() and dist >= HOME_TOL_M and ctl.setpoints.enabled:
         ctl.setpoints.set(hx, hy)
         deadline = time.monotonic() + return_timeout_s(dist, ctl.cfg.return_speed_m_s)
         while time.monotonic() < deadline:

@@ -168,8 +168,8 @@ class FlightController:
     def take_control(self, rearm: bool = True) -> None:
         connect.take_control(self, rearm)
 
-    def return_and_land(self, timeout_s: float = 60.0) -> None:
-        landing.return_and_land(self, timeout_s)
+    def return_and_land(self, timeout_s: float = 60.0, go_home: bool = True) -> None:
+        landing.return_and_land(self, timeout_s, go_home)
 
     def own_area(self) -> tuple[float, float, float] | None:
         """Own position ``(x_m, y_m, altitude_m)``, area frame, or None."""
@@ -330,7 +330,7 @@ class FlightController:
             "exit_code": self.exit_code,
             "autopilot_sysid": self.link.state.sysid, "flight_altitude_m": self.cfg.flight_altitude_m,
             "peer_distance_holds": st["peer_distance_holds"], "land_commands": st["land_commands"],
-            "failsafe_commands": st["failsafe_commands"],
+            "failsafe_commands": st["failsafe_commands"], "arm_refusals": st["arm_refusals"],
         }
 
     @property

@@ -83,6 +83,7 @@ from mav_sat.onboard.link.validate import (
 from mav_sat.onboard.ranging import decode_obstacle_distance
 
 __all__ = [
+    "CommandRefused",
     "LinkError",
     "LinkStopped",
     "Scan",
@@ -125,6 +126,22 @@ class LinkStopped(Exception):
 class LinkError(RuntimeError):
     """The link cannot do what was asked (no vehicle, command denied, timeout); the message
     says what was expected, what came, and what to check."""
+
+
+class CommandRefused(LinkError):
+    """The autopilot answered a command with a refusal.
+
+    Attributes:
+        what: the command ("arming", "takeoff", ...).
+        result: the MAV_RESULT (pymavlink) or the backend's result name (mavsdk).
+        retriable: a refusal that may pass later (MAV_RESULT TEMPORARILY_REJECTED, DENIED or
+            FAILED: PX4 refuses arming for a few seconds after boot and after a landing while
+            its pre-flight checks run; ArduPilot's failing pre-arm checks give FAILED).
+    """
+
+    def __init__(self, message: str, what: str, result: int | str, retriable: bool) -> None:
+        super().__init__(message)
+        self.what, self.result, self.retriable = what, result, retriable
 
 
 class VehicleLink(abc.ABC):

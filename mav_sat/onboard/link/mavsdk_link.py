@@ -35,7 +35,14 @@ import threading
 import time
 from typing import Any
 
-from mav_sat.onboard.link.base import TELEMETRY_RATES_HZ, Announcement, LinkError, Scan, VehicleLink
+from mav_sat.onboard.link.base import (
+    TELEMETRY_RATES_HZ,
+    Announcement,
+    CommandRefused,
+    LinkError,
+    Scan,
+    VehicleLink,
+)
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +51,9 @@ SUBSCRIBED = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_PO
               "EXTENDED_SYS_STATE", "OBSTACLE_DISTANCE", "NAMED_VALUE_INT", "ATTITUDE", "SYSTEM_TIME",
               "GPS_GLOBAL_ORIGIN")
 MAX_QUEUE = 5000
+#: mavsdk ActionResult names of refusals that may pass later (it folds MAV_RESULT
+#: TEMPORARILY_REJECTED and DENIED into COMMAND_DENIED).
+RETRIABLE_ACTION_RESULTS = ("COMMAND_DENIED", "COMMAND_DENIED_LANDED_STATE_UNKNOWN", "BUSY", "FAILED")
 #: Every timeout class a bounded wait on another loop's future can raise (distinct on 3.10).
 TIMEOUTS = (concurrent.futures.TimeoutError, asyncio.TimeoutError, TimeoutError)
 
@@ -252,7 +262,11 @@ class MavsdkLink(VehicleLink):
             try:
                 await coro
             except ActionError as exc:
-                raise LinkError(f"{what} refused by system {self.state.sysid}: {exc}") from exc
+                res = getattr(exc, "result", None)  # an ActionResult (older APIs: one inside it)
+                res = getattr(res, "result", res) if not hasattr(res, "name") else res
+                name = str(getattr(res, "name", res))
+                raise CommandRefused(f"{what} refused by system {self.state.sysid}: {exc}", what, name,
+                                     name in RETRIABLE_ACTION_RESULTS) from exc
         self._call(run(), timeout_s)
 
     def arm(self, timeout_s: float = 5.0) -> None:

@@ -37,6 +37,7 @@ from mav_sat.onboard.link.base import (
     PX4,
     TELEMETRY_RATES_HZ,
     Announcement,
+    CommandRefused,
     LinkError,
     LinkStopped,
     Scan,
@@ -53,6 +54,10 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_ACCEPTED = 0
+#: MAV_RESULT TEMPORARILY_REJECTED, DENIED, FAILED: refusals that may pass later.
+RETRIABLE_RESULTS = (1, 2, 4)
+MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+                    5: "IN_PROGRESS", 6: "CANCELLED"}
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 POSITION_ONLY_MASK = 0x0DF8
@@ -272,7 +277,9 @@ class PymavlinkLink(VehicleLink):
     def _checked(self, what: str, cmd: int, *params: float, timeout_s: float) -> None:
         result = self.command(cmd, *params, timeout_s=timeout_s)
         if result != MAV_RESULT_ACCEPTED:
-            raise LinkError(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result}")
+            raise CommandRefused(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result} "
+                                 f"({MAV_RESULT_NAMES.get(result, 'unknown')})", what, result,
+                                 result in RETRIABLE_RESULTS)
 
     def _send_timesync(self) -> None:
         """TIMESYNC request (tc1 0, ts1 our monotonic ns), once a second while the autopilot
