@@ -279,3 +279,39 @@ def test_timesync_maps_unix_time_when_the_autopilot_has_none():
     finally:
         ap.close()
         link.close()
+
+
+def test_mavsdk_companion_heartbeat_is_an_onboard_controller_of_the_vehicle():
+    """Issue 11: PX4 notices a mission computer by an ONBOARD_CONTROLLER HEARTBEAT from the
+    vehicle's system; mavsdk's default (a ground station: MAV_TYPE_GCS, 245/190) is not one.
+    A pymavlink stand-in autopilot (sysid 1, PX4) on the other end records what comes."""
+    pytest.importorskip("mavsdk")
+    from mav_sat.onboard.link.mavsdk_link import MavsdkLink
+
+    port = free_udp_port()
+    ap = _sender(port, 1, 1)
+    link = MavsdkLink(f"udpin:127.0.0.1:{port}", sysid=1)
+    got = []
+    try:
+        import threading
+
+        stop = threading.Event()
+
+        def autopilot():  # 2 Hz HEARTBEAT (quadrotor, PX4), and whatever comes back
+            while not stop.is_set():
+                ap.mav.heartbeat_send(2, 12, 81, 0, 3, 3)
+                got.extend(_recv_all(ap, 0.5))
+        t = threading.Thread(target=autopilot, daemon=True)
+        t.start()
+        link.connect(10.0)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and len([m for m in got if m.get_type() == "HEARTBEAT"]) < 3:
+            link.poll(0.1)
+        stop.set()
+        t.join(5.0)
+    finally:
+        link.close()
+        ap.close()
+    hbs = [(m.get_srcSystem(), m.get_srcComponent(), m.type) for m in got if m.get_type() == "HEARTBEAT"]
+    assert len(hbs) >= 3, hbs
+    assert set(hbs) == {(1, 191, 18)}, hbs  # MAV_TYPE_ONBOARD_CONTROLLER from system 1, component 191

@@ -8,8 +8,12 @@ altitude relative to home before ``start()``, as mavsdk requires; mavsdk then st
 setpoint itself). A setpoint is handed to mavsdk's loop without waiting for it: the decision
 loop never blocks on a setpoint. A bounded call that times out raises ``LinkError`` whatever
 the timeout class (``concurrent.futures.TimeoutError``, ``asyncio.TimeoutError`` and the
-builtin ``TimeoutError`` are three different classes on Python 3.10). mavsdk sends its own
-HEARTBEAT (as a ground station). Telemetry rates
+builtin ``TimeoutError`` are three different classes on Python 3.10). mavsdk sends the
+companion's HEARTBEAT itself, once a second: configured as a companion computer
+(``ComponentType.COMPANION_COMPUTER``: MAV_TYPE_ONBOARD_CONTROLLER, always sent) with the
+vehicle's system id and MAV_COMP_ID_ONBOARD_COMPUTER (191), as PX4 expects of a mission
+computer on the vehicle (mavsdk fixes its ids before it hears anything: with ``sysid`` 0,
+"learn it", it speaks as system 1, both firmwares' default). Telemetry rates
 are asked for with the Telemetry plugin's ``set_rate_*``.
 
 What the controller must see raw (positions with their ``time_boot_ms`` -- the decision
@@ -54,6 +58,8 @@ MAX_QUEUE = 5000
 #: mavsdk ActionResult names of refusals that may pass later (it folds MAV_RESULT
 #: TEMPORARILY_REJECTED and DENIED into COMMAND_DENIED).
 RETRIABLE_ACTION_RESULTS = ("COMMAND_DENIED", "COMMAND_DENIED_LANDED_STATE_UNKNOWN", "BUSY", "FAILED")
+#: MAV_COMP_ID_ONBOARD_COMPUTER: the companion's component id on the autopilot link.
+COMPANION_COMPONENT_ID = 191
 #: Every timeout class a bounded wait on another loop's future can raise (distinct on 3.10).
 TIMEOUTS = (concurrent.futures.TimeoutError, asyncio.TimeoutError, TimeoutError)
 
@@ -170,7 +176,10 @@ class MavsdkLink(VehicleLink):
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
         async def setup() -> None:
-            self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+            cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+            cfg.system_id = self.state.sysid or 1
+            cfg.component_id = COMPANION_COMPONENT_ID
+            self._mavsdk = Mavsdk(cfg)
             await self._mavsdk.add_any_connection(to_mavsdk_url(self.url))
             system = await self._mavsdk.first_autopilot(timeout_s)
             if system is None:
@@ -253,7 +262,8 @@ class MavsdkLink(VehicleLink):
         self._fire(tel.set_rate_attitude_euler(rates_hz.get("ATTITUDE", 10.0)), "rate attitude")
 
     def _send_heartbeat(self) -> None:
-        """mavsdk sends its own HEARTBEAT once a second (as its configured component type)."""
+        """mavsdk sends the companion's HEARTBEAT once a second itself (ONBOARD_CONTROLLER, see
+        the module docstring)."""
 
     def _action(self, coro: Any, what: str, timeout_s: float) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
