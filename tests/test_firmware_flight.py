@@ -27,15 +27,9 @@ SCENARIO = load_policy(os.path.join(os.path.dirname(__file__), "..", POLICY)).sc
 ALTITUDE_M = 10.0
 #: What fails on real firmware today, per (test, firmware): strict xfail, so the lead sees when it is
 #: fixed (fw-ctrl's controller work of issue 11). Each reason is what the last run showed.
-KNOWN_GAPS: dict[tuple[str, str], str] = {
-    ("test_sigterm_during_takeoff_lands_without_finishing_the_climb", "arducopter"):
-        "SIGTERM is not honoured during takeoff yet (the climb is finished first)",
-}
+KNOWN_GAPS: dict[tuple[str, str], str] = {}
 #: Failing in some runs only: not strict (a strict xfail would make CI flaky), to be fixed, not kept.
-FLAKY_GAPS: dict[tuple[str, str], str] = {
-    ("test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_heartbeat", "px4-sih"):
-        "PX4 overshoots the area's west edge by up to 0.75 m at the geofence (fence_margin_m 0) in 1 of 2 runs",
-}
+FLAKY_GAPS: dict[tuple[str, str], str] = {}
 
 
 @pytest.fixture(autouse=True)
@@ -76,9 +70,16 @@ def autopilot(firmware):
         yield inst
 
 
+@pytest.fixture
+def fresh_px4():
+    """A PX4 SIH that has just booted (not waited for: it refuses arming for a while)."""
+    yield from _start("px4-sih", _speedup("px4-sih"), sysid_override=1)
+
+
 def _wait_ready(inst, timeout_s=60.0):
     """Wait, as a pilot would, until PX4 says it is ready (HEARTBEAT system_status STANDBY) and has
-    a global position: the controller started earlier gets its arming refused (MAV_RESULT 1)."""
+    a global position (the controller started earlier has its arming refused, MAV_RESULT 1, and
+    asks again: test_arming_right_after_boot_is_asked_again_until_px4_is_ready)."""
     conn = connect(inst, url=inst.gcs_url, timeout_s=timeout_s)
     try:
         deadline = time.monotonic() + timeout_s
@@ -215,3 +216,20 @@ def test_sigterm_during_the_return_still_lands(autopilot, gcs, start_fly):
     assert code is not None, f"not done 60 s after SIGTERM in the return:\n{fly.tail()}"
     assert gcs.wait(lambda s: not s.armed() and s.landed_state == 1, 60.0), "not landed after the return"
     assert len(gcs.seen.arm_events()) == 1
+
+
+def test_arming_right_after_boot_is_asked_again_until_px4_is_ready(fresh_px4):
+    """PX4 refuses arming (MAV_RESULT 1) for a while after boot: the controller, started at
+    once, asks again (bounded, arm_retry_s) instead of giving up, then flies its steps."""
+    gcs = Gcs(fresh_px4)
+    fly = Fly(fresh_px4, *fly_args(fresh_px4.companion_url, 3))
+    try:
+        code = fly.wait(200.0)
+        assert code == 0, f"mav-sat fly exited {code}:\n{fly.tail()}"
+        summary = json.loads(fly.stdout.strip().splitlines()[-1])
+        assert summary["steps_flown"] == 3
+        assert gcs.wait(lambda s: not s.armed() and s.landed_state == 1, 60.0), "not landed and disarmed"
+    finally:
+        fly.stop()
+        gcs.land_and_wait_disarmed()
+        gcs.close()

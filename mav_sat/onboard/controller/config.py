@@ -63,7 +63,11 @@ class ControllerConfig:
             position is not flown; the vehicle stays where it is for that decision.
         alt_min_m: Lowest altitude the geofence allows (m).
         alt_max_m: Highest altitude the geofence allows (m).
-        fence_margin_m: Keep-out distance from the area's sides (m).
+        fence_margin_m: Keep-out distance from the area's sides (m): a lattice cell closer to a
+            side than this is flown this far inside it (the policy's cell stays the paper's, boundary
+            cells included), so the autopilot's overshoot stays inside the area. The default is
+            above the largest overshoot measured after a full-speed (3 m/s) stop: PX4 SIH 1.2-1.6 m,
+            ArduCopter 0.4 m (results/edge_overshoot*.json).
         steps: Stop after this many decisions in all (0: fly until the sitl says all done or
             a signal comes).
         signing_key: MAVLink 2 signing key file (32 raw bytes or 64 hex digits); empty: no
@@ -127,7 +131,7 @@ class ControllerConfig:
     min_peer_distance_m: float = 1.5
     alt_min_m: float = 2.0
     alt_max_m: float = 30.0
-    fence_margin_m: float = 0.0
+    fence_margin_m: float = 2.0
     steps: int = 0
     signing_key: str = ""
     accept_unsigned: bool = False

@@ -282,6 +282,7 @@ class MavsdkLink(VehicleLink):
     def arm(self, timeout_s: float = 5.0) -> None:
         if not self.state.armed:
             self._action(self.action.arm(), "arming", timeout_s)
+            self.state.armed = True  # from the acknowledgement on (the next HEARTBEAT says it again)
 
     def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
         if not (math.isfinite(altitude_m) and altitude_m > 0):

@@ -314,12 +314,16 @@ class PymavlinkLink(VehicleLink):
 
     def arm(self, timeout_s: float = 5.0) -> None:
         """Arm; ArduCopter first goes to GUIDED (its throttle checks are skipped only for
-        MAVLink arming in GUIDED: never arm it in a manual-throttle mode)."""
+        MAVLink arming in GUIDED: never arm it in a manual-throttle mode). The state says
+        armed from the acknowledgement on."""
         if self.state.armed:
             return
         if self.flavour == ARDUPILOT:
             self.set_mode(4, 3, APM_GUIDED, timeout_s)
         self._checked("arming", MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout_s=timeout_s)
+        # armed from its acknowledgement on (the next HEARTBEAT, up to 1 s later, says it
+        # again): a signal in that second must still land the vehicle, not leave it climbing
+        self.state.armed = True
 
     def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
         if not (math.isfinite(altitude_m) and altitude_m > 0):
