@@ -30,7 +30,10 @@ PX4_SPEEDUP = 1.0
 ARDUCOPTER_SPEEDUP = 1.0
 GCS_SYSID = 245  # a ground station's system id (as mavsdk and QGC use)
 GCS_COMPID = 190
-_instances = itertools.cycle(TEST_INSTANCES)
+#: ``MAV_SAT_FIRMWARE_INSTANCES=13,14,15`` picks other instance numbers: PX4's lock files are per
+#: number and shared by every namespace, so two test runs at once on one host need different ones.
+_instances = itertools.cycle(tuple(int(i) for i in os.environ.get("MAV_SAT_FIRMWARE_INSTANCES", "").split(",")
+                                   if i.strip()) or TEST_INSTANCES)
 
 
 def missing_reason() -> str:
