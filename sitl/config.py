@@ -36,16 +36,20 @@ AUTOPILOT_COMPID = 1
 class VehicleLimits:
     """Point-mass dynamics limits of every simulated vehicle.
 
-    The defaults are quicker than real firmware: a 3 m lattice step settles inside one 1 s
-    decision, where PX4 SIH and ArduCopter with default parameters run about one decision
-    behind (docs/real-autopilots.md gives the measured lag).
+    The horizontal defaults are PX4's multicopter position controller's (MPC_XY_P,
+    MPC_XY_VEL_MAX, MPC_ACC_HOR, MPC_JERK_MAX), with which the fake runs about one 1 s decision
+    behind the policy's 3 m moves as PX4 SIH and ArduCopter do (sitl/vehicle.py;
+    docs/real-autopilots.md gives the measured lag of all three).
 
     Attributes:
         max_speed_m_s: Horizontal speed limit (m/s).
-        max_accel_m_s2: Horizontal acceleration limit (m/s^2); with the speed limit and
-            the position gain it makes a 3 m step settle well inside one 1 s period.
-        position_gain_1_s: Proportional gain from position error to desired velocity (1/s):
-            a target moving at v m/s is followed about v / gain metres behind.
+        max_accel_m_s2: Horizontal acceleration limit (m/s^2).
+        position_gain_1_s: Proportional gain from horizontal position error to desired
+            velocity (1/s): a target moving at v m/s is followed about v / gain metres behind.
+        velocity_time_constant_s: Time constant of the horizontal velocity's response to the
+            desired velocity (s).
+        max_jerk_m_s3: Limit of the change of the horizontal acceleration (m/s^3).
+        vertical_gain_1_s: Proportional gain from altitude error to desired climb rate (1/s).
         climb_rate_m_s: Maximum climb rate (m/s).
         descent_rate_m_s: Maximum descent rate away from the ground (m/s).
         land_speed_m_s: Descent rate during the last part of a landing (m/s).
@@ -56,9 +60,12 @@ class VehicleLimits:
             (m); farther is rejected as absurd.
     """
 
-    max_speed_m_s: float = 10.0
-    max_accel_m_s2: float = 20.0
-    position_gain_1_s: float = 6.0
+    max_speed_m_s: float = 12.0
+    max_accel_m_s2: float = 3.0
+    position_gain_1_s: float = 0.95
+    velocity_time_constant_s: float = 0.25
+    max_jerk_m_s3: float = 8.0
+    vertical_gain_1_s: float = 6.0
     climb_rate_m_s: float = 3.0
     descent_rate_m_s: float = 1.5
     land_speed_m_s: float = 0.7

@@ -226,7 +226,8 @@ class Persona:
         if self.rtl_phase == "climb" and v.alt >= self.rtl_alt_m - 0.2:
             self.rtl_phase = "return"
             v.goto(v.home_xy[0], v.home_xy[1], self.rtl_alt_m, None)
-        elif self.rtl_phase == "return" and math.hypot(v.x - v.home_xy[0], v.y - v.home_xy[1]) < 0.3:
+        elif (self.rtl_phase == "return" and math.hypot(v.x - v.home_xy[0], v.y - v.home_xy[1]) < 0.3
+              and math.hypot(v.vx, v.vy) < 0.3):  # stopped over home (the vehicle lags and overshoots a little)
             self.rtl_phase = "land"
             v.land()
 

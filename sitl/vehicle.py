@@ -4,10 +4,15 @@ State is kept in the area frame (``x`` east, ``y`` north, ``alt`` up, metres; ve
 m/s). The persona (PX4 or ArduPilot) decides *what* the vehicle should do (modes, command
 rules); this module only knows *how* it moves:
 
-* horizontally, a position target gives a desired velocity
-  ``v_des = u * min(v_max, k_p d, sqrt(2 a_max d))`` toward the target (``d`` its distance,
-  ``u`` the unit vector), a velocity target gives ``v_des`` directly (clamped to ``v_max``);
-  the velocity then moves toward ``v_des`` by at most ``a_max dt`` per step;
+* horizontally like PX4's multicopter position controller with its default parameters: a
+  position target gives a desired velocity ``v_des = k_p e`` (``e`` the position error,
+  ``|v_des| <= v_max``; MPC_XY_P 0.95, MPC_XY_VEL_MAX 12 m/s), a velocity target gives
+  ``v_des`` directly (clamped to ``v_max``); the velocity follows ``v_des`` through a first-order
+  response of time constant ``tau`` whose acceleration is limited to ``a_max`` (MPC_ACC_HOR
+  3 m/s^2) and whose change of acceleration to ``j_max`` (MPC_JERK_MAX 8 m/s^3). So, as real
+  firmware, the vehicle runs about one 1 s decision behind the policy's 3 m moves and
+  overshoots a little when it stops from full speed (docs/real-autopilots.md compares the
+  arrival error and the overshoot with PX4 SIH and ArduCopter);
 * vertically the same with the climb and descent rates; a landing descends at
   ``descent_rate`` and at ``land_speed`` below ``land_slow_alt``;
 * the ground is at ``alt = 0``; touching it while landing is a touchdown.
@@ -48,10 +53,13 @@ TAKEOFF_DONE_TOL_M = 0.1
 SNAP_M = 1e-3
 SNAP_M_S = 1e-3
 YAW_RATE_RAD_S = math.radians(180.0)
+#: Share of a_max a long move plans to brake with (the velocity lags its demand by tau, and
+#: the acceleration by the jerk limit: braking planned at the full a_max overshoots by metres).
+BRAKING_SHARE = 0.7
 
 
 class Vehicle:
-    """Point mass with speed, acceleration and climb-rate limits.
+    """Point mass with speed, acceleration, jerk and climb-rate limits.
 
     Args:
         index: Vehicle index ``i`` (sysid ``i + 1``).
@@ -70,6 +78,7 @@ class Vehicle:
         self.x, self.y = self.home_xy
         self.alt = 0.0
         self.vx = self.vy = self.vz = 0.0
+        self.ax = self.ay = 0.0  # horizontal acceleration (m/s^2): jerk-limited
         self.yaw_rad = 0.0
         self.armed = False
         self.landed_state = LandedState.ON_GROUND
@@ -91,6 +100,7 @@ class Vehicle:
         self.armed = False
         self.control = Control.IDLE
         self.vx = self.vy = self.vz = 0.0
+        self.ax = self.ay = 0.0
 
     def takeoff(self, alt_m: float) -> None:
         """Climb vertically to ``alt_m`` above home."""
@@ -126,12 +136,6 @@ class Vehicle:
         self.target_vel = (vx_m_s, vy_m_s, vz_up_m_s)
         self.target_yaw = _wrap(yaw_rad)
 
-    def _passes_target(self, x: float, y: float, step_x: float, step_y: float) -> bool:
-        """Whether a horizontal step from (x, y) reaches or passes the target along the line to it."""
-        ex, ey = self.target_xy[0] - x, self.target_xy[1] - y
-        d2 = ex * ex + ey * ey
-        return d2 > 0.0 and step_x * ex + step_y * ey >= d2
-
     def _braking_point(self) -> tuple[float, float]:
         speed = math.hypot(self.vx, self.vy)
         if speed < 1e-6:
@@ -145,30 +149,40 @@ class Vehicle:
         control = self.control
         if not self.armed or control == _IDLE:
             self.vx = self.vy = self.vz = 0.0
+            self.ax = self.ay = 0.0
             return []
         if self._settled():
             return []
         lim = self.limits
-        v_max, a_max, k_p = lim.max_speed_m_s, lim.max_accel_m_s2, lim.position_gain_1_s
+        v_max, k_p = lim.max_speed_m_s, lim.position_gain_1_s
         x, y, alt, vx, vy, vz = self.x, self.y, self.alt, self.vx, self.vy, self.vz
         # horizontal desired velocity
         if control == _VELOCITY:
             vdx, vdy = self.target_vel[0], self.target_vel[1]
-            s = math.hypot(vdx, vdy)
-            if s > v_max:
-                vdx, vdy = vdx / s * v_max, vdy / s * v_max
         else:
             ex, ey = self.target_xy[0] - x, self.target_xy[1] - y
             d = math.hypot(ex, ey)
-            if d < 1e-9:
-                vdx = vdy = 0.0
-            else:
-                # v_des = u * min(v_max, k_p d, sqrt(2 a_max d))
-                s = min(v_max, k_p * d, math.sqrt(2.0 * a_max * d))
-                vdx, vdy = ex / d * s, ey / d * s
+            # P on the error, and never faster than a stop at a_max allows: long moves brake in
+            # time (the lattice's short steps are P-limited: k_p d < sqrt(2 a_max d) below 6.6 m)
+            s = min(k_p * d, math.sqrt(BRAKING_SHARE * 2.0 * lim.max_accel_m_s2 * d))
+            vdx, vdy = (ex / d * s, ey / d * s) if d > 1e-9 else (0.0, 0.0)
+        s = math.hypot(vdx, vdy)
+        if s > v_max:
+            vdx, vdy = vdx / s * v_max, vdy / s * v_max
         if self.landed_state == _ON_GROUND and control != _LAND:
             vdx = vdy = 0.0
-        vx, vy = _approach2(vx, vy, vdx, vdy, a_max * dt_s)
+            self.ax = self.ay = 0.0
+        # the velocity follows through a first-order response, acceleration and jerk limited
+        adx, ady = (vdx - vx) / lim.velocity_time_constant_s, (vdy - vy) / lim.velocity_time_constant_s
+        s = math.hypot(adx, ady)
+        if s > lim.max_accel_m_s2:
+            adx, ady = adx / s * lim.max_accel_m_s2, ady / s * lim.max_accel_m_s2
+        ax, ay = _approach2(self.ax, self.ay, adx, ady, lim.max_jerk_m_s3 * dt_s)
+        vx, vy = vx + ax * dt_s, vy + ay * dt_s
+        s = math.hypot(vx, vy)
+        if s > v_max:  # the lagging acceleration must not carry it past the speed limit
+            vx, vy = vx / s * v_max, vy / s * v_max
+        self.ax, self.ay = ax, ay
         # vertical desired velocity (up positive)
         if control == _LAND:
             vdz = -(lim.land_speed_m_s if alt <= lim.land_slow_alt_m else lim.descent_rate_m_s)
@@ -177,17 +191,12 @@ class Vehicle:
         else:
             ez = self.target_alt - alt
             aez = abs(ez)
-            vdz = math.copysign(min(aez * k_p, math.sqrt(2.0 * lim.vertical_accel_m_s2 * aez)), ez)
+            vdz = math.copysign(min(aez * lim.vertical_gain_1_s, math.sqrt(2.0 * lim.vertical_accel_m_s2 * aez)), ez)
         vdz = max(-lim.descent_rate_m_s, min(lim.climb_rate_m_s, vdz))
         dvz_max = lim.vertical_accel_m_s2 * dt_s
         vz += max(-dvz_max, min(dvz_max, vdz - vz))
-        if control == _POSITION and self._passes_target(x, y, vx * dt_s, vy * dt_s):
-            # the braking law v = sqrt(2 a d) never overshoots in continuous time; its Euler step
-            # would (by ~4 cm at 10 m/s): arrive instead, so a cell on the area's edge stays inside
-            (x, y), vx, vy = self.target_xy, 0.0, 0.0
-        else:
-            x += vx * dt_s
-            y += vy * dt_s
+        x += vx * dt_s
+        y += vy * dt_s
         alt += vz * dt_s
         if (control == _POSITION and abs(self.target_xy[0] - x) < SNAP_M
                 and abs(self.target_xy[1] - y) < SNAP_M and abs(self.target_alt - alt) < SNAP_M
@@ -196,6 +205,7 @@ class Vehicle:
             x, y = self.target_xy
             alt = self.target_alt
             vx = vy = vz = 0.0
+            self.ax = self.ay = 0.0
         self.x, self.y, self.alt, self.vx, self.vy, self.vz = x, y, alt, vx, vy, vz
         if self.target_yaw is not None and self.yaw_rad != self.target_yaw:
             err = (self.target_yaw - self.yaw_rad + math.pi) % (2 * math.pi) - math.pi

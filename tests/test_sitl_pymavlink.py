@@ -381,6 +381,9 @@ def test_ekf_origin_is_not_home(persona, tmp_path):
                 assert c.command(1, 176, 1, 6, 0) == 0
             # LOCAL_NED (0, 0): the EKF origin, 3 m east / 2 m south of home, not home
             _fly_to(c, 1, (0.0, 0.0, -5.0), tol=0.05)
+            # at rest there (the fake, like real firmware, still moves when it first comes within 5 cm)
+            c.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.x, m.y) < 0.01 and math.hypot(m.vx, m.vy) < 0.01,
+                   30, sysid=1)
             g = c.wait("GLOBAL_POSITION_INT", timeout_s=3, sysid=1)
             assert g.lat / 1e7 == pytest.approx(origin.latitude / 1e7, abs=2e-7)
             assert g.lon / 1e7 == pytest.approx(origin.longitude / 1e7, abs=2e-7)

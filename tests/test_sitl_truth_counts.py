@@ -112,9 +112,9 @@ def test_a_vehicle_pushed_outside_the_area_is_counted_by_its_true_position(sitl,
         _steps(sitl, 10.0)
         assert sitl.aps[0].v.x == pytest.approx(-5.0, abs=0.05) and sitl.aps[1].v.x == pytest.approx(5.0, abs=0.05)
         outside = list(sitl.world.outside_area_samples)
-        # at most 10 m/s: it crossed x = 0 after 2.5 s at the earliest (out <= 7.5 s of the 10 s), and
-        # it is there within 4 s (accelerating at 20 m/s^2 to 10 m/s, then settling)
-        assert outside[1] == 0 and sitl.clock.ticks_for(6.0) <= outside[0] <= sitl.clock.ticks_for(7.5), outside
+        # from rest at no more than a_max 3 m/s^2 the 25 m to x = 0 take at least 4.08 s (out <= 5.92 s
+        # of the 10 s); PX4-like lag and braking bring it there by 6 s (out >= 4 s)
+        assert outside[1] == 0 and sitl.clock.ticks_for(4.0) <= outside[0] <= sitl.clock.ticks_for(5.92), outside
         _steps(sitl, 1.0)  # every tick outside counts
         assert sitl.world.outside_area_samples[0] == outside[0] + sitl.clock.ticks_for(1.0)
         s = sitl.summary()

@@ -79,12 +79,21 @@ def _airborne(alt: float = 10.0) -> Vehicle:
 
 
 @pytest.mark.parametrize("dx,dy", [(3.0, 0.0), (0.0, -3.0), (1.0, 0.0), (-3.0, 0.0)])
-def test_lattice_step_completes_within_one_decision_period(dx, dy):
+def test_a_lattice_step_lags_one_decision_like_real_firmware_then_settles(dx, dy):
+    """Issue 11: PX4 SIH and ArduCopter are still ~0.5 m (1 m step) and ~2 m (3 m step) short
+    one 1 s decision after a step from rest (results/arrival_error.json); so is the fake now,
+    and it settles within a few seconds, never above its speed limit."""
     v = _airborne()
     x0, y0 = v.x, v.y
     v.goto(x0 + dx, y0 + dy, 10.0, None)
     peak = 0.0
-    for _ in range(90):  # 0.9 s
+    for _ in range(100):  # 1 s
+        v.step(0.01)
+        peak = max(peak, math.hypot(v.vx, v.vy))
+    left = math.hypot(v.x - x0 - dx, v.y - y0 - dy)
+    step = math.hypot(dx, dy)
+    assert 0.3 * step < left < 0.8 * step, f"{left:.2f} m left of a {step} m step after 1 s"
+    for _ in range(500):  # 5 s more
         v.step(0.01)
         peak = max(peak, math.hypot(v.vx, v.vy))
     assert math.hypot(v.x - x0 - dx, v.y - y0 - dy) < 0.05
@@ -315,10 +324,12 @@ def test_a_bound_udp_port_is_seen_without_binding_it():
 
 @pytest.mark.parametrize("dt_s", [0.005, 0.01, 0.05])
 @pytest.mark.parametrize("step_m", [1.0, 3.0])
-def test_position_steps_never_pass_the_target(dt_s, step_m):
-    """A lattice step to a cell on the area's edge must not carry the fake vehicle past it: the
-    Euler step of the braking law overshot by ~4 cm at 10 ms ticks, which the world's truth
-    counter saw as positions outside the area."""
+def test_position_steps_overshoot_less_than_real_firmware_and_the_fence_margin(dt_s, step_m):
+    """Five lattice steps at full pace (one a second) toward an edge cell, then stop: like real
+    firmware the fake overshoots a little (PX4 SIH 1.2-1.6 m, ArduCopter 0.4 m after 3 m/s,
+    results/edge_overshoot*.json), but less than PX4 and less than the controller's default fence
+    margin, which keeps the overshoot inside the area; at every physics step size."""
+    from mav_sat.onboard.controller.config import ControllerConfig
     from sitl.vehicle import Vehicle
 
     v = Vehicle(0, (0.0, 0.0), VehicleLimits())
@@ -327,11 +338,15 @@ def test_position_steps_never_pass_the_target(dt_s, step_m):
     for _ in range(int(20 / dt_s)):
         v.step(dt_s)
     worst = -math.inf
+    last = 5 * step_m
     for k in range(1, 6):
-        target = step_m * k
-        v.goto(target, 0.0, 10.0, None)
-        for _ in range(int(1.5 / dt_s)):
+        v.goto(step_m * k, 0.0, 10.0, None)
+        for _ in range(int(1.0 / dt_s)):
             v.step(dt_s)
-            worst = max(worst, v.x - target)
-        assert v.x == pytest.approx(target, abs=0.01)
-    assert worst <= 1e-9, f"passed the target by {worst:.4f} m"
+            worst = max(worst, v.x - last)
+    for _ in range(int(8.0 / dt_s)):
+        v.step(dt_s)
+        worst = max(worst, v.x - last)
+    assert v.x == pytest.approx(last, abs=0.01)
+    assert worst < 1.0, f"passed the target by {worst:.3f} m (PX4 SIH: 1.197 m at least)"
+    assert worst < ControllerConfig().fence_margin_m
