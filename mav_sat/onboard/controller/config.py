@@ -63,7 +63,11 @@ class ControllerConfig:
             position is not flown; the vehicle stays where it is for that decision.
         alt_min_m: Lowest altitude the geofence allows (m).
         alt_max_m: Highest altitude the geofence allows (m).
-        fence_margin_m: Keep-out distance from the area's sides (m).
+        fence_margin_m: Keep-out distance from the area's sides (m): a lattice cell closer to a
+            side than this is flown this far inside it (the policy's cell stays the paper's, boundary
+            cells included), so the autopilot's overshoot stays inside the area. The default is
+            above the largest overshoot measured after a full-speed (3 m/s) stop: PX4 SIH 1.2-1.6 m,
+            ArduCopter 0.4 m (results/edge_overshoot*.json).
         steps: Stop after this many decisions in all (0: fly until the sitl says all done or
             a signal comes).
         signing_key: MAVLink 2 signing key file (32 raw bytes or 64 hex digits); empty: no
@@ -80,7 +84,10 @@ class ControllerConfig:
             report of the previous decision.
         arrival_tol_m: The vehicle has arrived at its cell when within this distance (m).
         resnap_dist_m: Farther than this from its cell at a decision, the vehicle's lattice
-            cell is re-taken as the nearest lattice point of where it is (m).
+            cell is re-taken as the nearest lattice point of where it is (m): after a hold, a
+            failsafe or a restart, not while it is on its way (real firmware runs about one
+            decision behind: arrival error up to 4.4 m on PX4 SIH, 4.2 m on ArduCopter,
+            results/arrival_error.json).
         merge_radius_m: Known targets closer than this are one target (m).
         detect_tentative: Count a not yet confirmed track that has a return in the latest scan
             as detected, as the simulator detects a target the moment it is in range (the
@@ -96,6 +103,9 @@ class ControllerConfig:
             and fly on, only if it is still armed and airborne: never re-arm) or stay (leave the
             vehicle to its failsafe and exit).
         takeoff_timeout_s: Wait at most this long (wall s) to reach the flight altitude.
+        arm_retry_s: While the autopilot refuses to arm (PX4 for a few seconds after boot and
+            after a landing, ArduPilot while a pre-arm check fails), ask again every 1.5 s for
+            at most this long (wall s); 0 gives up at the first refusal.
         return_speed_m_s: The slowest ground speed expected on the way home (m/s): the return
             may take distance / this + 30 s before the controller lands where it is.
         connect_timeout_s: Wait at most this long (wall s) for the first HEARTBEAT.
@@ -124,7 +134,7 @@ class ControllerConfig:
     min_peer_distance_m: float = 1.5
     alt_min_m: float = 2.0
     alt_max_m: float = 30.0
-    fence_margin_m: float = 0.0
+    fence_margin_m: float = 2.0
     steps: int = 0
     signing_key: str = ""
     accept_unsigned: bool = False
@@ -133,7 +143,7 @@ class ControllerConfig:
     scan_wait_s: float = 0.04
     report_wait_s: float = 0.1
     arrival_tol_m: float = 0.5
-    resnap_dist_m: float = 2.0
+    resnap_dist_m: float = 5.0
     merge_radius_m: float = 2.0
     detect_tentative: bool = True
     peer_stale_s: float = 2.0
@@ -143,6 +153,7 @@ class ControllerConfig:
     failsafe_delay_s: float = 3.0
     on_recovery: str = "stay"
     takeoff_timeout_s: float = 60.0
+    arm_retry_s: float = 30.0
     return_speed_m_s: float = 1.0
     connect_timeout_s: float = 30.0
     healthy_timeout_s: float = 60.0
@@ -169,7 +180,7 @@ class ControllerConfig:
                      "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
                      "heartbeat_timeout_wall_s", "failsafe_delay_s", "connect_timeout_s",
-                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "takeoff_timeout_s",
+                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "takeoff_timeout_s", "arm_retry_s",
                      "return_speed_m_s"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0,
