@@ -34,6 +34,11 @@ class SimClock:
         sped-up vehicle's GPS clock runs sped up too), for SYSTEM_TIME.time_unix_usec."""
         return self.unix0 + self.tick * self.dt_s
 
+    def unix_at(self, sim_s: float) -> float:
+        """The vehicles' UNIX time (s) at simulated time ``sim_s`` (the team start command's
+        clock): here the sped-up UNIX clock of :attr:`unix_s`."""
+        return self.unix0 + sim_s
+
     @property
     def now_s(self) -> float:
         """Simulated time since boot (s)."""

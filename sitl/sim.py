@@ -38,6 +38,7 @@ from sitl.persona import SEV_NOTICE, Now
 from sitl.ranging import RangingSensor
 from sitl.swarm import SwarmHub
 from sitl.vehicle import Vehicle
+from sitl.vehicles import FakeVehicle
 from sitl.world import DONE, World
 
 log = logging.getLogger(__name__)
@@ -104,7 +105,8 @@ class Sitl:
                       for i, ap in enumerate(self.aps)]
         team = Sender(TEAM_GCS_SYSID, TEAM_GCS_COMPID, [self.swarm.announcer_route(i) for i in range(n)],
                       lambda: self.clock.now_s, self.key, link_id=250)
-        self.world = World(cfg, scenario, episodes, self.aps, announcers, self.clock, truth, team=team)
+        self.world = World(cfg, scenario, episodes, [FakeVehicle(ap) for ap in self.aps], announcers, self.clock,
+                           truth, team=team)
         self.sensors = []
         for i, ap in enumerate(self.aps):
             # OBSTACLE_DISTANCE travels on the vehicle's link: the link's faults, then the sensor's

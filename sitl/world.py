@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from typing import IO, Any
 
 import numpy as np
@@ -43,10 +44,9 @@ import numpy as np
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.rewards import detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario, target_positions
-from sitl.autopilot import Autopilot
 from sitl.clock import SimClock
-from sitl.config import SitlConfig
 from sitl.link import Sender
+from sitl.vehicles import VehicleSource
 
 log = logging.getLogger(__name__)
 
@@ -59,29 +59,38 @@ class World:
     """Targets, scoring and episodes.
 
     Args:
-        cfg: Configuration (readiness, autostart, flight altitude).
+        cfg: Configuration (readiness, autostart, flight altitude): a ``sitl.config.SitlConfig``
+            or anything with its fields ``ready_tol_m``, ``flight_alt_m``, ``alt_layer_m``,
+            ``start_when_ready``, ``autostart_delay_s``, ``autopilot``, ``seed``, ``episodes_file``.
         scenario: The scenario (N = cfg.vehicles, M = cfg.targets).
         episodes: Target starts and POIs of every episode.
-        autopilots: The vehicles, in index order.
+        vehicles: The vehicles, in index order (``sitl.vehicles.VehicleSource``: the fake's
+            in-process vehicles, or real autopilots read from their telemetry).
         announcers: One sender per vehicle for EP_START / EP_END (sysid i+1, WORLD_COMPID),
             routed to that vehicle's links and its companion's swarm link.
         clock: The simulated clock.
         truth: Open text file for JSON lines, or None.
+        count_each_tick: Count outside-area samples every physics tick (the fake: its
+            positions are the truth); False when the caller counts each reported position
+            (:meth:`count_position`, real autopilots).
     """
 
-    def __init__(self, cfg: SitlConfig, scenario: Scenario, episodes: Episodes,
-                 autopilots: list[Autopilot], announcers: list[Sender], clock: SimClock,
-                 truth: IO[str] | None, team: Sender | None = None) -> None:
+    def __init__(self, cfg: Any, scenario: Scenario, episodes: Episodes,
+                 vehicles: Sequence[VehicleSource], announcers: list[Sender], clock: SimClock,
+                 truth: IO[str] | None, team: Sender | None = None, count_each_tick: bool = True) -> None:
         self.cfg = cfg
         self.scenario = scenario
         self.episodes = episodes
-        self.aps = autopilots
+        self.vehicles = list(vehicles)
+        self.count_each_tick = count_each_tick
         self.announcers = announcers
         self.team = team
         self.clock = clock
         self.truth = truth
         #: Optional flight recording (``mav_sat.viz.Recorder``): gets every truth record.
         self.recorder: Any = None
+        #: More fields for the truth header (the world around real autopilots names its stack).
+        self.header_extra: dict[str, Any] = {}
         self.state = WAITING
         self.episode = 0
         self.start_tick = 0
@@ -94,10 +103,10 @@ class World:
         self.ticks_per_step = clock.ticks_for(scenario.dt_s)
         self.start_xy = np.asarray(scenario.agent_start_m, dtype=np.float64)
         #: Physics ticks each vehicle's true position was outside the area (whole run).
-        self.outside_area_samples = [0] * len(autopilots)
+        self.outside_area_samples = [0] * len(self.vehicles)
         #: Farthest each vehicle went outside the area (m, horizontal distance to the box).
-        self.outside_area_max_m = [0.0] * len(autopilots)
-        self._outside_in_episode = [0] * len(autopilots)
+        self.outside_area_max_m = [0.0] * len(self.vehicles)
+        self._outside_in_episode = [0] * len(self.vehicles)
 
     # -- targets ------------------------------------------------------------------------
     def episode_time_s(self) -> float:
@@ -113,38 +122,42 @@ class World:
                                 self.episode_time_s())
 
     def vehicle_xy(self) -> np.ndarray:
-        return np.array([[ap.v.x, ap.v.y] for ap in self.aps], dtype=np.float64)
+        return np.array([[v.x, v.y] for v in self.vehicles], dtype=np.float64)
 
     # -- geofence truth ---------------------------------------------------------------
     def count_outside_area(self) -> None:
         """Count every vehicle whose true horizontal position is outside the area now."""
+        for i, v in enumerate(self.vehicles):
+            self.count_position(i, v.x, v.y)
+
+    def count_position(self, i: int, x: float, y: float) -> None:
+        """Count one sample of vehicle ``i`` at ``(x, y)`` (area frame) if it is outside the area."""
         ax, ay = self.scenario.area_x_m, self.scenario.area_y_m
-        for i, ap in enumerate(self.aps):
-            x, y = ap.v.x, ap.v.y
-            if 0.0 <= x <= ax and 0.0 <= y <= ay:
-                continue
-            self.outside_area_samples[i] += 1
-            self._outside_in_episode[i] += 1
-            # distance from the box: per axis the overshoot beyond the nearer side
-            dx, dy = max(-x, 0.0, x - ax), max(-y, 0.0, y - ay)
-            self.outside_area_max_m[i] = max(self.outside_area_max_m[i], float(np.hypot(dx, dy)))
+        if 0.0 <= x <= ax and 0.0 <= y <= ay:
+            return
+        self.outside_area_samples[i] += 1
+        self._outside_in_episode[i] += 1
+        # distance from the box: per axis the overshoot beyond the nearer side
+        dx, dy = max(-x, 0.0, x - ax), max(-y, 0.0, y - ay)
+        self.outside_area_max_m[i] = max(self.outside_area_max_m[i], float(np.hypot(dx, dy)))
 
     # -- readiness ----------------------------------------------------------------------
-    def vehicle_ready(self, ap: Autopilot) -> bool:
-        v, tol = ap.v, self.cfg.ready_tol_m
-        alt = self.cfg.flight_alt_m + ap.index * self.cfg.alt_layer_m  # each agent's own layer
-        return (v.armed and not v.on_ground and ap.persona.offboard_active()
+    def vehicle_ready(self, v: VehicleSource) -> bool:
+        tol = self.cfg.ready_tol_m
+        alt = self.cfg.flight_alt_m + v.index * self.cfg.alt_layer_m  # each agent's own layer
+        return (v.known and v.armed and v.airborne and v.offboard
                 and float(np.hypot(v.x - self.start_xy[0], v.y - self.start_xy[1])) <= tol
                 and abs(v.alt - alt) <= tol)
 
     def all_ready(self) -> bool:
-        return all(self.vehicle_ready(ap) for ap in self.aps)
+        return all(self.vehicle_ready(v) for v in self.vehicles)
 
     # -- protocol -----------------------------------------------------------------------
     def step(self) -> None:
         """Advance the protocol by one physics tick (call after the vehicles moved)."""
         tick = self.clock.tick
-        self.count_outside_area()
+        if self.count_each_tick:
+            self.count_outside_area()
         if self.state == WAITING:
             go = self.all_ready() if self.cfg.start_when_ready else (
                 self.episode > 0 or self.clock.now_s >= self.cfg.autostart_delay_s)
@@ -177,7 +190,7 @@ class World:
         self._write({"type": "step", "episode": e, "step": k, "sim_time_s": round(self.clock.now_s, 6),
                      "detected": np.any(det, axis=0).tolist(), "F_k": f_k, "F": self.cum_f,
                      "vehicles_xy": vehicles.round(4).tolist(),
-                     "vehicles_alt_m": [round(ap.v.alt, 4) for ap in self.aps],
+                     "vehicles_alt_m": [round(v.alt, 4) for v in self.vehicles],
                      "targets_xy": targets.round(4).tolist()})
         if k == sc.horizon_steps:
             summary = {"type": "episode", "episode": e, "F": self.cum_f, "steps": k,
@@ -201,7 +214,7 @@ class World:
     def _announce(self) -> None:
         if self.state in (SCHEDULED, RUNNING):
             self._send_named("EP_START", self.episode, self.start_tick * self.clock.dt_s)
-            self._send_team(TEAM_START, self.episode, self.clock.unix0 + self.start_tick * self.clock.dt_s)
+            self._send_team(TEAM_START, self.episode, self.clock.unix_at(self.start_tick * self.clock.dt_s))
         elif self.state == WAITING and self.episode > 0:
             self._send_named("EP_END", self.episode - 1)
             self._send_team(TEAM_END, self.episode - 1)
@@ -240,7 +253,7 @@ class World:
                 "episodes": self.episodes.to_json_obj(), "autopilot": self.cfg.autopilot,
                 "seed": None if self.cfg.episodes_file else self.cfg.seed,
                 "episodes_file": self.cfg.episodes_file or None,
-                "homes_xy": [list(ap.v.home_xy) for ap in self.aps]}
+                "homes_xy": [list(v.home_xy) for v in self.vehicles], **self.header_extra}
 
     def write_header(self) -> None:
         self._write(self.header())

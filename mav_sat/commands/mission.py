@@ -1,4 +1,6 @@
-"""``mav-sat mission``: sitl + N controller processes; ground-truth F beside the simulator's F."""
+"""``mav-sat mission``: N controller processes around the fake autopilot (the sitl, ``--autopilot
+px4|ardupilot``) or around N real autopilots with the world on its own (``--autopilot
+px4-sih|arducopter``); ground-truth F beside the simulator's F."""
 
 from __future__ import annotations
 
@@ -15,9 +17,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=None, metavar="K", help="episodes to sample (default 5)")
     p.add_argument("--seed", type=int, default=None, help="seed of the sampled episodes (default 12345)")
     p.add_argument("--episodes-file", default=None, metavar="F", help="episodes file instead")
-    p.add_argument("--speedup", type=float, default=5.0,
-                   help="sitl speed-up (simulated s per wall s); 5 keeps 4 controllers on time on 2 busy cores")
-    p.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"), help="sitl persona")
+    p.add_argument("--speedup", type=float, default=None,
+                   help="sitl speed-up (simulated s per wall s; default 5, which keeps 4 controllers on time on "
+                   "2 busy cores); the fake only")
+    p.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot", "px4-sih", "arducopter"),
+                   help="the fake's persona (px4, ardupilot), or real firmware (px4-sih, arducopter: PX4_SIH_DIR, "
+                   "ARDUCOPTER_BIN + ARDUCOPTER_DEFAULTS, or ../shared/autopilots; needs root for a network "
+                   "namespace)")
+    p.add_argument("--speed-factor", type=float, default=1.0,
+                   help="real firmware: the autopilots' simulation speed-up (PX4_SIM_SPEED_FACTOR, ArduCopter "
+                   "--speedup); 1 keeps 4 controllers on time on 2 loaded cores (docs/sitl.md)")
+    p.add_argument("--instance-base", type=int, default=1,
+                   help="real firmware: first autopilot instance number (PX4 lock files /tmp/px4_lock-N are shared "
+                   "by every namespace; the tests use 5-9; PX4 teams need instances 0..9)")
     p.add_argument("--backend", default="pymavlink", choices=("pymavlink", "mavsdk"),
                    help="controllers' MAVLink backend")
     p.add_argument("--faults", default="", metavar="SPEC",
@@ -39,12 +51,17 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.errors import UsageError, user_values
     from mav_sat.experiments.mission import MissionConfig, parse_faults, run_mission
 
+    if args.autopilot in ("px4-sih", "arducopter"):
+        return _run_firmware(args)
+
     if args.vehicles < 1:
         raise UsageError(f"--vehicles must be >= 1, got {args.vehicles}")
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     if args.episodes_file and (args.episodes is not None or args.seed is not None):
         raise UsageError("give either --episodes-file or --episodes/--seed, not both")
+    if args.speedup is None:
+        args.speedup = 5.0
     if not (args.speedup > 0 and math.isfinite(args.speedup)):
         raise UsageError(f"--speedup must be > 0, got {args.speedup}")
     if args.port_base and args.vehicles > 10:
@@ -83,6 +100,75 @@ def run(args: argparse.Namespace) -> int:
               f"setpoints the controllers refused at the fence {res['setpoints_outside_fence']}")
         if res["stalled"]:
             print("  the mission stalled (no ground truth for minutes: a vehicle never got ready); see the logs")
+        print(f"  logs: {res['workdir']}")
+        if args.save:
+            print(f"  recording: {args.save}  (open it with: rerun {args.save})")
+    return 0 if res["episodes_flown"] == res["episodes"] else 1
+
+
+def _run_firmware(args: argparse.Namespace) -> int:
+    import math
+
+    from mav_sat.errors import UsageError, user_values
+    from mav_sat.experiments.mission import FirmwareMissionConfig, parse_faults, run_firmware_mission
+
+    if args.vehicles < 1 or args.vehicles > 10:
+        raise UsageError(f"--vehicles must be in 1..10 on real firmware, got {args.vehicles}")
+    if args.episodes is not None and args.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.episodes_file and (args.episodes is not None or args.seed is not None):
+        raise UsageError("give either --episodes-file or --episodes/--seed, not both")
+    if args.speedup is not None:
+        raise UsageError("--speedup is the fake's; real firmware takes --speed-factor")
+    if not (args.speed_factor > 0 and math.isfinite(args.speed_factor)):
+        raise UsageError(f"--speed-factor must be > 0, got {args.speed_factor}")
+    if args.instance_base < 0:
+        raise UsageError(f"--instance-base must be >= 0, got {args.instance_base}")
+    for name in ("signing_key", "controller_signing_key", "port_base"):
+        if getattr(args, name):
+            raise UsageError(f"--{name.replace('_', '-')} is not supported on real firmware yet")
+    if args.backend != "pymavlink":
+        raise UsageError("real firmware missions fly the pymavlink backend")
+    with user_values():
+        faults = parse_faults(args.faults)
+    if faults.kill is not None:
+        raise UsageError("--faults kill= is the fake's only")
+    cfg = FirmwareMissionConfig(
+        vehicles=args.vehicles, policy=args.policy, stack=args.autopilot,
+        episodes=None if args.episodes_file else (5 if args.episodes is None else args.episodes),
+        seed=None if args.episodes_file else (12345 if args.seed is None else args.seed),
+        episodes_file=args.episodes_file, speed_factor=args.speed_factor, instance_base=args.instance_base,
+        faults=faults, workdir=args.workdir, record=args.save)
+
+    def on_term(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt  # unwinds run_firmware_mission, which stops everything it started
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        try:
+            res = run_firmware_mission(cfg)
+        except RuntimeError as exc:
+            raise UsageError(str(exc)) from exc
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"mission: N={res['vehicles']} on {res['autopilot']} x{res['speed_factor']}: "
+              f"{res['episodes_flown']}/{res['episodes']} episodes flown in {res['wall_time_s']:.0f} s wall "
+              f"(load {res['load_start']} -> {res['load_end']})")
+        for r in res["per_episode"]:
+            print(f"  episode {r['episode']:3d}: flight F = {r['sitl_f']}, simulator F = {r['sim_f']:.0f}")
+        if res["sitl_mean_f"] is not None:
+            print(f"  mean F: flight {res['sitl_mean_f']:.2f}, simulator {res['sim_mean_f_flown']:.2f} "
+                  f"(ratio {res['ratio']:.3f})")
+        print(f"  autopilots' reports: {res['outside_area_samples']} positions outside the area (farthest "
+              f"{res['outside_area_max_m']} m); min separation {res['min_separation_m']} m")
+        arr = ", ".join(f"{a['p50']:.2f}/{a['p99']:.2f}" if a and a.get("p50") is not None else "-"
+                        for a in res["arrival_error_m"])
+        print(f"  arrival error p50/p99 per vehicle (m): {arr}")
+        if res["note"] or res["stalled"]:
+            print(f"  {res['note'] or 'stalled'}; see the logs")
         print(f"  logs: {res['workdir']}")
         if args.save:
             print(f"  recording: {args.save}  (open it with: rerun {args.save})")

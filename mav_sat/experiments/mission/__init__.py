@@ -1,0 +1,16 @@
+"""Missions: N controller processes flying a policy, ground truth scored against the simulator.
+
+* :func:`run_mission` (``mission.fake``): around the project's fake autopilot (``python -m sitl``,
+  PX4 or ArduPilot persona), which is also the world;
+* :func:`run_firmware_mission` (``mission.real``): around N real autopilots (PX4 SIH or
+  ArduCopter SITL) in one network namespace, with the world on its own (``python -m sitl.realworld``).
+
+Imports: the standard library, numpy and ``mav_sat`` (never ``sitl``: it runs as a process).
+"""
+
+from mav_sat.experiments.mission.common import Faults, parse_faults
+from mav_sat.experiments.mission.fake import SITL_AREA_ORIGIN, STALL_S, MissionConfig, run_mission
+from mav_sat.experiments.mission.real import FirmwareMissionConfig, run_firmware_mission
+
+__all__ = ["Faults", "FirmwareMissionConfig", "MissionConfig", "SITL_AREA_ORIGIN", "STALL_S", "parse_faults",
+           "run_firmware_mission", "run_mission"]

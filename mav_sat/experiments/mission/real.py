@@ -1,0 +1,326 @@
+"""A mission on real firmware: N real autopilots, the world on its own, N controller processes.
+
+:func:`run_firmware_mission` makes ONE network namespace for the whole mission (the autopilots
+README's reason for namespaces: port isolation; a mission's ports cannot collide with another
+run's, and nothing inside can reach another address) and starts in it:
+
+* N autopilots (``mav_sat.experiments.firmware``: PX4 SIH from ``PX4_SIH_DIR``, or ArduCopter
+  from ``ARDUCOPTER_BIN`` + ``ARDUCOPTER_DEFAULTS``, else ``../shared/autopilots``), instance
+  ``instance_base + i``, system id ``i + 1``, each with its own home: homes ``home_spread_m``
+  apart along x around the agent start (a row of vehicles on a field), the team sharing one
+  ``area_origin``; PX4's lock files ``/tmp/px4_lock-N`` are shared across namespaces, so the
+  instance numbers are an option (default 1..N: away from a developer's 0 and, up to N = 4, from
+  the tests' 5-9; PX4's start script sends every instance above 9 to one companion port, 14549,
+  so PX4 teams need instances 0..9);
+* the world around them (``python -m sitl.realworld``: rogue drones, each companion's LiDAR
+  returns on its ranging link, the swarm relay, team starts, truth from the autopilots' reports);
+* N controllers (``mav-sat fly``), each on its autopilot's companion link, its ranging link
+  (``udpin:127.0.0.1:14800+i``) and the swarm link (``udpin:127.0.0.1:14700+i``).
+
+PX4 refuses to arm until it reports STANDBY with a position, so a controller starts only once
+its PX4 does (as a pilot waits); ArduCopter boots on once its SERIAL0 client (the controller)
+connects. After the episodes the controllers land and exit; then everything is stopped by PID
+(process groups), the autopilots' work folders (logs, ULogs, eeprom) deleted and the namespace
+closed. The result is the fake mission's (``sitl_mean_f``, ``sim_mean_f``, ``ratio``, ...) plus
+``outside_area_samples`` (reported positions outside the area, all vehicles), ``min_separation_m``
+(smallest 3-D distance between two airborne vehicles, from the reports), each vehicle's decision
+arrival error p50/p99 (the controllers' own), the speed factor, wall time and host load.
+
+Imports: the standard library, numpy and ``mav_sat`` (``sitl`` only as a process).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mav_sat.experiments.mission.common import Faults, _Proc, _record_sim_and_p1, _truth_episodes, _truth_started
+
+log = logging.getLogger(__name__)
+
+__all__ = ["FirmwareMissionConfig", "run_firmware_mission"]
+
+#: The team's area origin: PX4's default home (any point does; every home is placed from it).
+AREA_ORIGIN = (47.397742, 8.545594, 488.0)
+RANGING_PORT_BASE = 14800
+SWARM_PORT_BASE = 14700
+SWARM_HUB_PORT = 14699
+#: Wall seconds without new truth (after the first episode started) that end a mission as stalled.
+STALL_S = 240.0
+
+
+@dataclass(frozen=True)
+class FirmwareMissionConfig:
+    """One mission on real firmware.
+
+    Attributes:
+        vehicles: team size N.
+        policy: policy file.
+        stack: px4-sih or arducopter.
+        episodes, seed, episodes_file: the episodes (as the fake mission).
+        speed_factor: the autopilots' simulation speed-up (PX4_SIM_SPEED_FACTOR, ArduCopter --speedup).
+        instance_base: first instance number (PX4 lock files are per number).
+        home_spread_m: distance between neighbouring homes (m).
+        alt_layer_m: height between the agents' layers (m; the controller's --alt-layer-m).
+        ready_tol_m: the world's readiness tolerance (m).
+        faults: faults the world applies (range noise/dropout/false returns; loss, delay, dup,
+            corrupt on the ranging and swarm links; not on the autopilot links).
+        workdir: logs, truth, episodes file (default: a temporary folder; kept).
+        record: rerun recording to write (.rrd).
+        extra_fly_args: more ``mav-sat fly`` arguments for every controller.
+    """
+
+    vehicles: int
+    policy: str
+    stack: str
+    episodes: int | None = 5
+    seed: int | None = 12345
+    episodes_file: str | None = None
+    speed_factor: float = 1.0
+    instance_base: int = 1
+    home_spread_m: float = 5.0
+    alt_layer_m: float = 3.0
+    ready_tol_m: float = 1.0
+    faults: Faults = field(default_factory=Faults)
+    workdir: str | None = None
+    record: str | None = None
+    extra_fly_args: tuple[str, ...] = ()
+
+
+def homes_area(n: int, start: tuple[float, float], spread_m: float, area_x_m: float) -> list[tuple[float, float]]:
+    """Homes in the area frame: a row along x around the agent start, ``spread_m`` apart (the
+    world's ``--home-spread-m`` rule, ``sitl.sim.vehicle_homes``)."""
+    sx, sy = start
+    return [(min(max(sx + (i - (n - 1) / 2.0) * spread_m, 0.0), area_x_m), sy) for i in range(n)]
+
+
+def _world_fault_args(f: Faults) -> list[str]:
+    out: list[str] = []
+    if f.noise_m:
+        out += ["--range-noise-m", str(f.noise_m)]
+    if f.dropout:
+        out += ["--range-dropout", str(f.dropout)]
+    if f.false_rate:
+        out += ["--range-false-rate", str(f.false_rate)]
+    spec = ",".join(f"{k}={v}" for k, v in (("loss", f.loss), ("delay_ms", f.delay_ms), ("dup", f.dup),
+                                             ("corrupt", f.corrupt)) if v)
+    if spec:
+        out += ["--fault", f"ranging:{spec}", "--fault", f"swarm:{spec}"]
+    return out
+
+
+def _load() -> list[float]:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []
+
+
+def _wait_px4_ready(ns: Any, sysids: list[int], timeout_s: float) -> set[int]:
+    """Wait (bounded) until every PX4 reports STANDBY and a global position on the ground-station
+    port (14550, inside ``ns``); returns the system ids that did."""
+    from pymavlink import mavutil
+
+    with ns.entered():
+        conn = mavutil.mavlink_connection("udpin:0.0.0.0:14550", source_system=245, source_component=190)
+    standby: set[int] = set()
+    position: set[int] = set()
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline and not (standby >= set(sysids) and position >= set(sysids)):
+            m = conn.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT"], blocking=True, timeout=0.5)
+            if m is None or m.get_srcSystem() not in sysids or m.get_srcComponent() != 1:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                if m.system_status == 3:
+                    standby.add(m.get_srcSystem())
+            elif m.lat != 0 or m.lon != 0:
+                position.add(m.get_srcSystem())
+    finally:
+        conn.close()
+    return standby & position
+
+
+def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
+    """Fly the mission on real firmware; returns the result (module docstring)."""
+    from mav_sat.experiments.firmware import FirmwareInstance, find_firmware
+    from mav_sat.experiments.netns import NetNamespace
+    from mav_sat.learning.episodes import resolve_episodes, save_episodes_file
+    from mav_sat.learning.scenario import Scenario
+    from mav_sat.learning.training import evaluate_policy
+    from mav_sat.onboard.frames import GeodeticOrigin, area_to_geodetic
+    from mav_sat.policy import load_policy
+
+    fw, why = find_firmware(cfg.stack)
+    if fw is None:
+        raise RuntimeError(why)
+    if not (math.isfinite(cfg.speed_factor) and cfg.speed_factor > 0):
+        raise ValueError(f"--speed-factor must be > 0, got {cfg.speed_factor}")
+    n = cfg.vehicles
+    instances = [cfg.instance_base + i for i in range(n)]
+    if cfg.stack == "px4-sih" and max(instances) > 9:
+        raise ValueError(f"PX4 instances {instances}: PX4's start script sends the companion link of every "
+                         "instance above 9 to the same UDP port 14549, so a team needs instances 0..9 "
+                         "(--instance-base)")
+    policy = load_policy(cfg.policy, expect_scenario=Scenario(n_agents=n))
+    sc = policy.scenario
+    episodes = resolve_episodes(sc, cfg.episodes, cfg.seed, cfg.episodes_file)
+    sim_f = evaluate_policy(policy, episodes)
+    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_fwmission_")).resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    ep_file, truth = work / "episodes.json", work / "truth.jsonl"
+    save_episodes_file(ep_file, episodes)
+    origin = GeodeticOrigin(*AREA_ORIGIN)
+    homes_xy = homes_area(n, sc.agent_start_m, cfg.home_spread_m, sc.area_x_m)
+    homes = [tuple(float(v) for v in area_to_geodetic(x, y, 0.0, origin)) for x, y in homes_xy]
+    origin_arg = ",".join(repr(v) for v in AREA_ORIGIN)
+    flavour = "px4" if cfg.stack == "px4-sih" else "ardupilot"
+    load_start = _load()
+
+    rec_parts: list[Path] = []
+    rec_args: dict[str, list[str]] = {}
+    rid = ""
+    world_rec: list[str] = []
+    if cfg.record:
+        from mav_sat.viz import RecordingOptions
+
+        parts_dir = work / "rrd"
+        base = RecordingOptions(save_path=Path(cfg.record), headless=True, blueprint=False)
+        world_part = base.for_part("sitl", parts_dir)
+        rid = world_part.recording_id or ""
+        base = RecordingOptions(save_path=Path(cfg.record), headless=True, recording_id=rid, blueprint=False)
+        world_rec = world_part.cli_args()
+        rec_parts = [parts_dir / "sitl.rrd"]
+        for i in range(n):
+            rec_args[f"uav_{i}"] = base.for_part(f"uav_{i}", parts_dir).cli_args()
+            rec_parts.append(parts_dir / f"uav_{i}.rrd")
+
+    world_cmd = [sys.executable, "-m", "sitl.realworld", "--stack", cfg.stack,
+                 "--instances", ",".join(map(str, instances)), "--speed-factor", str(cfg.speed_factor),
+                 "--vehicles", str(n), "--targets", str(sc.n_targets), "--episodes-file", str(ep_file),
+                 "--truth", str(truth), "--json", f"--area-origin={origin_arg}",
+                 "--home-spread-m", str(cfg.home_spread_m), "--alt-layer-m", str(cfg.alt_layer_m),
+                 "--ready-tol-m", str(cfg.ready_tol_m), "--swarm-hub-port", str(SWARM_HUB_PORT),
+                 "--swarm-port-base", str(SWARM_PORT_BASE), "--ranging-port-base", str(RANGING_PORT_BASE),
+                 *_world_fault_args(cfg.faults), *world_rec]
+    policy_path = str(Path(cfg.policy).resolve())
+
+    def fly_cmd(i: int, inst: Any) -> list[str]:
+        return [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", policy_path, "--agent", str(i),
+                "--autopilot", inst.companion_url, "--flavour", flavour,
+                "--swarm", f"udpin:127.0.0.1:{SWARM_PORT_BASE + i}",
+                "--ranging", f"udpin:127.0.0.1:{RANGING_PORT_BASE + i}",
+                "--vehicles", str(n), "--targets", str(sc.n_targets), f"--area-origin={origin_arg}",
+                "--alt-layer-m", str(cfg.alt_layer_m), "--json", *cfg.extra_fly_args, *rec_args.get(f"uav_{i}", [])]
+
+    n_ep = len(episodes)
+    t_ep_wall = (sc.horizon_steps * sc.dt_s + 20.0) / cfg.speed_factor
+    boot_s = 120.0 / min(1.0, cfg.speed_factor)
+    deadline = time.monotonic() + boot_s + 3.0 * n_ep * t_ep_wall + 60.0
+    wall0 = time.monotonic()
+    stalled = False
+    note = ""
+    procs: list[_Proc] = []
+    ctls: list[_Proc] = []
+    aps: list[Any] = []
+    codes: dict[str, int] = {}
+    world: _Proc | None = None
+    ns = NetNamespace()
+    try:
+        for i, inst_no in enumerate(instances):
+            aps.append(FirmwareInstance(fw, ns, inst_no, speedup=cfg.speed_factor, home=homes[i],  # type: ignore[arg-type]
+                                        workdir=work / f"autopilot{i}", sysid_override=i + 1).start())
+        if cfg.stack == "px4-sih":
+            ready = _wait_px4_ready(ns, [i + 1 for i in range(n)], 90.0)
+            if len(ready) < n:
+                raise RuntimeError(f"PX4 not ready (STANDBY with a position) within 90 s: only sysids {sorted(ready)}; "
+                                   f"{aps[0].log_tail(600)}")
+        world = _Proc("world", world_cmd, work / "world.out", work / "world.log", prefix=ns.nsenter_prefix())
+        procs.append(world)
+        up = time.monotonic() + 60.0
+        while world.alive() and time.monotonic() < up and not _truth_started(truth):
+            time.sleep(0.05)
+        if not world.alive():
+            raise RuntimeError(f"the world exited at once: {(work / 'world.log').read_text(errors='replace')[-800:]}")
+        for i, inst in enumerate(aps):
+            c = _Proc(f"fly{i}", fly_cmd(i, inst), work / f"fly{i}.out", work / f"fly{i}.log",
+                      prefix=ns.nsenter_prefix())
+            ctls.append(c)
+            procs.append(c)
+        size, grew = -1, time.monotonic()
+        while time.monotonic() < deadline:
+            done = _truth_episodes(truth)
+            if len(done) >= n_ep:
+                break
+            if not world.alive():
+                note = "the world exited early"
+                break
+            if any(not c.alive() for c in ctls):
+                note = f"a controller exited early: {[c.name for c in ctls if not c.alive()]}"
+                log.warning(note)
+                break
+            now_size = truth.stat().st_size if truth.exists() else 0
+            if now_size != size:
+                size, grew = now_size, time.monotonic()
+            elif done and time.monotonic() - grew > STALL_S:
+                stalled = True
+                break
+            time.sleep(0.2)
+        else:
+            note = "deadline reached"
+        land_deadline = time.monotonic() + 120.0 / min(1.0, cfg.speed_factor)
+        while time.monotonic() < land_deadline and any(c.alive() for c in ctls):
+            time.sleep(0.2)
+    finally:
+        for c in reversed(procs):
+            codes[c.name] = c.stop(signal.SIGTERM, 20.0)
+        for i, inst in enumerate(aps):
+            try:
+                inst.stop(timeout_s=10.0)
+            except Exception:  # noqa: BLE001 - stop the others too
+                log.exception("stopping autopilot %d", i)
+        ns.close()
+    wall = time.monotonic() - wall0
+    if rec_parts and cfg.record:
+        _record_sim_and_p1(cfg, policy, episodes, truth, work / "rrd" / "zz_sim_p1.rrd", rid)
+        from mav_sat.viz import merge_recordings
+
+        merge_recordings([p for p in rec_parts if p.exists()] + [work / "rrd" / "zz_sim_p1.rrd"], cfg.record)
+    ws = (world.last_json() if world is not None else None) or {}
+    done = _truth_episodes(truth)
+    by_ep = {d["episode"]: d["F"] for d in done}
+    per_episode = [{"episode": e, "sitl_f": by_ep.get(e), "sim_f": float(sim_f[e])} for e in range(n_ep)]
+    flown = [r for r in per_episode if r["sitl_f"] is not None]
+    flight_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
+    sim_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
+    ctl = [c.last_json() for c in ctls]
+    outside = ws.get("outside_area_samples")
+    return {
+        "vehicles": n, "policy": str(cfg.policy), "autopilot": cfg.stack, "speed_factor": cfg.speed_factor,
+        "instances": instances, "homes_xy": [list(h) for h in homes_xy], "alt_layer_m": cfg.alt_layer_m,
+        "faults": cfg.faults.__dict__, "episodes": n_ep, "episodes_flown": len(flown),
+        "sitl_mean_f": flight_mean, "sim_mean_f": float(np.mean(sim_f)), "sim_mean_f_flown": sim_flown,
+        "ratio": (flight_mean / sim_flown) if flight_mean is not None and sim_flown else None,
+        "per_episode": per_episode,
+        "outside_area_samples": None if outside is None else int(sum(outside)),
+        "outside_area_samples_per_vehicle": outside, "outside_area_max_m": ws.get("outside_area_max_m"),
+        "min_separation_m": ws.get("min_separation_m"), "handler_exceptions": ws.get("handler_exceptions"),
+        "arrival_error_m": [(s or {}).get("arrival_error_m") for s in ctl],
+        "late_arrivals": [(s or {}).get("late_arrivals") for s in ctl],
+        "resnaps": [(s or {}).get("resnaps") for s in ctl],
+        "scan_waits_timed_out": [(s or {}).get("scan_waits_timed_out") for s in ctl],
+        "report_waits_timed_out": [(s or {}).get("report_waits_timed_out") for s in ctl],
+        "mean_decision_lag_ms": [(s or {}).get("mean_decision_lag_ms") for s in ctl],
+        "world": ws, "controllers": ctl, "exit_codes": codes, "stalled": stalled, "note": note,
+        "wall_time_s": round(wall, 2), "load_start": load_start, "load_end": _load(), "workdir": str(work),
+    }

@@ -1,0 +1,132 @@
+"""The command line of the world around real autopilots (``python -m sitl.realworld``).
+
+Options are generated from the ``sitl.config.SitlConfig`` fields the world uses (readiness,
+swarm ports, ranging imperfections, area origin, homes) plus where the autopilots are
+(``--stack``, ``--instances``, ``--speed-factor``), the companions' ranging links
+(``--ranging-port-base``) and faults of the ``ranging`` and ``swarm`` links. SIGINT / SIGTERM
+stop it cleanly; ``--json`` prints the summary as JSON. Exit 0, 2 on bad arguments, 1 when a
+socket cannot be bound.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
+from mav_sat.learning.episodes import EpisodesFileError, load_episodes_file, sample_episodes
+from mav_sat.learning.scenario import Scenario
+from mav_sat.viz import VizUnavailable
+from mav_sat.viz.options import add_recording_args, options_from_args, start
+from sitl.config import SitlConfig, parse_blackout, parse_fault
+
+log = logging.getLogger("sitl.realworld")
+
+#: The SitlConfig fields the world around real autopilots uses.
+WORLD_FIELDS = ("vehicles", "seed", "episodes", "episodes_file", "targets", "truth", "flight_alt_m", "ready_tol_m",
+                "exit_when_done", "duration_s", "host", "swarm_port_base", "swarm_hub_port", "area_origin",
+                "home_spread_m", "alt_layer_m", "physics_dt_s", "ranging_rate_hz", "range_noise_m", "range_dropout",
+                "range_false_rate", "fault_seed", "json")
+STACK_PERSONA = {"px4-sih": "px4", "arducopter": "ardupilot"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sitl.realworld",
+        description="The world around real autopilots (PX4 SIH, ArduCopter SITL): rogue drones, LiDAR "
+        "returns on each companion's ranging link, the swarm relay, team starts and the truth from "
+        "the autopilots' own telemetry. See docs/sitl.md.",
+        formatter_class=HelpFormatter)
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-v info, -vv debug)")
+    a = p.add_argument_group("autopilots")
+    a.add_argument("--stack", required=True, choices=("px4-sih", "arducopter"), help="which firmware runs")
+    a.add_argument("--instances", required=True, metavar="I,J,...",
+                   help="each vehicle's instance number, in vehicle order (sysid = vehicle index + 1)")
+    a.add_argument("--speed-factor", type=float, default=1.0,
+                   help="the autopilots' simulation speed-up; the world's clock runs as fast (default: 1.0)")
+    a.add_argument("--gcs-port", type=int, default=14550, help="PX4's ground-station port (default: 14550)")
+    a.add_argument("--ranging-port-base", type=int, default=14800,
+                   help="companion i's ranging link listens on UDP host:base+i (default: 14800)")
+    g = p.add_argument_group("world")
+    names = add_dataclass_options(g, SitlConfig, include=WORLD_FIELDS, triples={"area_origin": "LAT LON ALT"})
+    f = p.add_argument_group("faults")
+    f.add_argument("--fault", action="append", default=[], metavar="KIND[@VEHICLE]:KEY=VAL,...",
+                   help="faults on the ranging or swarm links (as python -m sitl --fault). Repeatable.")
+    f.add_argument("--sensor-blackout", action="append", default=[], metavar="VEHICLE@START-END",
+                   help="vehicle's ranging sensor sends nothing from START to END world s. Repeatable.")
+    add_recording_args(p)
+    p.set_defaults(_names=names)
+    return p
+
+
+def _instances(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise ValueError(f"--instances must be comma-separated numbers, got {text!r}") from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(attach_negative_values(sys.argv[1:] if argv is None else argv))
+    logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from sitl.realworld import Autopilots, RealWorld
+
+    try:
+        faults = tuple(parse_fault(t) for t in args.fault)
+        for kind, _, _ in faults:
+            if kind not in ("ranging", "swarm"):
+                raise ValueError(f"--fault {kind}: around real autopilots only the ranging and swarm links "
+                                 "are the world's")
+        cfg = SitlConfig(autopilot=STACK_PERSONA[args.stack], faults=faults,
+                         sensor_blackouts=tuple(parse_blackout(t) for t in args.sensor_blackout),
+                         **overrides_from_args(args, args._names))
+        aps = Autopilots(args.stack, _instances(args.instances), args.speed_factor, args.gcs_port)
+        if args.episodes is not None and cfg.episodes_file:
+            raise ValueError("give either --episodes-file or --episodes/--seed, not both")
+        scenario = Scenario(n_agents=cfg.vehicles, n_targets=cfg.targets)
+        episodes = (load_episodes_file(cfg.episodes_file, scenario) if cfg.episodes_file
+                    else sample_episodes(scenario, cfg.episodes, cfg.seed))
+    except (ValueError, EpisodesFileError) as exc:
+        print(f"sitl.realworld: error: {exc}", file=sys.stderr)
+        return 2
+    with contextlib.ExitStack() as stack:
+        truth = stack.enter_context(open(cfg.truth, "w", encoding="utf-8")) if cfg.truth else None
+        try:
+            world = RealWorld(cfg, aps, scenario, episodes, truth, args.ranging_port_base)
+        except ValueError as exc:
+            print(f"sitl.realworld: error: {exc}", file=sys.stderr)
+            return 2
+        except OSError as exc:
+            print(f"sitl.realworld: error: {exc}", file=sys.stderr)
+            return 1
+        stack.callback(world.close)
+        try:
+            recorder = start(options_from_args(args))
+        except (ValueError, VizUnavailable) as exc:
+            print(f"sitl.realworld: error: {exc}", file=sys.stderr)
+            return 2
+        if recorder is not None:
+            world.world.recorder = recorder
+            stack.callback(recorder.close)
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            world.stop(signal.Signals(signum).name)
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        stack.callback(lambda: [signal.signal(s, h) for s, h in old.items()])
+        world.run()
+        summary = world.summary()
+    if cfg.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        print(f"sitl.realworld: {summary['end_reason']}; episodes done {summary['episodes_done']}; reported "
+              f"positions outside the area {sum(summary['outside_area_samples'])}; min separation "
+              f"{summary['min_separation_m']} m; handler exceptions {summary['handler_exceptions']}", flush=True)
+    return 0
