@@ -40,16 +40,16 @@ from typing import IO, Any
 import numpy as np
 
 from mav_sat.learning.episodes import Episodes
-from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.scenario import Scenario, target_positions
 from sitl.clock import SimClock
-from sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, WORLD_COMPID, SitlConfig, parse_area_origin
+from sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, SitlConfig, parse_area_origin
 from sitl.geodesy import AreaGeodesy
 from sitl.link import Link, Sender
 from sitl.ranging import RangingSensor
 from sitl.sim import MAX_TICKS_PER_POLL, vehicle_homes
 from sitl.swarm import SwarmHub
 from sitl.telemetry import TcpTelemetry, TelemetryVehicle, UdpTelemetry
-from sitl.world import DONE, RUNNING, SCHEDULED, World
+from sitl.world import DONE, RUNNING, SCHEDULED, TEAM_START, World
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +67,67 @@ class WallClock(SimClock):
 
     def unix_at(self, sim_s: float) -> float:
         return time.time() + (sim_s - self.now_s)
+
+
+class ReportedWorld(World):
+    """The fake's :class:`~sitl.world.World` on real autopilots' clocks.
+
+    Each autopilot keeps its own clock (``time_boot``; SITL instances boot at different times,
+    and a loaded host may run one slower than another). When an episode is scheduled ``d`` world
+    seconds ahead, vehicle i's start is ``d`` seconds ahead on its own clock (``start_boot[i]``);
+    step ``k`` is scored with each vehicle's reported position at ``start_boot[i] + k dt`` on its
+    clock (interpolated between reports), once every vehicle has reported past it (a vehicle
+    silent for 3 s of world time counts with its latest report: ``late_steps``). The team start
+    goes to companion i in its autopilot's UNIX time, ``start_boot[i]`` + that autopilot's
+    SYSTEM_TIME offset: in the field every vehicle has the same GPS time and one value would do,
+    but each SITL instance starts its GPS clock from the host's at its own boot and runs it with
+    its simulated time (ArduCopter), so their UNIX clocks differ by seconds.
+    """
+
+    def __init__(self, *args: Any, team_senders: list[Sender], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.team_senders = team_senders
+        self.start_boot: list[float | None] = [None] * len(self.vehicles)
+        self.late_steps = 0
+
+    def on_scheduled(self) -> None:
+        ahead = (self.start_tick - self.clock.tick) * self.clock.dt_s
+        for i, v in enumerate(self.vehicles):
+            t = v.time_s()
+            self.start_boot[i] = t + ahead if math.isfinite(t) else None
+
+    def episode_time_of(self, i: int) -> float:
+        """Episode time on vehicle i's clock (s; 0 before the start and between episodes)."""
+        start = self.start_boot[i]
+        if self.state != RUNNING or start is None:
+            return 0.0
+        return min(max(0.0, self.vehicles[i].time_s() - start), self.scenario.horizon_steps * self.scenario.dt_s)
+
+    def step_positions(self, tick: int) -> tuple[np.ndarray, list[float]] | None:
+        k = self.step_k + 1
+        world_due = self.start_tick + k * self.ticks_per_step
+        if tick < world_due:
+            return None
+        xy, alts = [], []
+        for i, v in enumerate(self.vehicles):
+            start = self.start_boot[i]
+            got = v.sample_at(start + k * self.scenario.dt_s) if start is not None else None  # type: ignore[attr-defined]
+            if got is None:
+                if tick < world_due + 3 * self.ticks_per_s:
+                    return None
+                got = (v.x, v.y, v.alt)
+                self.late_steps += 1
+            xy.append(got[:2])
+            alts.append(got[2])
+        return np.asarray(xy, dtype=np.float64), alts
+
+    def _send_team(self, kind: int, episode: int, start_unix_s: float = 0.0) -> None:
+        for i, (v, snd) in enumerate(zip(self.vehicles, self.team_senders, strict=True)):
+            unix = start_unix_s
+            off, start = getattr(v, "unix_minus_boot_s", None), self.start_boot[i]
+            if kind == TEAM_START and off is not None and start is not None:
+                unix = start + off
+            self.team_command(snd, kind, episode, unix)
 
 
 @dataclass(frozen=True)
@@ -140,11 +201,12 @@ class RealWorld:
             raise
         now = lambda: self.clock.now_s  # noqa: E731 - the senders' clock
         self.swarm = SwarmHub(cfg, self.hub_link, self.vehicles, self.clock, None)
-        announcers = [Sender(v.sysid, WORLD_COMPID, [self.swarm.announcer_route(i)], now, None)
-                      for i, v in enumerate(self.vehicles)]
-        team = Sender(TEAM_GCS_SYSID, TEAM_GCS_COMPID, [self.swarm.announcer_route(i) for i in range(n)], now, None)
-        self.world = World(cfg, scenario, episodes, self.vehicles, announcers, self.clock, truth, team=team,
-                           count_each_tick=False)
+        # the team command only (no NAMED_VALUE_INT EP_START: its time is the fake's one clock),
+        # to companion i in its own autopilot's UNIX time
+        team = [Sender(TEAM_GCS_SYSID, TEAM_GCS_COMPID, [self.swarm.announcer_route(i)], now, None)
+                for i in range(n)]
+        self.world = ReportedWorld(cfg, scenario, episodes, self.vehicles, [], self.clock, truth,
+                                   count_each_tick=False, team_senders=team)
         self.world.header_extra = {"autopilot": aps.stack, "instances": list(aps.instances),
                                    "speed_factor": aps.speed_factor, "positions": "reported by the autopilots"}
         self.sensors = []
@@ -234,27 +296,22 @@ class RealWorld:
                 and clock.tick - w.done_tick >= 3 * w.ticks_per_s):
             self.stop("all episodes done")
 
-    def _scan_phase(self, v: TelemetryVehicle) -> float:
-        """Where the 10 Hz scan grid of ``v`` lies on its clock: aligned with the episode start
-        mapped onto that clock (as its companion maps it), so a scan comes at each decision time."""
-        w = self.world
-        if w.state not in (SCHEDULED, RUNNING):
-            return 0.0
-        start = v.boot_of_unix(self.clock.unix_at(w.start_tick * self.clock.dt_s))
-        return 0.0 if start is None else start % self.scan_period_s
-
     def _ranging(self) -> None:
-        targets = None
+        """Each vehicle's scan on its own clock: a 10 Hz grid aligned with its episode start (so a
+        scan comes at each decision time), the rogue drones at that vehicle's episode time."""
+        w, sc = self.world, self.scenario
+        e = min(w.episode, len(w.episodes) - 1)
         for i, (v, sensor) in enumerate(zip(self.vehicles, self.sensors, strict=True)):
             if not v.known:
                 continue
             t = v.time_s()
             if t < self.next_scan_s[i]:
                 continue
-            if targets is None:
-                targets = self.world.target_xy()
+            targets = target_positions(sc, w.episodes.starts_m[e], w.episodes.pois_m[e], w.episode_time_of(i))
             sensor.send(self.clock.now_s, int(round(t * 1e6)), (v.x, v.y), targets)
-            period, phase = self.scan_period_s, self._scan_phase(v)
+            start = w.start_boot[i] if w.state in (SCHEDULED, RUNNING) else None
+            period = self.scan_period_s
+            phase = 0.0 if start is None else start % period
             self.next_scan_s[i] = phase + (math.floor((t - phase) / period + 1e-6) + 1) * period
 
     # -- results ------------------------------------------------------------------------
@@ -265,13 +322,17 @@ class RealWorld:
             "speed_factor": self.aps.speed_factor,
             "world_time_s": round(self.clock.now_s, 3), "wall_time_s": round(self.clock.wall_elapsed_s(), 3),
             "episodes_done": len(w.results), "episodes": w.results,
-            "handler_exceptions": self.handler_exceptions,
+            "handler_exceptions": self.handler_exceptions, "late_steps": w.late_steps,
             "outside_area_samples": list(w.outside_area_samples),
             "outside_area_max_m": [round(d, 4) for d in w.outside_area_max_m],
             "min_separation_m": None if math.isinf(self.min_separation_m) else round(self.min_separation_m, 3),
             "swarm_relayed": self.swarm.relayed,
-            "vehicles": [{"sysid": v.sysid, "positions": v.positions, "ranging_sent": s.sent}
-                         for v, s in zip(self.vehicles, self.sensors, strict=True)],
+            "vehicles": [{"sysid": v.sysid, "positions": v.positions, "ranging_sent": s.sent,
+                          "start_boot_s": None if b is None else round(b, 3),
+                          # how far the autopilot's UNIX clock (SYSTEM_TIME) is from this host's
+                          "unix_minus_host_s": (None if v.unix_minus_boot_s is None or not v.known
+                                                else round(v.unix_minus_boot_s + v.time_s() - time.time(), 3))}
+                         for v, s, b in zip(self.vehicles, self.sensors, w.start_boot, strict=True)],
             "telemetry": self.telemetry.counts(),
             "links": {link.name: dict(link.counts) for link in self.links},
         }

@@ -29,6 +29,7 @@ import logging
 import math
 import socket
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -87,6 +88,8 @@ class TelemetryVehicle:
         self.unix_minus_boot_s: float | None = None
         self.positions = 0
         self.position_wall_s: float | None = None
+        #: Recent reports ``(time_boot_s, x, y, alt)`` (about 10 s at 20 Hz).
+        self.history: deque[tuple[float, float, float, float]] = deque(maxlen=256)
 
     # -- the VehicleSource interface ---------------------------------------------------
     @property
@@ -133,6 +136,20 @@ class TelemetryVehicle:
             return -math.inf
         return self._boot_s + (time.monotonic() - self._boot_wall) * self.speed_factor
 
+    def sample_at(self, t_s: float) -> tuple[float, float, float] | None:
+        """The reported ``(x, y, alt)`` at autopilot time ``t_s``, interpolated between the two
+        reports around it; None until a report at or after ``t_s`` has come."""
+        h = self.history
+        if not h or h[-1][0] < t_s:
+            return None
+        after = h[-1]
+        for rec in reversed(h):
+            if rec[0] < t_s:
+                f = (t_s - rec[0]) / (after[0] - rec[0]) if after[0] > rec[0] else 1.0
+                return tuple(rec[j] + f * (after[j] - rec[j]) for j in (1, 2, 3))  # type: ignore[return-value]
+            after = rec
+        return after[1], after[2], after[3]
+
     def boot_of_unix(self, unix_s: float) -> float | None:
         """A UNIX time on this autopilot's clock (through its SYSTEM_TIME), or None."""
         return None if self.unix_minus_boot_s is None else unix_s - self.unix_minus_boot_s
@@ -157,6 +174,7 @@ class TelemetryVehicle:
                 return False
             self._x, self._y, self._alt = x, y, alt
             self._advance(int(msg.time_boot_ms))
+            self.history.append((msg.time_boot_ms / 1000.0, x, y, alt))
             self.positions += 1
             self.position_wall_s = time.monotonic()
             return True

@@ -165,32 +165,44 @@ class World:
                 self.start_tick = (tick // self.ticks_per_s + 2) * self.ticks_per_s
                 self.state = SCHEDULED
                 self.next_announce_tick = tick
+                self.on_scheduled()
                 log.info("episode %d scheduled to start at t=%.1f s", self.episode,
                          self.start_tick * self.clock.dt_s)
         if self.state == SCHEDULED and tick >= self.start_tick:
             self.state = RUNNING
             self.step_k = 0
             self.cum_f = 0
-        if self.state == RUNNING and tick >= self.start_tick + (self.step_k + 1) * self.ticks_per_step:
-            self._score_step()
+        if self.state == RUNNING:
+            due = self.step_positions(tick)
+            if due is not None:
+                self._score_step(*due)
         if tick >= self.next_announce_tick:
             self._announce()
             self.next_announce_tick = tick + self.ticks_per_s
 
-    def _score_step(self) -> None:
+    def on_scheduled(self) -> None:
+        """Called when an episode has just been scheduled (``start_tick`` set)."""
+
+    def step_positions(self, tick: int) -> tuple[np.ndarray, list[float]] | None:
+        """The vehicles' ``(xy (N, 2), altitudes)`` for step ``step_k + 1`` once it is due, else
+        None. Here (the fake): at the world's tick of that step, the vehicles' positions now."""
+        if tick < self.start_tick + (self.step_k + 1) * self.ticks_per_step:
+            return None
+        return self.vehicle_xy(), [v.alt for v in self.vehicles]
+
+    def _score_step(self, vehicles: np.ndarray, alts: list[float]) -> None:
         sc = self.scenario
         self.step_k += 1
         k = self.step_k
         e = self.episode
         targets = target_positions(sc, self.episodes.starts_m[e], self.episodes.pois_m[e], k * sc.dt_s)
-        vehicles = self.vehicle_xy()
         det = detection_matrix(vehicles, targets, sc.detection_radius_m)
         f_k = int(global_reward(det))
         self.cum_f += f_k
         self._write({"type": "step", "episode": e, "step": k, "sim_time_s": round(self.clock.now_s, 6),
                      "detected": np.any(det, axis=0).tolist(), "F_k": f_k, "F": self.cum_f,
                      "vehicles_xy": vehicles.round(4).tolist(),
-                     "vehicles_alt_m": [round(v.alt, 4) for v in self.vehicles],
+                     "vehicles_alt_m": [round(a, 4) for a in alts],
                      "targets_xy": targets.round(4).tolist()})
         if k == sc.horizon_steps:
             summary = {"type": "episode", "episode": e, "F": self.cum_f, "steps": k,
@@ -223,14 +235,17 @@ class World:
             self._send_team(TEAM_END, -1)
 
     def _send_team(self, kind: int, episode: int, start_unix_s: float = 0.0) -> None:
+        """The team command to every companion (see :meth:`team_command`)."""
+        if self.team is not None:
+            self.team_command(self.team, kind, episode, start_unix_s)
+
+    def team_command(self, sender: Sender, kind: int, episode: int, start_unix_s: float) -> None:
         """The team command: COMMAND_INT to everyone (0/0), frame MISSION (2), command 31010,
         param1 episode, param2 kind, param3 decisions (the horizon), x/y UNIX s/us."""
-        if self.team is None:
-            return
         whole = int(start_unix_s)
         usec = min(999_999, int(round((start_unix_s - whole) * 1e6)))
-        self.team.mav.command_int_send(0, 0, 2, TEAM_COMMAND, 0, 0, float(episode), float(kind),
-                                       float(self.scenario.horizon_steps), 0.0, whole, usec, 0.0)
+        sender.mav.command_int_send(0, 0, 2, TEAM_COMMAND, 0, 0, float(episode), float(kind),
+                                    float(self.scenario.horizon_steps), 0.0, whole, usec, 0.0)
 
     def _send_named(self, name: str, value: int, time_s: float | None = None) -> None:
         ms = int(round((self.clock.now_s if time_s is None else time_s) * 1000))
