@@ -8,12 +8,12 @@ the autopilots themselves reported to the world (truth record, outside-area coun
 and on every process and work folder being gone afterwards. The mission bounds every wait
 itself (boot, readiness, episodes, landing); pytest's 600 s timeout is the outer bound.
 
-Why F >= 0.6 x the simulator's: both real stacks run about one decision behind the lattice
-(arrival error p50 ~2 m against R0 = 5 m, docs/real-autopilots.md), so some detections the
-simulator scores are lost; the measured ratios are in results/mission_firmware.md (0.8-0.9 on
-these episodes). 0.6 fails a broken LiDAR/ranging path, a broken start or a tracker that never
-detects (F would drop to what the team's own positions cover by chance, about a third), but
-not one lagging decision.
+Why F >= 0.5 x the simulator's: both real stacks run about one decision behind the lattice
+(arrival error p50 ~2 m on 3 m moves against R0 = 5 m), so detections the simulator scores are
+lost. Measured on these two episodes (PX4 SIH, load 9-15): 0.74 with the runner's resnap distance
+of 5 m, 0.16-0.40 with the fake's 2 m (the team's lattice path leaves the policy's); the ratios
+on 6 episodes with 4 vehicles are in results/mission_firmware.md. 0.5 fails a broken start,
+ranging path or clock mapping, which leave F to chance, but not a lagging decision.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from mav_sat.experiments.netns import namespaces_unavailable
 pytestmark = pytest.mark.firmware
 
 POLICY = os.path.join(os.path.dirname(__file__), "..", "policies", "n2_d.npz")
-MIN_RATIO = 0.6
+MIN_RATIO = 0.5
 
 
 @pytest.mark.parametrize("stack", ["px4-sih", "arducopter"])

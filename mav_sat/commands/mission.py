@@ -8,7 +8,8 @@ import argparse
 import json
 import signal
 
-HELP = "fly a policy with N controller processes against the sitl and compare F with the simulator"
+HELP = ("fly a policy with N controller processes around the fake autopilot or real firmware (PX4 SIH, ArduCopter) "
+        "and compare F with the simulator")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -73,6 +73,11 @@ class FirmwareMissionConfig:
         home_spread_m: distance between neighbouring homes (m).
         alt_layer_m: height between the agents' layers (m; the controller's --alt-layer-m).
         ready_tol_m: the world's readiness tolerance (m).
+        resnap_dist_m: the controllers' ``--resnap-dist-m``: the real stacks run about one
+            decision behind (arrival error p99 up to ~4.5 m on 3 m moves), so the fake's 2 m
+            retakes the lattice cell from the lagging position on most moves and the team's
+            path leaves the policy's; 5 m keeps the commanded path (a vehicle farther than that
+            from its cell is still re-snapped).
         faults: faults the world applies (range noise/dropout/false returns; loss, delay, dup,
             corrupt on the ranging and swarm links; not on the autopilot links).
         workdir: logs, truth, episodes file (default: a temporary folder; kept).
@@ -91,6 +96,7 @@ class FirmwareMissionConfig:
     home_spread_m: float = 5.0
     alt_layer_m: float = 3.0
     ready_tol_m: float = 1.0
+    resnap_dist_m: float = 5.0
     faults: Faults = field(default_factory=Faults)
     workdir: str | None = None
     record: str | None = None
@@ -221,7 +227,8 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
                 "--swarm", f"udpin:127.0.0.1:{SWARM_PORT_BASE + i}",
                 "--ranging", f"udpin:127.0.0.1:{RANGING_PORT_BASE + i}",
                 "--vehicles", str(n), "--targets", str(sc.n_targets), f"--area-origin={origin_arg}",
-                "--alt-layer-m", str(cfg.alt_layer_m), "--json", *cfg.extra_fly_args, *rec_args.get(f"uav_{i}", [])]
+                "--alt-layer-m", str(cfg.alt_layer_m), "--resnap-dist-m", str(cfg.resnap_dist_m), "--json",
+                *cfg.extra_fly_args, *rec_args.get(f"uav_{i}", [])]
 
     n_ep = len(episodes)
     t_ep_wall = (sc.horizon_steps * sc.dt_s + 20.0) / cfg.speed_factor
