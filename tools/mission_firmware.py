@@ -63,9 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fake-speedup", type=float, default=5.0)
     ap.add_argument("--instance-base", type=int, default=1)
     ap.add_argument("--no-faults", action="store_true")
+    ap.add_argument("--name", default="mission_firmware", help="results/<name>.json + .md")
     provenance.add_result_options(ap)
     a = ap.parse_args(argv)
-    run = provenance.start_cli("mission_firmware", a, argv)
+    run = provenance.start_cli(a.name, a, argv)
 
     from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
     from mav_sat.policy import load_policy
