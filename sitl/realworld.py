@@ -219,6 +219,7 @@ class RealWorld:
         self.scan_period_s = 1.0 / cfg.ranging_rate_hz
         self.next_scan_s = [-math.inf] * n
         self.min_separation_m = math.inf
+        self.min_separation_at: dict[str, Any] = {}
         self.stopping = False
         self.end_reason = ""
         self.handler_exceptions = 0
@@ -279,7 +280,11 @@ class RealWorld:
             if w is v or not w.known or w.alt < SEPARATION_MIN_ALT_M:
                 continue
             d = math.sqrt((v.x - w.x) ** 2 + (v.y - w.y) ** 2 + (v.alt - w.alt) ** 2)
-            self.min_separation_m = min(self.min_separation_m, d)
+            if d < self.min_separation_m:
+                self.min_separation_m = d
+                self.min_separation_at = {"world_time_s": round(self.clock.now_s, 2), "sysids": [v.sysid, w.sysid],
+                                          "episode": self.world.episode, "state": self.world.state,
+                                          "xyz": [[round(a, 2) for a in (u.x, u.y, u.alt)] for u in (v, w)]}
 
     def step(self) -> None:
         clock = self.clock
@@ -326,9 +331,9 @@ class RealWorld:
             "outside_area_samples": list(w.outside_area_samples),
             "outside_area_max_m": [round(d, 4) for d in w.outside_area_max_m],
             "min_separation_m": None if math.isinf(self.min_separation_m) else round(self.min_separation_m, 3),
-            "swarm_relayed": self.swarm.relayed,
+            "min_separation_at": self.min_separation_at, "swarm_relayed": self.swarm.relayed,
             "vehicles": [{"sysid": v.sysid, "positions": v.positions, "ranging_sent": s.sent,
-                          "start_boot_s": None if b is None else round(b, 3),
+                          "start_boot_s": None if b is None else round(b, 3), "statustext": v.texts[-20:],
                           # how far the autopilot's UNIX clock (SYSTEM_TIME) is from this host's
                           "unix_minus_host_s": (None if v.unix_minus_boot_s is None or not v.known
                                                 else round(v.unix_minus_boot_s + v.time_s() - time.time(), 3))}

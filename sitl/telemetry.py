@@ -90,6 +90,8 @@ class TelemetryVehicle:
         self.position_wall_s: float | None = None
         #: Recent reports ``(time_boot_s, x, y, alt)`` (about 10 s at 20 Hz).
         self.history: deque[tuple[float, float, float, float]] = deque(maxlen=256)
+        #: STATUSTEXT the autopilot sent (logged as they come).
+        self.texts: list[str] = []
 
     # -- the VehicleSource interface ---------------------------------------------------
     @property
@@ -190,6 +192,10 @@ class TelemetryVehicle:
             self._advance(int(msg.time_boot_ms))
         elif t == "EXTENDED_SYS_STATE":
             self._landed = int(msg.landed_state)
+        elif t == "STATUSTEXT":  # what the autopilot tells its pilot (failsafes, arming checks)
+            text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
+            self.texts.append(text.rstrip("\x00"))
+            log.warning("vehicle %d says: %s", self.sysid, self.texts[-1])
         elif t == "SYSTEM_TIME":
             if msg.time_unix_usec >= UNIX_USEC_MIN:  # 0 until the autopilot has GPS time
                 self._advance(int(msg.time_boot_ms))

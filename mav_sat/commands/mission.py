@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed-factor", type=float, default=1.0,
                    help="real firmware: the autopilots' simulation speed-up (PX4_SIM_SPEED_FACTOR, ArduCopter "
                    "--speedup); 1 keeps 4 controllers on time on 2 loaded cores (docs/sitl.md)")
+    p.add_argument("--autopilot-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="real firmware: a parameter set on every autopilot at start (repeatable; default: none, "
+                   "the firmware's own defaults)")
     p.add_argument("--instance-base", type=int, default=1,
                    help="real firmware: first autopilot instance number (PX4 lock files /tmp/px4_lock-N are shared "
                    "by every namespace; the tests use 5-9; PX4 teams need instances 0..9)")
@@ -130,6 +133,15 @@ def _run_firmware(args: argparse.Namespace) -> int:
             raise UsageError(f"--{name.replace('_', '-')} is not supported on real firmware yet")
     if args.backend != "pymavlink":
         raise UsageError("real firmware missions fly the pymavlink backend")
+    params = []
+    for item in args.autopilot_param:
+        name, _, val = item.partition("=")
+        try:
+            params.append((name.strip(), float(val)))
+        except ValueError:
+            raise UsageError(f"--autopilot-param must be NAME=NUMBER, got {item!r}") from None
+        if not name.strip().replace("_", "").isalnum():
+            raise UsageError(f"--autopilot-param {item!r}: not a parameter name")
     with user_values():
         faults = parse_faults(args.faults)
     if faults.kill is not None:
@@ -139,7 +151,7 @@ def _run_firmware(args: argparse.Namespace) -> int:
         episodes=None if args.episodes_file else (5 if args.episodes is None else args.episodes),
         seed=None if args.episodes_file else (12345 if args.seed is None else args.seed),
         episodes_file=args.episodes_file, speed_factor=args.speed_factor, instance_base=args.instance_base,
-        faults=faults, workdir=args.workdir, record=args.save)
+        autopilot_params=tuple(params), faults=faults, workdir=args.workdir, record=args.save)
 
     def on_term(_signum: int, _frame: object) -> None:
         raise KeyboardInterrupt  # unwinds run_firmware_mission, which stops everything it started

@@ -78,6 +78,8 @@ class FirmwareMissionConfig:
             retakes the lattice cell from the lagging position on most moves and the team's
             path leaves the policy's; 5 m keeps the commanded path (a vehicle farther than that
             from its cell is still re-snapped).
+        autopilot_params: parameters set on every autopilot at start (PX4 ``PX4_PARAM_*``,
+            ArduCopter an extra defaults file); none by default (the firmware's defaults).
         faults: faults the world applies (range noise/dropout/false returns; loss, delay, dup,
             corrupt on the ranging and swarm links; not on the autopilot links).
         workdir: logs, truth, episodes file (default: a temporary folder; kept).
@@ -97,6 +99,7 @@ class FirmwareMissionConfig:
     alt_layer_m: float = 3.0
     ready_tol_m: float = 1.0
     resnap_dist_m: float = 5.0
+    autopilot_params: tuple[tuple[str, float], ...] = ()
     faults: Faults = field(default_factory=Faults)
     workdir: str | None = None
     record: str | None = None
@@ -246,7 +249,8 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
     try:
         for i, inst_no in enumerate(instances):
             aps.append(FirmwareInstance(fw, ns, inst_no, speedup=cfg.speed_factor, home=homes[i],  # type: ignore[arg-type]
-                                        workdir=work / f"autopilot{i}", sysid_override=i + 1).start())
+                                        params=dict(cfg.autopilot_params), workdir=work / f"autopilot{i}",
+                                        sysid_override=i + 1).start())
         if cfg.stack == "px4-sih":
             ready = _wait_px4_ready(ns, [i + 1 for i in range(n)], 90.0)
             if len(ready) < n:
@@ -314,7 +318,8 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
     outside = ws.get("outside_area_samples")
     return {
         "vehicles": n, "policy": str(cfg.policy), "autopilot": cfg.stack, "speed_factor": cfg.speed_factor,
-        "instances": instances, "homes_xy": [list(h) for h in homes_xy], "alt_layer_m": cfg.alt_layer_m,
+        "instances": instances, "autopilot_params": dict(cfg.autopilot_params),
+        "homes_xy": [list(h) for h in homes_xy], "alt_layer_m": cfg.alt_layer_m,
         "faults": cfg.faults.__dict__, "episodes": n_ep, "episodes_flown": len(flown),
         "sitl_mean_f": flight_mean, "sim_mean_f": float(np.mean(sim_f)), "sim_mean_f_flown": sim_flown,
         "ratio": (flight_mean / sim_flown) if flight_mean is not None and sim_flown else None,
