@@ -15,7 +15,7 @@ from mav_sat.learning.tiles import TileCoderConfig
 from mav_sat.learning.training import TrainConfig, Trainer
 from mav_sat.onboard.controller.decision import DecisionMaker
 from mav_sat.onboard.geofence import Geofence
-from mav_sat.policy import load_policy, save_policy
+from mav_sat.policy import PolicyError, load_policy, save_policy
 
 pytest.importorskip("numba", reason="training needs numba (the train extra)")
 
@@ -118,3 +118,44 @@ def test_train_cli_method_scaled_writes_a_scaled_policy(tmp_path):
     pol = load_policy(out)
     assert pol.extra["method"]["name"] == "scaled" and pol.coder_config.length_width_m == 50.0
     assert pol.train_config["episodes"] == 60 and pol.train_config["shaping_per_m"] > 0
+
+
+BEYOND = Path(__file__).resolve().parent.parent / "policies" / "beyond"
+
+
+def test_a_controller_flies_a_policy_of_its_own_scenario_and_refuses_another_team():
+    from mav_sat.commands.fly import load_checked_policy
+    from mav_sat.onboard.controller.config import ControllerConfig
+
+    # targets from all sides, M = 4: the policy's own scenario, not the paper's, is what it flies
+    pol = load_checked_policy(ControllerConfig(policy=str(BEYOND / "n8_m4.npz"), vehicles=8, targets=4))
+    assert pol.scenario.target_entry == "all_sides" and pol.n_agents == 8
+    assert load_checked_policy(ControllerConfig(policy=str(BEYOND / "n8_m4.npz"), vehicles=8)).n_agents == 8
+    with pytest.raises(PolicyError, match="another scenario.*n_agents: 8 != 4"):
+        load_checked_policy(ControllerConfig(policy=str(BEYOND / "n8_m4.npz"), vehicles=4))
+    with pytest.raises(PolicyError, match="another scenario.*n_targets: 4 != 2"):
+        load_checked_policy(ControllerConfig(policy=str(BEYOND / "n8_m4.npz"), vehicles=8, targets=2))
+
+
+def test_the_mission_tells_the_sitl_the_policys_scenario():
+    from mav_sat.experiments.mission import _sitl_scenario_args
+
+    paper = Scenario()
+    assert _sitl_scenario_args(paper, paper) == []
+    # targets from all sides need no option: the episodes file holds the targets
+    assert _sitl_scenario_args(load_policy(BEYOND / "n8_m4.npz").scenario, paper) == []
+    area = load_policy(BEYOND / "n8_m4_area100.npz").scenario
+    assert _sitl_scenario_args(area, paper) == ["--area-x-m", "100.0", "--area-y-m", "100.0", "--horizon-steps", "60"]
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(600)
+def test_a_beyond_policy_flies_a_mission_on_the_fake(tmp_path):
+    from mav_sat.experiments.mission import MissionConfig, run_mission
+    from sitl.testing import port_block
+
+    res = run_mission(MissionConfig(vehicles=4, policy=str(BEYOND / "n4_m4.npz"), episodes=1, seed=7, speedup=5.0,
+                                    port_base=port_block().offboard_base, workdir=str(tmp_path)))
+    assert res["episodes_flown"] == 1 and res["sitl_mean_f"] is not None
+    assert all(c is not None and c["steps_flown"] == 30 for c in res["controllers"])
+    assert res["outside_area_samples"] == 0 and res["handler_exceptions"] == 0

@@ -61,14 +61,20 @@ def config_from_args(args: argparse.Namespace) -> Any:
 
 def load_checked_policy(cfg: Any) -> Any:
     """The policy, refused (PolicyError, a UserError) unless it fits the configuration."""
+    from dataclasses import replace
+
     from mav_sat.learning.scenario import Scenario
     from mav_sat.policy import PolicyError, load_policy
 
     actions = tuple(a.strip() for a in cfg.actions.split(",") if a.strip()) or Scenario().action_names
-    expect = None
+    policy = load_policy(cfg.policy, expect_actions=actions)
     if cfg.vehicles:
-        expect = Scenario(n_agents=cfg.vehicles, n_targets=cfg.targets or Scenario().n_targets)
-    policy = load_policy(cfg.policy, expect_scenario=expect, expect_actions=actions)
+        # the team size (and target count) must match; the rest of the scenario (area, entry of the
+        # targets, ...) is the policy's own, which the controller flies (geofence, tracker, steps)
+        expect = replace(policy.scenario, n_agents=cfg.vehicles, n_targets=cfg.targets or policy.scenario.n_targets)
+        if policy.scenario != expect:
+            diff = "; ".join(policy.scenario.mismatch(expect))
+            raise PolicyError(f"policy file {cfg.policy} was trained for another scenario (policy != expected: {diff})")
     if cfg.targets and policy.scenario.n_targets != cfg.targets:
         raise PolicyError(f"policy {cfg.policy} is for {policy.scenario.n_targets} targets, "
                           f"the controller is configured for {cfg.targets}")

@@ -166,6 +166,16 @@ def _ports(base: int, n: int) -> dict[str, int]:
             "hub": base + 29, "swarm": base + 30}
 
 
+def _sitl_scenario_args(sc: Any, paper: Any) -> list[str]:
+    """The sitl's scenario options where the policy's scenario is not the paper's (area, horizon, ...),
+    so the world scores the scenario the controllers fly (the targets come from the episodes file)."""
+    out: list[str] = []
+    for k in ("area_x_m", "area_y_m", "dt_s", "horizon_steps", "detection_radius_m", "target_speed_m_s"):
+        if getattr(sc, k) != getattr(paper, k):
+            out += ["--" + k.replace("_", "-"), str(getattr(sc, k))]
+    return out
+
+
 class _Proc:
     """A child process we started, stopped by its own PID."""
 
@@ -255,14 +265,17 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     from mav_sat.learning.episodes import resolve_episodes, save_episodes_file
     from mav_sat.learning.scenario import Scenario
     from mav_sat.learning.training import evaluate_policy
-    from mav_sat.policy import load_policy
+    from mav_sat.policy import PolicyError, load_policy
 
     if cfg.autopilot not in ("px4", "ardupilot"):
         raise ValueError(f"--autopilot must be px4 or ardupilot, got {cfg.autopilot!r}")
     if not (cfg.speedup > 0 and math.isfinite(cfg.speedup)):
         raise ValueError(f"--speedup must be > 0, got {cfg.speedup}")
-    policy = load_policy(cfg.policy, expect_scenario=Scenario(n_agents=cfg.vehicles))
+    policy = load_policy(cfg.policy)
     sc = policy.scenario
+    if sc.n_agents != cfg.vehicles:
+        raise PolicyError(f"policy file {cfg.policy} was trained for another scenario (policy != expected: "
+                          f"n_agents: {sc.n_agents} != {cfg.vehicles})")
     episodes = resolve_episodes(sc, cfg.episodes, cfg.seed, cfg.episodes_file)
     sim_f = evaluate_policy(policy, episodes)
     work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_mission_")).resolve()
@@ -273,7 +286,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     p = _ports(cfg.port_base, cfg.vehicles)
     sitl_cmd = [sys.executable, "-m", "sitl", "--vehicles", str(cfg.vehicles), "--autopilot", cfg.autopilot,
                 "--speedup", str(cfg.speedup), "--episodes-file", str(ep_file), "--truth", str(truth),
-                "--targets", str(sc.n_targets), "--json",
+                "--targets", str(sc.n_targets), "--json", *_sitl_scenario_args(sc, Scenario()),
                 "--offboard-port-base", str(p["offboard"]), "--autopilot-port-base", str(p["autopilot"]),
                 "--gcs-port", str(p["gcs"]), "--gcs-local-port", str(p["gcs_local"]),
                 "--swarm-hub-port", str(p["hub"]), "--swarm-port-base", str(p["swarm"]),

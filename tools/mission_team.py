@@ -1,0 +1,104 @@
+"""A policy flown closed-loop on the fake at several speed-ups: flight F beside the simulator's on the
+same episodes, and whether the controllers kept time (issue 15: 8 vehicles with n8_m4.npz on 2 cores).
+
+    python tools/mission_team.py [--policy policies/beyond/n8_m4.npz] [--vehicles 8] [--episodes 6]
+                                 [--seed 12345] [--speedups 1.0,0.5] [--name mission_n8_m4] [--json]
+
+One ``mav_sat.experiments.mission.run_mission`` per speed-up (the same episodes, sampled from the
+policy's own scenario). Per speed-up it stores the sitl's ground-truth F and the simulator's F per
+episode, the sitl's safety counts (ticks outside the area, handler exceptions), and each
+controller's timing figures: decisions flown, late arrivals and re-snaps (the vehicle not at its
+cell at the next decision), scan and report waits that timed out (a decision taken without a
+peer's report or its own scan of that step), the mean lag of a decision after its designed time
+(simulated ms) and its compute time (p50 / p99 wall ms). The host's load average (``os.getloadavg``,
+what ``uptime`` prints) is recorded before and after each run: the host is shared. Writes
+results/<name>.json and .md (mav_sat.experiments.provenance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from mav_sat.experiments import provenance  # noqa: E402
+from mav_sat.experiments.mission import MissionConfig, run_mission  # noqa: E402
+
+#: The mission's figures kept per speed-up (mav_sat.experiments.mission.run_mission).
+KEPT = ("episodes", "episodes_flown", "sitl_mean_f", "sim_mean_f", "sim_mean_f_flown", "ratio", "per_episode",
+        "outside_area_samples", "outside_area_max_m", "handler_exceptions", "setpoints_outside_fence", "stalled",
+        "wall_time_s", "exit_codes")
+TIMING = ("steps_flown", "late_arrivals", "resnaps", "scan_waits_timed_out", "report_waits_timed_out",
+          "stale_peer_reports")
+
+
+def timing_summary(controllers: list[dict | None]) -> dict:
+    """The controllers' timing figures: totals, and the worst controller's lag and compute time."""
+    cs = [c or {} for c in controllers]
+    out: dict = {k: sum(int(c.get(k) or 0) for c in cs) for k in TIMING}
+    lags = [c["mean_decision_lag_ms"] for c in cs if c.get("mean_decision_lag_ms") is not None]
+    out["controllers_reporting"] = sum(1 for c in controllers if c)
+    out["mean_decision_lag_ms"] = sum(lags) / len(lags) if lags else None
+    out["max_mean_decision_lag_ms"] = max(lags) if lags else None
+    for q in ("p50", "p99"):
+        v = [c["decision_latency_ms"][q] for c in cs if (c.get("decision_latency_ms") or {}).get(q) is not None]
+        out[f"max_compute_{q}_ms"] = max(v) if v else None
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="a policy flown on the fake at several speed-ups")
+    ap.add_argument("--policy", default=str(ROOT / "policies" / "beyond" / "n8_m4.npz"))
+    ap.add_argument("--vehicles", type=int, default=8)
+    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--speedups", default="1.0,0.5", help="comma-separated sitl speed-ups")
+    ap.add_argument("--port-base", type=int, default=37200)
+    ap.add_argument("--name", default="mission_n8_m4", help="result name (results/<name>.json)")
+    ap.add_argument("--json", action="store_true")
+    provenance.add_result_options(ap)
+    a = ap.parse_args(argv)
+    try:
+        speedups = [float(s) for s in a.speedups.split(",") if s.strip()]
+    except ValueError:
+        ap.error(f"--speedups: numbers separated by commas, got {a.speedups!r}")
+    run = provenance.start_cli(a.name, a, argv)
+    runs, lines = [], []
+    for speed in speedups:
+        load_before = os.getloadavg()
+        res = run_mission(MissionConfig(vehicles=a.vehicles, policy=a.policy, episodes=a.episodes, seed=a.seed,
+                                        speedup=speed, port_base=a.port_base))
+        load_after = os.getloadavg()
+        t = timing_summary(res["controllers"])
+        runs.append({"speedup": speed, "load_avg_before": [round(x, 2) for x in load_before],
+                     "load_avg_after": [round(x, 2) for x in load_after],
+                     **{k: res[k] for k in KEPT}, "timing": t, "controllers": res["controllers"]})
+        ratio = res["ratio"]
+        lines.append(
+            f"speed-up {speed:g}: flight F {res['sitl_mean_f']} vs simulator F {res['sim_mean_f_flown']} on the "
+            f"{res['episodes_flown']}/{res['episodes']} episodes flown (ratio "
+            f"{'n/a' if ratio is None else f'{ratio:.3f}'}); {t['steps_flown']} decisions by "
+            f"{t['controllers_reporting']} controllers, {t['late_arrivals']} late arrivals, {t['resnaps']} re-snaps, "
+            f"{t['scan_waits_timed_out']} scan and {t['report_waits_timed_out']} report waits timed out, mean "
+            f"decision lag {t['mean_decision_lag_ms']} ms (worst controller {t['max_mean_decision_lag_ms']}), "
+            f"compute p99 <= {t['max_compute_p99_ms']} ms; {res['outside_area_samples']} ticks outside the area, "
+            f"{res['handler_exceptions']} sitl handler exceptions; load {load_before[0]:.2f} -> "
+            f"{load_after[0]:.2f}; {res['wall_time_s']} s wall")
+        if not a.json:
+            print(lines[-1], flush=True)
+    if a.json:
+        print(json.dumps(runs))
+    config = {"policy": a.policy, "vehicles": a.vehicles, "episodes": a.episodes, "seed": a.seed,
+              "speedups": speedups}
+    path = provenance.write_result(run, {"runs": runs}, lines, a.results, config)
+    print(f"-> {path}", file=sys.stderr if a.json else sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
