@@ -33,7 +33,7 @@ import numpy as np
 
 from mav_sat._util.fileio import atomic_write_bytes
 from mav_sat.errors import UserError
-from mav_sat.learning.features import N_FEATURES, team_features
+from mav_sat.learning.features import FEATURE_SETS, N_FEATURES, feature_set_name, team_features
 from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import ENV_ID, Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig, tile_rows
@@ -73,6 +73,16 @@ class Policy:
     def n_agents(self) -> int:
         return self.scenario.n_agents
 
+    @property
+    def n_features(self) -> int:
+        """Numbers in this policy's state: 18 (the paper's) or 19 (``paper+step``)."""
+        return self.coder_config.n_features
+
+    @property
+    def uses_step(self) -> bool:
+        """The state has the step feature: a decision needs the step index of its state."""
+        return self.n_features > N_FEATURES
+
     # -- inference ---------------------------------------------------------------------
     def q_values(self, agent: int, features: np.ndarray) -> np.ndarray:
         """``Q_j(s, .)`` for agent ``agent`` at state ``features`` (18 numbers), float64."""
@@ -93,16 +103,21 @@ class Policy:
     def greedy_action(self, agent: int, features: np.ndarray, legal: np.ndarray | None = None) -> int:
         """The lowest-index legal action of largest Q (the inference rule)."""
         f = np.asarray(features, dtype=np.float64)
-        if f.shape != (N_FEATURES,) or not np.all(np.isfinite(f)):
-            raise ValueError(f"features must be {N_FEATURES} finite numbers, got shape {f.shape}")
+        if f.shape != (self.n_features,) or not np.all(np.isfinite(f)):
+            raise ValueError(f"features must be {self.n_features} finite numbers, got shape {f.shape}")
         if legal is None:
             legal = self.legal_mask(f[:2])
         q = np.where(legal, self.q_values(agent, f), -np.inf)
         return int(np.argmax(q))
 
-    def act(self, agent: int, agents_m: np.ndarray, targets_m: np.ndarray, known: np.ndarray) -> int:
-        """Greedy action of ``agent`` given every agent's position and the known targets."""
-        feats = team_features(agents_m, np.reshape(targets_m, (-1, 2)), known, self.empty_distance_m)
+    def act(self, agent: int, agents_m: np.ndarray, targets_m: np.ndarray, known: np.ndarray,
+            step: int | None = None) -> int:
+        """Greedy action of ``agent`` given every agent's position and the known targets (and,
+        for a policy with the step feature, the step index ``step`` of the state)."""
+        if self.uses_step and step is None:
+            raise ValueError("this policy's state has the step feature (paper+step): give the step index")
+        feats = team_features(agents_m, np.reshape(targets_m, (-1, 2)), known, self.empty_distance_m,
+                              step=step if self.uses_step else None)
         return self.greedy_action(agent, feats[agent])
 
     # -- file format ---------------------------------------------------------------------
@@ -112,7 +127,9 @@ class Policy:
             "env_id": self.scenario.env_id,
             "scenario": self.scenario.to_dict(),
             "tile_coder": self.coder_config.to_dict(),
-            "features": {"n_features": N_FEATURES, "empty_distance_m": self.empty_distance_m},
+            # the paper's feature set keeps its exact metadata; another one names itself
+            "features": {"n_features": self.n_features, "empty_distance_m": self.empty_distance_m,
+                         **({"set": feature_set_name(self.n_features)} if self.uses_step else {})},
             "actions": list(self.scenario.action_names),
             "reward": self.reward,
             "train_config": self.train_config,
@@ -200,8 +217,12 @@ def load_policy(
         raise PolicyError(f"{where} was trained for another scenario (policy != expected: {diff})")
     if expect_actions is not None and tuple(meta["actions"]) != tuple(expect_actions):
         raise PolicyError(f"{where}: actions {meta['actions']} but expected {list(expect_actions)}")
-    if meta["features"]["n_features"] != N_FEATURES:
-        raise PolicyError(f"{where}: {meta['features']['n_features']} features, expected {N_FEATURES}")
+    feature_set = meta["features"].get("set", "paper")
+    if not isinstance(feature_set, str) or feature_set not in FEATURE_SETS:
+        raise PolicyError(f"{where}: feature set {feature_set!r} is not one this code knows ({list(FEATURE_SETS)})")
+    if meta["features"]["n_features"] != FEATURE_SETS[feature_set] or FEATURE_SETS[feature_set] != coder_cfg.n_features:
+        raise PolicyError(f"{where}: {meta['features']['n_features']} features, expected {coder_cfg.n_features} "
+                          f"(feature set {feature_set!r}, tile coder step_width {coder_cfg.step_width})")
     if not np.all(np.isfinite(weights)):
         bad = int(np.count_nonzero(~np.isfinite(weights)))
         raise PolicyError(f"{where}: {bad} weight(s) are NaN or infinite; a usable policy has finite weights")

@@ -16,13 +16,16 @@ from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 from mav_sat.learning.training import TrainConfig
 
 
-@pytest.mark.parametrize(("n", "m", "reward", "share", "empty", "shaping"),
-                         [(2, 2, "D", True, 0.0, 0.0), (4, 2, "G", True, 0.0, 0.0), (3, 3, "D", False, -5.0, 0.0),
-                          (4, 2, "D", True, 70.0, 0.0), (3, 4, "D", True, 0.0, 0.05)])
-def test_kernel_equals_reference_weights_and_scores(n, m, reward, share, empty, shaping):
+@pytest.mark.parametrize(("n", "m", "reward", "share", "empty", "shaping", "step_width"),
+                         [(2, 2, "D", True, 0.0, 0.0, 0.0), (4, 2, "G", True, 0.0, 0.0, 0.0),
+                          (3, 3, "D", False, -5.0, 0.0, 0.0), (4, 2, "D", True, 70.0, 0.0, 0.0),
+                          (3, 4, "D", True, 0.0, 0.05, 0.0), (3, 4, "D", True, 0.0, 0.05, 10.0),
+                          (2, 2, "G", False, 0.0, 0.0, 3.0)])
+def test_kernel_equals_reference_weights_and_scores(n, m, reward, share, empty, shaping, step_width):
     sc = Scenario(n_agents=n, n_targets=m, share_detections=share,
                   target_entry="all_sides" if m > 2 else "west_east")
-    coder = TileCoder.build(TileCoderConfig(bits=5))
+    coder = TileCoder.build(TileCoderConfig(bits=5, step_width=step_width))
+    assert coder.inv_width.shape == (19 if step_width else 18,)
     rng = np.random.default_rng(n * 10 + m)
     e = 12
     traj = sample_episodes(sc, e, rng).trajectories(sc)

@@ -141,6 +141,10 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled (tile widths with the area, shaping 0.05 / m)": ({}, {}, "scaled"),
     "scaled, shaping 0.1 / m": ({"shaping_per_m": 0.1}, {}, "scaled"),
     "scaled, 2^8 rows per tiling": ({}, {"bits": 8}, "scaled"),
+    # the paper+step feature set (a 19th state number, the step index; tile width in steps)
+    "scaled + step feature, width 10 steps": ({}, {"step_width": 10.0}, "scaled"),
+    "scaled + step feature, width 5 steps": ({}, {"step_width": 5.0}, "scaled"),
+    "scaled + step feature, width 30 steps": ({}, {"step_width": 30.0}, "scaled"),
 }
 
 

@@ -12,7 +12,13 @@ its detections, ``Scenario.share_detections``, else by agent ``j`` itself). An e
 quadrant's mean distance is ``empty_distance_m``. The state has the same size for any N, M.
 
 :func:`agent_features` is the one definition, plain loops that numba compiles for the
-training kernel; :func:`team_features` applies it to every agent. numpy only.
+training kernel; :func:`team_features` applies it to every agent.
+
+Feature sets (recorded in a policy's metadata, ``features.set``): ``paper`` is the 18 numbers
+above; ``paper+step`` (issue 15) appends a 19th, the step index ``t`` of the state (0 at the
+start, ``t`` after ``t`` moves), which a controller knows from its episode clock (decision
+``k`` sees the state of step ``k - 1``). The tile coder says which one a policy uses
+(``TileCoderConfig.step_width``). numpy only.
 """
 
 from __future__ import annotations
@@ -30,6 +36,23 @@ FEATURE_NAMES: tuple[str, ...] = ("x_m", "y_m") + tuple(
 )
 #: Which features are counts (tile width 1) and which are lengths (tile width in metres).
 IS_COUNT = np.array([False, False] + [True, False, True, False] * 4)
+
+#: The feature sets: name -> number of features (see module docstring).
+FEATURE_SETS: dict[str, int] = {"paper": N_FEATURES, "paper+step": N_FEATURES + 1}
+
+
+def feature_count(with_step: bool) -> int:
+    """Numbers in the state: 18, or 19 with the step feature."""
+    return N_FEATURES + (1 if with_step else 0)
+
+
+def feature_set_name(n_features: int) -> str:
+    """The name of the feature set of ``n_features`` numbers (ValueError if none)."""
+    for name, n in FEATURE_SETS.items():
+        if n == n_features:
+            return name
+    raise ValueError(f"no feature set has {n_features} features (known: {FEATURE_SETS})")
+
 
 #: Default encoding of an empty quadrant's mean distance (m): "nothing there".
 DEFAULT_EMPTY_DISTANCE_M = 0.0
@@ -81,16 +104,20 @@ def team_features(
     targets_m: np.ndarray,
     known: np.ndarray,
     empty_distance_m: float = DEFAULT_EMPTY_DISTANCE_M,
+    step: int | None = None,
 ) -> np.ndarray:
     """Features of every agent: ``(N, 18)`` for agents ``(N, 2)``, targets ``(M, 2)`` and
-    ``known`` ``(M,)`` bool (or ``(N, M)`` per-agent knowledge)."""
+    ``known`` ``(M,)`` bool (or ``(N, M)`` per-agent knowledge); ``(N, 19)`` with ``step`` (the
+    ``paper+step`` set: the step index of the state as the 19th number)."""
     agents = np.ascontiguousarray(agents_m, dtype=np.float64)
     targets = np.ascontiguousarray(targets_m, dtype=np.float64)
     kn = np.asarray(known, dtype=np.bool_)
-    out = np.empty((agents.shape[0], N_FEATURES))
+    out = np.empty((agents.shape[0], feature_count(step is not None)))
     for j in range(agents.shape[0]):
         kj = kn[j] if kn.ndim == 2 else kn
         _agent_features(j, agents, targets, kj, float(empty_distance_m), out[j])
+    if step is not None:
+        out[:, N_FEATURES] = float(step)
     return out
 
 

@@ -301,13 +301,16 @@ potential_k = _inline(_potential)
 def _observe(pos: np.ndarray, targets: np.ndarray, det: np.ndarray, counts: np.ndarray, share: bool,
              empty_dist: float, inv_width: np.ndarray, thr: np.ndarray, mult: np.ndarray,
              salt: np.ndarray, bits: int, w: np.ndarray, known: np.ndarray, feat: np.ndarray,
-             hbuf: np.ndarray, rows: np.ndarray, q: np.ndarray) -> None:
-    """Features, active rows and Q-values of every agent at the current positions."""
+             hbuf: np.ndarray, rows: np.ndarray, q: np.ndarray, t: float) -> None:
+    """Features, active rows and Q-values of every agent at the current positions, step ``t``
+    (the 19th feature when the coder has one: ``feat`` is as long as ``inv_width``)."""
     n = pos.shape[0]
     for j in range(n):
         for i in range(targets.shape[0]):
             known[i] = counts[i] > 0 if share else det[j, i]
         agent_features_k(j, pos, targets, known, empty_dist, feat)
+        if feat.shape[0] > N_FEATURES:
+            feat[N_FEATURES] = t
         tile_rows_k(feat, inv_width, thr, mult, salt, bits, hbuf, rows[j])
     j = 0
     if w.shape[2] == 9:  # blocks of agents: their independent sums overlap
@@ -346,7 +349,7 @@ def _train_chunk(
     det = np.zeros((n, m), dtype=np.bool_)
     counts = np.zeros(m, dtype=np.int64)
     known = np.zeros(m, dtype=np.bool_)
-    feat = np.empty(N_FEATURES)
+    feat = np.empty(inv_width.shape[0])
     hbuf = np.empty(n_t, dtype=np.uint64)
     rows_cur = np.empty((n, n_t), dtype=np.int64)
     rows_nxt = np.empty((n, n_t), dtype=np.int64)
@@ -372,7 +375,7 @@ def _train_chunk(
             for j in range(n):
                 phi_cur[j] = potential_k(j, pos, traj[e, 0], det, counts, shaping_per_m)
         observe_k(pos, traj[e, 0], det, counts, share, empty_dist, inv_width, thr, mult, salt,
-                  bits, w, known, feat, hbuf, rows_cur, q_cur)
+                  bits, w, known, feat, hbuf, rows_cur, q_cur, 0.0)
         f_total = 0.0
         for t in range(1, horizon + 1):
             for j in range(n):
@@ -396,7 +399,7 @@ def _train_chunk(
                     phi_nxt[j] = potential_k(j, pos, traj[e, t], det, counts, shaping_per_m)
                     rew[j] += gamma * phi_nxt[j] - phi_cur[j]
             observe_k(pos, traj[e, t], det, counts, share, empty_dist, inv_width, thr, mult, salt,
-                      bits, w, known, feat, hbuf, rows_nxt, q_nxt)
+                      bits, w, known, feat, hbuf, rows_nxt, q_nxt, float(t))
             for j in range(n):
                 target = rew[j]
                 if t < horizon:
@@ -449,7 +452,7 @@ def _greedy_episodes(
     det = np.zeros((n, m), dtype=np.bool_)
     counts = np.zeros(m, dtype=np.int64)
     known = np.zeros(m, dtype=np.bool_)
-    feat = np.empty(N_FEATURES)
+    feat = np.empty(inv_width.shape[0])
     hbuf = np.empty(n_t, dtype=np.uint64)
     rows = np.empty((n, n_t), dtype=np.int64)
     q = np.empty((n, n_a))
@@ -465,7 +468,7 @@ def _greedy_episodes(
         f_total = 0.0
         for t in range(1, horizon + 1):
             observe_k(pos, traj[e, t - 1], det, counts, share, empty_dist, inv_width, thr, mult,
-                      salt, bits, w, known, feat, hbuf, rows, q)
+                      salt, bits, w, known, feat, hbuf, rows, q, float(t - 1))
             for j in range(n):
                 legal_mask_k(pos[j, 0], pos[j, 1], deltas, area_x, area_y, legal)
                 a = greedy_action_k(q[j], legal)

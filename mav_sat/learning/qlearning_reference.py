@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mav_sat.learning.features import known_targets, team_features
+from mav_sat.learning.features import N_FEATURES, known_targets, team_features
 from mav_sat.learning.rewards import agent_rewards, detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.shaping import potential
@@ -49,9 +49,10 @@ def greedy(q: np.ndarray, legal: np.ndarray) -> int:
 
 
 def _observe(scenario: Scenario, coder: TileCoder, w: np.ndarray, agents: np.ndarray,
-             targets: np.ndarray, det: np.ndarray, empty_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+             targets: np.ndarray, det: np.ndarray, empty_distance_m: float, t: int) -> tuple[np.ndarray, np.ndarray]:
     known = known_targets(det, scenario.share_detections)
-    feats = team_features(agents, targets, known, empty_distance_m)
+    feats = team_features(agents, targets, known, empty_distance_m,
+                          step=t if coder.config.n_features > N_FEATURES else None)
     rows = np.stack([tile_rows(coder, f) for f in feats])
     q = np.stack([q_values(w[j], rows[j]) for j in range(len(agents))])
     return rows, q
@@ -72,7 +73,7 @@ def train_reference(
         eps = eps0 * eps_decay ** (ep0 + e)
         agents = np.tile(start, (n, 1))
         det = detection_matrix(agents, traj[e, 0], scenario.detection_radius_m)
-        rows, q = _observe(scenario, coder, w, agents, traj[e, 0], det, empty_distance_m)
+        rows, q = _observe(scenario, coder, w, agents, traj[e, 0], det, empty_distance_m, 0)
         phi = potential(agents, traj[e, 0], det, shaping_per_m)
         for t in range(1, horizon + 1):
             acts = [epsilon_greedy(q[j], legal_actions(scenario, agents[j]), eps,
@@ -85,7 +86,7 @@ def train_reference(
                 phi2 = potential(agents, traj[e, t], det, shaping_per_m)
                 r = r + (gamma * phi2 - phi)
                 phi = phi2
-            rows2, q2 = _observe(scenario, coder, w, agents, traj[e, t], det, empty_distance_m)
+            rows2, q2 = _observe(scenario, coder, w, agents, traj[e, t], det, empty_distance_m, t)
             for j in range(n):
                 target = float(r[j])
                 if t < horizon:
@@ -111,7 +112,7 @@ def greedy_reference(scenario: Scenario, coder: TileCoder, w: np.ndarray, traj: 
         agents = np.tile(start, (n, 1))
         det = detection_matrix(agents, traj[e, 0], scenario.detection_radius_m)
         for t in range(1, horizon + 1):
-            _, q = _observe(scenario, coder, w, agents, traj[e, t - 1], det, empty_distance_m)
+            _, q = _observe(scenario, coder, w, agents, traj[e, t - 1], det, empty_distance_m, t - 1)
             acts = [greedy(q[j], legal_actions(scenario, agents[j])) for j in range(n)]
             acts_out[e, t - 1] = acts
             agents = agents + scenario.action_deltas_m[acts]

@@ -1,4 +1,4 @@
-"""Tile coding of the 18-number state by a fixed hash (never a visit-order table).
+"""Tile coding of the 18-number state (19 with the step feature) by a fixed hash (never a visit-order table).
 
 ``n_tilings`` tilings cover the state space; tiling ``k`` is shifted by
 ``offset[k, d] = ((k * (2 d + 1)) mod n_tilings) / n_tilings`` tile widths along feature
@@ -31,7 +31,7 @@ from typing import Any, TypeVar, cast
 import numpy as np
 
 from mav_sat._util.jit import HAVE_NUMBA
-from mav_sat.learning.features import IS_COUNT, N_FEATURES
+from mav_sat.learning.features import IS_COUNT, N_FEATURES, feature_count
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -60,6 +60,9 @@ class TileCoderConfig:
         length_width_m: Tile width along positions and distances (m).
         bits: log2 of the rows each tiling owns in the weight table.
         hash_seed: Seed of the hash constants; part of the hash's definition.
+        step_width: Tile width along the step feature (steps), or 0: the paper's 18-number state
+            without it (``mav_sat.learning.features.feature_count``). With a width the state has a
+            19th number, the step index of the state, and the hash has 19 dimensions.
     """
 
     n_tilings: int = 64
@@ -67,6 +70,7 @@ class TileCoderConfig:
     length_width_m: float = 25.0
     bits: int = 6
     hash_seed: int = 0x5A7
+    step_width: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_tilings, int) and 1 <= self.n_tilings <= 4096):
@@ -77,6 +81,13 @@ class TileCoderConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite width > 0, got {v!r}")
+        if not (math.isfinite(self.step_width) and self.step_width >= 0):
+            raise ValueError(f"step_width must be a finite width >= 0 (0: no step feature), got {self.step_width!r}")
+
+    @property
+    def n_features(self) -> int:
+        """Numbers in the state this coder codes: 18, or 19 with the step feature."""
+        return feature_count(self.step_width > 0)
 
     @property
     def rows_per_tiling(self) -> int:
@@ -88,9 +99,11 @@ class TileCoderConfig:
         return self.n_tilings << self.bits
 
     def to_dict(self) -> dict[str, Any]:
+        # the paper's coders keep their exact metadata (no step_width key): old files are unchanged
         return {"n_tilings": self.n_tilings, "count_width": self.count_width,
                 "length_width_m": self.length_width_m, "bits": self.bits,
-                "hash_seed": self.hash_seed, "hash": HASH_NAME}
+                "hash_seed": self.hash_seed, "hash": HASH_NAME,
+                **({"step_width": self.step_width} if self.step_width > 0 else {})}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TileCoderConfig:
@@ -122,8 +135,10 @@ class TileCoder:
     @classmethod
     def build(cls, config: TileCoderConfig | None = None) -> TileCoder:
         cfg = config or TileCoderConfig()
-        d = N_FEATURES
+        d = cfg.n_features
         widths = np.where(IS_COUNT, cfg.count_width, cfg.length_width_m)
+        if d > N_FEATURES:
+            widths = np.append(widths, cfg.step_width)
         k = np.arange(cfg.n_tilings)[None, :]
         offsets = ((k * (2 * np.arange(d)[:, None] + 1)) % cfg.n_tilings) / cfg.n_tilings
         state = cfg.hash_seed & _MASK64
@@ -145,7 +160,7 @@ _S33 = np.uint64(33)
 
 
 def tile_rows(coder: TileCoder, state: np.ndarray) -> np.ndarray:
-    """Active rows of ``state`` (18 numbers): ``(n_tilings,)`` int64, one per tiling."""
+    """Active rows of ``state`` (``coder.config.n_features`` numbers): ``(n_tilings,)`` int64, one per tiling."""
     cfg = coder.config
     v = np.asarray(state, dtype=np.float64) * coder.inv_width
     fl = np.floor(v)

@@ -96,7 +96,8 @@ def record_simulated_episodes(
             feats = None
             if policy is not None:
                 known = known_targets(det[e, k], sc.share_detections)
-                feats = team_features(pos[e, k], traj[e, k], known, policy.empty_distance_m)
+                feats = team_features(pos[e, k], traj[e, k], known, policy.empty_distance_m,
+                                      step=k if getattr(policy, "uses_step", False) else None)
             for j in range(n):
                 a = int(act[e, k, j])
                 q = policy.q_values(j, feats[j]) if policy is not None and feats is not None else None

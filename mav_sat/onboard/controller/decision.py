@@ -9,6 +9,8 @@ State, exactly as in training (``mav_sat.learning.features``: ``agent_features``
 * other agents = peers' reported positions snapped to the nearest lattice point;
 * known targets = own confirmed tracks detected in the latest scan plus the peers' reports
   for this decision, merged when closer than ``merge_radius_m``; positions = estimates.
+* with a policy of the ``paper+step`` feature set, the 19th number: the step index of the
+  state, ``k - 1`` for decision ``k`` of the episode (the caller's episode clock gives it).
 
 The setpoint is ``cell + delta(action)`` and then passes :meth:`mav_sat.onboard.geofence.Geofence.clamp`
 (area box and altitude band) whatever came in: a non-finite cell, an out-of-range action or
@@ -44,7 +46,7 @@ class Decision:
         action: index into the scenario's actions (0 = stay).
         cell: the new lattice cell (area frame, m) before the fence.
         setpoint: the fenced setpoint (area frame, m), always finite and inside.
-        features: the 18 state features used.
+        features: the state features used (18, or 19 with the step feature).
         n_known: known targets in the state.
         n_peers: peers in the state.
     """
@@ -95,15 +97,19 @@ class DecisionMaker:
         self.last_safe: tuple[float, float, float] = (c.x_m, c.y_m, c.altitude_m)
         self.errors = 0
         # warm-up: with numba installed the first call compiles; never during a flight
-        self._own_features(np.array([self.anchor, self.anchor]), np.array([self.anchor]))
+        self._own_features(np.array([self.anchor, self.anchor]), np.array([self.anchor]), 0)
 
-    def _own_features(self, agents: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        """Row 0 of ``team_features(agents, targets, all known)``: only our own row is needed,
-        so only it is computed (``agent_features`` is the one definition both use)."""
-        out = np.empty(N_FEATURES)
+    def _own_features(self, agents: np.ndarray, targets: np.ndarray, step: int | None) -> np.ndarray:
+        """Row 0 of ``team_features(agents, targets, all known, step=...)``: only our own row is
+        needed, so only it is computed (``agent_features`` is the one definition both use)."""
+        out = np.empty(self.policy.n_features)
         agent_features(0, np.ascontiguousarray(agents, dtype=np.float64),
                        np.ascontiguousarray(targets, dtype=np.float64).reshape(-1, 2),
                        np.ones(targets.shape[0], dtype=np.bool_), float(self.policy.empty_distance_m), out)
+        if self.policy.uses_step:
+            if step is None:
+                raise ValueError("this policy's state has the step feature: the decision needs its step index")
+            out[N_FEATURES] = float(step)
         return out
 
     def known_targets(self, own_points: object, peer_points: object) -> np.ndarray:
@@ -117,8 +123,10 @@ class DecisionMaker:
         self.last_safe = (c.x_m, c.y_m, c.altitude_m)
         return c
 
-    def decide(self, own_cell: Sequence[float], peers_xy: object, targets_xy: object) -> Decision:
-        """The decision at the current state (see module docstring)."""
+    def decide(self, own_cell: Sequence[float], peers_xy: object, targets_xy: object,
+               step: int | None = None) -> Decision:
+        """The decision at the current state (see module docstring); ``step``, the step index of
+        the state, is needed (and used) only by a policy with the step feature."""
         try:
             cx, cy = (float(own_cell[0]), float(own_cell[1]))
         except (TypeError, ValueError, IndexError):
@@ -129,11 +137,11 @@ class DecisionMaker:
         peers = np.array([snap(px, py, self.anchor) for px, py in peers], dtype=np.float64).reshape(-1, 2)
         targets = _finite_points(targets_xy)
         action = 0
-        feats = np.zeros(18)
+        feats = np.zeros(self.policy.n_features)
         if math.isfinite(cx) and math.isfinite(cy):
             agents = np.vstack([[cx, cy], peers])
             try:
-                feats = self._own_features(agents, targets)
+                feats = self._own_features(agents, targets, step)
                 legal = self.policy.legal_mask(np.array([cx, cy]))
                 action = int(self.policy.greedy_action(self.agent, feats, legal))
             except (ValueError, FloatingPointError, IndexError) as exc:

@@ -252,7 +252,7 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     cell = ctl.lattice.at_decision(None if here is None else (here[0], here[1]))
     peers = list(ctl.peers.fresh_positions(now).values())
     peers_xy = [(p[0], p[1]) for p in peers]
-    d = ctl.decider.decide(cell, peers_xy, targets)
+    d = ctl.decider.decide(cell, peers_xy, targets, step=clock.k_next - 1)  # decision k sees step k - 1
     sp = d.setpoint
     if too_close(peers, (sp.x_m, sp.y_m, sp.altitude_m), ctl.cfg.min_peer_distance_m):
         sp = ctl.decider.fence_point(*cell)  # stay: the new cell is too close to a peer
