@@ -145,6 +145,8 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled + step feature, width 10 steps": ({}, {"step_width": 10.0}, "scaled"),
     "scaled + step feature, width 5 steps": ({}, {"step_width": 5.0}, "scaled"),
     "scaled + step feature, width 30 steps": ({}, {"step_width": 30.0}, "scaled"),
+    "scaled, epsilon0 0.5": ({"epsilon0": 0.5}, {}, "scaled"),
+    "scaled, optimistic Q init 5": ({"q_init": 5.0}, {}, "scaled"),
 }
 
 
