@@ -147,6 +147,8 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled + step feature, width 30 steps": ({}, {"step_width": 30.0}, "scaled"),
     "scaled, epsilon0 0.5": ({"epsilon0": 0.5}, {}, "scaled"),
     "scaled, optimistic Q init 5": ({"q_init": 5.0}, {}, "scaled"),
+    "scaled + step feature, width 10 steps, 300,000 episodes": ({"episodes": 300_000}, {"step_width": 10.0}, "scaled"),
+    "scaled + step feature, width 10 steps, 2^8 rows per tiling": ({}, {"step_width": 10.0, "bits": 8}, "scaled"),
 }
 
 
