@@ -257,7 +257,7 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     cell = ctl.lattice.at_decision(actual)
     peers = list(ctl.peers.fresh_positions(now).values())
     peers_xy = [(p[0], p[1]) for p in peers]
-    d = ctl.decider.decide(cell, peers_xy, targets)
+    d = ctl.decider.decide(cell, peers_xy, targets, step=clock.k_next - 1)  # decision k sees step k - 1
     sp = d.setpoint
     # the policy's new cell (boundary cells are legal) unless the decision fell back
     new_cell = d.cell if ctl.decider.in_area(d.cell) else (sp.x_m, sp.y_m)
