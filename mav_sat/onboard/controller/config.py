@@ -86,8 +86,8 @@ class ControllerConfig:
         resnap_dist_m: Farther than this from its cell at a decision, the vehicle's lattice
             cell is re-taken as the nearest lattice point of where it is (m): after a hold, a
             failsafe or a restart, not while it is on its way (real firmware runs about one
-            decision behind: arrival error up to 4.4 m on PX4 SIH, 4.2 m on ArduCopter,
-            results/arrival_error.json).
+            decision behind: arrival error up to 4.8 m on PX4 SIH, 4.2 m on ArduCopter and
+            5.2 m on the lagging fake, results/arrival_error*.json; two 3 m moves is 6 m).
         merge_radius_m: Known targets closer than this are one target (m).
         detect_tentative: Count a not yet confirmed track that has a return in the latest scan
             as detected, as the simulator detects a target the moment it is in range (the
@@ -143,7 +143,7 @@ class ControllerConfig:
     scan_wait_s: float = 0.04
     report_wait_s: float = 0.1
     arrival_tol_m: float = 0.5
-    resnap_dist_m: float = 5.0
+    resnap_dist_m: float = 6.0
     merge_radius_m: float = 2.0
     detect_tentative: bool = True
     peer_stale_s: float = 2.0
