@@ -96,17 +96,20 @@ class DecisionMaker:
         c = fence.clamp(self.anchor[0], self.anchor[1], self.altitude_m)
         self.last_safe: tuple[float, float, float] = (c.x_m, c.y_m, c.altitude_m)
         self.errors = 0
+        # 18 numbers (the paper's) or 19 (paper+step); a stand-in without the attribute is the paper's
+        self.n_features = int(getattr(policy, "n_features", N_FEATURES))
+        self.uses_step = self.n_features > N_FEATURES
         # warm-up: with numba installed the first call compiles; never during a flight
         self._own_features(np.array([self.anchor, self.anchor]), np.array([self.anchor]), 0)
 
     def _own_features(self, agents: np.ndarray, targets: np.ndarray, step: int | None) -> np.ndarray:
         """Row 0 of ``team_features(agents, targets, all known, step=...)``: only our own row is
         needed, so only it is computed (``agent_features`` is the one definition both use)."""
-        out = np.empty(self.policy.n_features)
+        out = np.empty(self.n_features)
         agent_features(0, np.ascontiguousarray(agents, dtype=np.float64),
                        np.ascontiguousarray(targets, dtype=np.float64).reshape(-1, 2),
                        np.ones(targets.shape[0], dtype=np.bool_), float(self.policy.empty_distance_m), out)
-        if self.policy.uses_step:
+        if self.uses_step:
             if step is None:
                 raise ValueError("this policy's state has the step feature: the decision needs its step index")
             out[N_FEATURES] = float(step)
@@ -137,7 +140,7 @@ class DecisionMaker:
         peers = np.array([snap(px, py, self.anchor) for px, py in peers], dtype=np.float64).reshape(-1, 2)
         targets = _finite_points(targets_xy)
         action = 0
-        feats = np.zeros(self.policy.n_features)
+        feats = np.zeros(self.n_features)
         if math.isfinite(cx) and math.isfinite(cy):
             agents = np.vstack([[cx, cy], peers])
             try:
