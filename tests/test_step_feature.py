@@ -119,3 +119,50 @@ def test_a_step_policy_without_its_step_stays_and_counts_an_error():
     assert d.action == 0 and dm.errors == 1
     with pytest.raises(ValueError, match="step index"):
         pol.act(0, np.array([[20.0, 20.0], [30.0, 30.0]]), np.zeros((0, 2)), np.zeros(0, bool))
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(600)
+def test_a_step_policy_flies_the_simulators_path_through_the_controller(tmp_path):
+    """The controller's decision k uses the state of step k - 1 (protocol -> DecisionMaker): one
+    vehicle of a step policy flies, on the fake, the simulator's path until the first detection
+    (its state is then its own cell and the step only; the fake arrives on its cell)."""
+    from mav_sat.experiments.mission import MissionConfig, run_mission
+    from sitl.testing import port_block
+
+    sc = Scenario(n_agents=1)
+    traj = sample_episodes(sc, 1, 3).trajectories(sc)
+    pol = None
+    for seed in range(50):  # a policy that moves, and whose moves the step changes, before a detection
+        cand = _random_policy(sc, 10.0, seed=seed)
+        f = np.empty(1)
+        pos = np.empty((1, sc.horizon_steps + 1, 1, 2))
+        act = np.empty((1, sc.horizon_steps, 1), np.int64)
+        det = np.empty((1, sc.horizon_steps + 1, 1, sc.n_targets), np.bool_)
+        ql.greedy_episodes(cand.weights, traj, *scene_args(sc, cand.coder, 0.0), f, pos, act, det)
+        seen = det[0, :, 0].any(axis=1)
+        first_det = int(np.argmax(seen)) if seen.any() else sc.horizon_steps + 1
+        none = np.zeros(sc.n_targets, bool)
+        step_matters = any(cand.act(0, pos[0, t, :], traj[0, t], none, step=0) != act[0, t, 0]
+                           for t in range(1, first_det - 1))
+        if first_det >= 8 and np.abs(np.diff(pos[0, :first_det, 0], axis=0)).sum() >= 10 and step_matters:
+            pol, sim_pos = cand, pos[0, :, 0]
+            break
+    assert pol is not None, "no random policy moved enough before its first detection"
+    path = tmp_path / "step1.npz"
+    save_policy(pol, path)
+    ep_file = tmp_path / "episodes.json"
+    from mav_sat.learning.episodes import save_episodes_file
+
+    save_episodes_file(ep_file, sample_episodes(sc, 1, 3))
+    res = run_mission(MissionConfig(vehicles=1, policy=str(path), episodes=None, seed=None,
+                                    episodes_file=str(ep_file), speedup=5.0, port_base=port_block().offboard_base,
+                                    workdir=str(tmp_path / "m")))
+    assert res["episodes_flown"] == 1
+    steps = [json.loads(ln) for ln in (tmp_path / "m" / "truth.jsonl").read_text().splitlines()
+             if ln.startswith('{"type":"step"')]
+    flown = {s["step"]: s["vehicles_xy"][0] for s in steps if s["episode"] == 0}
+    compared = [k for k in range(1, first_det) if k in flown]
+    assert len(compared) >= 7
+    for k in compared:
+        assert np.hypot(*(np.array(flown[k]) - sim_pos[k])) < 0.5, f"step {k}: flew {flown[k]}, simulator {sim_pos[k]}"
