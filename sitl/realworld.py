@@ -170,10 +170,12 @@ class RealWorld:
         scenario, episodes: what to fly.
         truth: open text file for the truth record, or None.
         ranging_port_base: companion i's ranging link listens on UDP host:base + i.
+        homes: each vehicle's home (area frame, m), for the truth header; default the fake's rule.
     """
 
     def __init__(self, cfg: SitlConfig, aps: Autopilots, scenario: Scenario, episodes: Episodes,
-                 truth: IO[str] | None, ranging_port_base: int = 14800) -> None:
+                 truth: IO[str] | None, ranging_port_base: int = 14800,
+                 homes: list[tuple[float, float]] | None = None) -> None:
         n = cfg.vehicles
         if len(aps.instances) != n:
             raise ValueError(f"{n} vehicles need {n} instance numbers, got {len(aps.instances)}")
@@ -182,7 +184,9 @@ class RealWorld:
         self.geo = AreaGeodesy(*parse_area_origin(cfg.area_origin))
         rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(cfg.fault_seed).spawn(n + 2)]
         self.vehicles = [TelemetryVehicle(i, i + 1, home, self.geo, aps.speed_factor)
-                         for i, home in enumerate(vehicle_homes(cfg, scenario))]
+                         for i, home in enumerate(homes or vehicle_homes(cfg, scenario))]
+        if len(self.vehicles) != n:
+            raise ValueError(f"{n} vehicles need {n} homes, got {len(self.vehicles)}")
         host = aps.telemetry_host
         self.links: list[Link] = []
         self.telemetry: UdpTelemetry | TcpTelemetry

@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--speed-factor", type=float, default=1.0,
                    help="the autopilots' simulation speed-up; the world's clock runs as fast (default: 1.0)")
     a.add_argument("--gcs-port", type=int, default=14550, help="PX4's ground-station port (default: 14550)")
+    a.add_argument("--homes", default="", metavar="'X,Y X,Y ...'",
+                   help="each vehicle's home in the area frame (m), for the truth header; default: the fake's "
+                   "rule (--home-spread-m along x through the agent start)")
     a.add_argument("--ranging-port-base", type=int, default=14800,
                    help="companion i's ranging link listens on UDP host:base+i (default: 14800)")
     g = p.add_argument_group("world")
@@ -70,6 +73,15 @@ def _instances(text: str) -> tuple[int, ...]:
         return tuple(int(t) for t in text.split(",") if t.strip())
     except ValueError:
         raise ValueError(f"--instances must be comma-separated numbers, got {text!r}") from None
+
+
+def _homes(text: str) -> list[tuple[float, float]] | None:
+    if not text.strip():
+        return None
+    try:
+        return [(float(a), float(b)) for a, b in (item.split(",") for item in text.split())]
+    except ValueError:
+        raise ValueError(f"--homes must be 'X,Y X,Y ...' (m), got {text!r}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -99,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with contextlib.ExitStack() as stack:
         truth = stack.enter_context(open(cfg.truth, "w", encoding="utf-8")) if cfg.truth else None
         try:
-            world = RealWorld(cfg, aps, scenario, episodes, truth, args.ranging_port_base)
+            world = RealWorld(cfg, aps, scenario, episodes, truth, args.ranging_port_base, _homes(args.homes))
         except ValueError as exc:
             print(f"sitl.realworld: error: {exc}", file=sys.stderr)
             return 2

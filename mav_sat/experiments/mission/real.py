@@ -7,7 +7,7 @@ run's, and nothing inside can reach another address) and starts in it:
 * N autopilots (``mav_sat.experiments.firmware``: PX4 SIH from ``PX4_SIH_DIR``, or ArduCopter
   from ``ARDUCOPTER_BIN`` + ``ARDUCOPTER_DEFAULTS``, else ``../shared/autopilots``), instance
   ``instance_base + i``, system id ``i + 1``, each with its own home: homes ``home_spread_m``
-  apart along x around the agent start (a row of vehicles on a field), the team sharing one
+  apart in a row 10 m south of the agent start (a row of vehicles on a field), the team sharing one
   ``area_origin``; PX4's lock files ``/tmp/px4_lock-N`` are shared across namespaces, so the
   instance numbers are an option (default 1..N: away from a developer's 0 and, up to N = 4, from
   the tests' 5-9; PX4's start script sends every instance above 9 to one companion port, 14549,
@@ -106,11 +106,15 @@ class FirmwareMissionConfig:
     extra_fly_args: tuple[str, ...] = ()
 
 
-def homes_area(n: int, start: tuple[float, float], spread_m: float, area_x_m: float) -> list[tuple[float, float]]:
-    """Homes in the area frame: a row along x around the agent start, ``spread_m`` apart (the
-    world's ``--home-spread-m`` rule, ``sitl.sim.vehicle_homes``)."""
+def homes_area(n: int, start: tuple[float, float], spread_m: float, area_x_m: float,
+               behind_m: float = 10.0) -> list[tuple[float, float]]:
+    """Homes in the area frame: a row along x, ``spread_m`` apart, centred ``behind_m`` south of
+    the agent start. Not through the start itself: a vehicle flying from its home to the start
+    cell then passed over the next one's home while that one was still climbing (1.7 m apart,
+    measured on PX4 SIH); from a row beside the start no path crosses another home."""
     sx, sy = start
-    return [(min(max(sx + (i - (n - 1) / 2.0) * spread_m, 0.0), area_x_m), sy) for i in range(n)]
+    return [(min(max(sx + (i - (n - 1) / 2.0) * spread_m, 0.0), area_x_m), max(0.0, sy - behind_m))
+            for i in range(n)]
 
 
 def _world_fault_args(f: Faults) -> list[str]:
@@ -218,7 +222,7 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
                  "--instances", ",".join(map(str, instances)), "--speed-factor", str(cfg.speed_factor),
                  "--vehicles", str(n), "--targets", str(sc.n_targets), "--episodes-file", str(ep_file),
                  "--truth", str(truth), "--json", f"--area-origin={origin_arg}",
-                 "--home-spread-m", str(cfg.home_spread_m), "--alt-layer-m", str(cfg.alt_layer_m),
+                 "--homes", " ".join(f"{x!r},{y!r}" for x, y in homes_xy), "--alt-layer-m", str(cfg.alt_layer_m),
                  "--ready-tol-m", str(cfg.ready_tol_m), "--swarm-hub-port", str(SWARM_HUB_PORT),
                  "--swarm-port-base", str(SWARM_PORT_BASE), "--ranging-port-base", str(RANGING_PORT_BASE),
                  *_world_fault_args(cfg.faults), *world_rec]
