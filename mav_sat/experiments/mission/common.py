@@ -162,7 +162,8 @@ def _truth_current_episode(path: Path) -> tuple[int, int] | None:
     return int(d["episode"]), int(d["step"])
 
 
-def _record_sim_and_p1(cfg: Any, policy: Any, episodes: Any, truth: Path, part: Path, rid: str) -> None:
+def _record_sim_and_p1(cfg: Any, policy: Any, episodes: Any, truth: Path, part: Path, rid: str,
+                       truth_label: str = "sitl truth") -> None:
     """The simulator's and P1's runs of the same episodes, as one more part of the recording,
     with the recording's only layout (flight, simulator and P1 side by side)."""
     from mav_sat.viz import RecordingOptions, record_greedy_episodes, record_optimal_episodes, start
@@ -179,6 +180,6 @@ def _record_sim_and_p1(cfg: Any, policy: Any, episodes: Any, truth: Path, part: 
         f_fly = [d["F"] for d in _truth_episodes(truth)]
         n, reward = cfg.vehicles, policy.reward
         rec.send_blueprint(["", "sim", "p1"], q_label="", titles={
-            "": f"flight: sitl truth + {n} controllers' tracks and Q-values, F = {fmt(f_fly)}",
+            "": f"flight: {truth_label} + {n} controllers' tracks and Q-values, F = {fmt(f_fly)}",
             "sim": f"simulator: greedy N={n} {reward} policy, F = {fmt(f_sim)}",
             "p1": f"P1: optimum, known trajectories, F = {fmt(res.per_episode_f)}"})

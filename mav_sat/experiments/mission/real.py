@@ -307,7 +307,8 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
         ns.close()
     wall = time.monotonic() - wall0
     if rec_parts and cfg.record:
-        _record_sim_and_p1(cfg, policy, episodes, truth, work / "rrd" / "zz_sim_p1.rrd", rid)
+        _record_sim_and_p1(cfg, policy, episodes, truth, work / "rrd" / "zz_sim_p1.rrd", rid,
+                           truth_label=f"truth from the {cfg.stack} autopilots' reports")
         from mav_sat.viz import merge_recordings
 
         merge_recordings([p for p in rec_parts if p.exists()] + [work / "rrd" / "zz_sim_p1.rrd"], cfg.record)
