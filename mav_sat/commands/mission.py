@@ -129,8 +129,8 @@ def _run_firmware(args: argparse.Namespace) -> int:
     if args.instance_base < 0:
         raise UsageError(f"--instance-base must be >= 0, got {args.instance_base}")
     if args.autopilot == "px4-sih" and args.instance_base + args.vehicles - 1 > 9:
-        raise UsageError(f"--instance-base {args.instance_base} with {args.vehicles} vehicles: PX4's start script sends "
-                         "the companion link of every instance above 9 to one UDP port (14549); PX4 teams need "
+        raise UsageError(f"--instance-base {args.instance_base} with {args.vehicles} vehicles: PX4's start script "
+                         "sends the companion link of every instance above 9 to one UDP port (14549); PX4 teams need "
                          "instances 0..9")
     for name in ("signing_key", "controller_signing_key", "port_base"):
         if getattr(args, name):
