@@ -138,7 +138,7 @@ def test_a_controller_flies_a_policy_of_its_own_scenario_and_refuses_another_tea
 
 
 def test_the_mission_tells_the_sitl_the_policys_scenario():
-    from mav_sat.experiments.mission import _sitl_scenario_args
+    from mav_sat.experiments.mission.fake import _sitl_scenario_args
 
     paper = Scenario()
     assert _sitl_scenario_args(paper, paper) == []
