@@ -16,13 +16,14 @@ import json
 import logging
 import signal
 import sys
+import traceback
 from collections.abc import Sequence
 from typing import Any
 
 from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
-from mav_sat.learning.episodes import EpisodesFileError, load_episodes_file, sample_episodes
+from mav_sat.errors import UsageError, UserError, user_values
+from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
-from mav_sat.viz import VizUnavailable
 from mav_sat.viz.options import add_recording_args, options_from_args, start
 from sitl.config import SitlConfig, parse_blackout, parse_fault
 
@@ -72,7 +73,7 @@ def _instances(text: str) -> tuple[int, ...]:
     try:
         return tuple(int(t) for t in text.split(",") if t.strip())
     except ValueError:
-        raise ValueError(f"--instances must be comma-separated numbers, got {text!r}") from None
+        raise UsageError(f"--instances must be comma-separated numbers, got {text!r}") from None
 
 
 def _homes(text: str) -> list[tuple[float, float]] | None:
@@ -81,7 +82,7 @@ def _homes(text: str) -> list[tuple[float, float]] | None:
     try:
         return [(float(a), float(b)) for a, b in (item.split(",") for item in text.split())]
     except ValueError:
-        raise ValueError(f"--homes must be 'X,Y X,Y ...' (m), got {text!r}") from None
+        raise UsageError(f"--homes must be 'X,Y X,Y ...' (m), got {text!r}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -91,39 +92,41 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sitl.realworld import Autopilots, RealWorld
 
     try:
+        return _run(args, Autopilots, RealWorld)
+    except (UserError, OSError) as exc:
+        if args.verbose:
+            traceback.print_exc()
+        print(f"sitl.realworld: error: {' '.join(str(exc).split()) or type(exc).__name__}", file=sys.stderr)
+        return 2 if isinstance(exc, UserError) else 1
+    except Exception as exc:  # a bug: say where it came from, always
+        traceback.print_exc()
+        print(f"sitl.realworld: internal error (a bug, not your input; please report it with the traceback "
+              f"above): {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace, Autopilots: Any, RealWorld: Any) -> int:  # noqa: N803 (classes)
+    with user_values():  # the options' values: a refusal is the user's to fix
         faults = tuple(parse_fault(t) for t in args.fault)
         for kind, _, _ in faults:
             if kind not in ("ranging", "swarm"):
-                raise ValueError(f"--fault {kind}: around real autopilots only the ranging and swarm links "
+                raise UsageError(f"--fault {kind}: around real autopilots only the ranging and swarm links "
                                  "are the world's")
         cfg = SitlConfig(autopilot=STACK_PERSONA[args.stack], faults=faults,
                          sensor_blackouts=tuple(parse_blackout(t) for t in args.sensor_blackout),
                          **overrides_from_args(args, args._names))
         aps = Autopilots(args.stack, _instances(args.instances), args.speed_factor, args.gcs_port)
         if args.episodes is not None and cfg.episodes_file:
-            raise ValueError("give either --episodes-file or --episodes/--seed, not both")
+            raise UsageError("give either --episodes-file or --episodes/--seed, not both")
         scenario = Scenario(n_agents=cfg.vehicles, n_targets=cfg.targets)
-        episodes = (load_episodes_file(cfg.episodes_file, scenario) if cfg.episodes_file
-                    else sample_episodes(scenario, cfg.episodes, cfg.seed))
-    except (ValueError, EpisodesFileError) as exc:
-        print(f"sitl.realworld: error: {exc}", file=sys.stderr)
-        return 2
+    episodes = (load_episodes_file(cfg.episodes_file, scenario) if cfg.episodes_file  # EpisodesFileError: a UserError
+                else sample_episodes(scenario, cfg.episodes, cfg.seed))
     with contextlib.ExitStack() as stack:
         truth = stack.enter_context(open(cfg.truth, "w", encoding="utf-8")) if cfg.truth else None
-        try:
+        with user_values():  # the world's refusals of its options (homes, ports)
             world = RealWorld(cfg, aps, scenario, episodes, truth, args.ranging_port_base, _homes(args.homes))
-        except ValueError as exc:
-            print(f"sitl.realworld: error: {exc}", file=sys.stderr)
-            return 2
-        except OSError as exc:
-            print(f"sitl.realworld: error: {exc}", file=sys.stderr)
-            return 1
         stack.callback(world.close)
-        try:
-            recorder = start(options_from_args(args))
-        except (ValueError, VizUnavailable) as exc:
-            print(f"sitl.realworld: error: {exc}", file=sys.stderr)
-            return 2
+        recorder = start(options_from_args(args))  # UsageError / VizUnavailable: UserErrors
         if recorder is not None:
             world.world.recorder = recorder
             stack.callback(recorder.close)

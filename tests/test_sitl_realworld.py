@@ -83,3 +83,16 @@ def test_bad_arguments_give_one_line_and_exit_2(argv, says, capsys):
     assert main([*argv, "--episodes", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0], err
+
+
+@pytest.mark.parametrize("exc", [ValueError("a bug's message"), KeyError("k")])
+def test_a_bug_in_the_world_prints_its_traceback_and_exits_1(monkeypatch, capsys, exc):
+    import sitl.realworld_cli as cli
+
+    def broken(*_a, **_k):
+        raise exc
+
+    monkeypatch.setattr(cli, "sample_episodes", broken)
+    assert main(["--stack", "arducopter", "--instances", "1", "--vehicles", "1", "--episodes", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "internal error" in err, err
