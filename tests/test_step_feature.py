@@ -121,12 +121,19 @@ def test_a_step_policy_without_its_step_stays_and_counts_an_error():
         pol.act(0, np.array([[20.0, 20.0], [30.0, 30.0]]), np.zeros((0, 2)), np.zeros(0, bool))
 
 
+#: A fake vehicle that arrives within a step (see sitl.config: the defaults are PX4's controller).
+STIFF_VEHICLE = ("--position-gain-1-s", "20", "--max-accel-m-s2", "100", "--max-jerk-m-s3", "100000",
+                 "--velocity-time-constant-s", "0.02", "--max-speed-m-s", "30")
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(600)
 def test_a_step_policy_flies_the_simulators_path_through_the_controller(tmp_path):
     """The controller's decision k uses the state of step k - 1 (protocol -> DecisionMaker): one
     vehicle of a step policy flies, on the fake, the simulator's path until the first detection
-    (its state is then its own cell and the step only; the fake arrives on its cell)."""
+    (its state is then its own cell and the step only). The fake's vehicles are made stiff here so
+    that they arrive on each cell within the step (by default they lag one decision, as real
+    firmware does, which would hide the step offset this test is about)."""
     from mav_sat.experiments.mission import MissionConfig, run_mission
     from sitl.testing import port_block
 
@@ -157,7 +164,7 @@ def test_a_step_policy_flies_the_simulators_path_through_the_controller(tmp_path
     save_episodes_file(ep_file, sample_episodes(sc, 1, 3))
     res = run_mission(MissionConfig(vehicles=1, policy=str(path), episodes=None, seed=None,
                                     episodes_file=str(ep_file), speedup=5.0, port_base=port_block().offboard_base,
-                                    workdir=str(tmp_path / "m")))
+                                    workdir=str(tmp_path / "m"), extra_sitl_args=STIFF_VEHICLE))
     assert res["episodes_flown"] == 1
     steps = [json.loads(ln) for ln in (tmp_path / "m" / "truth.jsonl").read_text().splitlines()
              if ln.startswith('{"type":"step"')]
