@@ -148,7 +148,10 @@ def test_heartbeat_loss_holds_then_rtl(tmp_path, n1_policy):
         listening = wait_udp_bound(p.offboard_base, 120, give_up=lambda: fly.poll() is not None)
         assert listening or udp_port_bound(p.offboard_base) is None, (tmp_path / "fly.log").read_text()[-2000:]
         sitl = SitlProcess(["--vehicles", "1", "--speedup", "10", "--episodes", "30", "--seed", "3",
-                            "--kill-heartbeat", "0@120"], ports=p, log_path=tmp_path / "sitl.log")
+                            "--kill-heartbeat", "0@120",
+                            # the fault under test is the heartbeat's: a controller starved for a
+                            # second of wall time on a busy host must not trip offboard loss first
+                            "--setpoint-timeout-s", "5"], ports=p, log_path=tmp_path / "sitl.log")
         deadline = time.monotonic() + 90
         text = ""
         while time.monotonic() < deadline and "failsafe_rtl" not in text:
