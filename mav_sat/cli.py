@@ -14,12 +14,11 @@ import argparse
 import importlib
 import logging
 import sys
-import traceback
 from collections.abc import Sequence
 
 from mav_sat import __version__
 from mav_sat._util.cli_options import HelpFormatter, attach_negative_values
-from mav_sat.errors import UserError
+from mav_sat.errors import UserError, run_command
 
 __all__ = ["COMMANDS", "UserError", "build_parser", "main", "parse_args"]
 
@@ -76,25 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    try:
-        return int(args._run(args) or 0)
-    except (UserError, OSError) as exc:
-        if args.verbose:
-            traceback.print_exc()
-        print(f"mav-sat {args.command}: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"mav-sat {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # a bug: say where it came from, always
-        traceback.print_exc()
-        print(f"mav-sat {args.command}: internal error (a bug, not your input; please report it with "
-              f"the traceback above): {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
-        return 1
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
+    return run_command(f"mav-sat {args.command}", args.verbose, lambda: args._run(args))
 
 
 if __name__ == "__main__":

@@ -11,10 +11,12 @@ Standard library only; every module may import this one.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import sys
+import traceback
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-__all__ = ["UserError", "UsageError", "ConfigError", "SigningKeyError", "user_values"]
+__all__ = ["UserError", "UsageError", "ConfigError", "SigningKeyError", "user_values", "run_command", "one_line"]
 
 
 class UserError(Exception):
@@ -48,3 +50,30 @@ def user_values(what: str = "") -> Iterator[None]:
         raise
     except ValueError as exc:
         raise ConfigError(f"{what}: {exc}" if what else str(exc)) from exc
+
+
+def one_line(exc: BaseException) -> str:
+    """The exception's message on one line (its type's name when it has none)."""
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def run_command(prog: str, verbose: int, fn: Callable[[], int | None], os_error_exit: int = 2) -> int:
+    """``fn()``'s exit code, with the command-line rules for what it raises: a :class:`UserError`
+    (or an ``OSError``: a file or port the user named) is one line ``PROG: error: ...`` and exit 2
+    (``os_error_exit`` for an ``OSError``), with the traceback only when ``verbose``; Ctrl-C is
+    ``PROG: interrupted`` and 130; anything else is a bug: its traceback, always, and exit 1."""
+    try:
+        return int(fn() or 0)
+    except (UserError, OSError) as exc:
+        if verbose:
+            traceback.print_exc()
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return 2 if isinstance(exc, UserError) else os_error_exit
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: say where it came from, always
+        traceback.print_exc()
+        print(f"{prog}: internal error (a bug, not your input; please report it with the traceback "
+              f"above): {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
+        return 1

@@ -18,12 +18,11 @@ import json
 import logging
 import signal
 import sys
-import traceback
 from collections.abc import Sequence
 from typing import Any
 
 from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
-from mav_sat.errors import UsageError, UserError, user_values
+from mav_sat.errors import UsageError, one_line, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.viz.options import add_recording_args, options_from_args, start
@@ -94,22 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(attach_negative_values(_speedup_max_alias(sys.argv[1:] if argv is None else argv)))
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        return _run(args)
-    except (UserError, OSError) as exc:
-        if args.verbose:
-            traceback.print_exc()
-        print(f"mav-sat-sitl: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # a bug: say where it came from, always
-        traceback.print_exc()
-        print(f"mav-sat-sitl: internal error (a bug, not your input; please report it with the traceback "
-              f"above): {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
-        return 1
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
+    return run_command("mav-sat-sitl", args.verbose, lambda: _run(args))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -131,7 +115,7 @@ def _run(args: argparse.Namespace) -> int:
         try:
             sim = Sitl(cfg, scenario, episodes, truth)
         except OSError as exc:  # a port in use: one line, exit 1 (see the module docstring)
-            print(f"mav-sat-sitl: error: {_one_line(exc)}", file=sys.stderr)
+            print(f"mav-sat-sitl: error: {one_line(exc)}", file=sys.stderr)
             return 1
         stack.callback(sim.close)
         recorder = start(options_from_args(args))  # UsageError / VizUnavailable: UserErrors

@@ -16,12 +16,11 @@ import json
 import logging
 import signal
 import sys
-import traceback
 from collections.abc import Sequence
 from typing import Any
 
 from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
-from mav_sat.errors import UsageError, UserError, user_values
+from mav_sat.errors import UsageError, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.viz.options import add_recording_args, options_from_args, start
@@ -91,18 +90,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from sitl.realworld import Autopilots, RealWorld
 
-    try:
-        return _run(args, Autopilots, RealWorld)
-    except (UserError, OSError) as exc:
-        if args.verbose:
-            traceback.print_exc()
-        print(f"sitl.realworld: error: {' '.join(str(exc).split()) or type(exc).__name__}", file=sys.stderr)
-        return 2 if isinstance(exc, UserError) else 1
-    except Exception as exc:  # a bug: say where it came from, always
-        traceback.print_exc()
-        print(f"sitl.realworld: internal error (a bug, not your input; please report it with the traceback "
-              f"above): {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+    # a socket that cannot be bound is exit 1 (module docstring)
+    return run_command("sitl.realworld", args.verbose, lambda: _run(args, Autopilots, RealWorld), os_error_exit=1)
 
 
 def _run(args: argparse.Namespace, Autopilots: Any, RealWorld: Any) -> int:  # noqa: N803 (classes)
