@@ -96,6 +96,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_command("mav-sat-sitl", args.verbose, lambda: _run(args))
 
 
+def record_and_stop_on_signals(stack: contextlib.ExitStack, args: argparse.Namespace, runner: Any) -> None:
+    """Attach the flight recording the options ask for to ``runner.world`` and make SIGINT /
+    SIGTERM call ``runner.stop``; both undone by ``stack`` (shared by ``python -m sitl`` and
+    ``python -m sitl.realworld``)."""
+    recorder = start(options_from_args(args))  # UsageError / VizUnavailable: UserErrors
+    if recorder is not None:
+        runner.world.recorder = recorder
+        stack.callback(recorder.close)
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        runner.stop(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stack.callback(lambda: [signal.signal(s, h) for s, h in old.items()])
+
+
 def _run(args: argparse.Namespace) -> int:
     with user_values():  # the options' values: a refusal is the user's to fix
         cfg = config_from_args(args)
@@ -118,16 +134,7 @@ def _run(args: argparse.Namespace) -> int:
             print(f"mav-sat-sitl: error: {one_line(exc)}", file=sys.stderr)
             return 1
         stack.callback(sim.close)
-        recorder = start(options_from_args(args))  # UsageError / VizUnavailable: UserErrors
-        if recorder is not None:
-            sim.world.recorder = recorder
-            stack.callback(recorder.close)
-
-        def on_signal(signum: int, _frame: Any) -> None:
-            sim.stop(signal.Signals(signum).name)
-
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        stack.callback(lambda: [signal.signal(s, h) for s, h in old.items()])
+        record_and_stop_on_signals(stack, args, sim)
         log.info("sitl: %d %s vehicle(s), speedup %s, %d episode(s)", cfg.vehicles, cfg.autopilot,
                  cfg.speedup, len(episodes))
         sim.run()

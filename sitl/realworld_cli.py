@@ -14,7 +14,6 @@ import argparse
 import contextlib
 import json
 import logging
-import signal
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -23,7 +22,8 @@ from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, atta
 from mav_sat.errors import UsageError, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
-from mav_sat.viz.options import add_recording_args, options_from_args, start
+from mav_sat.viz.options import add_recording_args
+from sitl.__main__ import record_and_stop_on_signals
 from sitl.config import SitlConfig, parse_blackout, parse_fault
 
 log = logging.getLogger("sitl.realworld")
@@ -115,16 +115,7 @@ def _run(args: argparse.Namespace, Autopilots: Any, RealWorld: Any) -> int:  # n
         with user_values():  # the world's refusals of its options (homes, ports)
             world = RealWorld(cfg, aps, scenario, episodes, truth, args.ranging_port_base, _homes(args.homes))
         stack.callback(world.close)
-        recorder = start(options_from_args(args))  # UsageError / VizUnavailable: UserErrors
-        if recorder is not None:
-            world.world.recorder = recorder
-            stack.callback(recorder.close)
-
-        def on_signal(signum: int, _frame: Any) -> None:
-            world.stop(signal.Signals(signum).name)
-
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        stack.callback(lambda: [signal.signal(s, h) for s, h in old.items()])
+        record_and_stop_on_signals(stack, args, world)
         world.run()
         summary = world.summary()
     if cfg.json:
