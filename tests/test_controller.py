@@ -782,3 +782,25 @@ def test_a_signal_during_take_off_lands_where_it_is_without_a_setpoint(policy):
     ctl.take_control()
     assert "land" in link.commands and link.sent_global == [], link.sent_global
     assert ctl.phase == Phase.DONE
+
+
+def test_a_loop_pause_is_measured_and_logged(policy, monkeypatch, caplog):
+    """No setpoint goes out while the loop is paused (PX4 leaves offboard after 1 s without one):
+    the longest pause is in the summary and one of 0.5 s or more is logged. Wall time is the
+    test's: time.monotonic is stepped by hand."""
+    import mav_sat.onboard.controller.loop as loop_mod
+
+    ctl, link = _controller(policy)
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
+    wall = [1000.0]
+    monkeypatch.setattr(loop_mod.time, "monotonic", lambda: wall[0])
+    ctl.step()
+    wall[0] += 0.2
+    ctl.step()
+    assert ctl.summary()["max_loop_pause_ms"] == 200 and ctl.summary()["loop_pauses"] == 0
+    wall[0] += 0.7
+    with caplog.at_level("WARNING"):
+        ctl.step()
+    s = ctl.summary()
+    assert s["max_loop_pause_ms"] == 700 and s["loop_pauses"] == 1
+    assert "the loop paused 0.70 s" in caplog.text

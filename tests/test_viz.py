@@ -266,6 +266,21 @@ def test_decision_hook_records_every_decision(tmp_path):
     assert {"/map/tracks/uav_0/1/cov", "/map/tracks/uav_0/2/cov", "/decisions/uav_0/q"} <= data.entity_paths
 
 
+def test_warm_up_leaves_nothing_in_the_recording(tmp_path):
+    """The controller warms its recorder up before the flight (the first use of each archetype is
+    slow); the warm-up's decisions and events go to a throwaway stream, never to the flight's."""
+    rec = start(RecordingOptions(save_path=tmp_path / "warm.rrd"))
+    with rec:
+        rec.warm_up()
+        rec.log_decision(1, 5.0, 7, [25, 25], "+x1", np.zeros(9), [26, 25], action_index=3)
+    verify_recording(tmp_path / "warm.rrd")
+    data = read_recording(tmp_path / "warm.rrd")
+    assert not any("uav_0" in p for p in data.entity_paths), sorted(data.entity_paths)
+    assert not any("events" in p for p in data.entity_paths), sorted(data.entity_paths)
+    steps, action = data.series("/decisions/uav_1/action", SCALAR)
+    assert steps.tolist() == [7] and action.tolist() == [3]
+
+
 def test_covariance_ellipse_is_the_95_percent_contour():
     cov = np.array([[4.0, 1.5], [1.5, 1.0]])
     pts = covariance_ellipse_xy([3.0, -2.0], cov)

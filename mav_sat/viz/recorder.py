@@ -104,6 +104,27 @@ class Recorder:
         finally:
             self.stream.disconnect()
 
+    def warm_up(self) -> None:
+        """Run the controller's hooks once into a throwaway in-memory stream, before the flight.
+
+        The first use of each rerun archetype costs ~140 ms of CPU (lazy imports, Arrow types;
+        tools/bench_decision_hook.py measures it); in the flight's first decision that pause
+        falls between two setpoints, and on a starved host it grew past PX4's 1 s offboard-loss
+        time. Nothing reaches this recorder's sinks.
+        """
+        rr = self._rr
+        stream = rr.RecordingStream(application_id="mav_sat_warm_up")
+        stream.memory_recording()
+        scratch = Recorder(stream, label=self.label, send_blueprints=False)
+        try:
+            scratch.log_event("episode", "warm-up", t_s=0.0, step=0, agent_id=0)
+            scratch.log_decision(0, 0.0, 0, (0.0, 0.0), "stay", np.zeros(2), (0.0, 1.0, 10.0),
+                                 tracks=[(1, (0.0, 0.0), np.eye(2))], events=[("geofence", "warm-up")],
+                                 action_index=0, k=1)
+            scratch.log_decision(0, 1.0, 1, (0.0, 0.0), "stay", np.zeros(2), (0.0, 1.0, 10.0), action_index=0, k=2)
+        finally:
+            stream.disconnect()
+
     # -- helpers ----------------------------------------------------------------------------
     def _lab(self, label: str | None) -> str:
         return self.label if label is None else label

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections import Counter
 from typing import Any
 
@@ -62,6 +63,9 @@ __all__ = ["FlightController", "PEER_POINT_COV", "Phase", "parse_origin", "place
 
 #: At the start cell when within this horizontally and in altitude (m).
 AT_START_TOL_M = 0.3
+#: A pause of the loop this long (wall s) while commanding is logged: no setpoint went out in it,
+#: and PX4 leaves offboard after COM_OF_LOSS_T (1 s by default) without one.
+LOOP_PAUSE_WARN_S = 0.5
 
 
 class FlightController:
@@ -81,6 +85,8 @@ class FlightController:
                  recorder: Any = None) -> None:
         self.cfg = cfg
         self.recorder = recorder
+        if recorder is not None:
+            recorder.warm_up()  # the first use of each archetype is slow: before the flight, not in it
         self.policy = policy
         self.sc = policy.scenario
         self.link = link
@@ -122,6 +128,7 @@ class FlightController:
         #: previous decision to the autopilot's reported position (m, horizontal)
         self.arrival_errors_m: list[float] = []
         self.episodes_flown: list[int] = []
+        self._step_wall_s: float | None = None  # time.monotonic() at the start of the last step
 
     # -- state kept by the parts ----------------------------------------------------------------
     @property
@@ -258,6 +265,7 @@ class FlightController:
     def step(self) -> None:
         """One loop iteration (public for tests)."""
         cfg = self.cfg
+        self._note_loop_pause()
         self.pump(0.01)
         reactions.check_failsafe(self)
         if self.phase == Phase.DONE or self.check_mode():
@@ -285,6 +293,21 @@ class FlightController:
         if self.phase == Phase.EPISODE:
             protocol.episode_step(self)
         self.setpoints.stream(self.io.ap_now())
+
+    def _note_loop_pause(self) -> None:
+        """The longest wall time between two steps (``max_loop_pause_ms``): no setpoint goes out
+        in it; one of ``LOOP_PAUSE_WARN_S`` or more while commanding is logged."""
+        now = time.monotonic()
+        last, self._step_wall_s = self._step_wall_s, now
+        if last is None:
+            return
+        pause_ms = int(round((now - last) * 1000.0))
+        self.stats["max_loop_pause_ms"] = max(self.stats["max_loop_pause_ms"], pause_ms)
+        if pause_ms >= LOOP_PAUSE_WARN_S * 1000.0 and self.setpoints.enabled:
+            self.stats["loop_pauses"] += 1
+            log.warning("vehicle %d: the loop paused %.2f s (phase %s, decision k=%d): no setpoint went out "
+                        "in it (a starved host?)", self.cfg.sysid, pause_ms / 1000.0, self.phase.value,
+                        self.clock.k_next)
 
     def at_start(self, here: tuple[float, float, float]) -> bool:
         """At the start cell and the flight altitude (``here``: area frame, m)."""
@@ -331,6 +354,7 @@ class FlightController:
             "autopilot_sysid": self.link.state.sysid, "flight_altitude_m": self.cfg.flight_altitude_m,
             "peer_distance_holds": st["peer_distance_holds"], "land_commands": st["land_commands"],
             "failsafe_commands": st["failsafe_commands"], "arm_refusals": st["arm_refusals"],
+            "max_loop_pause_ms": st["max_loop_pause_ms"], "loop_pauses": st["loop_pauses"],
         }
 
     @property
