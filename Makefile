@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/mav-sat demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check mav_sat sitl tests tools
