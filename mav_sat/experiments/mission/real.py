@@ -78,6 +78,13 @@ class FirmwareMissionConfig:
             retakes the lattice cell from the lagging position on most moves and the team's
             path leaves the policy's; 5 m keeps the commanded path (a vehicle farther than that
             from its cell is still re-snapped).
+        scan_wait_s, report_wait_s: the controllers' ``--scan-wait-s`` / ``--report-wait-s``.
+            The controller's defaults (0.04 s, 0.1 s) suit the fake, whose sped-up clock makes
+            them a few wall milliseconds; at speed factor 1 beside four autopilots on two cores
+            the world's scan of a decision time missed 0.04 s on 4-21 % of PX4 SIH decisions
+            (results/mission_firmware.json of 6c2abc0), and a link delay of 100 ms (the fault
+            set) missed it on every one: a LiDAR driver on a companion computer has tens of ms
+            of latency as well.
         autopilot_params: parameters set on every autopilot at start (PX4 ``PX4_PARAM_*``,
             ArduCopter an extra defaults file); none by default (the firmware's defaults).
         faults: faults the world applies (range noise/dropout/false returns; loss, delay, dup,
@@ -99,6 +106,8 @@ class FirmwareMissionConfig:
     alt_layer_m: float = 3.0
     ready_tol_m: float = 1.0
     resnap_dist_m: float = 5.0
+    scan_wait_s: float = 0.15
+    report_wait_s: float = 0.25
     autopilot_params: tuple[tuple[str, float], ...] = ()
     faults: Faults = field(default_factory=Faults)
     workdir: str | None = None
@@ -234,7 +243,8 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
                 "--swarm", f"udpin:127.0.0.1:{SWARM_PORT_BASE + i}",
                 "--ranging", f"udpin:127.0.0.1:{RANGING_PORT_BASE + i}",
                 "--vehicles", str(n), "--targets", str(sc.n_targets), f"--area-origin={origin_arg}",
-                "--alt-layer-m", str(cfg.alt_layer_m), "--resnap-dist-m", str(cfg.resnap_dist_m), "--json",
+                "--alt-layer-m", str(cfg.alt_layer_m), "--resnap-dist-m", str(cfg.resnap_dist_m),
+                "--scan-wait-s", str(cfg.scan_wait_s), "--report-wait-s", str(cfg.report_wait_s), "--json",
                 *cfg.extra_fly_args, *rec_args.get(f"uav_{i}", [])]
 
     n_ep = len(episodes)
