@@ -804,3 +804,39 @@ def test_a_loop_pause_is_measured_and_logged(policy, monkeypatch, caplog):
     s = ctl.summary()
     assert s["max_loop_pause_ms"] == 700 and s["loop_pauses"] == 1
     assert "the loop paused 0.70 s" in caplog.text
+
+
+def test_the_state_puts_peers_on_the_cells_they_reported_not_where_they_lag(policy):
+    """Real firmware flies about one decision behind its cell: a peer's reported position is
+    metres short of the cell the simulator (and so the policy's training) has it on. The
+    decision takes each peer's cell from its report of that decision, where one came."""
+    from mav_sat.onboard.link.base import Scan
+
+    own = np.array([[25.0, 25.0]])
+    cells = {2: (25.0, 28.0), 3: (22.0, 25.0), 4: (28.0, 25.0)}
+    none = (np.zeros((0, 2)), np.zeros(0, bool))
+    want = policy.act(0, np.vstack([own, list(cells.values())]), *none)
+    lagging = None  # peers a fraction of the way from the start to their cells, where that decides otherwise
+    for f in np.linspace(0.2, 0.8, 13):
+        phys = {s: (25.0 + f * (c[0] - 25.0), 25.0 + f * (c[1] - 25.0)) for s, c in cells.items()}
+        snapped = np.array([[round(x), round(y)] for x, y in phys.values()], dtype=float)
+        if policy.act(0, np.vstack([own, snapped]), *none) != want:
+            lagging = phys
+            break
+    assert lagging is not None, "no lag changes this decision: the case does not test anything"
+
+    ctl, link = _controller(policy, start="now")
+    _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
+    ctl.phase = Phase.READY
+    ctl._on_announcement("EP_START", 0, 100.0)
+    key = report_key(0, 1)
+    for s, (x, y) in lagging.items():
+        ctl.peers.update_position(s, (x, y, 13.0), 99.9)
+        ctl.peers.add_cell(s, *cells[s])
+        ctl.peers.mark(s, key, 99.9)
+    link.state.time_s = 100.0
+    link.events = [Scan(100.0, np.zeros((0, 2)))]
+    ctl.step()
+    assert ctl.stats["steps_flown"] == 1
+    dx, dy = policy.scenario.action_deltas_m[want]
+    assert ctl.lattice.cell == (25.0 + dx, 25.0 + dy)

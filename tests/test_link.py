@@ -17,6 +17,34 @@ from mav_sat.onboard.link.pymavlink_link import PymavlinkLink, mavlink2_connecti
 from mav_sat.onboard.swarm import PeerTable, SwarmLink, icao_address
 from sitl.testing import free_udp_port
 
+
+def test_a_peers_lattice_cell_comes_with_its_report_and_stands_for_it_in_the_state():
+    """Two real swarm links: the sender's report of decision 1003 carries its lattice cell
+    (POSITION_TARGET_GLOBAL_INT before the marker); the receiver's state position of that peer
+    is the cell for that decision, and where it really is (GLOBAL_POSITION_INT) for any other."""
+    port_a = free_udp_port()
+    place = placement_for_home(47.397742, 8.545594, 488.0, (25.0, 25.0))
+    table = PeerTable(own_sysid=1, n_agents=2, stale_s=2.0)
+    rx = SwarmLink(f"udpin:127.0.0.1:{port_a}", 1, table, place)
+    tx = SwarmLink(f"udpout:127.0.0.1:{port_a}", 2, PeerTable(own_sysid=2, n_agents=2), place)
+    try:
+        lat, lon, _ = place.area_to_geodetic(26.8, 27.3, 0.0)  # one decision behind its cell
+        tx.send_position(float(lat), float(lon), 498.0, 10.0, (0.0, 0.0, 0.0), 5000, None)
+        tx.send_reports([], 1003, 5000, cell=(28.0, 28.0, 13.0))
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and 1003 not in table.peers[2].reports:
+            rx.poll(5.0, 0.05)
+        assert tx.sent["POSITION_TARGET_GLOBAL_INT"] == 1 and rx.received["POSITION_TARGET_GLOBAL_INT"] == 1
+        cx, cy = table.state_positions(1003, 5.0)[2]
+        assert abs(cx - 28.0) < 0.01 and abs(cy - 28.0) < 0.01
+        x, y = table.state_positions(1004, 5.0)[2]  # no cell for that decision: where it is
+        assert abs(x - 26.8) < 0.01 and abs(y - 27.3) < 0.01
+        assert table.state_positions(1003, 9.0) == {}  # a peer gone silent is in no state
+    finally:
+        tx.close()
+        rx.close()
+
+
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 

@@ -12,7 +12,11 @@ What comes over the swarm link (a mesh radio, or the sitl's hub on loopback):
   track (emitter type UAV; ICAO address ``sysid << 16 | track_id & 0xFFFF``; lat/lon of the
   estimate; horizontal velocity and heading; no altitude: the ranging sensor is 2-D, so
   ``ADSB_FLAGS_VALID_ALTITUDE`` is clear), then a ``NAMED_VALUE_INT "MS_RPT"`` whose value
-  ``episode * 1000 + k`` says "my reports for decision k are complete".
+  ``episode * 1000 + k`` says "my reports for decision k are complete"; just before the marker,
+  one ``POSITION_TARGET_GLOBAL_INT`` (time of the decision, lat/lon of the cell, altitude above
+  home) with the sender's lattice cell: the position the policies' state gives that vehicle at
+  decision k (the simulator's), while its ``GLOBAL_POSITION_INT`` says where it really is (on
+  real firmware about one decision behind, and never exactly on the cell).
 
 :class:`PeerTable` is the logic (no sockets; unit-tested): it stamps everything with the
 receiver's own autopilot time on arrival (peers' clocks are not trusted), so a sped-up sitl
@@ -37,7 +41,12 @@ from typing import Any
 import numpy as np
 
 from mav_sat.onboard.frames import AreaPlacement
-from mav_sat.onboard.link.pymavlink_link import mavlink2_connection, read_messages
+from mav_sat.onboard.link.pymavlink_link import (
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    POSITION_ONLY_MASK,
+    mavlink2_connection,
+    read_messages,
+)
 from mav_sat.onboard.link.validate import WORLD_COMPONENT_ID
 from mav_sat.onboard.start import TeamCommand, ack_team_command, parse_team_command
 
@@ -78,6 +87,8 @@ class Peer:
         report_key: the decision key of that marker.
         pending: ``(icao, x_m, y_m, time_s)`` reports since its last marker.
         reports: marker key -> the ``(x_m, y_m)`` points it reported for that decision.
+        pending_cell: the lattice cell ``(x_m, y_m)`` sent since its last marker, or None.
+        cells: marker key -> its lattice cell at that decision.
     """
 
     sysid: int
@@ -87,6 +98,8 @@ class Peer:
     report_key: int | None = None
     pending: list[tuple[int, float, float, float]] = field(default_factory=list)
     reports: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
+    pending_cell: tuple[float, float] | None = None
+    cells: dict[int, tuple[float, float]] = field(default_factory=dict)
 
 
 class PeerTable:
@@ -126,18 +139,31 @@ class PeerTable:
         p.pending.append((icao, float(x_m), float(y_m), now_s))
         return True
 
+    def add_cell(self, sysid: int, x_m: float, y_m: float) -> bool:
+        """Peer ``sysid``'s lattice cell for the decision its next marker closes."""
+        p = self.peers.get(sysid)
+        if p is None or not (math.isfinite(x_m) and math.isfinite(y_m)):
+            return False
+        p.pending_cell = (float(x_m), float(y_m))
+        return True
+
     def mark(self, sysid: int, key: int, now_s: float) -> bool:
-        """Peer ``sysid`` finished its reports for decision ``key``."""
+        """Peer ``sysid`` finished its reports (and its cell) for decision ``key``."""
         p = self.peers.get(sysid)
         if p is None:
             return False
         fresh = [(x, y) for _, x, y, t in p.pending if now_s - t <= self.stale_s]
         p.reports[key] = fresh
         p.pending.clear()
+        if p.pending_cell is not None:
+            p.cells[key] = p.pending_cell
+            p.pending_cell = None
         p.report_time_s = now_s
         p.report_key = key
         for old in [k for k in p.reports if k < key - 5]:
             del p.reports[old]
+        for old in [k for k in p.cells if k < key - 5]:
+            del p.cells[old]
         return True
 
     # -- queries ---------------------------------------------------------------------------
@@ -145,6 +171,16 @@ class PeerTable:
         """Positions of peers heard within ``stale_s`` (sysid -> area frame point)."""
         return {s: p.pos_area for s, p in self.peers.items()
                 if p.pos_area is not None and now_s - p.pos_time_s <= self.stale_s}
+
+    def state_positions(self, key: int, now_s: float) -> dict[int, tuple[float, float]]:
+        """Each fresh peer's position for the policy's state at decision ``key`` (sysid ->
+        area ``(x_m, y_m)``): the lattice cell it sent with its report of ``key`` where that
+        came, else where it is (``fresh_positions``)."""
+        out = {s: (p[0], p[1]) for s, p in self.fresh_positions(now_s).items()}
+        for s, p in self.peers.items():
+            if key in p.cells and s in out:
+                out[s] = p.cells[key]
+        return out
 
     def reporting_peers(self, now_s: float) -> set[int]:
         """Peers whose controllers sent a marker within ``3 * stale_s``: those a decision
@@ -287,6 +323,15 @@ class SwarmLink:
             if not self.table.update_position(sysid, (float(x), float(y), alt), now_s):
                 return "non_finite"
             return ""
+        if t == "POSITION_TARGET_GLOBAL_INT":
+            if comp not in POSITION_COMPONENTS:
+                return "wrong_compid"
+            if not (-90e7 <= msg.lat_int <= 90e7 and -180e7 <= msg.lon_int <= 180e7):
+                return "absurd"
+            x, y, _ = self.placement.geodetic_to_area(msg.lat_int / 1e7, msg.lon_int / 1e7, 0.0)
+            if not self.table.add_cell(sysid, float(x), float(y)):
+                return "non_finite"
+            return ""
         if t == "ADSB_VEHICLE":
             if msg.emitter_type != ADSB_EMITTER_TYPE_UAV or not (msg.flags & ADSB_FLAGS_VALID_COORDS):
                 return "adsb_not_a_track"
@@ -311,8 +356,9 @@ class SwarmLink:
         self.sent["GLOBAL_POSITION_INT"] += 1
 
     def send_reports(self, tracks: list[tuple[int, float, float, float, float]], key: int,
-                     time_ms: int) -> None:
-        """One ADSB_VEHICLE per ``(track_id, x_m, y_m, vx_m_s, vy_m_s)``, then the marker."""
+                     time_ms: int, cell: tuple[float, float, float] | None = None) -> None:
+        """One ADSB_VEHICLE per ``(track_id, x_m, y_m, vx_m_s, vy_m_s)``, our lattice ``cell``
+        ``(x_m, y_m, altitude above home m)`` if given, then the marker."""
         for tid, x, y, vx, vy in tracks:
             lat, lon, _ = self.placement.area_to_geodetic(x, y, 0.0)
             speed = math.hypot(vx, vy)
@@ -326,5 +372,12 @@ class SwarmLink:
                 ADSB_ALTITUDE_TYPE_GEOMETRIC, 0, int(round(heading * 100)) % 36000,
                 min(65535, int(round(speed * 100))), 0, callsign, ADSB_EMITTER_TYPE_UAV, 0, flags, 0)
             self.sent["ADSB_VEHICLE"] += 1
+        if cell is not None:
+            lat, lon, _ = self.placement.area_to_geodetic(cell[0], cell[1], 0.0)
+            self.conn.mav.position_target_global_int_send(
+                int(time_ms) & 0xFFFFFFFF, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_MASK,
+                int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), float(cell[2]),
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            self.sent["POSITION_TARGET_GLOBAL_INT"] += 1
         self.conn.mav.named_value_int_send(int(time_ms) & 0xFFFFFFFF, REPORT_NAME.encode("ascii"), int(key))
         self.sent["NAMED_VALUE_INT"] += 1

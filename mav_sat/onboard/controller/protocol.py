@@ -197,8 +197,10 @@ def episode_step(ctl: FlightController) -> None:
             ctl.stats["scan_waits_timed_out"] += 1
         ctl.own_detected = detected_tracks(ctl.tracker, ctl.use_ranging and ctl.last_scan_s >= t_dec - SCAN_MAX_AGE_S,
                                            cfg.detect_tentative)
-        if ctl.swarm is not None:
-            ctl.swarm.send_reports(ctl.own_detected, key, int(round(t_dec * 1000)))
+        if ctl.swarm is not None:  # with our lattice cell: the peers' policies take it as our position
+            cell = ctl.lattice.cell
+            ctl.swarm.send_reports(ctl.own_detected, key, int(round(t_dec * 1000)),
+                                   None if cell is None else (cell[0], cell[1], cfg.flight_altitude_m))
         clock.reported = True
     if ctl.swarm is not None and not ctl.peers.reports_complete(key, now, slow_peers(ctl.peers, clock,
                                                                                        cfg.report_wait_s)):
@@ -255,8 +257,11 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
             ctl.arrival_errors_m.append(math.hypot(actual[0] - tx, actual[1] - ty))
         actual = (actual[0] + ctl.lattice.cell[0] - tx, actual[1] + ctl.lattice.cell[1] - ty)
     cell = ctl.lattice.at_decision(actual)
-    peers = list(ctl.peers.fresh_positions(now).values())
-    peers_xy = [(p[0], p[1]) for p in peers]
+    peers = list(ctl.peers.fresh_positions(now).values())  # where they are: for the separation
+    # where the policy's state puts them: the cells they sent for this decision (on real firmware
+    # a vehicle is about one decision behind its cell and never exactly on it; a peer 0.2 m off a
+    # shared row or column falls in another quadrant of the state than in training)
+    peers_xy = list(ctl.peers.state_positions(key, now).values())
     d = ctl.decider.decide(cell, peers_xy, targets, step=clock.k_next - 1)  # decision k sees step k - 1
     sp = d.setpoint
     # the policy's new cell (boundary cells are legal) unless the decision fell back
