@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ from mav_sat.experiments.sweep import (
     result_path,
     run_tasks,
 )
+from mav_sat.experiments.sweep.backends import exited
 from mav_sat.policy import load_policy
 
 TINY = ["--set", "chunk_episodes=100", "--set", "eval_every=100", "--set", "eval_episodes=20"]
@@ -60,6 +62,36 @@ def always_fails(payload: dict[str, Any]) -> TaskOutput:
 
 def square(payload: dict[str, Any]) -> TaskOutput:
     return TaskOutput(metrics={"value": payload["value"] ** 2})
+
+
+def sleeps(payload: dict[str, Any]) -> TaskOutput:
+    Path(payload["started"]).touch()
+    time.sleep(payload["s"])
+    return TaskOutput(metrics={"value": 0})
+
+
+def test_an_interrupt_stops_the_local_workers_and_their_tasks(tmp_path: Path) -> None:
+    """Ctrl-C in the driver (or an error) ends the tasks in flight: the workers are terminated,
+    not left running (the interpreter's exit then waited for them: a Ctrl-C'd reproduce once
+    hung past the test's 300 s bound). The tasks here would sleep 10 minutes."""
+    backend = LocalBackend(2)
+    procs: list[Any] = []
+    try:
+        with pytest.raises(KeyboardInterrupt), backend:
+            marks = [tmp_path / f"started{i}" for i in range(2)]
+            futs = [backend.submit(sleeps, {"s": 600, "started": str(m)}) for m in marks]
+            deadline = time.monotonic() + 300  # hang bound: the workers start, however busy the host
+            while time.monotonic() < deadline and not all(m.exists() for m in marks):
+                time.sleep(0.05)
+            assert all(m.exists() for m in marks)
+            procs = list(backend._pool._processes.values())  # type: ignore[union-attr]
+            raise KeyboardInterrupt
+        assert len(procs) == 2 and all(exited(p, 30.0) for p in procs)  # stopped: at once, not in 10 minutes
+        assert all(f.done() for f in futs)
+    finally:
+        for p in procs:
+            if not exited(p, 0.0):
+                p.kill()
 
 
 # -- seeds and overrides ---------------------------------------------------------------------

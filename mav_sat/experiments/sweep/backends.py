@@ -37,7 +37,9 @@ from __future__ import annotations
 import concurrent.futures as cf
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
+import signal
 from typing import Any
 
 from mav_sat.errors import UserError
@@ -74,17 +76,24 @@ class LocalBackend:
 
     def _start(self) -> None:
         self._pool = cf.ProcessPoolExecutor(max_workers=self.workers,
-                                            mp_context=multiprocessing.get_context("spawn"))
+                                            mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_ignore_sigint)
 
     def __enter__(self) -> LocalBackend:
         self._start()
         return self
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
-        if self._pool is not None:
-            # on an interrupt or error do not wait for queued tasks; finished ones are stored
-            self._pool.shutdown(wait=exc_type is None, cancel_futures=True)
-            self._pool = None
+        if self._pool is None:
+            return
+        pool, self._pool = self._pool, None
+        if exc_type is None:
+            pool.shutdown(wait=True)
+            return
+        # an interrupt or an error: stop the tasks in flight too (finished ones are stored, a
+        # resume runs the rest). shutdown(wait=False) alone left them running, and the exit of
+        # the interpreter then waited for them (a Ctrl-C'd reproduce once hung for minutes).
+        stop_workers(pool)
 
     def submit(self, fn: TaskFn, payload: dict[str, Any]) -> cf.Future[dict[str, Any]]:
         if self._pool is None:
@@ -93,8 +102,35 @@ class LocalBackend:
 
     def restart(self) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            stop_workers(self._pool)
         self._start()
+
+
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C (SIGINT to the terminal's process group) to the driver, which stops
+    them; a worker killed by it mid-task would break the pool instead."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def stop_workers(pool: cf.ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
+    """Cancel what is queued and terminate the workers (SIGTERM, then SIGKILL after
+    ``timeout_s``). Python 3.14 has ``terminate_workers``; before it the processes are only
+    reachable through the pool's ``_processes``."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        p.terminate()
+    # by the process's sentinel: the pool's own thread may reap it first, after which
+    # is_alive() cannot tell any more
+    for p in procs:
+        if not exited(p, timeout_s):
+            p.kill()
+            exited(p, timeout_s)
+
+
+def exited(proc: Any, timeout_s: float) -> bool:
+    """Whether a multiprocessing process has ended, waiting at most ``timeout_s``."""
+    return bool(multiprocessing.connection.wait([proc.sentinel], timeout_s))
 
 
 class RayBackend:
