@@ -11,6 +11,7 @@ command line. Never imports MAVLink code.
 
 from __future__ import annotations
 
+import math
 import re
 import time
 from pathlib import Path
@@ -123,6 +124,15 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
 
 
 # -- beyond the paper (issue 15): each change on the larger configurations, against P1 --------
+_LN10 = math.log(10.0)
+
+
+def _decay_to(e_folds: float, episodes: int) -> float:
+    """The per-episode decay that shrinks a schedule by ``exp(-e_folds)`` over ``episodes``
+    (the paper's 0.99997 over 100,000 episodes is about 3 e-folds)."""
+    return math.exp(-e_folds / episodes)
+
+
 #: name -> (TrainConfig overrides, TileCoderConfig overrides, method); the method's recipe
 #: (``mav_sat.learning.methods.configs_for``) is built first, the overrides go on top of it.
 BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
@@ -149,6 +159,17 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled, optimistic Q init 5": ({"q_init": 5.0}, {}, "scaled"),
     "scaled + step feature, width 10 steps, 300,000 episodes": ({"episodes": 300_000}, {"step_width": 10.0}, "scaled"),
     "scaled + step feature, width 10 steps, 2^8 rows per tiling": ({}, {"step_width": 10.0, "bits": 8}, "scaled"),
+    # budget scaling (issue 15, N4 M4): decays stretched so they end where the paper's end ...
+    "scaled, 300,000 episodes": ({"episodes": 300_000}, {}, "scaled"),
+    "scaled, 1,000,000 episodes": ({"episodes": 1_000_000}, {}, "scaled"),
+    "scaled, 3,000,000 episodes": ({"episodes": 3_000_000}, {}, "scaled"),
+    "scaled without shaping, 1,000,000 episodes": ({"episodes": 1_000_000, "shaping_per_m": 0.0}, {}, "scaled"),
+    "scaled without shaping, 3,000,000 episodes": ({"episodes": 3_000_000, "shaping_per_m": 0.0}, {}, "scaled"),
+    # ... or with the step size ending 10x lower (alpha_T = 0.2 e^-3 / 10; epsilon as above)
+    "scaled, 1,000,000 episodes, alpha ends 10x lower": (
+        {"episodes": 1_000_000, "alpha_decay": _decay_to(3 + _LN10, 1_000_000)}, {}, "scaled"),
+    "scaled, 3,000,000 episodes, alpha ends 10x lower": (
+        {"episodes": 3_000_000, "alpha_decay": _decay_to(3 + _LN10, 3_000_000)}, {}, "scaled"),
 }
 
 
