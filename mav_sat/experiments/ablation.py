@@ -125,6 +125,8 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
 
 # -- beyond the paper (issue 15): each change on the larger configurations, against P1 --------
 _LN10 = math.log(10.0)
+#: The method name of the hand-written reference rows (``mav_sat.experiments.heuristic``).
+HEURISTIC = "heuristic"
 
 
 def _decay_to(e_folds: float, episodes: int) -> float:
@@ -170,6 +172,11 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
         {"episodes": 1_000_000, "alpha_decay": _decay_to(3 + _LN10, 1_000_000)}, {}, "scaled"),
     "scaled, 3,000,000 episodes, alpha ends 10x lower": (
         {"episodes": 3_000_000, "alpha_decay": _decay_to(3 + _LN10, 3_000_000)}, {}, "scaled"),
+    # not learned: the hand-written reference team with the same sensing (its "train CPU" is the
+    # CPU of flying the evaluation episodes); the overrides are heuristic_scores' arguments
+    "reference heuristic (hand-written, not learned)": ({}, {}, HEURISTIC),
+    "reference heuristic with a rollout of its search rule (not learned)": ({"n_particles": 200, "rollout": True},
+                                                                            {}, HEURISTIC),
 }
 
 
@@ -188,6 +195,8 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     cfg = Config.from_dict(payload["config"])
     sc = cfg.scenario()
     tr, tc, method = payload["train"], payload["coder"], payload["method"]
+    if method == HEURISTIC:
+        return _heuristic_task(payload, cfg)
     train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20, **tr)
     trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
     t0, w0 = time.process_time(), time.perf_counter()
@@ -202,6 +211,25 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
                                "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
                                "episodes": train_cfg.episodes, "policy": payload.get("policy_out")})
+
+
+def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
+    """The hand-written reference team (``mav_sat.experiments.heuristic``, not learned) on the
+    configuration's evaluation episodes; the seed draws its belief's particles."""
+    from mav_sat.experiments.heuristic import heuristic_scores
+    from mav_sat.experiments.scaling import EVAL_SEED as SCALING_EVAL_SEED
+    from mav_sat.learning.episodes import sample_episodes
+
+    sc = cfg.scenario()
+    t0, w0 = time.process_time(), time.perf_counter()
+    f, first = heuristic_scores(sc, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED),
+                                seed=payload["seed"], **payload["train"])
+    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                               "episodes": 0, "policy": None,
+                               "first_detection_mean": float(first.mean()),
+                               "never_detected": float((first > sc.horizon_steps).mean())})
 
 
 def beyond_tasks(names: list[str], configs: list[str], seeds: list[int],

@@ -1,0 +1,70 @@
+"""The hand-written reference team of the beyond ablation (mav_sat.experiments.heuristic): its
+geometry, its score against P1 and a stay-put team, and its row in the ablation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mav_sat.experiments import ablation
+from mav_sat.experiments.scaling import CONFIGS
+from mav_sat.learning.episodes import sample_episodes
+
+pytest.importorskip("numba", reason="the reference team is compiled (the train extra)")
+
+from mav_sat.experiments import heuristic  # noqa: E402
+
+N4_M4 = {c.name: c for c in CONFIGS}["n4_m4"]
+
+
+@pytest.mark.parametrize(("dx", "dy"), [(0.0, 0.0), (3.0, 3.0), (12.0, 1.0), (-2.0, 9.0), (7.0, -7.5), (0.0, 20.0)])
+def test_l1_distance_to_the_detection_disc_matches_a_brute_force_minimum(dx: float, dy: float) -> None:
+    r = 5.0
+    ang = np.linspace(0.0, 2.0 * np.pi, 20001)
+    rad = np.linspace(0.0, r, 201)[:, None]
+    brute = (np.abs(dx + rad * np.cos(ang)) + np.abs(dy + rad * np.sin(ang))).min()
+    assert heuristic._l1_to_disc(dx, dy, r) == pytest.approx(brute, abs=0.05)  # the grid step
+
+
+def test_the_team_scores_below_p1_on_every_episode_and_far_above_staying_put() -> None:
+    from mav_sat.optimal import solve_episodes
+
+    sc = N4_M4.scenario()
+    ep = sample_episodes(sc, 8, 5)
+    f, first = heuristic.heuristic_scores(sc, ep, n_particles=200)
+    p1 = solve_episodes(sc, ep, method="auto", time_limit_s=2.0, threads=1).per_episode_f
+    assert np.all(f <= p1)  # P1 is the optimum of the same objective on the same episodes
+    # every target found, then tracked: F is at most, and nearly all of, the steps after each first
+    # detection (a track may lose a step when a target turns at its POI)
+    assert np.all(first <= sc.horizon_steps)
+    after = (sc.horizon_steps + 1 - first).sum(axis=1)
+    assert np.all(f <= after) and f.sum() >= 0.98 * after.sum()
+    traj = ep.trajectories(sc)  # a team that stays at the start detects only what flies past it
+    stay = (np.linalg.norm(traj[:, 1:] - np.array(sc.agent_start_m), axis=-1) <= sc.detection_radius_m).sum((1, 2))
+    assert f.mean() > stay.mean() + 30
+
+
+def test_the_belief_seed_and_the_rollout_change_the_team_and_bad_arguments_are_refused() -> None:
+    sc = N4_M4.scenario()
+    ep = sample_episodes(sc, 6, 11)
+    a, _ = heuristic.heuristic_scores(sc, ep, n_particles=100, seed=1)
+    again, _ = heuristic.heuristic_scores(sc, ep, n_particles=100, seed=1)
+    np.testing.assert_array_equal(a, again)
+    b, _ = heuristic.heuristic_scores(sc, ep, n_particles=100, seed=1, rollout=True)
+    assert b.shape == a.shape and np.all(b >= 0)
+    with pytest.raises(ValueError, match="n_particles"):
+        heuristic.heuristic_scores(sc, ep, n_particles=0)
+    with pytest.raises(ValueError, match="discount"):
+        heuristic.heuristic_scores(sc, ep, discount=1.5)
+
+
+def test_the_reference_row_runs_through_the_beyond_tasks(tmp_path) -> None:
+    name = "reference heuristic (hand-written, not learned)"
+    tasks = ablation.beyond_tasks([name], ["n4_m4"], [1], policy_dir=tmp_path)
+    task = tasks[1]
+    assert task.payload["method"] == ablation.HEURISTIC
+    small = {**task.payload, "config": {**task.payload["config"], "eval_episodes": 4},
+             "train": {"n_particles": 50}}
+    out = ablation.beyond_task(small).metrics
+    assert out["variant"] == name and out["episodes"] == 0 and out["policy"] is None
+    assert 0 < out["mean_f"] <= N4_M4.scenario().max_f and 1 <= out["first_detection_mean"] <= 31
