@@ -68,3 +68,42 @@ def test_the_reference_row_runs_through_the_beyond_tasks(tmp_path) -> None:
     out = ablation.beyond_task(small).metrics
     assert out["variant"] == name and out["episodes"] == 0 and out["policy"] is None
     assert 0 < out["mean_f"] <= N4_M4.scenario().max_f and 1 <= out["first_detection_mean"] <= 31
+
+
+def test_demonstrations_replay_through_the_training_kernel_exactly() -> None:
+    from mav_sat.experiments.guided import demo_uniforms
+    from mav_sat.learning import qlearning
+    from mav_sat.learning.kernel_args import kernel_args
+    from mav_sat.learning.methods import configs_for
+    from mav_sat.learning.training import Trainer
+
+    sc = N4_M4.scenario()
+    ep = sample_episodes(sc, 12, 3)
+    f, _, act = heuristic.heuristic_flights(sc, ep, n_particles=100)
+    cfg, coder = configs_for("scaled", sc, seed=1)
+    trainer = Trainer(sc, cfg, coder)
+    out = np.empty(len(ep))
+    qlearning.train_chunk(trainer.fresh_state().weights, ep.trajectories(sc), demo_uniforms(sc, act), 0,
+                          *kernel_args(sc, trainer.coder, cfg).train, out)
+    np.testing.assert_array_equal(out, f)  # the kernel flew the team's actions, step for step
+    bad = act.copy()
+    bad[:, :9, 0] = 6  # -x3 nine times from x = 25 m: the ninth leaves the area
+    with pytest.raises(ValueError, match="leaves the area"):
+        demo_uniforms(sc, bad)
+
+
+def test_guided_run_without_demonstrations_is_the_ordinary_run_and_with_them_differs() -> None:
+    from mav_sat.experiments.guided import guided_run
+    from mav_sat.learning.methods import configs_for
+    from mav_sat.learning.training import Trainer
+
+    sc = N4_M4.scenario()
+    cfg, coder = configs_for("scaled", sc, seed=3, episodes=200, chunk_episodes=100, eval_every=200,
+                             eval_episodes=5)
+    plain = Trainer(sc, cfg, coder).run()
+    none = guided_run(Trainer(sc, cfg, coder), demo_fraction=0.0, demo_until=10**9)
+    np.testing.assert_array_equal(none.weights, plain.weights)
+    guided = guided_run(Trainer(sc, cfg, coder), demo_fraction=0.5, demo_until=100, demo_particles=50)
+    assert guided.episodes_done == 200 and not np.array_equal(guided.weights, plain.weights)
+    with pytest.raises(ValueError, match="demo_fraction"):
+        guided_run(Trainer(sc, cfg, coder), demo_fraction=1.5, demo_until=10)

@@ -127,6 +127,8 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
 _LN10 = math.log(10.0)
 #: The method name of the hand-written reference rows (``mav_sat.experiments.heuristic``).
 HEURISTIC = "heuristic"
+#: Training overrides that are ``mav_sat.experiments.guided.guided_run``'s, not TrainConfig's.
+GUIDE_KEYS = ("demo_fraction", "demo_until", "demo_particles")
 
 
 def _decay_to(e_folds: float, episodes: int) -> float:
@@ -177,6 +179,13 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "reference heuristic (hand-written, not learned)": ({}, {}, HEURISTIC),
     "reference heuristic with a rollout of its search rule (not learned)": ({"n_particles": 200, "rollout": True},
                                                                             {}, HEURISTIC),
+    # guided exploration: a share of the training episodes flown by the reference team (off-policy)
+    "scaled, 30 % of episodes flown by the reference team": ({"demo_fraction": 0.3, "demo_until": 10**9},
+                                                              {}, "scaled"),
+    "scaled, the first 20,000 episodes flown by the reference team": ({"demo_fraction": 1.0,
+                                                                       "demo_until": 20_000}, {}, "scaled"),
+    "scaled, 10 % of episodes flown by the reference team": ({"demo_fraction": 0.1, "demo_until": 10**9},
+                                                              {}, "scaled"),
 }
 
 
@@ -197,10 +206,17 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     tr, tc, method = payload["train"], payload["coder"], payload["method"]
     if method == HEURISTIC:
         return _heuristic_task(payload, cfg)
-    train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20, **tr)
+    guide = {k: tr[k] for k in GUIDE_KEYS if k in tr}
+    train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20,
+                                   **{k: v for k, v in tr.items() if k not in GUIDE_KEYS})
     trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
     t0, w0 = time.process_time(), time.perf_counter()
-    state = trainer.run()
+    if guide:  # demonstrations by the hand-written team (mav_sat.experiments.guided)
+        from mav_sat.experiments.guided import guided_run
+
+        state = guided_run(trainer, **guide)
+    else:
+        state = trainer.run()
     cpu, wall = time.process_time() - t0, time.perf_counter() - w0
     policy = trainer.policy(state)
     f = evaluate_policy(policy, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED))

@@ -120,9 +120,10 @@ def _rollout(x: float, y: float, t1: int, ptraj: np.ndarray, alive: np.ndarray, 
 
 def _fly(traj: np.ndarray, ptraj: np.ndarray, n: int, start_x: float, start_y: float, area_x: float,
          area_y: float, deltas: np.ndarray, r0: float, box_x: float, box_y: float, discount: float,
-         rollout: bool, out_f: np.ndarray, out_first: np.ndarray) -> None:
+         rollout: bool, out_f: np.ndarray, out_first: np.ndarray, out_act: np.ndarray) -> None:
     """Fly the team on every episode of ``traj (E, T + 1, M, 2)``; F into ``out_f (E,)``, the first
-    step (1..T) each target is detected into ``out_first (E, M)`` (``T + 1``: never)."""
+    step (1..T) each target is detected into ``out_first (E, M)`` (``T + 1``: never), each pursuer's
+    action at each step into ``out_act (E, T, N)``."""
     m = traj.shape[2]
     horizon = traj.shape[1] - 1
     n_p = ptraj.shape[0]
@@ -254,6 +255,7 @@ def _fly(traj: np.ndarray, ptraj: np.ndarray, n: int, start_x: float, start_y: f
                     if v > best_v:
                         best_v = v
                         best_a = a
+                out_act[e, t, j] = best_a
                 pos[j, 0] += deltas[best_a, 0]
                 pos[j, 1] += deltas[best_a, 1]
         out_f[e] = f_total
@@ -280,14 +282,24 @@ def heuristic_scores(scenario: Scenario, episodes: Episodes, n_particles: int = 
     Raises:
         ValueError: fewer than one particle, or a discount outside [0, 1].
     """
+    f, first, _ = heuristic_flights(scenario, episodes, n_particles, seed, discount, rollout)
+    return f, first
+
+
+def heuristic_flights(scenario: Scenario, episodes: Episodes, n_particles: int = N_PARTICLES,
+                      seed: int = PARTICLE_SEED, discount: float = DISCOUNT,
+                      rollout: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`heuristic_scores` and the team's actions, ``(E, T, N)`` (indices of the scenario's
+    actions, every one legal where it was taken)."""
     if n_particles < 1 or not 0.0 <= discount <= 1.0:
         raise ValueError(f"n_particles must be >= 1 and discount in [0, 1], got {n_particles}, {discount}")
     sc = scenario
     traj = episodes.trajectories(sc)
     out = np.empty(traj.shape[0])
     first = np.empty((traj.shape[0], sc.n_targets), dtype=np.int64)
+    act = np.zeros((traj.shape[0], sc.horizon_steps, sc.n_agents), dtype=np.int64)
     fly(traj, particles(sc, n_particles, seed), sc.n_agents, float(sc.agent_start_m[0]),
         float(sc.agent_start_m[1]), float(sc.area_x_m), float(sc.area_y_m), sc.action_deltas_m,
         float(sc.detection_radius_m), sc.area_x_m / 2.0, sc.area_y_m / 2.0, float(discount), bool(rollout),
-        out, first)
-    return out, first
+        out, first, act)
+    return out, first, act
