@@ -186,6 +186,14 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
                                                                        "demo_until": 20_000}, {}, "scaled"),
     "scaled, 10 % of episodes flown by the reference team": ({"demo_fraction": 0.1, "demo_until": 10**9},
                                                               {}, "scaled"),
+    "scaled, 5 % of episodes flown by the reference team": ({"demo_fraction": 0.05, "demo_until": 10**9},
+                                                             {}, "scaled"),
+    "scaled, 20 % of episodes flown by the reference team": ({"demo_fraction": 0.2, "demo_until": 10**9},
+                                                              {}, "scaled"),
+    "scaled, 10 % flown by the reference team, 2^8 rows per tiling": ({"demo_fraction": 0.1, "demo_until": 10**9},
+                                                                      {"bits": 8}, "scaled"),
+    "scaled, 10 % flown by the reference team in the first 50,000 episodes": ({"demo_fraction": 0.1,
+                                                                               "demo_until": 50_000}, {}, "scaled"),
 }
 
 
