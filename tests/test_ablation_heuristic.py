@@ -107,3 +107,14 @@ def test_guided_run_without_demonstrations_is_the_ordinary_run_and_with_them_dif
     assert guided.episodes_done == 200 and not np.array_equal(guided.weights, plain.weights)
     with pytest.raises(ValueError, match="demo_fraction"):
         guided_run(Trainer(sc, cfg, coder), demo_fraction=1.5, demo_until=10)
+
+
+def test_the_beyond_tasks_code_version_covers_the_reference_team_and_the_guided_driver(monkeypatch) -> None:
+    from mav_sat.experiments.sweep import codeversion
+
+    name = "reference heuristic (hand-written, not learned)"
+    before = ablation.beyond_tasks([name], ["n4_m4"], [1])[1].code_version
+    real = codeversion.source_hash
+    monkeypatch.setattr(codeversion, "source_hash",
+                        lambda files: "changed" if any(f.name == "heuristic.py" for f in files) else real(files))
+    assert ablation.beyond_tasks([name], ["n4_m4"], [1])[1].code_version != before

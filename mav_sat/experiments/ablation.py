@@ -272,7 +272,12 @@ def beyond_tasks(names: list[str], configs: list[str], seeds: list[int],
     if unknown or not seeds:
         raise ValueError(f"unknown variant(s) or configuration(s) {unknown} (or no seeds); variants: "
                          f"{list(BEYOND_VARIANTS)}; configurations: {list(by_name)}")
-    version = code_version(beyond_task)
+    from mav_sat.experiments import guided, heuristic
+    from mav_sat.experiments.sweep.codeversion import source_hash
+
+    # beyond_task's results also depend on the reference team and the guided driver
+    helpers = source_hash([Path(heuristic.__file__), Path(guided.__file__)])
+    version = f"{code_version(beyond_task)}; experiments {helpers}"
     tasks = [Task(f"beyond/p1/{c}", p1_task, {"config": by_name[c].to_dict(), "eval_episodes":
                                                by_name[c].eval_episodes}, 1.0, code_version(p1_task))
              for c in configs]
