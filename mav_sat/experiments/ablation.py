@@ -194,6 +194,13 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
                                                                       {"bits": 8}, "scaled"),
     "scaled, 10 % flown by the reference team in the first 50,000 episodes": ({"demo_fraction": 0.1,
                                                                                "demo_until": 50_000}, {}, "scaled"),
+    # capacity with a larger budget
+    "scaled, 1,000,000 episodes, 2^10 rows per tiling, length tiles 12.5 m": ({"episodes": 1_000_000},
+                                                                             {"bits": 10, "length_width_m": 12.5},
+                                                                             "scaled"),
+    "scaled, 1,000,000 episodes, 2^8 rows per tiling": ({"episodes": 1_000_000}, {"bits": 8}, "scaled"),
+    "scaled, 1,000,000 episodes, 10 % flown by the reference team in the first 200,000": (
+        {"episodes": 1_000_000, "demo_fraction": 0.1, "demo_until": 200_000}, {}, "scaled"),
 }
 
 
