@@ -201,6 +201,10 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled, 1,000,000 episodes, 2^8 rows per tiling": ({"episodes": 1_000_000}, {"bits": 8}, "scaled"),
     "scaled, 1,000,000 episodes, 10 % flown by the reference team in the first 200,000": (
         {"episodes": 1_000_000, "demo_fraction": 0.1, "demo_until": 200_000}, {}, "scaled"),
+    "scaled, 3,000,000 episodes, 2^8 rows per tiling": ({"episodes": 3_000_000}, {"bits": 8}, "scaled"),
+    "scaled, 1,000,000 episodes, 2^10 rows per tiling": ({"episodes": 1_000_000}, {"bits": 10}, "scaled"),
+    "scaled, 1,000,000 episodes, 2^8 rows per tiling, alpha ends 10x lower": (
+        {"episodes": 1_000_000, "alpha_decay": _decay_to(3 + _LN10, 1_000_000)}, {"bits": 8}, "scaled"),
 }
 
 
