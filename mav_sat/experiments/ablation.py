@@ -11,6 +11,7 @@ command line. Never imports MAVLink code.
 
 from __future__ import annotations
 
+import math
 import re
 import time
 from pathlib import Path
@@ -123,6 +124,19 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
 
 
 # -- beyond the paper (issue 15): each change on the larger configurations, against P1 --------
+_LN10 = math.log(10.0)
+#: The method name of the hand-written reference rows (``mav_sat.experiments.heuristic``).
+HEURISTIC = "heuristic"
+#: Training overrides that are ``mav_sat.experiments.guided.guided_run``'s, not TrainConfig's.
+GUIDE_KEYS = ("demo_fraction", "demo_until", "demo_particles")
+
+
+def _decay_to(e_folds: float, episodes: int) -> float:
+    """The per-episode decay that shrinks a schedule by ``exp(-e_folds)`` over ``episodes``
+    (the paper's 0.99997 over 100,000 episodes is about 3 e-folds)."""
+    return math.exp(-e_folds / episodes)
+
+
 #: name -> (TrainConfig overrides, TileCoderConfig overrides, method); the method's recipe
 #: (``mav_sat.learning.methods.configs_for``) is built first, the overrides go on top of it.
 BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
@@ -149,6 +163,48 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled, optimistic Q init 5": ({"q_init": 5.0}, {}, "scaled"),
     "scaled + step feature, width 10 steps, 300,000 episodes": ({"episodes": 300_000}, {"step_width": 10.0}, "scaled"),
     "scaled + step feature, width 10 steps, 2^8 rows per tiling": ({}, {"step_width": 10.0, "bits": 8}, "scaled"),
+    # budget scaling (issue 15, N4 M4): decays stretched so they end where the paper's end ...
+    "scaled, 300,000 episodes": ({"episodes": 300_000}, {}, "scaled"),
+    "scaled, 1,000,000 episodes": ({"episodes": 1_000_000}, {}, "scaled"),
+    "scaled, 3,000,000 episodes": ({"episodes": 3_000_000}, {}, "scaled"),
+    "scaled without shaping, 1,000,000 episodes": ({"episodes": 1_000_000, "shaping_per_m": 0.0}, {}, "scaled"),
+    "scaled without shaping, 3,000,000 episodes": ({"episodes": 3_000_000, "shaping_per_m": 0.0}, {}, "scaled"),
+    # ... or with the step size ending 10x lower (alpha_T = 0.2 e^-3 / 10; epsilon as above)
+    "scaled, 1,000,000 episodes, alpha ends 10x lower": (
+        {"episodes": 1_000_000, "alpha_decay": _decay_to(3 + _LN10, 1_000_000)}, {}, "scaled"),
+    "scaled, 3,000,000 episodes, alpha ends 10x lower": (
+        {"episodes": 3_000_000, "alpha_decay": _decay_to(3 + _LN10, 3_000_000)}, {}, "scaled"),
+    # not learned: the hand-written reference team with the same sensing (its "train CPU" is the
+    # CPU of flying the evaluation episodes); the overrides are heuristic_scores' arguments
+    "reference heuristic (hand-written, not learned)": ({}, {}, HEURISTIC),
+    "reference heuristic with a rollout of its search rule (not learned)": ({"n_particles": 200, "rollout": True},
+                                                                            {}, HEURISTIC),
+    # guided exploration: a share of the training episodes flown by the reference team (off-policy)
+    "scaled, 30 % of episodes flown by the reference team": ({"demo_fraction": 0.3, "demo_until": 10**9},
+                                                              {}, "scaled"),
+    "scaled, the first 20,000 episodes flown by the reference team": ({"demo_fraction": 1.0,
+                                                                       "demo_until": 20_000}, {}, "scaled"),
+    "scaled, 10 % of episodes flown by the reference team": ({"demo_fraction": 0.1, "demo_until": 10**9},
+                                                              {}, "scaled"),
+    "scaled, 5 % of episodes flown by the reference team": ({"demo_fraction": 0.05, "demo_until": 10**9},
+                                                             {}, "scaled"),
+    "scaled, 20 % of episodes flown by the reference team": ({"demo_fraction": 0.2, "demo_until": 10**9},
+                                                              {}, "scaled"),
+    "scaled, 10 % flown by the reference team, 2^8 rows per tiling": ({"demo_fraction": 0.1, "demo_until": 10**9},
+                                                                      {"bits": 8}, "scaled"),
+    "scaled, 10 % flown by the reference team in the first 50,000 episodes": ({"demo_fraction": 0.1,
+                                                                               "demo_until": 50_000}, {}, "scaled"),
+    # capacity with a larger budget
+    "scaled, 1,000,000 episodes, 2^10 rows per tiling, length tiles 12.5 m": ({"episodes": 1_000_000},
+                                                                             {"bits": 10, "length_width_m": 12.5},
+                                                                             "scaled"),
+    "scaled, 1,000,000 episodes, 2^8 rows per tiling": ({"episodes": 1_000_000}, {"bits": 8}, "scaled"),
+    "scaled, 1,000,000 episodes, 10 % flown by the reference team in the first 200,000": (
+        {"episodes": 1_000_000, "demo_fraction": 0.1, "demo_until": 200_000}, {}, "scaled"),
+    "scaled, 3,000,000 episodes, 2^8 rows per tiling": ({"episodes": 3_000_000}, {"bits": 8}, "scaled"),
+    "scaled, 1,000,000 episodes, 2^10 rows per tiling": ({"episodes": 1_000_000}, {"bits": 10}, "scaled"),
+    "scaled, 1,000,000 episodes, 2^8 rows per tiling, alpha ends 10x lower": (
+        {"episodes": 1_000_000, "alpha_decay": _decay_to(3 + _LN10, 1_000_000)}, {"bits": 8}, "scaled"),
 }
 
 
@@ -167,10 +223,19 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     cfg = Config.from_dict(payload["config"])
     sc = cfg.scenario()
     tr, tc, method = payload["train"], payload["coder"], payload["method"]
-    train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20, **tr)
+    if method == HEURISTIC:
+        return _heuristic_task(payload, cfg)
+    guide = {k: tr[k] for k in GUIDE_KEYS if k in tr}
+    train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20,
+                                   **{k: v for k, v in tr.items() if k not in GUIDE_KEYS})
     trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
     t0, w0 = time.process_time(), time.perf_counter()
-    state = trainer.run()
+    if guide:  # demonstrations by the hand-written team (mav_sat.experiments.guided)
+        from mav_sat.experiments.guided import guided_run
+
+        state = guided_run(trainer, **guide)
+    else:
+        state = trainer.run()
     cpu, wall = time.process_time() - t0, time.perf_counter() - w0
     policy = trainer.policy(state)
     f = evaluate_policy(policy, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED))
@@ -181,6 +246,25 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
                                "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
                                "episodes": train_cfg.episodes, "policy": payload.get("policy_out")})
+
+
+def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
+    """The hand-written reference team (``mav_sat.experiments.heuristic``, not learned) on the
+    configuration's evaluation episodes; the seed draws its belief's particles."""
+    from mav_sat.experiments.heuristic import heuristic_scores
+    from mav_sat.experiments.scaling import EVAL_SEED as SCALING_EVAL_SEED
+    from mav_sat.learning.episodes import sample_episodes
+
+    sc = cfg.scenario()
+    t0, w0 = time.process_time(), time.perf_counter()
+    f, first = heuristic_scores(sc, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED),
+                                seed=payload["seed"], **payload["train"])
+    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                               "episodes": 0, "policy": None,
+                               "first_detection_mean": float(first.mean()),
+                               "never_detected": float((first > sc.horizon_steps).mean())})
 
 
 def beyond_tasks(names: list[str], configs: list[str], seeds: list[int],
@@ -199,7 +283,12 @@ def beyond_tasks(names: list[str], configs: list[str], seeds: list[int],
     if unknown or not seeds:
         raise ValueError(f"unknown variant(s) or configuration(s) {unknown} (or no seeds); variants: "
                          f"{list(BEYOND_VARIANTS)}; configurations: {list(by_name)}")
-    version = code_version(beyond_task)
+    from mav_sat.experiments import guided, heuristic
+    from mav_sat.experiments.sweep.codeversion import source_hash
+
+    # beyond_task's results also depend on the reference team and the guided driver
+    helpers = source_hash([Path(heuristic.__file__), Path(guided.__file__)])
+    version = f"{code_version(beyond_task)}; experiments {helpers}"
     tasks = [Task(f"beyond/p1/{c}", p1_task, {"config": by_name[c].to_dict(), "eval_episodes":
                                                by_name[c].eval_episodes}, 1.0, code_version(p1_task))
              for c in configs]
