@@ -20,9 +20,9 @@ Imports: ``sitl.*`` only.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
-from sitl.autopilot import Autopilot
 from sitl.clock import SimClock
 from sitl.config import FaultSpec, SitlConfig
 from sitl.link import Addr, Link, Sender
@@ -34,12 +34,14 @@ class SwarmHub:
     Args:
         cfg: Configuration (ports, rate, faults).
         link: The hub socket.
-        autopilots: Vehicles in index order.
+        autopilots: Vehicles in index order, each with a ``sysid``: the fake's
+            :class:`~sitl.autopilot.Autopilot` (``hub_positions`` needs their physics), or the
+            real autopilots' telemetry vehicles of ``sitl.realworld`` (no hub positions).
         clock: Simulated clock.
         signing_key: Key for outgoing messages, or None.
     """
 
-    def __init__(self, cfg: SitlConfig, link: Link, autopilots: list[Autopilot], clock: SimClock,
+    def __init__(self, cfg: SitlConfig, link: Link, autopilots: Sequence[Any], clock: SimClock,
                  signing_key: bytes | None) -> None:
         self.link = link
         self.aps = autopilots
