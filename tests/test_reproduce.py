@@ -70,7 +70,10 @@ def test_reproduce_writes_table_and_figures(fresh: tuple[Path, dict]) -> None:
 #: test's Ctrl-C lands in that wait, so the run cannot finish before the signal however busy
 #: the host is (no timing involved), and exactly two results are stored when it stops.
 GATED_REPRODUCE = textwrap.dedent("""
-    import os, sys, time
+    import os, signal, sys, time
+    # Ctrl-C as in a terminal: a test run started in the background by a shell without job
+    # control (``make test &``) inherits SIGINT ignored, and the child would sleep through it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from mav_sat.cli import main
     from mav_sat.experiments.sweep import engine
     stored = []
