@@ -316,32 +316,39 @@ class SwarmLink:
         if t == "GLOBAL_POSITION_INT":
             if comp not in POSITION_COMPONENTS:
                 return "wrong_compid"
-            if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
+            xy = self._area_point(msg.lat, msg.lon)
+            if xy is None:
                 return "absurd"
-            x, y, _ = self.placement.geodetic_to_area(msg.lat / 1e7, msg.lon / 1e7, 0.0)
             alt = msg.relative_alt / 1000.0
-            if not self.table.update_position(sysid, (float(x), float(y), alt), now_s):
+            if not self.table.update_position(sysid, (xy[0], xy[1], alt), now_s):
                 return "non_finite"
             return ""
         if t == "POSITION_TARGET_GLOBAL_INT":
             if comp not in POSITION_COMPONENTS:
                 return "wrong_compid"
-            if not (-90e7 <= msg.lat_int <= 90e7 and -180e7 <= msg.lon_int <= 180e7):
+            xy = self._area_point(msg.lat_int, msg.lon_int)
+            if xy is None:
                 return "absurd"
-            x, y, _ = self.placement.geodetic_to_area(msg.lat_int / 1e7, msg.lon_int / 1e7, 0.0)
-            if not self.table.add_cell(sysid, float(x), float(y)):
+            if not self.table.add_cell(sysid, *xy):
                 return "non_finite"
             return ""
         if t == "ADSB_VEHICLE":
             if msg.emitter_type != ADSB_EMITTER_TYPE_UAV or not (msg.flags & ADSB_FLAGS_VALID_COORDS):
                 return "adsb_not_a_track"
-            if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
+            xy = self._area_point(msg.lat, msg.lon)
+            if xy is None:
                 return "absurd"
-            x, y, _ = self.placement.geodetic_to_area(msg.lat / 1e7, msg.lon / 1e7, 0.0)
-            if not self.table.add_report(sysid, int(msg.ICAO_address), float(x), float(y), now_s):
+            if not self.table.add_report(sysid, int(msg.ICAO_address), *xy, now_s):
                 return "bad_report"
             return ""
         return "ignored_type"
+
+    def _area_point(self, lat_e7: int, lon_e7: int) -> tuple[float, float] | None:
+        """A message's lat/lon (degE7) in the area frame, or None when out of range."""
+        if not (-90e7 <= lat_e7 <= 90e7 and -180e7 <= lon_e7 <= 180e7):
+            return None
+        x, y, _ = self.placement.geodetic_to_area(lat_e7 / 1e7, lon_e7 / 1e7, 0.0)
+        return float(x), float(y)
 
     # -- sending ---------------------------------------------------------------------------
     def send_position(self, lat_deg: float, lon_deg: float, amsl_m: float, rel_alt_m: float,

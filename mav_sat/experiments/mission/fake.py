@@ -278,8 +278,8 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     per_episode: list[dict[str, Any]] = [{"episode": e, "sitl_f": by_ep.get(e), "sim_f": float(sim_f[e])}
                                          for e in range(n_ep)]
     flown = [r for r in per_episode if r["sitl_f"] is not None]
-    sitl_mean = float(np.mean([float(r["sitl_f"]) for r in flown])) if flown else None
-    sim_mean_flown = float(np.mean([float(r["sim_f"]) for r in flown])) if flown else None
+    sitl_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
+    sim_mean_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
     ctl_summaries = [c.last_json() for c in ctls]
     # the controllers' own count of setpoints their last gate refused (zero by construction)
     outside = sum((s or {}).get("setpoints_outside_fence", 0) for s in ctl_summaries)

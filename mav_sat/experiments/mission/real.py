@@ -328,8 +328,8 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
     per_episode: list[dict[str, Any]] = [{"episode": e, "sitl_f": by_ep.get(e), "sim_f": float(sim_f[e])}
                                          for e in range(n_ep)]
     flown = [r for r in per_episode if r["sitl_f"] is not None]
-    flight_mean = float(np.mean([float(r["sitl_f"]) for r in flown])) if flown else None
-    sim_flown = float(np.mean([float(r["sim_f"]) for r in flown])) if flown else None
+    flight_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
+    sim_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
     ctl = [c.last_json() for c in ctls]
     outside = ws.get("outside_area_samples")
     return {
