@@ -63,6 +63,7 @@ def test_bad_scenario_value_is_a_user_error(tmp_path, capsys):
     (["demo", "--speedup", "0"], "--speedup must be > 0, got 0.0"),
     (["fly"], "no policy: give --policy FILE"),
     (["fly", "--policy", str(POLICY), "--altitude", "-5"], "altitude must be a finite number >= 0, got -5.0"),
+    (["fly", "--policy", str(POLICY), "--report-copies", "0"], "report_copies must be an integer in 1..10, got 0"),
     (["fly", "--policy", str(POLICY), "--signing-key", "/nonexistent.key"], "cannot read --signing-key"),
     (["fly", "--config", "/nonexistent.toml"], "/nonexistent.toml"),
     (["train", "--out", "policy.txt"], "--out must end in .npz"),

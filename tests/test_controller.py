@@ -189,6 +189,33 @@ def test_reports_complete_fallback_and_dead_peer():
     assert t.reports_complete(report_key(0, 5), 7.0)
 
 
+def test_copies_of_a_report_add_up_and_parts_whose_marker_was_lost_join_no_later_report():
+    """A report goes out 3 times back to back over a lossy radio: whatever of each copy came
+    adds up (a copy with nothing left but its marker empties nothing), a late copy does not
+    move the peer's report time, and parts whose every marker was lost (they came a decision
+    earlier, in wall time) are not taken as parts of the next decision's report."""
+    t = PeerTable(own_sysid=1, n_agents=2, stale_s=2.0)
+    k1, k2, k3 = (report_key(0, k) for k in (1, 2, 3))
+    a, b = icao_address(2, 1), icao_address(2, 2)
+    t.add_report(2, a, 30.0, 31.0, 1.0, wall_s=100.000)  # copy 1: track a and the cell, marker lost
+    t.add_cell(2, 28.0, 28.0, wall_s=100.000)
+    t.add_report(2, b, 10.0, 11.0, 1.0, wall_s=100.001)  # copy 2: track b (a and the cell lost)
+    t.mark(2, k1, 1.0, wall_s=100.001)
+    t.mark(2, k1, 1.02, wall_s=100.002)  # copy 3: only its marker came
+    pts, _ = t.reports(k1)
+    assert sorted(pts) == [(10.0, 11.0), (30.0, 31.0)]
+    assert t.state_positions(k1, 1.0) == {}  # no position heard: in no state, cell or not
+    assert t.peers[2].cells[k1] == (28.0, 28.0) and t.peers[2].report_time_s == 1.0
+    t.add_report(2, a, 31.0, 32.0, 2.0, wall_s=101.0)  # decision 2: every marker lost
+    t.add_cell(2, 31.0, 28.0, wall_s=101.0)
+    t.add_report(2, b, 12.0, 11.0, 3.0, wall_s=102.0)  # decision 3: track b only, no cell
+    t.mark(2, k3, 3.0, wall_s=102.0)
+    assert t.reports(k3) == ([(12.0, 11.0)], 0)
+    assert k3 not in t.peers[2].cells and k2 not in t.peers[2].reports
+    t.update_position(2, (29.5, 27.0, 10.0), 3.0)
+    assert t.state_positions(k3, 3.0) == {2: (29.5, 27.0)}  # no cell of k3 came: where it is
+
+
 def test_merge_points_within_radius():
     m = merge_points([(10.0, 10.0), (11.0, 10.0), (30.0, 30.0)], radius_m=2.0)
     assert m.shape == (2, 2)

@@ -19,9 +19,10 @@ from sitl.testing import free_udp_port
 
 
 def test_a_peers_lattice_cell_comes_with_its_report_and_stands_for_it_in_the_state():
-    """Two real swarm links: the sender's report of decision 1003 carries its lattice cell
-    (POSITION_TARGET_GLOBAL_INT before the marker); the receiver's state position of that peer
-    is the cell for that decision, and where it really is (GLOBAL_POSITION_INT) for any other."""
+    """Two real swarm links: the sender's report of decision 1003 (3 copies) carries its lattice
+    cell (POSITION_TARGET_GLOBAL_INT before the marker); the receiver's state position of that
+    peer is the cell for that decision, and where it really is (GLOBAL_POSITION_INT) for any
+    other."""
     port_a = free_udp_port()
     place = placement_for_home(47.397742, 8.545594, 488.0, (25.0, 25.0))
     table = PeerTable(own_sysid=1, n_agents=2, stale_s=2.0)
@@ -30,11 +31,14 @@ def test_a_peers_lattice_cell_comes_with_its_report_and_stands_for_it_in_the_sta
     try:
         lat, lon, _ = place.area_to_geodetic(26.8, 27.3, 0.0)  # one decision behind its cell
         tx.send_position(float(lat), float(lon), 498.0, 10.0, (0.0, 0.0, 0.0), 5000, None)
-        tx.send_reports([], 1003, 5000, cell=(28.0, 28.0, 13.0))
+        tx.send_reports([(7, 30.0, 31.0, 0.5, 0.0)], 1003, 5000, cell=(28.0, 28.0, 13.0), copies=3)
         deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline and 1003 not in table.peers[2].reports:
+        while time.monotonic() < deadline and rx.received["NAMED_VALUE_INT"] < 3:
             rx.poll(5.0, 0.05)
-        assert tx.sent["POSITION_TARGET_GLOBAL_INT"] == 1 and rx.received["POSITION_TARGET_GLOBAL_INT"] == 1
+        for t in ("ADSB_VEHICLE", "POSITION_TARGET_GLOBAL_INT", "NAMED_VALUE_INT"):
+            assert tx.sent[t] == 3 and rx.received[t] == 3, t
+        pts, _ = table.reports(1003)  # three copies, one report
+        assert len(pts) == 1 and abs(pts[0][0] - 30.0) < 0.01 and abs(pts[0][1] - 31.0) < 0.01
         cx, cy = table.state_positions(1003, 5.0)[2]
         assert abs(cx - 28.0) < 0.01 and abs(cy - 28.0) < 0.01
         x, y = table.state_positions(1004, 5.0)[2]  # no cell for that decision: where it is

@@ -16,7 +16,11 @@ What comes over the swarm link (a mesh radio, or the sitl's hub on loopback):
   one ``POSITION_TARGET_GLOBAL_INT`` (time of the decision, lat/lon of the cell, altitude above
   home) with the sender's lattice cell: the position the policies' state gives that vehicle at
   decision k (the simulator's), while its ``GLOBAL_POSITION_INT`` says where it really is (on
-  real firmware about one decision behind, and never exactly on the cell).
+  real firmware about one decision behind, and never exactly on the cell). A report is sent
+  ``copies`` times back to back (a lossy radio then loses all of it far less often); the
+  receiver adds the copies up and keeps, for each marker, only the parts that came with it
+  (within ``REPORT_BURST_WALL_S``): parts whose own marker was lost do not join the next
+  decision's report.
 
 :class:`PeerTable` is the logic (no sockets; unit-tested): it stamps everything with the
 receiver's own autopilot time on arrival (peers' clocks are not trusted), so a sped-up sitl
@@ -63,6 +67,10 @@ ADSB_FLAGS_SIMULATED = 64
 #: Components a peer's GLOBAL_POSITION_INT may come from: its autopilot (forwarded, or the
 #: sitl's hub) or its companion (MAV_COMP_ID_ONBOARD_COMPUTER2).
 POSITION_COMPONENTS = (1, 192)
+#: A report's parts (its tracks and its cell) go out back to back with its marker, so they
+#: arrive together; parts that came more than this long (wall s) before a marker are what is
+#: left of an earlier report whose marker was lost, not parts of this one.
+REPORT_BURST_WALL_S = 0.15
 
 
 def icao_address(sysid: int, track_id: int) -> int:
@@ -85,9 +93,9 @@ class Peer:
         pos_time_s: own autopilot time when it came (s).
         report_time_s: own autopilot time of its last MS_RPT marker (s), or None.
         report_key: the decision key of that marker.
-        pending: ``(icao, x_m, y_m, time_s)`` reports since its last marker.
-        reports: marker key -> the ``(x_m, y_m)`` points it reported for that decision.
-        pending_cell: the lattice cell ``(x_m, y_m)`` sent since its last marker, or None.
+        pending: ``(icao, x_m, y_m, time_s, wall_s)`` reports since its last marker.
+        reports: marker key -> ICAO address -> the ``(x_m, y_m)`` it reported for that decision.
+        pending_cell: the lattice cell ``(x_m, y_m, wall_s)`` sent since its last marker, or None.
         cells: marker key -> its lattice cell at that decision.
     """
 
@@ -96,9 +104,9 @@ class Peer:
     pos_time_s: float = -math.inf
     report_time_s: float | None = None
     report_key: int | None = None
-    pending: list[tuple[int, float, float, float]] = field(default_factory=list)
-    reports: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
-    pending_cell: tuple[float, float] | None = None
+    pending: list[tuple[int, float, float, float, float]] = field(default_factory=list)
+    reports: dict[int, dict[int, tuple[float, float]]] = field(default_factory=dict)
+    pending_cell: tuple[float, float, float] | None = None
     cells: dict[int, tuple[float, float]] = field(default_factory=dict)
 
 
@@ -132,34 +140,45 @@ class PeerTable:
         p.pos_time_s = now_s
         return True
 
-    def add_report(self, sysid: int, icao: int, x_m: float, y_m: float, now_s: float) -> bool:
+    def add_report(self, sysid: int, icao: int, x_m: float, y_m: float, now_s: float,
+                   wall_s: float | None = None) -> bool:
+        """One track of peer ``sysid`` (ICAO address ``icao``) for the report its next marker
+        closes; ``wall_s``: wall-clock arrival (default: now)."""
         p = self.peers.get(sysid)
         if p is None or not (math.isfinite(x_m) and math.isfinite(y_m)) or (icao >> 16) != sysid:
             return False
-        p.pending.append((icao, float(x_m), float(y_m), now_s))
+        wall = time.monotonic() if wall_s is None else wall_s
+        p.pending.append((icao, float(x_m), float(y_m), now_s, wall))
         return True
 
-    def add_cell(self, sysid: int, x_m: float, y_m: float) -> bool:
+    def add_cell(self, sysid: int, x_m: float, y_m: float, wall_s: float | None = None) -> bool:
         """Peer ``sysid``'s lattice cell for the decision its next marker closes."""
         p = self.peers.get(sysid)
         if p is None or not (math.isfinite(x_m) and math.isfinite(y_m)):
             return False
-        p.pending_cell = (float(x_m), float(y_m))
+        p.pending_cell = (float(x_m), float(y_m), time.monotonic() if wall_s is None else wall_s)
         return True
 
-    def mark(self, sysid: int, key: int, now_s: float) -> bool:
-        """Peer ``sysid`` finished its reports (and its cell) for decision ``key``."""
+    def mark(self, sysid: int, key: int, now_s: float, wall_s: float | None = None) -> bool:
+        """Peer ``sysid`` finished its reports (and its cell) for decision ``key``: the parts
+        that came with this marker join that decision's report (a later copy of the same
+        report adds to it; a track in both keeps its latest point)."""
         p = self.peers.get(sysid)
         if p is None:
             return False
-        fresh = [(x, y) for _, x, y, t in p.pending if now_s - t <= self.stale_s]
-        p.reports[key] = fresh
+        wall = time.monotonic() if wall_s is None else wall_s
+        parts = {icao: (x, y) for icao, x, y, t, w in p.pending
+                 if now_s - t <= self.stale_s and wall - w <= REPORT_BURST_WALL_S}
+        new = key not in p.reports
+        p.reports.setdefault(key, {}).update(parts)
         p.pending.clear()
         if p.pending_cell is not None:
-            p.cells[key] = p.pending_cell
+            if wall - p.pending_cell[2] <= REPORT_BURST_WALL_S:
+                p.cells[key] = p.pending_cell[:2]
             p.pending_cell = None
-        p.report_time_s = now_s
-        p.report_key = key
+        if new and (p.report_key is None or key > p.report_key):  # not a late copy of an old one
+            p.report_time_s = now_s
+            p.report_key = key
         for old in [k for k in p.reports if k < key - 5]:
             del p.reports[old]
         for old in [k for k in p.cells if k < key - 5]:
@@ -203,13 +222,15 @@ class PeerTable:
             if pts is None and fallback:
                 pts = p.reports.get(key - 1)
                 stale += pts is not None
-            out.extend(pts or ())
+            out.extend((pts or {}).values())
         return out, stale
 
     def forget_reports(self) -> None:
         for p in self.peers.values():
             p.pending.clear()
             p.reports.clear()
+            p.pending_cell = None
+            p.cells.clear()
 
 
 def merge_points(points: list[tuple[float, float]], radius_m: float = 2.0) -> np.ndarray:
@@ -308,7 +329,7 @@ class SwarmLink:
                 out.append((name, int(msg.value), msg.time_boot_ms / 1000.0))
                 return ""
             if name == REPORT_NAME and self.table.is_peer(sysid):
-                self.table.mark(sysid, int(msg.value), now_s)
+                self.table.mark(sysid, int(msg.value), now_s, time.monotonic())
                 return ""
             return "unexpected_named_value"
         if not self.table.is_peer(sysid):
@@ -329,7 +350,7 @@ class SwarmLink:
             xy = self._area_point(msg.lat_int, msg.lon_int)
             if xy is None:
                 return "absurd"
-            if not self.table.add_cell(sysid, *xy):
+            if not self.table.add_cell(sysid, *xy, time.monotonic()):
                 return "non_finite"
             return ""
         if t == "ADSB_VEHICLE":
@@ -338,7 +359,7 @@ class SwarmLink:
             xy = self._area_point(msg.lat, msg.lon)
             if xy is None:
                 return "absurd"
-            if not self.table.add_report(sysid, int(msg.ICAO_address), *xy, now_s):
+            if not self.table.add_report(sysid, int(msg.ICAO_address), *xy, now_s, time.monotonic()):
                 return "bad_report"
             return ""
         return "ignored_type"
@@ -363,9 +384,15 @@ class SwarmLink:
         self.sent["GLOBAL_POSITION_INT"] += 1
 
     def send_reports(self, tracks: list[tuple[int, float, float, float, float]], key: int,
-                     time_ms: int, cell: tuple[float, float, float] | None = None) -> None:
+                     time_ms: int, cell: tuple[float, float, float] | None = None, copies: int = 1) -> None:
         """One ADSB_VEHICLE per ``(track_id, x_m, y_m, vx_m_s, vy_m_s)``, our lattice ``cell``
-        ``(x_m, y_m, altitude above home m)`` if given, then the marker."""
+        ``(x_m, y_m, altitude above home m)`` if given, then the marker; all of it ``copies``
+        times."""
+        for _ in range(max(1, int(copies))):
+            self._send_report(tracks, key, time_ms, cell)
+
+    def _send_report(self, tracks: list[tuple[int, float, float, float, float]], key: int,
+                     time_ms: int, cell: tuple[float, float, float] | None) -> None:
         for tid, x, y, vx, vy in tracks:
             lat, lon, _ = self.placement.area_to_geodetic(x, y, 0.0)
             speed = math.hypot(vx, vy)

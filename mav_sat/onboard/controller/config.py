@@ -82,6 +82,10 @@ class ControllerConfig:
         report_wait_s: A decision waits at most this long after its time for the peers'
             reports of that time (s); a peer whose report is not in by then counts with its
             report of the previous decision.
+        report_copies: Send each decision's report (tracks, cell, marker) this many times back
+            to back, so that one lost datagram seldom loses a peer's report: with 20 % loss on
+            the way into and out of a mesh hub (36 % a datagram), a peer's marker and cell both
+            arrive 41 % of the time with 1 copy, 91 % with 3. About 50 bytes a part.
         arrival_tol_m: The vehicle has arrived at its cell when within this distance (m).
         resnap_dist_m: Farther than this from its cell at a decision, the vehicle's lattice
             cell is re-taken as the nearest lattice point of where it is (m): after a hold, a
@@ -142,6 +146,7 @@ class ControllerConfig:
     setpoint_wall_period_s: float = 0.1
     scan_wait_s: float = 0.04
     report_wait_s: float = 0.1
+    report_copies: int = 3
     arrival_tol_m: float = 0.5
     resnap_dist_m: float = 6.0
     merge_radius_m: float = 2.0
@@ -174,6 +179,9 @@ class ControllerConfig:
         need(self.failsafe in FAILSAFES, f"failsafe must be one of {FAILSAFES}, got {self.failsafe!r}")
         need(self.on_recovery in RECOVERIES, f"on_recovery must be one of {RECOVERIES}, got {self.on_recovery!r}")
         need(self.start in STARTS, f"start must be one of {STARTS}, got {self.start!r}")
+        need(isinstance(self.report_copies, int) and not isinstance(self.report_copies, bool)
+             and 1 <= self.report_copies <= 10,
+             f"report_copies must be an integer in 1..10, got {self.report_copies!r}")
         need(isinstance(self.autopilot_sysid, int) and -1 <= self.autopilot_sysid <= 255,
              f"autopilot_sysid must be an integer in -1..255, got {self.autopilot_sysid!r}")
         for name in ("altitude", "alt_min_m", "alt_max_m", "fence_margin_m", "setpoint_period_s",

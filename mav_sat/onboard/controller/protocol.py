@@ -200,7 +200,8 @@ def episode_step(ctl: FlightController) -> None:
         if ctl.swarm is not None:  # with our lattice cell: the peers' policies take it as our position
             cell = ctl.lattice.cell
             ctl.swarm.send_reports(ctl.own_detected, key, int(round(t_dec * 1000)),
-                                   None if cell is None else (cell[0], cell[1], cfg.flight_altitude_m))
+                                   None if cell is None else (cell[0], cell[1], cfg.flight_altitude_m),
+                                   copies=cfg.report_copies)
         clock.reported = True
     if ctl.swarm is not None and not ctl.peers.reports_complete(key, now, slow_peers(ctl.peers, clock,
                                                                                        cfg.report_wait_s)):
