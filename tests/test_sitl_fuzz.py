@@ -174,15 +174,33 @@ def _state(c: MavClient, sysid: int) -> dict:
     c.drain()  # bounds below only stop a hung sitl: a busy host is slow, not wrong
     hb = c.wait("HEARTBEAT", timeout_s=30, sysid=sysid)
     ess = c.wait("EXTENDED_SYS_STATE", timeout_s=30, sysid=sysid)
-    c.mav.param_request_list_send(sysid, 1)
-    params = {}
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        m = c.wait("PARAM_VALUE", timeout_s=30, sysid=sysid)
-        params[m.param_id] = m.param_value
-        if len(params) == m.param_count:
-            break
-    return {"base_mode": hb.base_mode, "custom_mode": hb.custom_mode, "landed": ess.landed_state, "params": params}
+    return {"base_mode": hb.base_mode, "custom_mode": hb.custom_mode, "landed": ess.landed_state,
+            "params": _params(c, sysid)}
+
+
+def _params(c: MavClient, sysid: int, bound_s: float = 90.0) -> dict:
+    """Every parameter, asked for again while some are missing, as a ground station does: on a
+    busy host the client may not keep up with a sped-up sitl's telemetry, and the burst of
+    PARAM_VALUE replies that meets its full receive buffer is dropped by the kernel (a loaded
+    fresh-clone run timed out here with the old single request)."""
+    params: dict = {}
+    count = None
+    deadline = time.monotonic() + bound_s
+    while count is None or len(params) < count:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"sysid {sysid}: {len(params)} of {count} parameters within {bound_s} s")
+        c.drain()
+        c.mav.param_request_list_send(sysid, 1)
+        quiet_until = time.monotonic() + 3.0  # ask again after 3 s without a new one
+        while time.monotonic() < quiet_until and (count is None or len(params) < count):
+            m = c.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if m is None or m.get_srcSystem() != sysid:
+                continue
+            if m.param_id not in params:
+                quiet_until = time.monotonic() + 3.0
+            params[m.param_id] = m.param_value
+            count = m.param_count
+    return params
 
 
 def _position_reached(c: MavClient, sysid: int, ned: tuple[float, float, float]) -> None:
