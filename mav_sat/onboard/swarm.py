@@ -387,12 +387,17 @@ class SwarmLink:
                      time_ms: int, cell: tuple[float, float, float] | None = None, copies: int = 1) -> None:
         """One ADSB_VEHICLE per ``(track_id, x_m, y_m, vx_m_s, vy_m_s)``, our lattice ``cell``
         ``(x_m, y_m, altitude above home m)`` if given, then the marker; all of it ``copies``
-        times."""
+        times (built once, packed again for each copy: each has its own sequence number)."""
+        msgs = self._report_messages(tracks, key, time_ms, cell)
         for _ in range(max(1, int(copies))):
-            self._send_report(tracks, key, time_ms, cell)
+            for m in msgs:
+                self.conn.mav.send(m)
+                self.sent[m.get_type()] += 1
 
-    def _send_report(self, tracks: list[tuple[int, float, float, float, float]], key: int,
-                     time_ms: int, cell: tuple[float, float, float] | None) -> None:
+    def _report_messages(self, tracks: list[tuple[int, float, float, float, float]], key: int,
+                         time_ms: int, cell: tuple[float, float, float] | None) -> list[Any]:
+        mav = self.conn.mav
+        out = []
         for tid, x, y, vx, vy in tracks:
             lat, lon, _ = self.placement.area_to_geodetic(x, y, 0.0)
             speed = math.hypot(vx, vy)
@@ -401,17 +406,15 @@ class SwarmLink:
             if speed > 0.05:
                 flags |= ADSB_FLAGS_VALID_HEADING | ADSB_FLAGS_VALID_VELOCITY
             callsign = f"T{self.own_sysid:02d}{tid & 0xFFFF:04X}"[:8].encode("ascii")
-            self.conn.mav.adsb_vehicle_send(
+            out.append(mav.adsb_vehicle_encode(
                 icao_address(self.own_sysid, tid), int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
                 ADSB_ALTITUDE_TYPE_GEOMETRIC, 0, int(round(heading * 100)) % 36000,
-                min(65535, int(round(speed * 100))), 0, callsign, ADSB_EMITTER_TYPE_UAV, 0, flags, 0)
-            self.sent["ADSB_VEHICLE"] += 1
+                min(65535, int(round(speed * 100))), 0, callsign, ADSB_EMITTER_TYPE_UAV, 0, flags, 0))
         if cell is not None:
             lat, lon, _ = self.placement.area_to_geodetic(cell[0], cell[1], 0.0)
-            self.conn.mav.position_target_global_int_send(
+            out.append(mav.position_target_global_int_encode(
                 int(time_ms) & 0xFFFFFFFF, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_MASK,
                 int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), float(cell[2]),
-                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            self.sent["POSITION_TARGET_GLOBAL_INT"] += 1
-        self.conn.mav.named_value_int_send(int(time_ms) & 0xFFFFFFFF, REPORT_NAME.encode("ascii"), int(key))
-        self.sent["NAMED_VALUE_INT"] += 1
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        out.append(mav.named_value_int_encode(int(time_ms) & 0xFFFFFFFF, REPORT_NAME.encode("ascii"), int(key)))
+        return out
