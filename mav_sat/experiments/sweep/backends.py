@@ -113,10 +113,12 @@ def _ignore_sigint() -> None:
 
 
 def stop_workers(pool: cf.ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
-    """Cancel what is queued and terminate the workers (SIGTERM, then SIGKILL after
-    ``timeout_s``). Python 3.14 has ``terminate_workers``; before it the processes are only
-    reachable through the pool's ``_processes``."""
+    """Cancel what is queued, terminate the workers (SIGTERM, then SIGKILL after
+    ``timeout_s``) and wait (as long again at most) until every future is done. Python 3.14
+    has ``terminate_workers``; before it the processes are only reachable through the pool's
+    ``_processes``."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)  # shutdown() forgets it
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         p.terminate()
@@ -126,6 +128,10 @@ def stop_workers(pool: cf.ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
         if not exited(p, timeout_s):
             p.kill()
             exited(p, timeout_s)
+    # the pool's thread marks the tasks that were running as failed (their worker died) and
+    # ends; until it has, their futures are not done (a loaded CI host saw one not yet done)
+    if manager is not None:
+        manager.join(timeout_s)
 
 
 def exited(proc: Any, timeout_s: float) -> bool:
