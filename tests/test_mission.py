@@ -305,3 +305,15 @@ def test_sigterm_while_connecting_ends_the_wait(tmp_path, n1_policy):
     s = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
     assert fly.returncode == 0 and s["stopped_by"] == "SIGTERM", (s, log_path.read_text()[-1000:])
     assert "while connecting" in log_path.read_text()
+
+
+def test_firmware_missions_tune_arducopter_for_the_lattice_and_a_user_parameter_wins() -> None:
+    """ArduCopter's default GUIDED shaping (2.5 m/s^2, 5 m/s^3) ran a decision and more behind the
+    policy's 3 m moves; a mission sets the top of the documented ranges, and ``--autopilot-param``
+    of the same name replaces it (a user may put the firmware's default back)."""
+    from mav_sat.experiments.mission.real import stack_params
+
+    assert stack_params("arducopter") == {"WPNAV_ACCEL": 500.0, "PSC_JERK_XY": 20.0}
+    assert stack_params("px4-sih") == {}
+    assert stack_params("arducopter", (("PSC_JERK_XY", 5.0), ("SIM_WIND_SPD", 3.0))) == {
+        "WPNAV_ACCEL": 500.0, "PSC_JERK_XY": 5.0, "SIM_WIND_SPD": 3.0}

@@ -29,8 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="real firmware: the autopilots' simulation speed-up (PX4_SIM_SPEED_FACTOR, ArduCopter "
                    "--speedup); 1 keeps 4 controllers on time on 2 loaded cores (docs/sitl.md)")
     p.add_argument("--autopilot-param", action="append", default=[], metavar="NAME=VALUE",
-                   help="real firmware: a parameter set on every autopilot at start (repeatable; default: none, "
-                   "the firmware's own defaults)")
+                   help="real firmware: a parameter set on every autopilot at start (repeatable), over the "
+                   "mission's lattice tuning (ArduCopter WPNAV_ACCEL=500 and PSC_JERK_XY=20, so it keeps up with "
+                   "3 m moves every second; PX4 SIH none; docs/deploy.md section 6)")
     p.add_argument("--instance-base", type=int, default=1,
                    help="real firmware: first autopilot instance number (PX4 lock files /tmp/px4_lock-N are shared "
                    "by every namespace; the tests use 5-9; PX4 teams need instances 0..9)")

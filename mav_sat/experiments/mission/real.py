@@ -48,7 +48,7 @@ from mav_sat.experiments.mission.common import Faults, _Proc, _record_sim_and_p1
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FirmwareMissionConfig", "run_firmware_mission"]
+__all__ = ["LATTICE_PARAMS", "FirmwareMissionConfig", "run_firmware_mission", "stack_params"]
 
 #: The team's area origin: PX4's default home (any point does; every home is placed from it).
 AREA_ORIGIN = (47.397742, 8.545594, 488.0)
@@ -57,6 +57,18 @@ SWARM_PORT_BASE = 14700
 SWARM_HUB_PORT = 14699
 #: Wall seconds without new truth (after the first episode started) that end a mission as stalled.
 STALL_S = 240.0
+#: Parameters each stack gets before ``autopilot_params`` (which override them by name): what a
+#: vehicle needs to follow the policy's lattice, 3 m every 1 s. ArduCopter's defaults shape each
+#: GUIDED move with 2.5 m/s^2 and a jerk of 5 m/s^3, and it ran 2.4-3.4 m (p50) behind its cells
+#: (p99 4.5 m), which lost one episode of six to a target detected a decision late (24 of 43);
+#: the top of both documented ranges (WPNAV_ACCEL 50-500 cm/s^2, PSC_JERK_XY 1-20 m/s^3) brings
+#: it to 1.8-2.0 m (p99 2.3-2.6 m), inside PX4 SIH's defaults (2.0-2.3 m, p99 3.3-3.7 m).
+#: docs/deploy.md section 6 has the runs; results/edge_overshoot_arducopter_tuned.json the
+#: overshoot at the area's edge, which the fence margin must absorb.
+LATTICE_PARAMS: dict[str, tuple[tuple[str, float], ...]] = {
+    "px4-sih": (),
+    "arducopter": (("WPNAV_ACCEL", 500.0), ("PSC_JERK_XY", 20.0)),
+}
 
 
 @dataclass(frozen=True)
@@ -86,7 +98,8 @@ class FirmwareMissionConfig:
             set) missed it on every one: a LiDAR driver on a companion computer has tens of ms
             of latency as well.
         autopilot_params: parameters set on every autopilot at start (PX4 ``PX4_PARAM_*``,
-            ArduCopter an extra defaults file); none by default (the firmware's defaults).
+            ArduCopter an extra defaults file), over the stack's ``LATTICE_PARAMS`` (a name in
+            both takes the value here).
         faults: faults the world applies (range noise/dropout/false returns; loss, delay, dup,
             corrupt on the ranging and swarm links; not on the autopilot links).
         workdir: logs, truth, episodes file (default: a temporary folder; kept).
@@ -113,6 +126,12 @@ class FirmwareMissionConfig:
     workdir: str | None = None
     record: str | None = None
     extra_fly_args: tuple[str, ...] = ()
+
+
+def stack_params(stack: str, overrides: tuple[tuple[str, float], ...] = ()) -> dict[str, float]:
+    """The parameters a mission sets on each autopilot of ``stack``: its ``LATTICE_PARAMS``,
+    then ``overrides`` (a name in both takes the override's value)."""
+    return {**dict(LATTICE_PARAMS.get(stack, ())), **dict(overrides)}
 
 
 def homes_area(n: int, start: tuple[float, float], spread_m: float, area_x_m: float,
@@ -190,6 +209,7 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
         raise ValueError(f"--speed-factor must be > 0, got {cfg.speed_factor}")
     n = cfg.vehicles
     instances = [cfg.instance_base + i for i in range(n)]
+    params = stack_params(cfg.stack, cfg.autopilot_params)
     if cfg.stack == "px4-sih" and max(instances) > 9:
         raise ValueError(f"PX4 instances {instances}: PX4's start script sends the companion link of every "
                          "instance above 9 to the same UDP port 14549, so a team needs instances 0..9 "
@@ -263,7 +283,7 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
     try:
         for i, inst_no in enumerate(instances):
             aps.append(FirmwareInstance(fw, ns, inst_no, speedup=cfg.speed_factor, home=homes[i],  # type: ignore[arg-type]
-                                        params=dict(cfg.autopilot_params), workdir=work / f"autopilot{i}",
+                                        params=params, workdir=work / f"autopilot{i}",
                                         sysid_override=i + 1).start())
         if cfg.stack == "px4-sih":
             ready = _wait_px4_ready(ns, [i + 1 for i in range(n)], 90.0)
@@ -334,7 +354,7 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
     outside = ws.get("outside_area_samples")
     return {
         "vehicles": n, "policy": str(cfg.policy), "autopilot": cfg.stack, "speed_factor": cfg.speed_factor,
-        "instances": instances, "autopilot_params": dict(cfg.autopilot_params),
+        "instances": instances, "autopilot_params": params,
         "homes_xy": [list(h) for h in homes_xy], "alt_layer_m": cfg.alt_layer_m,
         "faults": cfg.faults.__dict__, "episodes": n_ep, "episodes_flown": len(flown),
         "sitl_mean_f": flight_mean, "sim_mean_f": float(np.mean(sim_f)), "sim_mean_f_flown": sim_flown,
