@@ -867,3 +867,38 @@ def test_the_state_puts_peers_on_the_cells_they_reported_not_where_they_lag(poli
     assert ctl.stats["steps_flown"] == 1
     dx, dy = policy.scenario.action_deltas_m[want]
     assert ctl.lattice.cell == (25.0 + dx, 25.0 + dy)
+
+
+def test_at_the_first_decision_a_peer_whose_cell_did_not_come_is_on_the_start_cell(policy):
+    """Every vehicle is on the start cell when an episode starts (the start's rule), as in
+    training. A peer whose report of the first decision was lost used to count where its
+    autopilot said it hovered, and 0.6 m off the start snaps to a neighbouring cell: under the
+    fault set on PX4 SIH that changed a first move and the episode flew 30 of the simulator's 43."""
+    from mav_sat.onboard.link.base import Scan
+
+    start = (25.0, 25.0)
+    none = (np.zeros((0, 2)), np.zeros(0, bool))
+    want = policy.act(0, np.array([start] * 4), *none)
+    hover = None  # peers' hover points near the start that snap elsewhere and change the decision
+    for dx, dy in [(0.6, 0.1), (-0.6, 0.1), (0.1, 0.6), (0.1, -0.6), (0.6, 0.6), (-0.6, -0.6)]:
+        phys = {2: (start[0] + dx, start[1] + dy), 3: start, 4: start}
+        snapped = np.array([start] + [[round(x), round(y)] for x, y in phys.values()], dtype=float)
+        if policy.act(0, snapped, *none) != want:
+            hover = phys
+            break
+    assert hover is not None, "no hover offset changes this decision: the case does not test anything"
+
+    ctl, link = _controller(policy, start="now")
+    _at(ctl, link, *start, 10.0, 99.0)
+    ctl.phase = Phase.READY
+    ctl._on_announcement("EP_START", 0, 100.0)
+    for s, (x, y) in hover.items():  # positions heard, no report of the first decision
+        ctl.peers.update_position(s, (x, y, 10.0 + 3 * s), 99.9)
+    link.state.time_s = 100.0
+    link.events = [Scan(100.0, np.zeros((0, 2)))]
+    ctl.step()
+    assert ctl.stats["steps_flown"] == 1
+    dx, dy = policy.scenario.action_deltas_m[want]
+    assert ctl.lattice.cell == (start[0] + dx, start[1] + dy)
+    # the second decision takes the peers where they are again (their cells may be anywhere)
+    assert ctl.peers.state_positions(report_key(0, 2), 100.0) == {s: p for s, p in hover.items()}

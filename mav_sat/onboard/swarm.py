@@ -191,14 +191,20 @@ class PeerTable:
         return {s: p.pos_area for s, p in self.peers.items()
                 if p.pos_area is not None and now_s - p.pos_time_s <= self.stale_s}
 
-    def state_positions(self, key: int, now_s: float) -> dict[int, tuple[float, float]]:
+    def state_positions(self, key: int, now_s: float, missing_at: tuple[float, float] | None = None,
+                        ) -> dict[int, tuple[float, float]]:
         """Each fresh peer's position for the policy's state at decision ``key`` (sysid ->
         area ``(x_m, y_m)``): the lattice cell it sent with its report of ``key`` where that
-        came, else where it is (``fresh_positions``)."""
+        came, else ``missing_at`` if given (the start cell at an episode's first decision,
+        where every vehicle is by the start's rules), else where it is (``fresh_positions``)."""
         out = {s: (p[0], p[1]) for s, p in self.fresh_positions(now_s).items()}
         for s, p in self.peers.items():
-            if key in p.cells and s in out:
+            if s not in out:
+                continue
+            if key in p.cells:
                 out[s] = p.cells[key]
+            elif missing_at is not None:
+                out[s] = missing_at
         return out
 
     def reporting_peers(self, now_s: float) -> set[int]:

@@ -261,8 +261,11 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     peers = list(ctl.peers.fresh_positions(now).values())  # where they are: for the separation
     # where the policy's state puts them: the cells they sent for this decision (on real firmware
     # a vehicle is about one decision behind its cell and never exactly on it; a peer 0.2 m off a
-    # shared row or column falls in another quadrant of the state than in training)
-    peers_xy = list(ctl.peers.state_positions(key, now).values())
+    # shared row or column falls in another quadrant of the state than in training). At the
+    # first decision a peer whose cell did not come (lost, late) is on the start cell, where the
+    # episode's start had every vehicle: hovering 0.6 m off it, it would snap to a neighbour.
+    first = ctl.start if clock.k_next == 1 else None
+    peers_xy = list(ctl.peers.state_positions(key, now, first).values())
     d = ctl.decider.decide(cell, peers_xy, targets, step=clock.k_next - 1)  # decision k sees step k - 1
     sp = d.setpoint
     # the policy's new cell (boundary cells are legal) unless the decision fell back
