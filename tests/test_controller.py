@@ -901,4 +901,4 @@ def test_at_the_first_decision_a_peer_whose_cell_did_not_come_is_on_the_start_ce
     dx, dy = policy.scenario.action_deltas_m[want]
     assert ctl.lattice.cell == (start[0] + dx, start[1] + dy)
     # the second decision takes the peers where they are again (their cells may be anywhere)
-    assert ctl.peers.state_positions(report_key(0, 2), 100.0) == {s: p for s, p in hover.items()}
+    assert ctl.peers.state_positions(report_key(0, 2), 100.0) == hover

@@ -62,7 +62,8 @@ STALL_S = 240.0
 #: GUIDED move with 2.5 m/s^2 and a jerk of 5 m/s^3, and it ran 2.4-3.4 m (p50) behind its cells
 #: (p99 4.5 m), which lost one episode of six to a target detected a decision late (24 of 43);
 #: the top of both documented ranges (WPNAV_ACCEL 50-500 cm/s^2, PSC_JERK_XY 1-20 m/s^3) brings
-#: it to 1.8-2.0 m (p99 2.3-2.6 m), inside PX4 SIH's defaults (2.0-2.3 m, p99 3.3-3.7 m).
+#: it to 1.8-1.9 m (p99 2.4-2.9 m) in twelve-episode missions, less than PX4 SIH at its
+#: defaults (2.0-2.3 m, p99 3.4-3.9 m).
 #: docs/deploy.md section 6 has the runs; results/edge_overshoot_arducopter_tuned.json the
 #: overshoot at the area's edge, which the fence margin must absorb.
 LATTICE_PARAMS: dict[str, tuple[tuple[str, float], ...]] = {
