@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     x = range(len(names))
     ax.bar([i - 0.2 for i in x], [paper[n] for n, _, _ in names], 0.4, label="paper's method", color="0.6")
     ax.bar([i + 0.2 for i in x], [beyond.get(n, 0.0) for n, _, _ in names], 0.4,
-           label="scaled (issue 15; N16 M8 with 2^8 rows)", color="C0")
+           label="scaled (issue 15; 2^8 rows for N16 M8,\n2^8 rows and 1M episodes for N4 M4)", color="C0")
     for i, (n, _, target) in enumerate(names):
         ax.hlines(target, i - 0.45, i + 0.45, colors="C3", linestyles="--", label="target" if i == 0 else None)
         if n not in beyond:
