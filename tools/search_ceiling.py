@@ -3,8 +3,8 @@
 For each target of the scaling study's N = 4, M = 4 configuration (targets from all sides), the
 open-loop search path of the reference team's rule, the best of the four sides' rule paths mapped
 to it by the square's symmetry and climbed, and the best path simulated annealing then finds
-(mav_sat.experiments.search_ceiling), each scored as if the
-target were tracked on every step after its first detection. Paths are searched on
+(mav_sat.experiments.search_ceiling), each scored as if the target were tracked on every step
+after its first detection. Paths are searched on
 ``--train-episodes`` trajectories (seed ``--train-seed``) and scored on the scaling study's 500
 evaluation episodes (seed 12345), where P1 is solved here too, and on ``--holdout`` further
 trajectories (seed ``--holdout-seed``), whose mean has a smaller sampling error than the 500's.
@@ -27,6 +27,7 @@ from mav_sat.experiments import provenance
 from mav_sat.experiments.scaling import CONFIGS, EVAL_SEED
 from mav_sat.experiments.search_ceiling import anneal, base_rule_path, local_search, path_values, reflect
 from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.scenario import SIDES
 
 TARGET_SHARE = 0.85  # issue 15's target at N = 4, M = 4
 
@@ -79,9 +80,8 @@ def main(argv: list[str] | None = None) -> int:
                "holdout": dict(zip(kinds, path_values(sc, paths, ho, i).tolist(), strict=True)),
                "best_path": [names[a] for a in paths[-1]]}
         per_target.append(row)
-        side = ("west", "east", "south", "north")[i % 4]
-        lines.append(f"| {i} ({side}) | " + " | ".join(f"{row['eval'][k]:.2f} ({row['holdout'][k]:.2f})" for k in kinds)
-                     + " |")
+        cells = " | ".join(f"{row['eval'][k]:.2f} ({row['holdout'][k]:.2f})" for k in kinds)
+        lines.append(f"| {i} ({SIDES[i % len(SIDES)]}) | {cells} |")
         print(lines[-1], flush=True)
     total = {s: {k: float(sum(r[s][k] for r in per_target)) for k in kinds} for s in ("eval", "holdout")}
     lines.append("| sum | " + " | ".join(f"{total['eval'][k]:.2f} ({total['holdout'][k]:.2f})" for k in kinds) + " |")

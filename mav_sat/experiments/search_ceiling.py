@@ -11,7 +11,7 @@ looks for better ones than the reference team's:
 
 * :func:`base_rule_path`: the path the reference team's search rule flies for target ``i`` while
   it is never detected (its belief shrinking under that pursuer's own sweep);
-* :func:`local_search`: first-improvement hill climbing over single-move changes, swaps of
+* :func:`local_search`: best-improvement hill climbing over single-move changes, swaps of
   neighbouring moves, and a move inserted or removed (the rest shifted);
 * :func:`anneal`: simulated annealing over rewrites of up to 5 consecutive moves;
 * :func:`reflect`: a path for one side's target mapped to another side's by the square's
