@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-full coverage lint bench clean-venv
+.PHONY: demo test test-slow test-full coverage coverage-check lint bench clean-venv
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else "mav_sat needs Python >= 3.10")'
@@ -17,25 +17,43 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/mav-sat demo
 
+# With MAV_SAT_COVERAGE=1 (.ci/run sets it) a tier runs under coverage.py, child processes too
+# ([tool.coverage.run] in pyproject.toml), into .coverage-fast.* / .coverage-slow.*: the same tests,
+# measured, so that CI runs the fast tier once for both the README's command and the coverage check.
+ifeq ($(MAV_SAT_COVERAGE),1)
+PYTEST = COVERAGE_FILE=$(CURDIR)/.coverage-$(1) $(PY) -m coverage run --rcfile=pyproject.toml -m pytest
+else
+PYTEST = $(PY) -m pytest
+endif
+
 # The fast tier (README "Tests"): unit tests and one smoke test of each expensive path.
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=15 --tier fast
+	$(call PYTEST,fast) -q --durations=15 --tier fast
 
 # Only what the fast tier leaves out: real firmware, the Ray cluster, long missions, full budgets.
+# Its tests mostly wait on real-time flights, so SLOW_WORKERS pytest-xdist workers run them side by
+# side (loadgroup: the tests sharing a module's autopilot or cluster stay in one worker); each worker
+# takes its own slice of MAV_SAT_FIRMWARE_INSTANCES (two PX4s cannot share a number on one host).
+SLOW_WORKERS ?= 4
+MAV_SAT_FIRMWARE_INSTANCES ?= 11,12,13,14,15,16,17,18
+export MAV_SAT_FIRMWARE_INSTANCES
 test-slow: $(STAMP)
-	$(PY) -m pytest -q --durations=25 --tier slow
+	$(call PYTEST,slow) -q --durations=25 --tier slow -n $(SLOW_WORKERS) --dist loadgroup
 
-# Every tier.
-test-full: $(STAMP)
-	$(PY) -m pytest -q --durations=25 --tier full
+# Every tier: the fast one, then the rest.
+test-full: test test-slow
 
 # The fast tier under coverage.py (child processes too), then the check that every module of
-# mav_sat/ and sitl/ had a line run by it (tools/coverage_check.py).
+# mav_sat/ and sitl/ had a line run by it (tools/coverage_check.py). coverage-check alone checks
+# the data of a `make test` run with MAV_SAT_COVERAGE=1 (.ci/run).
 coverage: $(STAMP)
-	rm -f .coverage .coverage.*
-	COVERAGE_FILE=$(CURDIR)/.coverage $(PY) -m coverage run --rcfile=pyproject.toml -m pytest -q --tier fast
-	COVERAGE_FILE=$(CURDIR)/.coverage $(PY) -m coverage combine -q --rcfile=pyproject.toml
-	$(PY) tools/coverage_check.py
+	rm -f .coverage-fast .coverage-fast.*
+	$(MAKE) test MAV_SAT_COVERAGE=1
+	$(MAKE) coverage-check
+
+coverage-check: $(STAMP)
+	COVERAGE_FILE=$(CURDIR)/.coverage-fast $(PY) -m coverage combine -q --rcfile=pyproject.toml
+	$(PY) tools/coverage_check.py --data .coverage-fast
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check mav_sat sitl tests tools

@@ -18,6 +18,13 @@ and starting real firmware or a Ray cluster from a test without the marker fails
 With ``MAV_SAT_REQUIRE_ALL=1`` (``.ci/run`` sets it) a ``firmware`` or ``cluster`` test that
 skips fails instead: CI must run them. On a user's machine they skip in one line.
 
+Under pytest-xdist (``make test-slow``: ``-n 4 --dist loadgroup``) the tier is decided by the
+controller and passed to the workers, each worker deselects the same tests and the controller
+prints the one-line summary from a worker's counts; the marker rules and ``MAV_SAT_REQUIRE_ALL``
+act in the worker that runs the test. Tests that share a module's autopilot or cluster carry an
+``xdist_group`` mark, so they stay in one worker; each worker has its own firmware instance
+numbers (``firmware_fixtures.instance_numbers``).
+
 Hypothesis budgets come from profiles (``--hypothesis-profile fast|full``; by default the
 tier's), not from ``max_examples`` in the tests.
 """
@@ -39,6 +46,7 @@ OUTSIDE_FAST = ("firmware", "cluster", "slow")
 #: Fixtures that start real firmware.
 FIRMWARE_FIXTURES = frozenset({"px4_sih", "arducopter"})
 REQUIRE_ALL_ENV = "MAV_SAT_REQUIRE_ALL"
+DESELECTED_KEY = "mav_sat_deselected"
 
 settings.register_profile("fast", max_examples=60, deadline=None,
                           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -63,6 +71,10 @@ def tier(config: pytest.Config) -> str:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    if not hasattr(config, "workerinput"):
+        # pytest-xdist's workers get this process's options, but their own argument list (never the
+        # testpaths): the tier is decided here, once, and passed on
+        config.option.tier = tier(config)
     if not config.getoption("--hypothesis-profile", default=None):
         settings.load_profile("fast" if tier(config) == "fast" else "full")
     # every start of real firmware from a test, whichever helper starts it, checks the marker
@@ -83,9 +95,40 @@ def _auto_markers(item: pytest.Item) -> None:
         item.add_marker(pytest.mark.firmware)
 
 
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the xdist_group marks (cpu_lanes)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         _auto_markers(item)
+    _select_tier(config, items)
+    cpu_lanes(config, items)
+
+
+def cpu_lanes(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under ``--dist loadgroup`` (make test-slow), the tests that keep a core busy run in at most
+    one worker per core, so that they never starve each other or the real-time flights.
+
+    Every test not marked ``firmware`` (fake closed loops at speed-ups above 1, the fuzz, the
+    policy files, Ray) is put in one of ``min(cores, workers - 1)`` lanes (an ``xdist_group`` each,
+    round robin in collection order; every ``cluster`` test in lane 0, so one worker runs them one
+    after another). The real-firmware tests, which mostly wait on flights at speed-up 1 (PX4 SIH
+    and ArduCopter each used about a tenth of a core in flight, measured), fill the other workers
+    and every worker whose lane is done."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if getattr(config.option, "dist", "no") != "loadgroup" or workers < 2:
+        return
+    lanes = max(1, min(os.cpu_count() or 1, workers - 1))
+    n = 0
+    for item in items:
+        if item.get_closest_marker("firmware") is not None or item.get_closest_marker("xdist_group") is not None:
+            continue
+        if item.get_closest_marker("cluster") is not None:
+            lane = 0
+        else:
+            lane, n = n % lanes, n + 1
+        item.add_marker(pytest.mark.xdist_group(f"cpu-lane-{lane}"))
+
+
+def _select_tier(config: pytest.Config, items: list[pytest.Item]) -> None:
     which = tier(config)
     if which == "full":
         return
@@ -100,6 +143,20 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if drop:
         config.hook.pytest_deselected(items=drop)
         items[:] = keep
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    if hasattr(session.config, "workeroutput"):  # a pytest-xdist worker: its counts go to the controller
+        session.config.workeroutput[DESELECTED_KEY] = dict(_deselected)  # type: ignore[attr-defined]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):  # type: ignore[no-untyped-def]
+    """pytest-xdist's controller collects nothing itself: every worker deselected the same tests, so
+    the summary takes one worker's counts."""
+    counts = getattr(node, "workeroutput", {}).get(DESELECTED_KEY)
+    if counts and not _deselected:
+        _deselected.update(counts)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):  # type: ignore[no-untyped-def]

@@ -13,11 +13,11 @@ runs) override the defaults below, measured to stay reliable on a loaded 2-core 
 
 from __future__ import annotations
 
-import itertools
+import contextlib
 import os
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import pytest
@@ -30,10 +30,60 @@ PX4_SPEEDUP = 1.0
 ARDUCOPTER_SPEEDUP = 1.0
 GCS_SYSID = 245  # a ground station's system id (as mavsdk and QGC use)
 GCS_COMPID = 190
-#: ``MAV_SAT_FIRMWARE_INSTANCES=13,14,15`` picks other instance numbers: PX4's lock files are per
-#: number and shared by every namespace, so two test runs at once on one host need different ones.
-_instances = itertools.cycle(tuple(int(i) for i in os.environ.get("MAV_SAT_FIRMWARE_INSTANCES", "").split(",")
-                                   if i.strip()) or TEST_INSTANCES)
+XDIST_WORKER_ENV = "PYTEST_XDIST_WORKER"  # gw0, gw1, ... in a pytest-xdist worker (make test-slow)
+XDIST_COUNT_ENV = "PYTEST_XDIST_WORKER_COUNT"
+
+
+def instance_numbers(environ: Mapping[str, str] = os.environ) -> tuple[int, ...]:
+    """This test process's instance numbers. ``MAV_SAT_FIRMWARE_INSTANCES=13,14,15`` picks other
+    numbers than :data:`TEST_INSTANCES`: PX4's lock files are per number and shared by every
+    namespace, so two test runs at once on one host need different ones. A pytest-xdist worker
+    takes its own contiguous share of them (worker k of n: the k-th of n equal slices), so the
+    workers of one run never share a number; each share must hold at least two (a two-vehicle
+    mission, or a module's autopilot beside a fresh one)."""
+    given = tuple(int(i) for i in environ.get("MAV_SAT_FIRMWARE_INSTANCES", "").split(",") if i.strip()) \
+        or TEST_INSTANCES
+    worker = environ.get(XDIST_WORKER_ENV)
+    if not worker:
+        return given
+    k, n = int(worker.removeprefix("gw")), int(environ.get(XDIST_COUNT_ENV, "1"))
+    share = len(given) // n
+    if share < 2:
+        raise pytest.UsageError(f"{n} test workers need at least {2 * n} firmware instance numbers, "
+                                f"MAV_SAT_FIRMWARE_INSTANCES gives {len(given)}: {','.join(map(str, given))}")
+    return given[k * share:(k + 1) * share]
+
+
+class InstancePool:
+    """Instance numbers handed out and taken back, so that no two autopilots of this process hold
+    one at once (a module's shared autopilot beside a test's own)."""
+
+    def __init__(self, numbers: tuple[int, ...]) -> None:
+        self.numbers = numbers
+        self.free = list(numbers)
+
+    @contextlib.contextmanager
+    def take(self, n: int = 1) -> Iterator[list[int]]:
+        """``n`` free consecutive numbers (a team's ``instance_base + i``), not crossing 10 (PX4's
+        ground-station port); a one-line failure when there are none."""
+        for first in self.free:
+            block = list(range(first, first + n))
+            if all(b in self.free for b in block) and not (block[0] < 10 <= block[-1]):
+                break
+        else:
+            pytest.fail(f"no {n} free consecutive firmware instance numbers among {self.numbers} "
+                        f"(free: {self.free}); give more with MAV_SAT_FIRMWARE_INSTANCES", pytrace=False)
+        for b in block:
+            self.free.remove(b)
+        try:
+            yield block
+        finally:
+            self.free.extend(block)
+            self.free.sort()
+
+
+#: This process's instance numbers (:func:`instance_numbers`).
+instances = InstancePool(instance_numbers())
 
 
 def missing_reason() -> str:
@@ -55,13 +105,14 @@ def _start(kind: str, speedup: float, **kwargs: Any) -> Iterator[FirmwareInstanc
         pytest.skip(f"real-firmware tests: {missing_reason()}")
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # a timeout's SIGTERM still stops the autopilots
         signal.signal(signal.SIGTERM, _interrupt)
-    ns = NetNamespace()
-    inst = FirmwareInstance(fw, ns, next(_instances), speedup=speedup, **kwargs)
-    try:
-        yield inst.start()
-    finally:
-        inst.stop()
-        ns.close()
+    with instances.take() as (number,):
+        ns = NetNamespace()
+        inst = FirmwareInstance(fw, ns, number, speedup=speedup, **kwargs)
+        try:
+            yield inst.start()
+        finally:
+            inst.stop()
+            ns.close()
 
 
 def fold_skip_report(item: Any, report: Any) -> None:

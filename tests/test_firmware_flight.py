@@ -57,7 +57,9 @@ def _speedup(kind):
                                 PX4_SPEEDUP))
 
 
-@pytest.fixture(scope="module", params=["px4-sih", "arducopter"])
+#: The shared ArduCopter's tests run in one pytest-xdist worker (make test-slow), one after another.
+@pytest.fixture(scope="module",
+                params=["px4-sih", pytest.param("arducopter", marks=pytest.mark.xdist_group("flight-arducopter"))])
 def firmware(request):
     """``(kind, shared instance)``: one ArduCopter for the module (~40 s to a usable EKF); PX4 boots
     in seconds, so each test gets a fresh one (``autopilot``)."""
@@ -144,13 +146,20 @@ def offboard(kind, mode):
     return mode == (PX4_OFFBOARD if kind == "px4-sih" else APM_GUIDED)
 
 
-def test_fly_30_decisions_lands_disarmed_inside_the_area_with_a_1hz_onboard_heartbeat(autopilot, gcs, start_fly):
+def test_fly_30_decisions_then_sigterm_in_the_return_lands_disarmed_inside_the_area_with_a_1hz_heartbeat(
+        autopilot, gcs, start_fly):
+    """A whole flight, and SIGTERM once it is returning (a systemd stop then): it still lands, exit 0,
+    armed once. (A return left alone is flown to the end by test_firmware_flightlog and
+    test_firmware_mission, exit 0.)"""
     fly = start_fly(*fly_args(autopilot.companion_url))
-    code = fly.wait(200.0)  # takeoff <= 60 s, 30 decisions, return and land <= 90 s
-    assert code == 0, f"mav-sat fly exited {code}:\n{fly.tail()}"
+    assert fly.wait_said("returning", 200.0), f"never returned:\n{fly.tail()}"  # takeoff <= 60 s, 30 decisions
+    fly.signal(signal.SIGTERM)
+    code = fly.wait(90.0)  # the return and landing
+    assert code == 0, f"not a clean exit (0) after SIGTERM in the return, got {code}:\n{fly.tail()}"
     summary = json.loads(fly.stdout.strip().splitlines()[-1])
     assert summary["steps_flown"] == 30
-    assert gcs.wait(lambda s: not s.armed() and s.landed_state == 1, 30.0), "not landed and disarmed at the end"
+    assert gcs.wait(lambda s: not s.armed() and s.landed_state == 1, 60.0), "not landed and disarmed at the end"
+    assert len(gcs.seen.arm_events()) == 1
     s = gcs.seen
     assert s.home is not None and len(s.positions) > 100
     outside = [(x, y) for _, lat, lon, _ in s.positions
@@ -226,16 +235,6 @@ def test_sigterm_during_takeoff_lands_without_finishing_the_climb(autopilot, gcs
     assert gcs.wait(lambda s: not s.armed(), 30.0), "not disarmed after the SIGTERM landing"
     top = max(alt for t, _, _, alt in gcs.seen.positions if t > t_sig + 2.0)
     assert top < ALTITUDE_M - 1.0, f"climbed on to {top:.1f} m after SIGTERM"
-
-
-def test_sigterm_during_the_return_still_lands(autopilot, gcs, start_fly):
-    fly = start_fly(*fly_args(autopilot.companion_url, 2))
-    assert fly.wait_said("returning", 150.0), f"never returned:\n{fly.tail()}"
-    fly.signal(signal.SIGTERM)
-    code = fly.wait(60.0)
-    assert code == 0, f"not a clean exit (0) within 60 s of SIGTERM in the return, got {code}:\n{fly.tail()}"
-    assert gcs.wait(lambda s: not s.armed() and s.landed_state == 1, 60.0), "not landed after the return"
-    assert len(gcs.seen.arm_events()) == 1
 
 
 def test_arming_right_after_boot_is_asked_again_until_px4_is_ready(fresh_px4):

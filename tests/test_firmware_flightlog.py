@@ -14,10 +14,10 @@ import os
 
 import numpy as np
 import pytest
-from firmware_fixtures import _instances, missing_reason
+from firmware_fixtures import instances, missing_reason
 
 from mav_sat.cli import main
-from mav_sat.experiments.firmware import TEST_INSTANCES, find_firmware
+from mav_sat.experiments.firmware import find_firmware
 from mav_sat.experiments.netns import namespaces_unavailable
 from mav_sat.flightlog import read_flight_log
 
@@ -39,7 +39,8 @@ def test_a_short_real_flight_logs_what_the_readers_need_and_the_trimmed_copy_say
     from mav_sat.flightlog.samples import fly_sample, trim_dataflash, trim_ulog
 
     _need(stack)
-    s = fly_sample(stack, tmp_path, next(_instances), steps=4)
+    with instances.take() as (number,):
+        s = fly_sample(stack, tmp_path, number, steps=4)
     assert s.fly_exit_code == 0, (tmp_path / "fly.log").read_text()[-2000:]
     full = read_flight_log(s.log)
     trimmed_path = (trim_ulog if stack == "px4-sih" else trim_dataflash)(s.log, tmp_path / f"trim{s.log.suffix}")
@@ -77,13 +78,11 @@ def test_a_two_vehicle_mission_keeps_both_logs_and_merges_them_on_the_worlds_tim
     from mav_sat.viz import read_recording, verify_recording
 
     _need(stack)
-    first = next(_instances)
-    # PX4 teams need instances 0..9 (its start script sends every companion link above 9 to one port)
-    base = first if stack == "arducopter" or first <= 8 else TEST_INSTANCES[0]
     rec, logs = tmp_path / "flight.rrd", tmp_path / "logs"
-    res = run_firmware_mission(FirmwareMissionConfig(
-        vehicles=2, policy=POLICY_N2, stack=stack, episodes=1, seed=12345, instance_base=base,
-        workdir=str(tmp_path / "work"), record=str(rec), keep_logs=str(logs)))
+    with instances.take(2) as (base, _):
+        res = run_firmware_mission(FirmwareMissionConfig(
+            vehicles=2, policy=POLICY_N2, stack=stack, episodes=1, seed=12345, instance_base=base,
+            workdir=str(tmp_path / "work"), record=str(rec), keep_logs=str(logs)))
     # Whether the episode is flown to its end is test_firmware_mission's question (on a starved host a
     # PX4 goes to AUTO_RTL on offboard loss and its controller stops, exit 3); here: the logs are kept,
     # merged and aligned whatever happened, and they say why a controller stopped.

@@ -24,9 +24,9 @@ import os
 import subprocess
 
 import pytest
-from firmware_fixtures import missing_reason
+from firmware_fixtures import instances, missing_reason
 
-from mav_sat.experiments.firmware import TEST_INSTANCES, find_firmware
+from mav_sat.experiments.firmware import find_firmware
 from mav_sat.experiments.mission import FirmwareMissionConfig, run_firmware_mission
 from mav_sat.experiments.netns import namespaces_unavailable
 
@@ -40,9 +40,10 @@ MIN_RATIO = 0.3
 def test_two_real_vehicles_fly_two_episodes_inside_the_area_apart(stack, tmp_path):
     if find_firmware(stack)[0] is None or namespaces_unavailable():
         pytest.skip(f"real-firmware tests: {missing_reason()}")
-    res = run_firmware_mission(FirmwareMissionConfig(
-        vehicles=2, policy=POLICY, stack=stack, episodes=2, seed=12345, instance_base=TEST_INSTANCES[0],
-        workdir=str(tmp_path)))
+    with instances.take(2) as (base, _):
+        res = run_firmware_mission(FirmwareMissionConfig(
+            vehicles=2, policy=POLICY, stack=stack, episodes=2, seed=12345, instance_base=base,
+            workdir=str(tmp_path)))
     detail = {k: res[k] for k in ("per_episode", "note", "exit_codes", "arrival_error_m", "outside_area_max_m",
                                   "min_separation_m", "wall_time_s", "load_start")}
     assert res["episodes_flown"] == 2, detail

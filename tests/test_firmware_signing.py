@@ -1,8 +1,10 @@
 """``mav-sat signing-setup`` on real firmware: the key file's exact bytes reach the autopilot, after
 which a client signed with that key is served and an unsigned (or wrongly keyed) client is refused.
 
-One autopilot per test, in a namespace of its own (firmware_fixtures); the command runs in-process
-(``mav_sat.cli.main``) with its socket made inside that namespace.
+One autopilot per stack, in a namespace of its own (firmware_fixtures), for the whole sequence on it:
+signing set-up, the refusals, then a signed flight (``mav-sat fly --signing-key``) on the same keyed
+autopilot (sysid 1, the flight's agent 0, with the parameters the pre-flight checks ask for). The
+command runs in-process (``mav_sat.cli.main``) with its socket made inside that namespace.
 """
 
 from __future__ import annotations
@@ -61,7 +63,24 @@ def _signing_setup(inst, key_file, url):
     return code, json.loads(out.getvalue().strip().splitlines()[-1])
 
 
-def test_arducopter_signing_setup_sends_the_key_files_bytes_and_then_refuses_unsigned_clients(arducopter, tmp_path):
+@pytest.fixture
+def arducopter():
+    """ArduCopter for the signing sequence: sysid 1, the checked parameters (firmware_flight)."""
+    from firmware_flight import checked_params
+
+    yield from _start("arducopter", 1.0, sysid_override=1, params=checked_params("arducopter"))
+
+
+@pytest.fixture
+def px4_sih():
+    """PX4 SIH for the signing sequence: sysid 1, the checked parameters (firmware_flight)."""
+    from firmware_flight import checked_params
+
+    yield from _start("px4-sih", 1.0, sysid_override=1, params=checked_params("px4-sih"))
+
+
+def test_arducopter_signing_setup_sends_the_key_files_bytes_refuses_unsigned_clients_and_flies_signed(
+        arducopter, tmp_path):
     boot = connect(arducopter)  # SERIAL0: ArduCopter boots on once its first client is there
     gcs = _client(arducopter, arducopter.gcs_url)
     assert wait_for(gcs, "HEARTBEAT", 20) is not None
@@ -91,8 +110,11 @@ def test_arducopter_signing_setup_sends_the_key_files_bytes_and_then_refuses_uns
     assert _served(signed, arducopter.sysid)
     signed.close()
 
+    _signed_flight(arducopter, "arducopter", tmp_path)
 
-def test_px4_sih_signing_setup_stores_the_key_files_bytes_and_refuses_unsigned_clients(px4_sih, tmp_path):
+
+def test_px4_sih_signing_setup_stores_the_key_files_bytes_refuses_unsigned_clients_and_flies_signed(
+        px4_sih, tmp_path):
     gcs = _client(px4_sih, px4_sih.gcs_url)
     assert wait_for(gcs, "HEARTBEAT", 30, lambda m: m.get_srcSystem() == px4_sih.sysid) is not None
     assert _served(gcs, px4_sih.sysid), "before any key, an unsigned client is served"
@@ -118,6 +140,8 @@ def test_px4_sih_signing_setup_stores_the_key_files_bytes_and_refuses_unsigned_c
     assert _served(signed, px4_sih.sysid)
     signed.close()
 
+    _signed_flight(px4_sih, "px4-sih", tmp_path)
+
 
 def test_signing_setup_refuses_a_wrong_key_file_in_one_line(tmp_path, capsys):
     bad = tmp_path / "short.key"
@@ -127,29 +151,12 @@ def test_signing_setup_refuses_a_wrong_key_file_in_one_line(tmp_path, capsys):
     assert err.count("\n") == 0 and "expected 32 raw bytes or 64 hex digits" in err
 
 
-@pytest.mark.parametrize("kind", ["px4-sih", "arducopter"])
-def test_a_signed_flight_after_signing_setup(kind, tmp_path):
+def _signed_flight(inst, kind, tmp_path):
     """The controller flies with ``--signing-key`` the key that ``mav-sat signing-setup`` put on the
     autopilot (ArduCopter: on SERIAL1, where signing is enforced); sysid 1 = agent 0."""
-
-    from firmware_flight import checked_params
-
-    instances = _start(kind, 1.0, sysid_override=1, params=checked_params(kind))
-    inst = next(instances)
-    try:
-        _signed_flight(inst, kind, tmp_path)
-    finally:
-        instances.close()
-
-
-def _signed_flight(inst, kind, tmp_path):
     from firmware_flight import Fly
 
     key_file = _key_file(tmp_path)
-    if kind == "arducopter":
-        connect(inst).close()  # SERIAL0's first client lets it boot on
-    code, out = _signing_setup(inst, key_file, inst.companion_url)
-    assert code == 0 and out["ok"], out
     url = inst.gcs_url if kind == "arducopter" else inst.companion_url
     fly = Fly(inst, "--policy", "policies/n4_d.npz", "--agent", "0",
               "--autopilot", url, "--swarm", "none", "--ranging", "none", "--start", "now", "--steps", "3",

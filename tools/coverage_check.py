@@ -4,7 +4,7 @@
 a file has no line that ran. Prints each file's line coverage, the files without any, and the total.
 
     make coverage                       # runs the fast tier under coverage, then this
-    python tools/coverage_check.py [--data .coverage] [--write-json FILE]
+    python tools/coverage_check.py [--data .coverage-fast] [--write-json FILE]
 
 Exit 0 when every file with statements had at least one line run, 1 otherwise (2: no data).
 """
@@ -49,12 +49,13 @@ def file_coverage(data_file: Path, root: Path) -> dict[str, tuple[int, int]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0], formatter_class=HelpFormatter)
     ap.add_argument("--data", type=Path, default=None,
-                    help="combined coverage data file (default: .coverage of this repository)")
+                    help="combined coverage data file (default: .coverage-fast of this repository, as make coverage "
+                         "writes it)")
     ap.add_argument("--write-json", type=Path, default=None, metavar="FILE",
                     help="also write the per-file figures to this JSON file")
     ap.add_argument("--quiet", action="store_true", help="print only the files without a line run and the total")
     args = ap.parse_args(argv)
-    args.data = args.data or ROOT / ".coverage"
+    args.data = args.data or ROOT / ".coverage-fast"
     if not args.data.exists():
         print(f"coverage_check: no coverage data at {args.data}; run `make coverage`", file=sys.stderr)
         return 2
