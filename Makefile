@@ -30,7 +30,7 @@ test-full: $(STAMP)
 	$(PY) -m pytest -q --durations=25 --tier full
 
 # The fast tier under coverage.py (child processes too), then the check that every module of
-# mav_sat/ and sitl/ had a line run by it (tools/coverage_check.py).
+# mav_sat/ and mav_sat/sitl/ had a line run by it (tools/coverage_check.py).
 coverage: $(STAMP)
 	rm -f .coverage .coverage.*
 	COVERAGE_FILE=$(CURDIR)/.coverage $(PY) -m coverage run --rcfile=pyproject.toml -m pytest -q --tier fast
@@ -38,7 +38,7 @@ coverage: $(STAMP)
 	$(PY) tools/coverage_check.py
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check mav_sat sitl tests tools
+	$(VENV)/bin/ruff check mav_sat tests tools
 	$(VENV)/bin/mypy
 
 bench: $(STAMP)

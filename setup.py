@@ -8,7 +8,7 @@ pyproject.toml.
 from setuptools import find_packages, setup
 
 setup(
-    packages=[*find_packages(include=["mav_sat*", "sitl*"]), "mav_sat.policies", "mav_sat.policies.beyond"],
+    packages=[*find_packages(include=["mav_sat*"]), "mav_sat.policies", "mav_sat.policies.beyond"],
     package_dir={"mav_sat.policies": "policies"},
     package_data={"mav_sat.policies": ["*.npz"], "mav_sat.policies.beyond": ["*.npz"]},
 )

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-import sitl.__main__ as sitl_main
+import mav_sat.sitl.__main__ as sitl_main
 from mav_sat import __version__
 from mav_sat._util.cli_options import attach_negative_values
 from mav_sat.cli import COMMANDS, main, parse_args
@@ -211,7 +211,7 @@ def test_negative_values_are_joined_only_after_long_options():
 def test_sitl_command_line_takes_a_southern_field(tmp_path):
     """``mav-sat-sitl --area-origin -35.36,149.16,584`` parses (no "expected one argument"): the
     run gets as far as the check of ``--vehicles 0``."""
-    res = subprocess.run([sys.executable, "-m", "sitl", "--area-origin", FIELD, "--vehicles", "0"],
+    res = subprocess.run([sys.executable, "-m", "mav_sat.sitl", "--area-origin", FIELD, "--vehicles", "0"],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert "expected" not in res.stderr, res.stderr
     assert res.returncode == 2 and "--vehicles" in res.stderr, res.stderr

@@ -74,7 +74,7 @@ def test_docs_cli_md_lists_every_command_and_tool(programs):
     names = {p.name for p in programs}
     assert {f"mav-sat {c}" for c in COMMANDS} <= names
     assert {f"python tools/{p.name}" for p in TOOLS} <= names
-    assert {"python -m sitl", "python -m sitl.realworld"} <= names
+    assert {"python -m mav_sat.sitl", "python -m mav_sat.sitl.realworld"} <= names
 
 
 @pytest.mark.parametrize("tool", TOOLS, ids=lambda p: p.name)
@@ -171,8 +171,8 @@ def test_the_issue_23_names(programs):
     for gone in ("--speed-factor", "--stack", "--sysid", "--altitude", "--timeout", "--resend", "--connect",
                  "--time-limit", "--p1-time-limit", "--homes"):
         assert gone not in opts, f"{gone} is still an option of {[p for p, _ in opts[gone]]}"
-    assert {p for p, _ in opts["--persona"]} >= {"python -m sitl"}
-    assert {p for p, _ in opts["--firmware"]} >= {"mav-sat mission", "python -m sitl.realworld"}
+    assert {p for p, _ in opts["--persona"]} >= {"python -m mav_sat.sitl"}
+    assert {p for p, _ in opts["--firmware"]} >= {"mav-sat mission", "python -m mav_sat.sitl.realworld"}
     assert {p for p, a in opts["--source-system"]} == {"mav-sat start", "mav-sat signing-setup"}
     assert len({a.default for _, a in opts["--source-system"]}) == 1, "one default for our own system id"
     assert "--rerun-connect" in opts and "--connect-timeout-s" in opts

@@ -28,7 +28,7 @@ import pytest
 
 from mav_sat.cli import main
 from mav_sat.onboard.link.validate import connection_for, parse_connection
-from sitl.testing import SitlProcess, port_block
+from mav_sat.sitl.testing import SitlProcess, port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")

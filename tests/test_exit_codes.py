@@ -22,7 +22,7 @@ import pytest
 
 from mav_sat.cli import main
 from mav_sat.errors import ExitCode
-from sitl.testing import SitlProcess, port_block
+from mav_sat.sitl.testing import SitlProcess, port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")

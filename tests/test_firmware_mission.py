@@ -2,7 +2,7 @@
 
 Everything runs as a user runs it (``run_firmware_mission``, the code behind ``mav-sat mission
 --firmware px4-sih|arducopter``): one network namespace holding two autopilots (test instance
-numbers), the world (``python -m sitl.realworld``) and two ``mav-sat fly`` processes, each on its
+numbers), the world (``python -m mav_sat.sitl.realworld``) and two ``mav-sat fly`` processes, each on its
 autopilot's companion link, its own ranging link and the swarm link. The assertions are on what
 the autopilots themselves reported to the world (truth record, outside-area count, separation),
 and on every process and work folder being gone afterwards. The mission bounds every wait

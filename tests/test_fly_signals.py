@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.testing import MavClient, SitlProcess, port_block
+from mav_sat.sitl.testing import MavClient, SitlProcess, port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")

@@ -2,16 +2,18 @@
 imported or run).
 
 - ``mav_sat/learning`` (the learning core) imports no MAVLink (pymavlink, mavsdk), nothing that
-  flies (``mav_sat.onboard``, ``sitl``), no experiment (``mav_sat.experiments``) and no
+  flies (``mav_sat.onboard``, ``mav_sat.sitl``), no experiment (``mav_sat.experiments``) and no
   rendering (``mav_sat.viz``), anywhere in a file, function bodies included.
 - ``mav_sat/onboard`` (the companion computer) imports no experiment anywhere, and none of the
   heavy optional packages (numba, highspy, ray, rerun, matplotlib) at module level: the
   controller must start from the core install; a function may import one when asked to.
-- ``sitl/`` imports neither the controller nor ``mav_sat.onboard.frames`` anywhere: its geodesy
-  is written apart, so a frame bug cannot cancel itself out on both sides.
-- ``mav_sat/_util`` (imported by all three) imports no other part of ``mav_sat`` and not ``sitl``,
-  so no rule above can be bypassed through it.
-- No module in ``mav_sat/`` or ``sitl/`` is over 500 lines.
+- ``mav_sat/sitl`` (the fake autopilot and the world) imports nothing of ``mav_sat.onboard``
+  anywhere: its geodesy, links and decoders are written apart, so a frame bug cannot cancel itself
+  out on both sides; what both sides need (the signing key file) lives in ``mav_sat/_util``. And
+  ``mav_sat/onboard`` imports nothing of the sitl.
+- ``mav_sat/_util`` (imported by every part) imports no other part of ``mav_sat``, so no rule above
+  can be bypassed through it.
+- No module in ``mav_sat/`` is over 500 lines.
 
 Imports by ``importlib.import_module`` / ``__import__`` with a constant name count too. The
 checker itself is tested on a small fake tree, so a rule that stopped matching would show.
@@ -42,16 +44,17 @@ class Rule:
 
 RULES = (
     Rule("mav_sat/learning", ("pymavlink", "mavsdk", "mav_sat.onboard", "mav_sat.experiments", "mav_sat.viz",
-                              "sitl"), False,
+                              "mav_sat.sitl"), False,
          "the learning core knows nothing of MAVLink, flying, experiments or rendering"),
     Rule("mav_sat/onboard", ("mav_sat.experiments",), False, "the companion computer runs no experiment"),
     Rule("mav_sat/onboard", ("numba", "highspy", "ray", "rerun", "matplotlib"), True,
          "the controller starts from the core install; import an optional package inside the function "
          "that needs it"),
-    Rule("sitl", ("mav_sat.onboard.controller", "mav_sat.onboard.frames"), False,
-         "the sitl is written apart from the controller and its frames"),
+    Rule("mav_sat/onboard", ("mav_sat.sitl",), False, "the companion computer flies real autopilots, not the fake"),
+    Rule("mav_sat/sitl", ("mav_sat.onboard",), False,
+         "the sitl is written apart from the onboard code (controller, frames, decoders)"),
     Rule("mav_sat/_util", ("mav_sat.learning", "mav_sat.onboard", "mav_sat.experiments", "mav_sat.optimal",
-                           "mav_sat.viz", "mav_sat.commands", "mav_sat.policy", "mav_sat.cli", "sitl"), False,
+                           "mav_sat.viz", "mav_sat.commands", "mav_sat.policy", "mav_sat.cli", "mav_sat.sitl"), False,
          "every part imports the private helpers, so they import no part"),
 )
 
@@ -143,9 +146,9 @@ def violations(root: Path, rules: tuple[Rule, ...] = RULES) -> list[str]:
 
 
 def long_modules(root: Path, limit: int = MAX_LINES) -> dict[str, int]:
-    """``{path: lines}`` of the modules in ``mav_sat/`` and ``sitl/`` longer than ``limit`` lines."""
+    """``{path: lines}`` of the modules in ``mav_sat/`` longer than ``limit`` lines."""
     out = {}
-    for folder in ("mav_sat", "sitl"):
+    for folder in ("mav_sat",):
         for path in sorted((root / folder).rglob("*.py")):
             n = len(path.read_text(encoding="utf-8").splitlines())
             if n > limit:
@@ -181,7 +184,7 @@ def fake_tree(tmp_path: Path) -> Path:
     _write(tmp_path, "mav_sat/learning/lazy.py", "def f():\n    from mav_sat import viz\n    return viz\n")
     _write(tmp_path, "mav_sat/learning/rel.py", "from ..onboard import swarm\nfrom . import ok\n")
     _write(tmp_path, "mav_sat/learning/typed.py", "from typing import TYPE_CHECKING\n"
-                                                  "if TYPE_CHECKING:\n    import sitl.world\n")
+                                                  "if TYPE_CHECKING:\n    import mav_sat.sitl.world\n")
     _write(tmp_path, "mav_sat/onboard/__init__.py", "")
     _write(tmp_path, "mav_sat/onboard/heavy.py", "try:\n    import numba\nexcept ImportError:\n    numba = None\n")
     _write(tmp_path, "mav_sat/onboard/lazy.py", "import typing\nif typing.TYPE_CHECKING:\n    import rerun\n"
@@ -192,10 +195,11 @@ def fake_tree(tmp_path: Path) -> Path:
     _write(tmp_path, "mav_sat/onboard/sweeps.py", "def run():\n    from mav_sat.experiments.sweep import grid\n")
     _write(tmp_path, "mav_sat/_util/__init__.py", "")
     _write(tmp_path, "mav_sat/_util/geo.py", "from . import fileio\nfrom ..onboard.frames import wrap\n")
-    _write(tmp_path, "sitl/__init__.py", "")
-    _write(tmp_path, "sitl/ok.py", "from mav_sat.onboard.signing import load_signing_key\nimport mav_sat.viz\n"
-                                   "from mav_sat.onboard import framesx\n")
-    _write(tmp_path, "sitl/bad.py", "def f():\n    from mav_sat.onboard import frames\n"
+    _write(tmp_path, "mav_sat/sitl/__init__.py", "")
+    _write(tmp_path, "mav_sat/sitl/ok.py", "from mav_sat._util.signing import load_signing_key\nimport mav_sat.viz\n"
+                                           "import mav_sat.onboardx\n")
+    _write(tmp_path, "mav_sat/sitl/signing.py", "from mav_sat.onboard.signing import load_signing_key\n")
+    _write(tmp_path, "mav_sat/sitl/bad.py", "def f():\n    from mav_sat.onboard import frames\n"
                                     "import mav_sat.onboard.controller.loop\n")
     return tmp_path
 
@@ -207,13 +211,14 @@ def test_checker_reports_each_forbidden_import_and_nothing_else(fake_tree: Path)
         "mav_sat/learning/rewards.py:3: pymavlink",
         "mav_sat/learning/lazy.py:2: mav_sat.viz",  # inside a function: still forbidden
         "mav_sat/learning/rel.py:1: mav_sat.onboard",  # relative import resolved
-        "mav_sat/learning/typed.py:3: sitl",  # type-only: still a dependency
+        "mav_sat/learning/typed.py:3: mav_sat.sitl",  # type-only: still a dependency
         "mav_sat/onboard/heavy.py:2: numba at module level",  # guarded, but runs at import
         "mav_sat/learning/dyn.py:2: mavsdk",  # importlib with a constant name
         "mav_sat/onboard/dyn.py:3: highspy at module level",  # __import__ in a function is allowed
         "mav_sat/onboard/sweeps.py:2: mav_sat.experiments",
-        "sitl/bad.py:2: mav_sat.onboard.frames",
-        "sitl/bad.py:3: mav_sat.onboard.controller",
+        "mav_sat/sitl/bad.py:2: mav_sat.onboard",
+        "mav_sat/sitl/bad.py:3: mav_sat.onboard",
+        "mav_sat/sitl/signing.py:1: mav_sat.onboard",
         "mav_sat/_util/geo.py:2: mav_sat.onboard",  # a helper that would let sitl reach frames
     }
 
@@ -226,6 +231,6 @@ def test_checker_message_names_the_file_the_import_and_the_rule(fake_tree: Path)
 
 def test_line_limit_counts_lines(tmp_path: Path):
     _write(tmp_path, "mav_sat/a.py", "x = 1\n" * MAX_LINES)
-    _write(tmp_path, "sitl/b.py", "x = 1\n" * (MAX_LINES + 1))
+    _write(tmp_path, "mav_sat/sitl/b.py", "x = 1\n" * (MAX_LINES + 1))
     _write(tmp_path, "tools/c.py", "x = 1\n" * (MAX_LINES + 100))  # tools/ is not held to it
-    assert long_modules(tmp_path) == {"sitl/b.py": MAX_LINES + 1}
+    assert long_modules(tmp_path) == {"mav_sat/sitl/b.py": MAX_LINES + 1}

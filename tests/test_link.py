@@ -16,7 +16,7 @@ from mav_sat.onboard.link.mavsdk_link import DirectMessage
 from mav_sat.onboard.link.pymavlink_link import PymavlinkLink, mavlink2_connection
 from mav_sat.onboard.link.validate import connection_for
 from mav_sat.onboard.swarm import PeerTable, SwarmLink, icao_address
-from sitl.testing import free_udp_port
+from mav_sat.sitl.testing import free_udp_port
 
 
 def test_a_peers_lattice_cell_comes_with_its_report_and_stands_for_it_in_the_state():

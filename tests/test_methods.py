@@ -153,7 +153,7 @@ def test_the_mission_tells_the_sitl_the_policys_scenario():
 @pytest.mark.timeout(600)
 def test_a_beyond_policy_flies_a_mission_on_the_fake(tmp_path):
     from mav_sat.experiments.mission import MissionConfig, run_mission
-    from sitl.testing import port_block
+    from mav_sat.sitl.testing import port_block
 
     res = run_mission(MissionConfig(vehicles=4, policy=str(BEYOND / "n4_m4.npz"), episodes=1, seed=7, speedup=5.0,
                                     port_base=port_block().offboard_base, workdir=str(tmp_path)))

@@ -22,7 +22,7 @@ import pytest
 from mav_sat._util.udp_ports import udp_port_bound, wait_udp_bound
 from mav_sat.experiments.mission import Faults, MissionConfig, run_mission
 from mav_sat.policy import Policy, load_policy, save_policy
-from sitl.testing import MavClient, SitlProcess, port_block
+from mav_sat.sitl.testing import MavClient, SitlProcess, port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = str(ROOT / "policies" / "n4_d.npz")
@@ -241,7 +241,7 @@ def test_sigterm_returns_and_lands(tmp_path, n1_policy):
 def test_the_mission_runner_knows_the_sitls_area_origin():
     """The runner gives a team's controllers the sitl's --area-origin without importing sitl."""
     from mav_sat.experiments.mission import SITL_AREA_ORIGIN
-    from sitl.config import SitlConfig
+    from mav_sat.sitl.config import SitlConfig
 
     assert SITL_AREA_ORIGIN == SitlConfig().area_origin
 

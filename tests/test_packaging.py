@@ -46,7 +46,7 @@ def test_every_shipped_policy_is_package_data_of_the_wheel():
 
 def test_every_python_package_of_the_tree_is_in_the_wheel():
     dist = _setup_kwargs()
-    for top in ("mav_sat", "sitl"):
+    for top in ("mav_sat",):
         for init in (ROOT / top).rglob("__init__.py"):
             name = ".".join(init.parent.relative_to(ROOT).parts)
             assert name in dist.packages, f"{name} is not packaged"

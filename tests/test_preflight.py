@@ -131,7 +131,7 @@ def test_px4_integers_travel_bytewise_and_ardupilots_cast():
 
 
 def test_the_sitl_encodes_parameters_as_the_controller_decodes_them():
-    from sitl.persona import param_from_wire, param_to_wire
+    from mav_sat.sitl.personas.base import param_from_wire, param_to_wire
 
     for mav_type in (2, 4, 6, 9):
         for bytewise in (True, False):

@@ -20,7 +20,7 @@ from mav_sat.onboard.ranging import (
     returns_to_points,
     sector_sigma_bearing_rad,
 )
-from sitl.sensor_model import RangingSensorModel
+from mav_sat.sitl.sensor_model import RangingSensorModel
 
 R0_CM = 500
 

@@ -1,5 +1,5 @@
 """The README's file tree ("What is here") is the tree (issue 23): every folder and module of
-``mav_sat/`` and ``sitl/`` is named under its folder, and everything it names exists.
+``mav_sat/`` and ``mav_sat/sitl/`` is named under its folder, and everything it names exists.
 
 The tree is a code block of entries: an entry line starts (indented two spaces per level, before
 column 24) with one or more names separated by ", ", then two spaces and its description;
@@ -60,9 +60,9 @@ TREE = readme_tree((ROOT / "README.md").read_text(encoding="utf-8"))
 
 
 def _source_tree() -> tuple[list[str], list[tuple[str, str]]]:
-    """Folders (``mav_sat/learning/``) and modules (``(folder, name.py)``) of mav_sat/ and sitl/."""
+    """Folders (``mav_sat/learning/``) and modules (``(folder, name.py)``) of mav_sat/."""
     folders, modules = [], []
-    for top in ("mav_sat", "sitl"):
+    for top in ("mav_sat",):
         for init in sorted((ROOT / top).rglob("__init__.py")):
             if "__pycache__" in init.parts:
                 continue

@@ -1,4 +1,4 @@
-"""``python -m sitl`` (``mav-sat-sitl``): a user error is one line and exit 2; a bug is a traceback and exit 1.
+"""``python -m mav_sat.sitl`` (``mav-sat-sitl``): a user error is one line and exit 2; a bug is a traceback and exit 1.
 
 The same rule as ``mav-sat`` (tests/test_cli.py): errors a user can fix have their own types
 (:mod:`mav_sat.errors`), and a ``ValueError`` raised by the code itself is a bug, not a user error.
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-import sitl.__main__ as sitl_main
+import mav_sat.sitl.__main__ as sitl_main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -60,11 +60,11 @@ def test_a_bug_prints_its_traceback_and_exits_1(monkeypatch, capsys, exc):
 def test_both_paths_through_the_real_command():
     """In its own process: a user error exits 2 in one line, no traceback; an internal
     ValueError (the sampler patched to raise one) exits 1 with its traceback."""
-    res = subprocess.run([sys.executable, "-m", "sitl", "--vehicles", "0"], cwd=ROOT, capture_output=True,
+    res = subprocess.run([sys.executable, "-m", "mav_sat.sitl", "--vehicles", "0"], cwd=ROOT, capture_output=True,
                          text=True, timeout=300)
     assert res.returncode == 2, res.stderr
     assert res.stderr.strip().splitlines() == ["mav-sat-sitl: error: --vehicles must be in 1..250, got 0"]
-    code = ("import sys, sitl.__main__ as m\n"
+    code = ("import sys, mav_sat.sitl.__main__ as m\n"
             "def broken(*a, **k): raise ValueError('an internal shape mismatch')\n"
             "m.sample_episodes = broken\n"
             "sys.exit(m.main(['--vehicles', '1']))\n")
@@ -77,7 +77,7 @@ def test_both_paths_through_the_real_command():
 
 
 def test_a_valid_run_still_exits_0(capsys):
-    from sitl.testing import port_block
+    from mav_sat.sitl.testing import port_block
 
     code = sitl_main.main([*port_block().args(), "--vehicles", "1", "--speedup", "max", "--duration-s", "1",
                            "--json"])

@@ -10,8 +10,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl.link import signing_timestamp
-from sitl.testing import MavClient, SitlProcess, port_block
+from mav_sat.sitl.link import signing_timestamp
+from mav_sat.sitl.testing import MavClient, SitlProcess, port_block
 
 pytestmark = pytest.mark.integration
 

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl.testing import MavClient, SitlProcess
+from mav_sat.sitl.testing import MavClient, SitlProcess
 
 pytestmark = pytest.mark.integration
 

@@ -152,7 +152,7 @@ def client_main() -> int:
 
 # -- the tests -------------------------------------------------------------------------------
 def _run_clients(persona: str, n: int, tmp_path) -> list[dict]:
-    from sitl.testing import SitlProcess
+    from mav_sat.sitl.testing import SitlProcess
 
     # mavsdk 4.1 asks for no streams: an ArduCopter it flies has its stream-rate parameters set;
     # it arms in STABILIZE, which ArduCopter allows only with the throttle stick at zero
@@ -212,7 +212,7 @@ def test_mavsdk_flies_four_vehicles_each_from_its_own_process(persona, tmp_path)
 @pytest.mark.slow
 @pytest.mark.integration
 def test_mavsdk_ground_station_on_the_shared_gcs_port_sees_all_and_arms_one(tmp_path):
-    from sitl.testing import SitlProcess
+    from mav_sat.sitl.testing import SitlProcess
 
     with SitlProcess(["--vehicles", "4", "--persona", "px4", "--speedup", "5"], log_path=tmp_path / "sitl.log") as s:
         c = subprocess.run([sys.executable, __file__, "--port", str(s.ports.gcs), "--sysid", "3", "--persona", "px4",

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.testing import MavClient, SitlProcess
+from mav_sat.sitl.testing import MavClient, SitlProcess
 
 pytestmark = pytest.mark.integration
 

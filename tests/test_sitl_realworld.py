@@ -8,9 +8,9 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl.geodesy import AreaGeodesy
-from sitl.realworld_cli import main
-from sitl.telemetry import TelemetryVehicle
+from mav_sat.sitl.geodesy import AreaGeodesy
+from mav_sat.sitl.realworld.cli import main
+from mav_sat.sitl.realworld.telemetry import TelemetryVehicle
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 
@@ -87,7 +87,7 @@ def test_bad_arguments_give_one_line_and_exit_2(argv, says, capsys):
 
 @pytest.mark.parametrize("exc", [ValueError("a bug's message"), KeyError("k")])
 def test_a_bug_in_the_world_prints_its_traceback_and_exits_1(monkeypatch, capsys, exc):
-    import sitl.realworld_cli as cli
+    import mav_sat.sitl.realworld.cli as cli
 
     def broken(*_a, **_k):
         raise exc

@@ -21,9 +21,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.scenario import Scenario
-from sitl.config import SitlConfig
-from sitl.sim import Sitl
-from sitl.testing import port_block
+from mav_sat.sitl.config import SitlConfig
+from mav_sat.sitl.sim import Sitl
+from mav_sat.sitl.testing import port_block
 
 GUIDED, CMD_DO_SET_MODE, CMD_ARM, CMD_TAKEOFF = 4, 176, 400, 22
 MASK_POS = 0x0DF8  # position only, yaw ignored
@@ -148,7 +148,7 @@ def test_a_handler_exception_is_counted_and_the_rest_of_the_datagram_is_still_ha
 
 
 def test_the_truth_file_ends_with_both_counts(tmp_path, capsys):
-    from sitl.__main__ import main
+    from mav_sat.sitl.__main__ import main
 
     ports = port_block(first=41000)
     truth = tmp_path / "t.jsonl"

@@ -16,16 +16,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from mav_sat._util.signing import load_signing_key
 from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.scenario import Scenario, target_positions
-from mav_sat.onboard.signing import load_signing_key
-from sitl.__main__ import main
-from sitl.config import FaultSpec, SitlConfig, VehicleLimits, parse_fault
-from sitl.geodesy import AreaGeodesy, area_to_ned, ned_to_area
-from sitl.link import Sender
-from sitl.ranging import RangingSensor
-from sitl.testing import MavClient, SitlProcess, port_block
-from sitl.vehicle import LandedState, Vehicle
+from mav_sat.sitl.__main__ import main
+from mav_sat.sitl.config import FaultSpec, SitlConfig, VehicleLimits, parse_fault
+from mav_sat.sitl.dynamics import LandedState, Vehicle
+from mav_sat.sitl.geodesy import AreaGeodesy, area_to_ned, ned_to_area
+from mav_sat.sitl.link import Sender
+from mav_sat.sitl.ranging import RangingSensor
+from mav_sat.sitl.testing import MavClient, SitlProcess, port_block
 
 
 # -- frames ------------------------------------------------------------------------------------
@@ -227,8 +227,8 @@ def ports_args(p) -> list[str]:
 # -- regressions -------------------------------------------------------------------------------
 @pytest.mark.parametrize("persona_name", ["px4", "ardupilot"])
 def test_do_set_mode_with_nan_param1_is_refused_not_a_crash(persona_name):
-    from sitl.autopilot import make_persona
-    from sitl.persona import UNSUPPORTED, Now
+    from mav_sat.sitl.autopilot import make_persona
+    from mav_sat.sitl.personas.base import UNSUPPORTED, Now
 
     persona = make_persona(persona_name, Vehicle(0, (25.0, 25.0), VehicleLimits()), 1.0)
     mode = persona.mode
@@ -245,7 +245,7 @@ def test_sigint_stops_cleanly_with_a_summary_and_a_busy_port_is_a_clear_error(tm
             c.wait("HEARTBEAT", timeout_s=10, sysid=1)  # it is up and its ports are bound
         finally:
             c.close()
-        second = subprocess.run([sys.executable, "-m", "sitl", *s.ports.args(), "--vehicles", "1"],
+        second = subprocess.run([sys.executable, "-m", "mav_sat.sitl", *s.ports.args(), "--vehicles", "1"],
                                 capture_output=True, text=True, timeout=120)
         assert second.returncode == 1
         assert "cannot bind UDP" in second.stderr and "choose other ports" in second.stderr
@@ -288,8 +288,8 @@ def test_a_truncated_frame_does_not_swallow_the_next_datagram():
 
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-    from sitl.config import FaultSpec as Spec
-    from sitl.link import Link
+    from mav_sat.sitl.config import FaultSpec as Spec
+    from mav_sat.sitl.link import Link
 
     port = port_block().gcs_local
     link = Link("test", "127.0.0.1", port, [], Spec(), np.random.default_rng(0), None)
@@ -336,7 +336,7 @@ def test_position_steps_overshoot_less_than_real_firmware_and_the_fence_margin(d
     results/edge_overshoot*.json), but less than PX4 and less than the controller's default fence
     margin, which keeps the overshoot inside the area; at every physics step size."""
     from mav_sat.onboard.controller.config import ControllerConfig
-    from sitl.vehicle import Vehicle
+    from mav_sat.sitl.dynamics import Vehicle
 
     v = Vehicle(0, (0.0, 0.0), VehicleLimits())
     v.arm()

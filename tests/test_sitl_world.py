@@ -19,7 +19,7 @@ import pytest
 from mav_sat.learning.episodes import load_episodes_file
 from mav_sat.learning.rewards import detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario, target_positions
-from sitl.testing import MavClient, SitlProcess
+from mav_sat.sitl.testing import MavClient, SitlProcess
 
 pytestmark = pytest.mark.integration
 

@@ -121,7 +121,7 @@ def test_a_step_policy_without_its_step_stays_and_counts_an_error():
         pol.act(0, np.array([[20.0, 20.0], [30.0, 30.0]]), np.zeros((0, 2)), np.zeros(0, bool))
 
 
-#: A fake vehicle that arrives within a step (see sitl.config: the defaults are PX4's controller).
+#: A fake vehicle that arrives within a step (see mav_sat.sitl.config: the defaults are PX4's controller).
 STIFF_VEHICLE = ("--position-gain-1-s", "20", "--max-accel-m-s2", "100", "--max-jerk-m-s3", "100000",
                  "--velocity-time-constant-s", "0.02", "--max-speed-m-s", "30")
 
@@ -136,7 +136,7 @@ def test_a_step_policy_flies_the_simulators_path_through_the_controller(tmp_path
     that they arrive on each cell within the step (by default they lag one decision, as real
     firmware does, which would hide the step offset this test is about)."""
     from mav_sat.experiments.mission import MissionConfig, run_mission
-    from sitl.testing import port_block
+    from mav_sat.sitl.testing import port_block
 
     sc = Scenario(n_agents=1)
     traj = sample_episodes(sc, 1, 3).trajectories(sc)

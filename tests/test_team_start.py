@@ -10,7 +10,7 @@ import time
 from mav_sat.cli import main
 from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
 from mav_sat.onboard.start import END, START, TeamCommand, ack_team_command, parse_team_command
-from sitl.testing import free_udp_port
+from mav_sat.sitl.testing import free_udp_port
 
 
 def _companion(port: int, sysid: int, key: bytes, got: list[TeamCommand], stop: threading.Event) -> None:

@@ -36,7 +36,7 @@ from mav_sat.onboard.ranging import returns_to_points
 from mav_sat.onboard.tracker import Tracker, TrackerConfig, gnn_associate
 from mav_sat.onboard.tracker.metrics import gospa, ospa, position_rmse
 from mav_sat.onboard.tracker.models import H
-from sitl.sensor_model import RangingSensorModel
+from mav_sat.sitl.sensor_model import RangingSensorModel
 
 
 # -- closed form ----------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.training import TrainConfig
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.tracker.config import TrackerConfig
-from sitl.config import SitlConfig, parse_area_origin
+from mav_sat.sitl.config import SitlConfig, parse_area_origin
 
 
 def test_requirement_raises_one_line_with_its_context_and_passes_otherwise():

@@ -125,7 +125,7 @@ def test_p1_recorded_beside_with_its_score(fig3):
 def test_truth_jsonl_of_a_real_sitl_is_recorded_step_for_step(tmp_path):
     """A real sitl (no controllers: its vehicles sit at the start) writes ground truth; the
     recording made from it carries the same steps, times and F."""
-    from sitl.testing import SitlProcess
+    from mav_sat.sitl.testing import SitlProcess
 
     sc = load_policy(POLICY).scenario
     ep_file = tmp_path / "fig3.json"

@@ -1,7 +1,7 @@
 """Arrival error of the policy's lattice moves on real PX4 SIH, real ArduCopter and the fake.
 
 For each autopilot: start it (real firmware in a network namespace of its own, the fake as
-``python -m sitl`` on free loopback ports), take off to 10 m, fly agent 0's first ``--steps``
+``python -m mav_sat.sitl`` on free loopback ports), take off to 10 m, fly agent 0's first ``--steps``
 moves of ``policies/n4_d.npz`` (greedy, seeded episodes) one per second of autopilot time with
 position-only setpoints, and measure at each next decision the distance between the commanded
 cell and the position the autopilot reports (mav_sat.experiments.arrival). Writes
@@ -72,7 +72,7 @@ def _params(pairs: list[str]) -> dict[str, float]:
 
 def measure(kind: str, moves: list[tuple[float, float]], params: dict[str, float]) -> dict[str, Any]:
     if kind.startswith("fake-"):
-        from sitl.testing import SitlProcess
+        from mav_sat.sitl.testing import SitlProcess
 
         persona = kind.split("-", 1)[1]
         with SitlProcess(["--vehicles", "1", "--persona", persona, "--speedup", "1", "--no-start-when-ready",

@@ -58,7 +58,7 @@ from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distan
 from mav_sat.onboard.swarm import merge_points  # noqa: E402
 from mav_sat.onboard.tracker import Tracker, TrackerConfig  # noqa: E402
 from mav_sat.policy import load_policy  # noqa: E402
-from sitl.sensor_model import RangingSensorModel  # noqa: E402
+from mav_sat.sitl.sensor_model import RangingSensorModel  # noqa: E402
 
 PIECES = ("decode", "tracker", "decide", "setpoint", "total", "cpu", "fuse")
 

@@ -68,7 +68,7 @@ from mav_sat.onboard.link.pymavlink_link import PymavlinkLink  # noqa: E402
 from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance  # noqa: E402
 from mav_sat.onboard.swarm import SwarmLink, icao_address, report_key  # noqa: E402
 from mav_sat.policy import load_policy  # noqa: E402
-from sitl.sensor_model import RangingSensorModel  # noqa: E402
+from mav_sat.sitl.sensor_model import RangingSensorModel  # noqa: E402
 
 PIECES = ("wait", "scan", "step", "compute", "compute_cpu", "controller")
 HOME = (47.397742, 8.545594, 488.0)

@@ -1,6 +1,6 @@
 """Benchmark: 4 vehicles plus the world at speed-up 50 (or more) on one core.
 
-Starts ``python -m sitl`` (single-threaded: one core; ``--pin`` pins it to the first CPU),
+Starts ``python -m mav_sat.sitl`` (single-threaded: one core; ``--pin`` pins it to the first CPU),
 flies every vehicle from pymavlink clients in this process: GUIDED or OFFBOARD,
 arm, take off to the flight altitude over the agent start, then a random lattice move
 (1 or 3 m along x or y) every simulated second during episodes and back to the start
@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mav_sat._util.cli_options import RawDescriptionHelpFormatter  # noqa: E402
 from mav_sat.experiments import provenance  # noqa: E402
-from sitl.testing import MavClient, SitlProcess  # noqa: E402
+from mav_sat.sitl.testing import MavClient, SitlProcess  # noqa: E402
 
 START_XY = (25.0, 25.0)  # the scenario's agent start = every home (sitl default)
 AREA = 50.0

@@ -4,7 +4,7 @@
     python tools/cli_docs.py --write    # rewrite docs/cli.md
 
 Every parser is built the way its program builds it: ``mav-sat`` and each of its commands
-(``mav_sat.cli.build_parser``), ``python -m sitl`` and ``python -m sitl.realworld`` (their
+(``mav_sat.cli.build_parser``), ``python -m mav_sat.sitl`` and ``python -m mav_sat.sitl.realworld`` (their
 ``build_parser``), and each ``tools/*.py`` (its ``main`` runs until it asks argparse to parse,
 which hands the parser over instead). Help is formatted 100 columns wide whatever the
 terminal, so the file does not depend on who wrote it. tests/test_cli_docs.py checks the file
@@ -92,16 +92,16 @@ def tool_paths() -> list[Path]:
 def programs() -> list[Program]:
     """Every command line of the project, in the order docs/cli.md lists them."""
     from mav_sat.cli import COMMANDS, build_parser
-    from sitl.__main__ import build_parser as sitl_parser
-    from sitl.realworld_cli import build_parser as realworld_parser
+    from mav_sat.sitl.__main__ import build_parser as sitl_parser
+    from mav_sat.sitl.realworld.cli import build_parser as realworld_parser
 
     out = [Program("mav-sat", build_parser(only="-"))]
     for name in COMMANDS:
         top = build_parser(only=name)
         sub = next(a for a in top._actions if isinstance(a, argparse._SubParsersAction))
         out.append(Program(f"mav-sat {name}", sub.choices[name]))
-    out.append(Program("python -m sitl", sitl_parser()))
-    out.append(Program("python -m sitl.realworld", realworld_parser()))
+    out.append(Program("python -m mav_sat.sitl", sitl_parser()))
+    out.append(Program("python -m mav_sat.sitl.realworld", realworld_parser()))
     out += [Program(f"python tools/{p.name}", tool_parser(p)) for p in tool_paths()]
     return out
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Every module of mav_sat/ and sitl/ is run by the fast tier: read the coverage data that
+"""Every module of mav_sat/ and mav_sat/sitl/ is run by the fast tier: read the coverage data that
 ``make coverage`` made (the fast tier under coverage.py, child processes included) and fail when
 a file has no line that ran. Prints each file's line coverage, the files without any, and the total.
 
@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
-PACKAGES = ("mav_sat", "sitl")
+PACKAGES = ("mav_sat",)
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402 - after the tree is importable
 

@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def load_key(path: str) -> bytes:
-    from mav_sat.onboard.signing import load_signing_key
+    from mav_sat._util.signing import load_signing_key
 
     return load_signing_key(path)
 

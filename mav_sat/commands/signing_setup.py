@@ -4,7 +4,7 @@ Both PX4 (from v1.18) and ArduPilot take their key from one SETUP_SIGNING messag
 and an initial timestamp). MAVProxy's ``signing setup WORD`` sends SHA-256 of the word it is
 given, not the bytes of a key file, so an autopilot keyed that way and a companion reading
 ``signing_key = FILE`` disagree. This command sends the bytes that
-:func:`mav_sat.onboard.signing.load_signing_key` reads (32 raw bytes or 64 hex digits), over
+:func:`mav_sat._util.signing.load_signing_key` reads (32 raw bytes or 64 hex digits), over
 pymavlink, then checks the result: a *signed* request must be acknowledged, and it reports
 whether the autopilot's own frames now carry a valid signature. Exit 0 when the signed request
 was acknowledged; 4 (no vehicle) when no autopilot's HEARTBEAT came, or the signed request was
@@ -19,7 +19,7 @@ Rules of the firmware (from their sources, seen on PX4 SIH and ArduCopter SITL):
   RADIO_STATUS; every other port refuses them once a key is set. PX4 refuses unsigned frames on
   every link once keyed; its blank key (``--disable``) must itself arrive signed with the old key.
 
-Imports: pymavlink (inside the functions), ``mav_sat.onboard.signing``.
+Imports: pymavlink (inside the functions), ``mav_sat._util.signing``.
 """
 
 from __future__ import annotations
@@ -146,9 +146,9 @@ def setup_signing(conn: Any, key: bytes, sysid: int = 0, disable: bool = False, 
 
 
 def run(args: argparse.Namespace) -> int:
+    from mav_sat._util.signing import load_signing_key
     from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
     from mav_sat.onboard.link.validate import connection_for
-    from mav_sat.onboard.signing import load_signing_key
 
     url = connection_for("pymavlink", args.autopilot)  # a malformed string: one line, exit 2
     key = load_signing_key(args.key)

@@ -105,9 +105,9 @@ def send_until_acknowledged(conns: list[Any], cmd: Any, vehicles: int, deadline_
 
 
 def run(args: argparse.Namespace) -> int:
+    from mav_sat._util.signing import load_signing_key
     from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
     from mav_sat.onboard.link.validate import connection_for
-    from mav_sat.onboard.signing import load_signing_key
     from mav_sat.onboard.start import END, START, TeamCommand, send_team_command
 
     now = time.time()

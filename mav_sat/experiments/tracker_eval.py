@@ -28,7 +28,7 @@ from mav_sat.onboard.ranging import returns_to_points
 from mav_sat.onboard.tracker.config import TrackerConfig
 from mav_sat.onboard.tracker.metrics import ospa
 from mav_sat.onboard.tracker.tracker import Tracker
-from sitl.sensor_model import RangingSensorModel
+from mav_sat.sitl.sensor_model import RangingSensorModel
 
 __all__ = [
     "PAPER_STARTS",

@@ -34,7 +34,7 @@ second-order terms. A 5 deg sector quantises the bearing with a uniform error of
 5 deg: the equivalent Gaussian ``sigma_b = 5 deg / sqrt(12)`` (about 1.44 deg) is used.
 
 The sensor model that makes such returns for tests and benchmarks lives in
-``sitl/sensor_model.py``, apart from this decoder, so a convention error cannot cancel out.
+``mav_sat/sitl/sensor_model.py``, apart from this decoder, so a convention error cannot cancel out.
 
 Imports numpy only. Decoding never raises: bad fields drop the return (or the whole
 message) and are counted in the :class:`DecodedScan`.

@@ -82,7 +82,7 @@ class RecordingOptions:
 
     def cli_args(self) -> list[str]:
         """The flags of :func:`add_recording_args` that give these options to a child process
-        (``python -m sitl ... + opts.for_part("sitl", d).cli_args()``)."""
+        (``python -m mav_sat.sitl ... + opts.for_part("sitl", d).cli_args()``)."""
         out: list[str] = []
         if self.save_path is not None:
             out += ["--save", str(self.save_path)]

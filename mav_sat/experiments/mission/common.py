@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-#: The repository: the child processes run there (``python -m sitl``). Every path handed to
+#: The repository: the child processes run there (``python -m mav_sat.sitl``). Every path handed to
 #: them is made absolute first, so relative paths mean the caller's working folder.
 ROOT = Path(__file__).resolve().parents[3]
 

@@ -1,7 +1,7 @@
 """The mission runner: the sitl plus N controller processes, episodes flown, ground truth
 scored against the learning simulator.
 
-``run_mission(MissionConfig(...))`` starts ``python -m sitl`` and one ``mav-sat fly``
+``run_mission(MissionConfig(...))`` starts ``python -m mav_sat.sitl`` and one ``mav-sat fly``
 process per vehicle (each its own process, as on real companion computers), waits for every
 episode to be flown (bounded), stops everything it started (by PID: SIGTERM, a bounded
 wait, SIGKILL), and returns the sitl's ground-truth F per episode beside the simulator's
@@ -57,7 +57,7 @@ from mav_sat.experiments.mission.common import (
 
 log = logging.getLogger(__name__)
 
-#: The sitl's default --area-origin (sitl.config.SitlConfig.area_origin; not imported: the sitl is
+#: The sitl's default --area-origin (mav_sat.sitl.config.SitlConfig.area_origin; not imported: the sitl is
 #: a process here).
 SITL_AREA_ORIGIN = "47.397742,8.545594,488.0"
 
@@ -89,7 +89,7 @@ class MissionConfig:
             a different one makes them refuse to fly.
         workdir: where logs, truth and the episodes file go (default: a temporary folder).
         extra_fly_args: more ``mav-sat fly`` arguments for every controller.
-        extra_sitl_args: more ``python -m sitl`` arguments.
+        extra_sitl_args: more ``python -m mav_sat.sitl`` arguments.
     """
 
     vehicles: int
@@ -142,8 +142,8 @@ def _hand_back(log_path: Path, offset: int, gcs_port: int, sysid: int, autopilot
     says it waits for the operator, switch vehicle ``sysid`` to OFFBOARD (PX4) / GUIDED
     (ArduPilot) with DO_SET_MODE on the sitl's ground-station link (``gcs_port``), until the
     controller says it was handed over. Bounded (``HAND_BACK_WAIT_S``); returns whether it was."""
+    from mav_sat._util.signing import load_signing_key
     from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
-    from mav_sat.onboard.signing import load_signing_key
 
     def said(text: str) -> bool:
         try:
@@ -197,7 +197,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
     save_episodes_file(ep_file, episodes)
     truth = work / "truth.jsonl"
     p = _ports(cfg.port_base, cfg.vehicles)
-    sitl_cmd = [sys.executable, "-m", "sitl", "--vehicles", str(cfg.vehicles), "--persona", cfg.autopilot,
+    sitl_cmd = [sys.executable, "-m", "mav_sat.sitl", "--vehicles", str(cfg.vehicles), "--persona", cfg.autopilot,
                 "--speedup", str(cfg.speedup), "--episodes-file", str(ep_file), "--truth", str(truth),
                 "--targets", str(sc.n_targets), "--json", *_sitl_scenario_args(sc, Scenario()),
                 "--offboard-port-base", str(p["offboard"]), "--autopilot-port-base", str(p["autopilot"]),

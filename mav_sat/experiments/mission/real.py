@@ -12,7 +12,7 @@ run's, and nothing inside can reach another address) and starts in it:
   instance numbers are an option (default 1..N: away from a developer's 0 and, up to N = 4, from
   the tests' 5-9; PX4's start script would send every instance above 9 to one companion port,
   14549, so those start from a copy of its ``etc`` without that line: a team takes 0..9 or 11..39);
-* the world around them (``python -m sitl.realworld``: rogue drones, each companion's LiDAR
+* the world around them (``python -m mav_sat.sitl.realworld``: rogue drones, each companion's LiDAR
   returns on its ranging link, the swarm relay, team starts, truth from the autopilots' reports);
 * N controllers (``mav-sat fly``), each on its autopilot's companion link, its ranging link
   (``udpin:127.0.0.1:14800+i``) and the swarm link (``udpin:127.0.0.1:14700+i``).
@@ -318,7 +318,7 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
             rec_args[f"uav_{i}"] = base.for_part(f"uav_{i}", parts_dir).cli_args()
             rec_parts.append(parts_dir / f"uav_{i}.rrd")
 
-    world_cmd = [sys.executable, "-m", "sitl.realworld", "--firmware", cfg.stack,
+    world_cmd = [sys.executable, "-m", "mav_sat.sitl.realworld", "--firmware", cfg.stack,
                  "--instances", ",".join(map(str, instances)), "--speedup", str(cfg.speed_factor),
                  "--vehicles", str(n), "--targets", str(sc.n_targets), "--episodes-file", str(ep_file),
                  "--truth", str(truth), "--json", f"--area-origin={origin_arg}",

@@ -1,6 +1,6 @@
 """Configuration of the sitl: frozen dataclasses, every field documented once.
 
-The argparse options of ``python -m sitl`` are generated from these dataclasses (through
+The argparse options of ``python -m mav_sat.sitl`` are generated from these dataclasses (through
 ``mav_sat._util.cli_options.add_dataclass_options``), so help text and defaults cannot drift from the
 code. Parsing helpers for the few structured options (faults, area origin, fault events)
 live here too, and raise ``ValueError`` naming what was expected and what came.
@@ -39,7 +39,7 @@ class VehicleLimits:
 
     The horizontal defaults are PX4's multicopter position controller's (MPC_XY_P,
     MPC_XY_VEL_MAX, MPC_ACC_HOR, MPC_JERK_MAX), with which the fake runs about one 1 s decision
-    behind the policy's 3 m moves as PX4 SIH and ArduCopter do (sitl/vehicle.py;
+    behind the policy's 3 m moves as PX4 SIH and ArduCopter do (mav_sat/sitl/dynamics.py;
     docs/real-autopilots.md gives the measured lag of all three).
 
     Attributes:

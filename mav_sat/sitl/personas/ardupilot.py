@@ -26,14 +26,14 @@
   speaks as the vehicle's system), RTL_ALT at the vehicle's layer: what the controller's
   pre-flight check asks for (a stock ArduCopter has FS_GCS_ENABLE 0, SYSID_MYGCS 255).
 
-Imports: ``sitl.persona`` and ``sitl.vehicle`` only.
+Imports: ``mav_sat.sitl.personas.base`` and ``mav_sat.sitl.dynamics`` only.
 """
 
 from __future__ import annotations
 
 import math
 
-from sitl.persona import (
+from mav_sat.sitl.personas.base import (
     ACCEPTED,
     CMD_ARM_DISARM,
     CMD_DO_SET_MODE,

@@ -1,7 +1,7 @@
 """Real autopilots as the world sees them: each one read from its own ground-station link.
 
-:class:`TelemetryVehicle` is a ``sitl.vehicles.VehicleSource`` built from what one autopilot
-reports: GLOBAL_POSITION_INT (lat/lon through ``sitl.geodesy`` from the team's area origin
+:class:`TelemetryVehicle` is a ``mav_sat.sitl.vehicle_source.VehicleSource`` built from what one autopilot
+reports: GLOBAL_POSITION_INT (lat/lon through ``mav_sat.sitl.geodesy`` from the team's area origin
 into the area frame; ``relative_alt`` as the altitude above home), ATTITUDE (heading),
 HEARTBEAT (armed, mode: PX4 OFFBOARD = main mode 6, ArduPilot GUIDED = 4), EXTENDED_SYS_STATE
 (landed state) and SYSTEM_TIME (the autopilot's UNIX time, to map the team start onto its clock
@@ -20,7 +20,7 @@ Links (a second link beside the companion's, as a ground station's):
 Streams are asked for with MAV_CMD_SET_MESSAGE_INTERVAL only (never REQUEST_DATA_STREAM, which
 resets whole groups on ArduPilot), again every 2 s until positions come, then every 10 s.
 
-Imports: pymavlink, ``sitl.link``, ``sitl.geodesy``, ``sitl.config``.
+Imports: pymavlink, ``mav_sat.sitl.link``, ``mav_sat.sitl.geodesy``, ``mav_sat.sitl.config``.
 """
 
 from __future__ import annotations
@@ -35,9 +35,9 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl.config import AUTOPILOT_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, FaultSpec
-from sitl.geodesy import AreaGeodesy
-from sitl.link import Addr, Link, Sender
+from mav_sat.sitl.config import AUTOPILOT_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, FaultSpec
+from mav_sat.sitl.geodesy import AreaGeodesy
+from mav_sat.sitl.link import Addr, Link, Sender
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ and to any address that sent it valid MAVLink; one shared ground-station socket 
 swarm hub binds ``swarm_hub_port`` (14699) and sends companion ``i`` on
 ``swarm_port_base + i`` (14700 + i).
 
-Imports: numpy, ``mav_sat.learning.scenario`` / ``mav_sat.learning.episodes``, ``sitl.*``; never the controller.
+Imports: numpy, ``mav_sat.learning.scenario`` / ``mav_sat.learning.episodes``, ``mav_sat.sitl``; never the controller.
 """
 
 from __future__ import annotations
@@ -26,21 +26,28 @@ from typing import IO, Any
 
 import numpy as np
 
+from mav_sat._util.signing import load_signing_key
 from mav_sat.errors import ConfigError
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.scenario import Scenario
-from mav_sat.onboard.signing import load_signing_key
-from sitl.autopilot import Autopilot, make_persona
-from sitl.clock import SimClock
-from sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, WORLD_COMPID, SitlConfig, parse_area_origin
-from sitl.geodesy import AreaGeodesy
-from sitl.link import Link, Sender
-from sitl.persona import SEV_NOTICE, Now
-from sitl.ranging import RangingSensor
-from sitl.swarm import SwarmHub
-from sitl.vehicle import Vehicle
-from sitl.vehicles import FakeVehicle
-from sitl.world import DONE, World
+from mav_sat.sitl.autopilot import Autopilot, make_persona
+from mav_sat.sitl.clock import SimClock
+from mav_sat.sitl.config import (
+    RANGING_COMPID,
+    TEAM_GCS_COMPID,
+    TEAM_GCS_SYSID,
+    WORLD_COMPID,
+    SitlConfig,
+    parse_area_origin,
+)
+from mav_sat.sitl.dynamics import Vehicle
+from mav_sat.sitl.geodesy import AreaGeodesy
+from mav_sat.sitl.link import Link, Sender
+from mav_sat.sitl.personas.base import SEV_NOTICE, Now
+from mav_sat.sitl.ranging import RangingSensor
+from mav_sat.sitl.swarm import SwarmHub
+from mav_sat.sitl.vehicle_source import FakeVehicle
+from mav_sat.sitl.world import DONE, World
 
 log = logging.getLogger(__name__)
 

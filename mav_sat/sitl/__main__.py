@@ -1,11 +1,11 @@
-"""``python -m sitl`` / ``mav-sat-sitl``: the command line of the sitl.
+"""``python -m mav_sat.sitl`` / ``mav-sat-sitl``: the command line of the sitl.
 
 ``main(argv)`` is importable and returns an exit code, so tests call it in-process: 0 ok;
 2 for an error the user can fix (a :class:`mav_sat.errors.UserError`: bad arguments, files,
 keys; or a file that cannot be opened), printed as one line (with ``-v`` the traceback too);
 1 when a socket cannot be bound, one line; any other exception is a bug: its traceback is
 printed, always, and the exit code is 1. Options are generated from
-``sitl.config.SitlConfig`` and ``VehicleLimits``, the recording flags from ``mav_sat.viz``
+``mav_sat.sitl.config.SitlConfig`` and ``VehicleLimits``, the recording flags from ``mav_sat.viz``
 (rerun is imported only when ``--save`` or ``--rerun-connect`` is given); SIGINT and SIGTERM stop
 the loop cleanly and print the summary (``--json``: as JSON on stdout).
 """
@@ -25,8 +25,7 @@ from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, atta
 from mav_sat.errors import UsageError, one_line, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import TARGET_ENTRIES, Scenario
-from mav_sat.viz.options import add_recording_args, options_from_args, start
-from sitl.config import (
+from mav_sat.sitl.config import (
     LINK_KINDS,
     SitlConfig,
     VehicleLimits,
@@ -34,6 +33,7 @@ from sitl.config import (
     parse_fault,
     parse_kill_heartbeat,
 )
+from mav_sat.viz.options import add_recording_args, options_from_args, start
 
 log = logging.getLogger("sitl")
 
@@ -98,8 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def record_and_stop_on_signals(stack: contextlib.ExitStack, args: argparse.Namespace, runner: Any) -> None:
     """Attach the flight recording the options ask for to ``runner.world`` and make SIGINT /
-    SIGTERM call ``runner.stop``; both undone by ``stack`` (shared by ``python -m sitl`` and
-    ``python -m sitl.realworld``)."""
+    SIGTERM call ``runner.stop``; both undone by ``stack`` (shared by ``python -m mav_sat.sitl`` and
+    ``python -m mav_sat.sitl.realworld``)."""
     recorder = start(options_from_args(args))  # UsageError / VizUnavailable: UserErrors
     if recorder is not None:
         runner.world.recorder = recorder
@@ -124,7 +124,7 @@ def _run(args: argparse.Namespace) -> int:
     else:
         episodes = sample_episodes(scenario, cfg.episodes, cfg.seed)
 
-    from sitl.sim import Sitl  # after validation: keeps --help and bad arguments fast
+    from mav_sat.sitl.sim import Sitl  # after validation: keeps --help and bad arguments fast
 
     with contextlib.ExitStack() as stack:
         truth = stack.enter_context(open(cfg.truth, "w", encoding="utf-8")) if cfg.truth else None

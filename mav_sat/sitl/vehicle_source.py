@@ -1,24 +1,24 @@
 """The one interface between the world and the vehicles it flies around.
 
-The world (``sitl.world``: rogue drones, ranging, truth, episode starts) sees every vehicle
+The world (``mav_sat.sitl.world``: rogue drones, ranging, truth, episode starts) sees every vehicle
 only through a :class:`VehicleSource`: where it is in the area frame (``x`` east, ``y`` north,
 ``alt`` above home, m), its heading, whether it is armed, airborne and in the mode a companion
 commands (PX4 OFFBOARD / ArduPilot GUIDED), and the vehicle's own clock. Two implementations:
 
-* :class:`FakeVehicle`: one of the fake autopilot's in-process vehicles (``sitl.autopilot``);
+* :class:`FakeVehicle`: one of the fake autopilot's in-process vehicles (``mav_sat.sitl.autopilot``);
   its position is the simulation's truth and its clock the sitl's simulated clock;
-* ``sitl.telemetry.TelemetryVehicle``: a real autopilot (PX4 SIH, ArduCopter SITL, a vehicle
+* ``mav_sat.sitl.realworld.telemetry.TelemetryVehicle``: a real autopilot (PX4 SIH, ArduCopter SITL, a vehicle
   in the field), read from its own ground-station link; its position is what the autopilot
   reports (GLOBAL_POSITION_INT) and its clock the autopilot's ``time_boot_ms``.
 
-Imports: the standard library and ``sitl.autopilot`` (for the fake's adapter) only.
+Imports: the standard library and ``mav_sat.sitl.autopilot`` (for the fake's adapter) only.
 """
 
 from __future__ import annotations
 
 from typing import Protocol
 
-from sitl.autopilot import Autopilot
+from mav_sat.sitl.autopilot import Autopilot
 
 
 class VehicleSource(Protocol):

@@ -2,14 +2,14 @@
 
 A persona turns validated commands and setpoints into vehicle behaviour and reports the
 heartbeat fields that encode its flight mode. It never touches sockets or MAVLink bytes
-(``sitl.autopilot`` does); results are MAV_RESULT integers and STATUSTEXT lines queued in
-``texts``. Subclasses: ``sitl.persona_px4.Px4Persona``, ``sitl.persona_ardupilot.ArduPilotPersona``.
+(``mav_sat.sitl.autopilot`` does); results are MAV_RESULT integers and STATUSTEXT lines queued in
+``texts``. Subclasses: ``mav_sat.sitl.personas.px4.Px4Persona``, ``mav_sat.sitl.personas.ardupilot.ArduPilotPersona``.
 
 Timers that clients drive at wall-clock rates (setpoint streams, pre-flight auto-disarm) use
 :class:`Now` and expire only when *both* the simulated and the wall-clock time have passed,
 so a client streaming at 20 Hz wall clock keeps a 50x sped-up vehicle in offboard.
 
-Imports: the standard library and ``sitl.vehicle`` / ``sitl.config`` only.
+Imports: the standard library and ``mav_sat.sitl.dynamics`` / ``mav_sat.sitl.config`` only.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import struct
 from dataclasses import dataclass
 from typing import ClassVar
 
-from sitl.vehicle import LandedState, Vehicle
+from mav_sat.sitl.dynamics import LandedState, Vehicle
 
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4

@@ -4,7 +4,7 @@
   destinations plus the peers it has heard valid MAVLink from (at most ``MAX_PEERS``,
   forgotten after ``PEER_TIMEOUT_WALL_S`` of silence), and parses every incoming datagram on
   its own with a robust pymavlink parser (garbage never raises, never spills into the next).
-* Faults (``sitl.config.FaultSpec``): loss in both directions; delay (simulated ms),
+* Faults (``mav_sat.sitl.config.FaultSpec``): loss in both directions; delay (simulated ms),
   duplication and corruption on the way out; drawn from the link's own seeded generator.
 * Signing: with a key, only correctly signed messages are accepted (``allow_unsigned_callback``
   returns False), with one signing state per link so replay timestamps hold across sources;
@@ -12,7 +12,7 @@
 * :class:`Sender` is the file object of one pymavlink encoder (one sysid/compid): the
   generated ``mav.*_send`` methods write through it to the links it routes to.
 
-Imports: numpy, pymavlink and ``sitl.config`` only.
+Imports: numpy, pymavlink and ``mav_sat.sitl.config`` only.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sitl.config import FaultSpec
+from mav_sat.sitl.config import FaultSpec
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ link, at ``ranging_rate_hz`` simulated:
   true return missed with a dropout probability, each empty sector reporting a false return
   (uniform in range) with a false-return probability; blackout windows send nothing.
 
-Only the rogue drones are sensed (not the other pursuers). Imports: numpy, ``sitl.*``.
+Only the rogue drones are sensed (not the other pursuers). Imports: numpy, ``mav_sat.sitl``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from sitl.link import Sender
+from mav_sat.sitl.link import Sender
 
 N_SECTORS = 72
 INCREMENT_DEG = 5.0

@@ -29,7 +29,7 @@ figure to report about the fence, not the controller's own count of setpoints it
 
 The world never tells the controller the truth: it only writes it to the ``--truth`` file
 and, with ``--save`` / ``--rerun-connect``, to the flight recording (``Recorder.log_truth_record``).
-Imports: numpy, ``mav_sat.learning.scenario`` / ``mav_sat.learning.rewards``, ``sitl.*``; never the controller.
+Imports: numpy, ``mav_sat.learning.scenario`` / ``mav_sat.learning.rewards``, ``mav_sat.sitl``; never the controller.
 """
 
 from __future__ import annotations
@@ -44,9 +44,9 @@ import numpy as np
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.rewards import detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario, target_positions
-from sitl.clock import SimClock
-from sitl.link import Sender
-from sitl.vehicles import VehicleSource
+from mav_sat.sitl.clock import SimClock
+from mav_sat.sitl.link import Sender
+from mav_sat.sitl.vehicle_source import VehicleSource
 
 log = logging.getLogger(__name__)
 
@@ -59,12 +59,12 @@ class World:
     """Targets, scoring and episodes.
 
     Args:
-        cfg: Configuration (readiness, autostart, flight altitude): a ``sitl.config.SitlConfig``
+        cfg: Configuration (readiness, autostart, flight altitude): a ``mav_sat.sitl.config.SitlConfig``
             or anything with its fields ``ready_tol_m``, ``flight_alt_m``, ``alt_layer_m``,
             ``start_when_ready``, ``autostart_delay_s``, ``persona``, ``seed``, ``episodes_file``.
         scenario: The scenario (N = cfg.vehicles, M = cfg.targets).
         episodes: Target starts and POIs of every episode.
-        vehicles: The vehicles, in index order (``sitl.vehicles.VehicleSource``: the fake's
+        vehicles: The vehicles, in index order (``mav_sat.sitl.vehicle_source.VehicleSource``: the fake's
             in-process vehicles, or real autopilots read from their telemetry).
         announcers: One sender per vehicle for EP_START / EP_END (sysid i+1, WORLD_COMPID),
             routed to that vehicle's links and its companion's swarm link.

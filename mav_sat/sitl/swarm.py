@@ -6,7 +6,7 @@ One hub socket (``host:swarm_hub_port``) serves every companion; companion ``i``
 * with ``hub_positions`` only, every OTHER vehicle's GLOBAL_POSITION_INT, under that vehicle's
   own sysid and component 1, at ``swarm_rate_hz`` simulated (off by default: on a real mesh
   the companions send their own positions, relayed below);
-* the world's EP_START / EP_END announcements (sent by ``sitl.world`` through senders routed
+* the world's EP_START / EP_END announcements (sent by ``mav_sat.sitl.world`` through senders routed
   here);
 * anything another companion sent to the hub (e.g. ADSB_VEHICLE reports of the targets it
   tracks), relayed byte for byte unchanged, to every companion except the sender's
@@ -15,7 +15,7 @@ One hub socket (``host:swarm_hub_port``) serves every companion; companion ``i``
 Only valid MAVLink (and, with signing, only correctly signed) frames are relayed. The swarm
 faults of companion ``i`` apply to everything sent to it.
 
-Imports: ``sitl.*`` only.
+Imports: ``mav_sat.sitl`` only.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from sitl.clock import SimClock
-from sitl.config import FaultSpec, SitlConfig
-from sitl.link import Addr, Link, Sender
+from mav_sat.sitl.clock import SimClock
+from mav_sat.sitl.config import FaultSpec, SitlConfig
+from mav_sat.sitl.link import Addr, Link, Sender
 
 
 class SwarmHub:
@@ -35,8 +35,8 @@ class SwarmHub:
         cfg: Configuration (ports, rate, faults).
         link: The hub socket.
         autopilots: Vehicles in index order, each with a ``sysid``: the fake's
-            :class:`~sitl.autopilot.Autopilot` (``hub_positions`` needs their physics), or the
-            real autopilots' telemetry vehicles of ``sitl.realworld`` (no hub positions).
+            :class:`~mav_sat.sitl.autopilot.Autopilot` (``hub_positions`` needs their physics), or the
+            real autopilots' telemetry vehicles of ``mav_sat.sitl.realworld`` (no hub positions).
         clock: Simulated clock.
         signing_key: Key for outgoing messages, or None.
     """

@@ -1,5 +1,5 @@
 """A simple ranging sensor model for tests and benchmarks (the sitl's own vehicles use
-``sitl.ranging.RangingSensor``): noisy, dropped-out, cluttered, sector-quantised, R0-limited
+``mav_sat.sitl.ranging.RangingSensor``): noisy, dropped-out, cluttered, sector-quantised, R0-limited
 returns, optionally encoded as OBSTACLE_DISTANCE fields in the wire convention of
 ``docs/sitl.md`` (72 sectors of 5 deg, frame MAV_FRAME_LOCAL_NED, cm).
 

@@ -1,7 +1,7 @@
 """Helpers to run a sitl as a child process on free loopback ports (tests, benchmarks).
 
 :func:`port_block` finds a block of free UDP ports so parallel or consecutive runs never
-collide; :class:`SitlProcess` starts ``python -m sitl`` on it, and stops it by its own PID
+collide; :class:`SitlProcess` starts ``python -m mav_sat.sitl`` on it, and stops it by its own PID
 with a bounded wait. Nothing here is used by the sitl itself.
 
 Imports: the standard library and ``mav_sat._util.udp_ports``.
@@ -28,7 +28,7 @@ _next_block = [0]
 
 @dataclass(frozen=True)
 class Ports:
-    """One block of ports: see ``sitl.config.SitlConfig`` for what each is."""
+    """One block of ports: see ``mav_sat.sitl.config.SitlConfig`` for what each is."""
 
     offboard_base: int
     autopilot_base: int
@@ -82,7 +82,7 @@ def port_block(first: int = 24000, size: int = 50, tries: int = 200) -> Ports:
 
 
 class SitlProcess:
-    """``python -m sitl`` as a child process, up when the constructor returns.
+    """``python -m mav_sat.sitl`` as a child process, up when the constructor returns.
 
     The constructor waits (bounded, ``STARTUP_TIMEOUT_S``) until the sitl has bound its
     sockets or exited, so a test's first wait for telemetry does not also have to cover the
@@ -97,8 +97,9 @@ class SitlProcess:
     def __init__(self, args: list[str], ports: Ports | None = None, log_path: str | os.PathLike[str] | None = None,
                  json_summary: bool = True) -> None:
         self.ports = ports or port_block()
-        self.cmd = [sys.executable, "-m", "sitl", *self.ports.args(), *args] + (["--json"] if json_summary else [])
-        root = Path(__file__).resolve().parent.parent
+        self.cmd = [sys.executable, "-m", "mav_sat.sitl", *self.ports.args(), *args,
+                    *(["--json"] if json_summary else [])]
+        root = Path(__file__).resolve().parents[2]  # the checkout (mav_sat/sitl/testing.py)
         self._log: IO[str] | None = open(log_path, "w") if log_path else None  # closed in stop()
         self.proc = subprocess.Popen(self.cmd, cwd=root, stdout=subprocess.PIPE,
                                      stderr=self._log if self._log is not None else subprocess.DEVNULL, text=True)

@@ -1,6 +1,6 @@
-"""The command line of the world around real autopilots (``python -m sitl.realworld``).
+"""The command line of the world around real autopilots (``python -m mav_sat.sitl.realworld``).
 
-Options are generated from the ``sitl.config.SitlConfig`` fields the world uses (readiness,
+Options are generated from the ``mav_sat.sitl.config.SitlConfig`` fields the world uses (readiness,
 swarm ports, ranging imperfections, area origin, homes) plus where the autopilots are
 (``--firmware``, ``--instances``, ``--speedup``), the companions' ranging links
 (``--ranging-port-base``) and faults of the ``ranging`` and ``swarm`` links. SIGINT / SIGTERM
@@ -22,11 +22,11 @@ from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, atta
 from mav_sat.errors import UsageError, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
+from mav_sat.sitl.__main__ import record_and_stop_on_signals
+from mav_sat.sitl.config import SitlConfig, parse_blackout, parse_fault
 from mav_sat.viz.options import add_recording_args
-from sitl.__main__ import record_and_stop_on_signals
-from sitl.config import SitlConfig, parse_blackout, parse_fault
 
-log = logging.getLogger("sitl.realworld")
+log = logging.getLogger("mav_sat.sitl.realworld")
 
 #: The SitlConfig fields the world around real autopilots uses.
 WORLD_FIELDS = ("vehicles", "seed", "episodes", "episodes_file", "targets", "truth", "flight_alt_m", "ready_tol_m",
@@ -38,7 +38,7 @@ STACK_PERSONA: dict[str, Literal["px4", "ardupilot"]] = {"px4-sih": "px4", "ardu
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m sitl.realworld",
+        prog="python -m mav_sat.sitl.realworld",
         description="The world around real autopilots (PX4 SIH, ArduCopter SITL): rogue drones, LiDAR "
         "returns on each companion's ranging link, the swarm relay, team starts and the truth from "
         "the autopilots' own telemetry. See docs/sitl.md.",
@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     names = add_dataclass_options(g, SitlConfig, include=WORLD_FIELDS, triples={"area_origin": "LAT LON ALT"})
     f = p.add_argument_group("faults")
     f.add_argument("--fault", action="append", default=[], metavar="KIND[@VEHICLE]:KEY=VAL,...",
-                   help="faults on the ranging or swarm links (as python -m sitl --fault). Repeatable.")
+                   help="faults on the ranging or swarm links (as python -m mav_sat.sitl --fault). Repeatable.")
     f.add_argument("--sensor-blackout", action="append", default=[], metavar="VEHICLE@START-END",
                    help="vehicle's ranging sensor sends nothing from START to END world s. Repeatable.")
     add_recording_args(p)
@@ -90,10 +90,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(attach_negative_values(sys.argv[1:] if argv is None else argv))
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from sitl.realworld import Autopilots, RealWorld
+    from mav_sat.sitl.realworld.runner import Autopilots, RealWorld
 
     # a socket that cannot be bound is exit 1 (module docstring)
-    return run_command("sitl.realworld", args.verbose, lambda: _run(args, Autopilots, RealWorld), os_error_exit=1)
+    return run_command("mav_sat.sitl.realworld", args.verbose, lambda: _run(args, Autopilots, RealWorld),
+                       os_error_exit=1)
 
 
 def _run(args: argparse.Namespace, Autopilots: Any, RealWorld: Any) -> int:  # noqa: N803 (classes)
@@ -123,7 +124,7 @@ def _run(args: argparse.Namespace, Autopilots: Any, RealWorld: Any) -> int:  # n
     if cfg.json:
         print(json.dumps(summary), flush=True)
     else:
-        print(f"sitl.realworld: {summary['end_reason']}; episodes done {summary['episodes_done']}; reported "
+        print(f"mav_sat.sitl.realworld: {summary['end_reason']}; episodes done {summary['episodes_done']}; reported "
               f"positions outside the area {sum(summary['outside_area_samples'])}; min separation "
               f"{summary['min_separation_m']} m; handler exceptions {summary['handler_exceptions']}", flush=True)
     return 0

@@ -15,14 +15,15 @@
   then HOLD. NAV_LAND lands; auto-disarm COM_DISARM_LAND s after touchdown, and
   COM_DISARM_PRFLT s after arming without a takeoff.
 
-Imports: ``sitl.persona`` and ``sitl.vehicle`` only.
+Imports: ``mav_sat.sitl.personas.base`` and ``mav_sat.sitl.dynamics`` only.
 """
 
 from __future__ import annotations
 
 import math
 
-from sitl.persona import (
+from mav_sat.sitl.dynamics import LandedState
+from mav_sat.sitl.personas.base import (
     ACCEPTED,
     CMD_ARM_DISARM,
     CMD_DO_SET_MODE,
@@ -42,7 +43,6 @@ from sitl.persona import (
     both_elapsed,
     has_flag,
 )
-from sitl.vehicle import LandedState
 
 
 def px4_mode(main: int, sub: int = 0) -> int:

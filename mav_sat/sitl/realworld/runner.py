@@ -1,20 +1,21 @@
 """The world around real autopilots: rogue drones, LiDAR returns, truth and episode starts.
 
-``python -m sitl.realworld`` (:func:`main`) runs the same :class:`sitl.world.World` as the fake
-(targets, scoring with ``mav_sat.learning.rewards``, the episode protocol and the team start
-command), but its vehicles are real autopilots read from their own ground-station links
-(``sitl.telemetry``): nothing here simulates a vehicle. Around them it
+``python -m mav_sat.sitl.realworld`` (:mod:`mav_sat.sitl.realworld.cli`) runs the same
+:class:`mav_sat.sitl.world.World` as the fake (targets, scoring with ``mav_sat.learning.rewards``,
+the episode protocol and the team start command), but its vehicles are real autopilots read
+from their own ground-station links (``mav_sat.sitl.realworld.telemetry``): nothing here
+simulates a vehicle. Around them it
 
 * reads each autopilot's reports (PX4 SIH: UDP 14550, requests to 18570 + i; ArduCopter: TCP
   5762 + 10 i), converting lat/lon into the area frame from the team's ``--area-origin``;
 * moves the rogue drones on its own clock (wall time x ``--speedup``, the autopilots'
   simulation speed-up) and sends each companion its LiDAR returns (OBSTACLE_DISTANCE from
-  sysid i + 1, component 158, earth-fixed 72 x 5 degree sectors, ``sitl.ranging``; with the
+  sysid i + 1, component 158, earth-fixed 72 x 5 degree sectors, ``mav_sat.sitl.ranging``; with the
   fake's noise, dropout and false returns) to UDP ``--ranging-port-base + i``, the companion's
   ranging link (``mav-sat fly --ranging udpin:127.0.0.1:PORT``). Each scan is stamped with that
   autopilot's own clock (``time_boot``) and taken on a 10 Hz grid aligned with the episode start
   as mapped onto that clock (the companion's decision times);
-* relays the swarm link (``sitl.swarm.SwarmHub``, a dumb datagram relay on ``--swarm-hub-port``
+* relays the swarm link (``mav_sat.sitl.swarm.SwarmHub``, a dumb datagram relay on ``--swarm-hub-port``
   to companion i on ``--swarm-port-base + i``: the stand-in for a mesh radio, which gives every
   companion what the others send) and sends the team command there as a ground station would;
   the companions send their own positions and tracks, the hub adds nothing;
@@ -25,7 +26,7 @@ command), but its vehicles are real autopilots read from their own ground-statio
 Episodes are scheduled only once every vehicle is ready (armed, airborne, in OFFBOARD/GUIDED,
 within ``--ready-tol-m`` of the start cell at its altitude layer), as the fake's world does.
 
-Imports: numpy, pymavlink (through ``sitl.link``), ``mav_sat.learning``, ``sitl.*``; never the controller.
+Imports: numpy, pymavlink (through ``mav_sat.sitl.link``), ``mav_sat.learning``, ``mav_sat.sitl``; never the controller.
 """
 
 from __future__ import annotations
@@ -41,15 +42,15 @@ import numpy as np
 
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.scenario import Scenario, target_positions
-from sitl.clock import SimClock
-from sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, SitlConfig, parse_area_origin
-from sitl.geodesy import AreaGeodesy
-from sitl.link import Link, Sender
-from sitl.ranging import RangingSensor
-from sitl.sim import MAX_TICKS_PER_POLL, vehicle_homes
-from sitl.swarm import SwarmHub
-from sitl.telemetry import TcpTelemetry, TelemetryVehicle, UdpTelemetry
-from sitl.world import DONE, RUNNING, SCHEDULED, TEAM_START, World
+from mav_sat.sitl.clock import SimClock
+from mav_sat.sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, SitlConfig, parse_area_origin
+from mav_sat.sitl.geodesy import AreaGeodesy
+from mav_sat.sitl.link import Link, Sender
+from mav_sat.sitl.ranging import RangingSensor
+from mav_sat.sitl.realworld.telemetry import TcpTelemetry, TelemetryVehicle, UdpTelemetry
+from mav_sat.sitl.sim import MAX_TICKS_PER_POLL, vehicle_homes
+from mav_sat.sitl.swarm import SwarmHub
+from mav_sat.sitl.world import DONE, RUNNING, SCHEDULED, TEAM_START, World
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ class WallClock(SimClock):
 
 
 class ReportedWorld(World):
-    """The fake's :class:`~sitl.world.World` on real autopilots' clocks.
+    """The fake's :class:`~mav_sat.sitl.world.World` on real autopilots' clocks.
 
     Each autopilot keeps its own clock (``time_boot``; SITL instances boot at different times,
     and a loaded host may run one slower than another). When an episode is scheduled ``d`` world
@@ -350,15 +351,3 @@ class RealWorld:
             "links": {link.name: dict(link.counts) for link in self.links},
         }
 
-
-def main(argv: Any = None) -> int:
-    """``python -m sitl.realworld``: see :mod:`sitl.realworld_cli`."""
-    from sitl.realworld_cli import main as cli_main
-
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    import sys
-
-    sys.exit(main())

@@ -17,7 +17,7 @@ rules); this module only knows *how* it moves:
   ``descent_rate`` and at ``land_speed`` below ``land_slow_alt``;
 * the ground is at ``alt = 0``; touching it while landing is a touchdown.
 
-Imports: the standard library and ``sitl.config`` only.
+Imports: the standard library and ``mav_sat.sitl.config`` only.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from enum import IntEnum
 
-from sitl.config import VehicleLimits
+from mav_sat.sitl.config import VehicleLimits
 
 
 class LandedState(IntEnum):

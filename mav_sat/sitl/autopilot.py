@@ -12,10 +12,8 @@ Local NED of vehicle ``i``: origin at its *EKF origin* ``origin_xy`` (not home, 
 autopilots; ``--ekf-origin-east-m/--ekf-origin-north-m`` from home); ``north = y - origin_y``,
 ``east = x - origin_x``, ``down = -alt`` (area frame ``x`` east, ``y`` north). GPS_GLOBAL_ORIGIN
 gives the origin; HOME_POSITION.x/y/z is home relative to it on PX4 and 0 on ArduPilot (as
-the real ones). Geodetic through ``sitl.geodesy``. The ArduPilot persona streams nothing but
+the real ones). Geodetic through ``mav_sat.sitl.geodesy``. The ArduPilot persona streams nothing but
 HEARTBEAT until asked (a stock ArduCopter); the PX4 persona streams by default.
-
-Imports: pymavlink (via ``sitl.link``), ``sitl.*``, ``mav_sat._util.validate``; never the controller.
 """
 
 from __future__ import annotations
@@ -25,12 +23,21 @@ from collections import Counter
 from typing import Any
 
 from mav_sat._util.validate import lat_lon_in_range
-from sitl.config import FaultSpec, SitlConfig
-from sitl.geodesy import AreaGeodesy
-from sitl.link import Addr, Link, Sender
-from sitl.persona import ACCEPTED, DENIED, UNSUPPORTED, Now, Persona, Setpoint, param_from_wire, param_to_wire
-from sitl.persona_ardupilot import ArduPilotPersona
-from sitl.persona_px4 import Px4Persona
+from mav_sat.sitl.config import FaultSpec, SitlConfig
+from mav_sat.sitl.geodesy import AreaGeodesy
+from mav_sat.sitl.link import Addr, Link, Sender
+from mav_sat.sitl.personas.ardupilot import ArduPilotPersona
+from mav_sat.sitl.personas.base import (
+    ACCEPTED,
+    DENIED,
+    UNSUPPORTED,
+    Now,
+    Persona,
+    Setpoint,
+    param_from_wire,
+    param_to_wire,
+)
+from mav_sat.sitl.personas.px4 import Px4Persona
 
 # message ids
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE = 0, 1, 2, 24, 30
