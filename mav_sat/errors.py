@@ -32,6 +32,7 @@ class ExitCode(IntEnum):
     TAKEN_OVER = 3  #: someone else took the vehicle (a pilot's mode change, the autopilot's failsafe)
     NO_VEHICLE = 4  #: no vehicle answered, or the link to it was lost
     PREFLIGHT_REFUSED = 5  #: a check before arming refused: the vehicle was never armed
+    INCOMPLETE = 6  #: ran to its end, but its result is incomplete or missed its check: one line says which
     INTERRUPTED = 130  #: Ctrl-C before anything was commanded
 
 

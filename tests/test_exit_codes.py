@@ -1,7 +1,8 @@
 """The exit codes of mav_sat.errors.ExitCode, one test (at least) per code, at the command line.
 
 0 done, 1 a bug (traceback), 2 bad input (one line), 3 someone else took the vehicle, 4 no
-vehicle or the link lost, 5 a pre-flight check refused, 130 Ctrl-C. Fast where no vehicle is
+vehicle or the link lost, 5 a pre-flight check refused, 6 ran but the result is incomplete or
+missed its check, 130 Ctrl-C. Fast where no vehicle is
 needed (4 needs none); the fake sitl where one is (slow). Code 3 at the command line is
 tests/test_mission.py's pilot override (a mode switch on the fake; exit 3), and in the
 controller tests/test_controller.py's uncommanded-mode test.
@@ -41,7 +42,10 @@ def _arm() -> list[str]:
 
 
 def test_the_table():
-    assert [int(c) for c in ExitCode] == [0, 1, 2, 3, 4, 5, 130]
+    assert [int(c) for c in ExitCode] == [0, 1, 2, 3, 4, 5, 6, 130]
+    table = (ROOT / "docs" / "deploy.md").read_text(encoding="utf-8")
+    for code in ExitCode:
+        assert f"\n| {int(code)} | " in table, f"docs/deploy.md's exit-code table lacks {int(code)}"
 
 
 def test_0_done_as_asked():
@@ -176,3 +180,19 @@ def test_4_the_link_lost_mid_flight(tmp_path):
         code, s = _finish(fly, 120.0)
     assert code == 4 and s["failsafe_events"].get("heartbeat_lost") == 1 and s["steps_flown"] > 0, \
         (s, log.read_text()[-1500:])
+
+
+def test_6_a_check_that_ran_and_failed_is_not_a_bug(tmp_path):
+    """tools/coverage_check.py on coverage data of a run that imported one module only: it runs
+    to its end, names the files no line of which ran, and exits 6 (not 1: nothing crashed)."""
+    data, script = tmp_path / ".coverage", tmp_path / "one_module.py"
+    script.write_text("import mav_sat.errors\n")
+    # run from tmp_path: not this repository's pyproject.toml, whose parallel mode suffixes the file
+    subprocess.run([sys.executable, "-m", "coverage", "run", f"--data-file={data}", "--source=mav_sat", str(script)],
+                   cwd=tmp_path, check=True, capture_output=True, timeout=300)
+    res = subprocess.run([sys.executable, str(ROOT / "tools" / "coverage_check.py"), "--data", str(data), "--quiet"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == ExitCode.INCOMPLETE == 6, res.stdout[-2000:] + res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    assert "NOT RUN by the fast tier: mav_sat/sitl/sim.py" in res.stdout
+    assert "NOT RUN by the fast tier: mav_sat/errors.py" not in res.stdout

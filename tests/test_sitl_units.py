@@ -247,7 +247,7 @@ def test_sigint_stops_cleanly_with_a_summary_and_a_busy_port_is_a_clear_error(tm
             c.close()
         second = subprocess.run([sys.executable, "-m", "mav_sat.sitl", *s.ports.args(), "--vehicles", "1"],
                                 capture_output=True, text=True, timeout=120)
-        assert second.returncode == 1
+        assert second.returncode == 2  # a port in use is the user's to change (ExitCode.BAD_INPUT)
         assert "cannot bind UDP" in second.stderr and "choose other ports" in second.stderr
         os.kill(s.pid, signal.SIGINT)
         deadline = time.monotonic() + 10

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from mav_sat._util.cli_options import HelpFormatter
 from mav_sat._util.fileio import atomic_write_text
+from mav_sat.errors import ExitCode
 from mav_sat.experiments.ablation import (
     BEYOND_VARIANTS,
     VARIANTS,
@@ -90,7 +91,7 @@ def _beyond(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     report = run_tasks(tasks, args.work, LocalBackend(args.workers), progress=True, desc="beyond")
     if report.failed:
         print(f"{len(report.failed)} task(s) failed; see {args.work / 'failed.json'}; run again to retry")
-        return 1
+        return int(ExitCode.INCOMPLETE)
     table = beyond_table([report.results[t.key]["metrics"] for t in tasks], names, configs)
     if args.out is not None:
         atomic_write_text(args.out, table)

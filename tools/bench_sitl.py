@@ -30,6 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mav_sat._util.cli_options import RawDescriptionHelpFormatter  # noqa: E402
+from mav_sat.errors import ExitCode  # noqa: E402
 from mav_sat.experiments import provenance  # noqa: E402
 from mav_sat.sitl.testing import MavClient, SitlProcess  # noqa: E402
 
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if code != 0 or not out.strip():
         print(f"bench_sitl: the sitl failed (exit code {code})", file=sys.stderr)
-        return 1
+        return int(ExitCode.INCOMPLETE)
     summary = json.loads(out.strip().splitlines()[-1])
     cpu_s = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     wall = summary["wall_time_s"]

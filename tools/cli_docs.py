@@ -1,6 +1,6 @@
 """docs/cli.md: the ``--help`` of every command and tool, in one file, generated from the code.
 
-    python tools/cli_docs.py            # exit 1 (and say where) if docs/cli.md is not current
+    python tools/cli_docs.py            # exit 6 (and say where) if docs/cli.md is not current
     python tools/cli_docs.py --write    # rewrite docs/cli.md
 
 Every parser is built the way its program builds it: ``mav-sat`` and each of its commands
@@ -27,6 +27,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402 - after the tree is importable
+from mav_sat.errors import ExitCode  # noqa: E402
 
 DOC = ROOT / "docs" / "cli.md"
 WIDTH = 100
@@ -146,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                  min(len(old.splitlines()), len(text.splitlines())))
     print(f"{DOC.relative_to(ROOT)} is stale from line {first + 1}: run python tools/cli_docs.py --write",
           file=sys.stderr)
-    return 1
+    return int(ExitCode.INCOMPLETE)
 
 
 if __name__ == "__main__":

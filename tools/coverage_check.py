@@ -22,6 +22,7 @@ if str(ROOT) not in sys.path:
 PACKAGES = ("mav_sat",)
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402 - after the tree is importable
+from mav_sat.errors import ExitCode  # noqa: E402
 
 
 def module_files(root: Path) -> list[Path]:
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
           f"line coverage {ran} / {total} = {100 * ran / total:.1f} %")
     if args.write_json is not None:
         args.write_json.write_text(json.dumps({"files": per_file, "never_run": never, "lines": [ran, total]}, indent=1))
-    return 1 if never else 0
+    return int(ExitCode.INCOMPLETE) if never else 0
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ A stored result (``results/**/<name>.json``, format ``mav_sat.result/1``) carrie
 .md (``summary``); when the tool that wrote it (its ``command``, ``python tools/<tool>.py``)
 defines ``summary_lines(doc)``, the lines are made again from the figures by that function, so
 a fixed formatter reaches the stored files. Without ``--write``: list the files whose .md (or
-summary) differs and exit 1 if any does. ``tests/test_results_render.py`` checks the same.
+summary) differs and exit 6 if any does. ``tests/test_results_render.py`` checks the same.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.fileio import atomic_write_text  # noqa: E402
+from mav_sat.errors import ExitCode  # noqa: E402
 from mav_sat.experiments.provenance import FORMAT, render_markdown  # noqa: E402
 
 
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"rewrote {rel}")
             else:
                 print(f"differs: {rel}")
-    return 1 if differ and not args.write else 0
+    return int(ExitCode.INCOMPLETE) if differ and not args.write else 0
 
 
 if __name__ == "__main__":

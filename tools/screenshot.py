@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
+from mav_sat.errors import ExitCode  # noqa: E402
 
 log = logging.getLogger("screenshot")
 
@@ -193,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             screenshot(rrd, args.out, args.step, args.window, args.timeout_s, args.max_kb, args.width_px, args.settle_s)
         except (RuntimeError, TimeoutError, OSError) as exc:
             print(f"screenshot: the viewer could not render: {exc}", file=sys.stderr)
-            return 1
+            return int(ExitCode.INCOMPLETE)
     return 0
 
 

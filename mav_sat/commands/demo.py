@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from mav_sat.errors import UsageError
+    from mav_sat.errors import ExitCode, UsageError
     from mav_sat.experiments.mission import MissionConfig, run_mission
     from mav_sat.experiments.paper import paper_value
     from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
@@ -92,5 +92,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"recording: {record}   open it with:  rerun {record}")
     if len(flown) < len(episodes):
         print(f"only {len(flown)} of {len(episodes)} episodes were flown to the end; see the logs")
-        return 1
+        return int(ExitCode.INCOMPLETE)
     return 0

@@ -61,7 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import math
 
-    from mav_sat.errors import UsageError, user_values
+    from mav_sat.errors import ExitCode, UsageError, user_values
     from mav_sat.experiments.mission import MissionConfig, parse_faults, run_mission
 
     if args.firmware in ("px4-sih", "arducopter"):
@@ -118,13 +118,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"  logs: {res['workdir']}")
         if args.save:
             print(f"  recording: {args.save}  (open it with: rerun {args.save})")
-    return 0 if res["episodes_flown"] == res["episodes"] else 1
+    return 0 if res["episodes_flown"] == res["episodes"] else int(ExitCode.INCOMPLETE)
 
 
 def _run_firmware(args: argparse.Namespace) -> int:
     import math
 
-    from mav_sat.errors import UsageError, user_values
+    from mav_sat.errors import ExitCode, UsageError, user_values
     from mav_sat.experiments.mission import FirmwareMissionConfig, parse_faults, run_firmware_mission
 
     if args.vehicles < 1 or args.vehicles > 10:
@@ -211,4 +211,4 @@ def _run_firmware(args: argparse.Namespace) -> int:
             print(f"  per-flight figures: {', '.join(merged['figures_files'])}")
         if args.save:
             print(f"  recording: {args.save}  (open it with: rerun {args.save})")
-    return 0 if res["episodes_flown"] == res["episodes"] else 1
+    return 0 if res["episodes_flown"] == res["episodes"] else int(ExitCode.INCOMPLETE)

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from mav_sat.commands.sweep import add_backend_arguments, csv_list
-from mav_sat.errors import user_values
+from mav_sat.errors import ExitCode, user_values
 
 HELP = ("reproduce the paper's evaluation (20 runs x N in {2, 4} x reward in {G, D}, P1 on the same "
         "episodes): table1.md, table1.json and the Fig. 2-4 PNGs in runs/reproduce/results (--out results: over "
@@ -65,12 +65,12 @@ def run(args: argparse.Namespace) -> int:
                               commit=tree.commit + ("+dirty" if tree.dirty else ""))
     except RuntimeError as exc:
         print(f"mav-sat reproduce: {exc}", file=sys.stderr)
-        return 1
+        return int(ExitCode.INCOMPLETE)
     print((args.out / "table1.md").read_text(encoding="utf-8"))
     bad = [k for k, v in table["checks"]["d_above_g"].items() if not v]
-    if bad:  # not 3: that code means someone else took a vehicle (mav_sat.errors.ExitCode)
+    if bad:
         print(f"mav-sat reproduce: the check D above G failed for {', '.join(map(str, bad))}", file=sys.stderr)
-        return 1
+        return int(ExitCode.INCOMPLETE)
     return 0
 
 

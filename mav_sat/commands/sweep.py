@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mav_sat._util.fileio import atomic_write_text
-from mav_sat.errors import user_values
+from mav_sat.errors import ExitCode, user_values
 
 HELP = ("train every (agents, reward) pair RUNS times on a local process pool or a Ray cluster; "
         "resumable, each run's policy and metrics written atomically under --out")
@@ -101,5 +101,5 @@ def run(args: argparse.Namespace) -> int:
     if report.failed:
         print(f"mav-sat sweep: {len(report.failed)} task(s) failed: {', '.join(sorted(report.failed))}; "
               f"see {out / 'failed.json'}; run again to retry them", file=sys.stderr)
-        return 1
+        return int(ExitCode.INCOMPLETE)
     return 0

@@ -3,8 +3,8 @@
 ``main(argv)`` is importable and returns an exit code, so tests call it in-process: 0 ok;
 2 for an error the user can fix (a :class:`mav_sat.errors.UserError`: bad arguments, files,
 keys; or a file that cannot be opened), printed as one line (with ``-v`` the traceback too);
-1 when a socket cannot be bound, one line; any other exception is a bug: its traceback is
-printed, always, and the exit code is 1. Options are generated from
+a socket that cannot be bound (a port in use) is 2 as well, one line; any other exception is a
+bug: its traceback is printed, always, and the exit code is 1. Options are generated from
 ``mav_sat.sitl.config.SitlConfig`` and ``VehicleLimits``, the recording flags from ``mav_sat.viz``
 (rerun is imported only when ``--save`` or ``--rerun-connect`` is given); SIGINT and SIGTERM stop
 the loop cleanly and print the summary (``--json``: as JSON on stdout).
@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
-from mav_sat.errors import UsageError, one_line, run_command, user_values
+from mav_sat.errors import ExitCode, UsageError, one_line, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import TARGET_ENTRIES, Scenario
 from mav_sat.sitl.config import (
@@ -130,9 +130,9 @@ def _run(args: argparse.Namespace) -> int:
         truth = stack.enter_context(open(cfg.truth, "w", encoding="utf-8")) if cfg.truth else None
         try:
             sim = Sitl(cfg, scenario, episodes, truth)
-        except OSError as exc:  # a port in use: one line, exit 1 (see the module docstring)
+        except OSError as exc:  # a port in use: one line, exit 2 (see the module docstring)
             print(f"mav-sat-sitl: error: {one_line(exc)}", file=sys.stderr)
-            return 1
+            return int(ExitCode.BAD_INPUT)
         stack.callback(sim.close)
         record_and_stop_on_signals(stack, args, sim)
         log.info("sitl: %d %s vehicle(s), speedup %s, %d episode(s)", cfg.vehicles, cfg.persona,

@@ -4,8 +4,8 @@ Options are generated from the ``mav_sat.sitl.config.SitlConfig`` fields the wor
 swarm ports, ranging imperfections, area origin, homes) plus where the autopilots are
 (``--firmware``, ``--instances``, ``--speedup``), the companions' ranging links
 (``--ranging-port-base``) and faults of the ``ranging`` and ``swarm`` links. SIGINT / SIGTERM
-stop it cleanly; ``--json`` prints the summary as JSON. Exit 0, 2 on bad arguments, 1 when a
-socket cannot be bound.
+stop it cleanly; ``--json`` prints the summary as JSON. Exit 0; 2 on bad arguments and when a
+socket cannot be bound (a port in use); 1 for a bug, with its traceback.
 """
 
 from __future__ import annotations
@@ -92,9 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from mav_sat.sitl.realworld.runner import Autopilots, RealWorld
 
-    # a socket that cannot be bound is exit 1 (module docstring)
-    return run_command("mav_sat.sitl.realworld", args.verbose, lambda: _run(args, Autopilots, RealWorld),
-                       os_error_exit=1)
+    # a socket that cannot be bound (a port in use) is bad input, exit 2 (module docstring)
+    return run_command("mav_sat.sitl.realworld", args.verbose, lambda: _run(args, Autopilots, RealWorld))
 
 
 def _run(args: argparse.Namespace, Autopilots: Any, RealWorld: Any) -> int:  # noqa: N803 (classes)
