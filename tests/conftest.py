@@ -66,7 +66,7 @@ def pytest_configure(config: pytest.Config) -> None:
     if not config.getoption("--hypothesis-profile", default=None):
         settings.load_profile("fast" if tier(config) == "fast" else "full")
     # every start of real firmware from a test, whichever helper starts it, checks the marker
-    from mav_sat.experiments.firmware import FirmwareInstance
+    from mav_sat.experiments.harness.firmware import FirmwareInstance
 
     start = FirmwareInstance.start
     if not getattr(start, "_checks_marker", False):

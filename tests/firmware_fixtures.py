@@ -23,8 +23,8 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from mav_sat.experiments.firmware import KINDS, TEST_INSTANCES, FirmwareInstance, find_firmware
-from mav_sat.experiments.netns import NetNamespace, namespaces_unavailable
+from mav_sat.experiments.harness.firmware import KINDS, TEST_INSTANCES, FirmwareInstance, find_firmware
+from mav_sat.experiments.harness.netns import NetNamespace, namespaces_unavailable
 
 PX4_SPEEDUP = 1.0
 ARDUCOPTER_SPEEDUP = 1.0

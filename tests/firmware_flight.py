@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mav_sat.experiments.firmware import FirmwareInstance
-from mav_sat.experiments.netns import stop_process
+from mav_sat.experiments.harness.firmware import FirmwareInstance
+from mav_sat.experiments.harness.netns import stop_process
 from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,7 +40,7 @@ APM_GUIDED, APM_LOITER, APM_LAND = 4, 5, 9
 def checked_params(kind: str, layer_alt_m: float = 10.0, sysid: int = 1) -> dict[str, float]:
     """The autopilot parameters the controller's pre-flight checks ask for (a return on a lost
     companion; the RTL altitude at agent ``sysid - 1``'s layer ``layer_alt_m``), for a fixture to
-    start the firmware with, as a mission does (``mav_sat.experiments.mission.real.vehicle_params``)."""
+    start the firmware with, as a mission does (``mav_sat.experiments.harness.mission.real.vehicle_params``)."""
     from mav_sat.onboard.controller.preflight import failsafe_params
 
     return failsafe_params("px4" if kind == "px4-sih" else "ardupilot", layer_alt_m, sysid)

@@ -1,4 +1,4 @@
-"""The ablation study (mav_sat.experiments.ablation): its tasks, one tiny run, its table."""
+"""The ablation study (mav_sat.experiments.studies.ablation): its tasks, one tiny run, its table."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from mav_sat.experiments import ablation
-from mav_sat.experiments.sweep import Task
+from mav_sat.experiments.harness.sweep import Task
+from mav_sat.experiments.studies import ablation
 
 
 def test_tasks_name_every_variant_seed_and_carry_the_code_version() -> None:

@@ -1,4 +1,4 @@
-"""The hand-written reference team of the beyond ablation (mav_sat.experiments.heuristic): its
+"""The hand-written reference team of the beyond ablation (mav_sat.learning.heuristic): its
 geometry, its score against P1 and a stay-put team, and its row in the ablation."""
 
 from __future__ import annotations
@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mav_sat.experiments import ablation
-from mav_sat.experiments.scaling import CONFIGS
+from mav_sat.experiments.studies import ablation
+from mav_sat.experiments.studies.scaling import CONFIGS
 from mav_sat.learning.episodes import sample_episodes
 
 pytest.importorskip("numba", reason="the reference team is compiled (the train extra)")
 
-from mav_sat.experiments import heuristic  # noqa: E402
+from mav_sat.learning import heuristic  # noqa: E402
 
 N4_M4 = {c.name: c for c in CONFIGS}["n4_m4"]
 
@@ -75,8 +75,8 @@ def test_the_reference_row_runs_through_the_beyond_tasks(tmp_path) -> None:
 
 
 def test_demonstrations_replay_through_the_training_kernel_exactly() -> None:
-    from mav_sat.experiments.guided import demo_uniforms
     from mav_sat.learning import qlearning
+    from mav_sat.learning.guided import demo_uniforms
     from mav_sat.learning.kernel_args import kernel_args
     from mav_sat.learning.methods import configs_for
     from mav_sat.learning.training import Trainer
@@ -97,7 +97,7 @@ def test_demonstrations_replay_through_the_training_kernel_exactly() -> None:
 
 
 def test_guided_run_without_demonstrations_is_the_ordinary_run_and_with_them_differs() -> None:
-    from mav_sat.experiments.guided import guided_run
+    from mav_sat.learning.guided import guided_run
     from mav_sat.learning.methods import configs_for
     from mav_sat.learning.training import Trainer
 
@@ -114,7 +114,7 @@ def test_guided_run_without_demonstrations_is_the_ordinary_run_and_with_them_dif
 
 
 def test_the_beyond_tasks_code_version_covers_the_reference_team_and_the_guided_driver(monkeypatch) -> None:
-    from mav_sat.experiments.sweep import codeversion
+    from mav_sat.experiments.harness.sweep import codeversion
 
     name = "reference heuristic (hand-written, not learned)"
     before = ablation.beyond_tasks([name], ["n4_m4"], [1])[1].code_version

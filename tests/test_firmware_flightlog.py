@@ -17,8 +17,8 @@ import pytest
 from firmware_fixtures import _instances, missing_reason
 
 from mav_sat.cli import main
-from mav_sat.experiments.firmware import TEST_INSTANCES, find_firmware
-from mav_sat.experiments.netns import namespaces_unavailable
+from mav_sat.experiments.harness.firmware import TEST_INSTANCES, find_firmware
+from mav_sat.experiments.harness.netns import namespaces_unavailable
 from mav_sat.flightlog import read_flight_log
 
 pytestmark = pytest.mark.firmware
@@ -73,7 +73,7 @@ def test_a_short_real_flight_logs_what_the_readers_need_and_the_trimmed_copy_say
 
 @pytest.mark.parametrize("stack", ["px4-sih", "arducopter"])
 def test_a_two_vehicle_mission_keeps_both_logs_and_merges_them_on_the_worlds_timeline(stack, tmp_path):
-    from mav_sat.experiments.mission import FirmwareMissionConfig, run_firmware_mission
+    from mav_sat.experiments.harness.mission import FirmwareMissionConfig, run_firmware_mission
     from mav_sat.viz import read_recording, verify_recording
 
     _need(stack)

@@ -1,4 +1,5 @@
-"""mav_sat.experiments.firmware / netns: finding the firmware, and the namespace's isolation (no firmware run)."""
+"""mav_sat.experiments.harness.firmware / netns: finding the firmware, and the namespace's isolation
+(no firmware run)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,8 @@ import socket
 
 import pytest
 
-from mav_sat.experiments.firmware import ArduCopterFirmware, Px4SihFirmware, find_firmware
-from mav_sat.experiments.netns import NetNamespace, namespaces_unavailable
+from mav_sat.experiments.harness.firmware import ArduCopterFirmware, Px4SihFirmware, find_firmware
+from mav_sat.experiments.harness.netns import NetNamespace, namespaces_unavailable
 
 
 def _fake_px4(d):

@@ -26,9 +26,9 @@ import subprocess
 import pytest
 from firmware_fixtures import missing_reason
 
-from mav_sat.experiments.firmware import TEST_INSTANCES, find_firmware
-from mav_sat.experiments.mission import FirmwareMissionConfig, run_firmware_mission
-from mav_sat.experiments.netns import namespaces_unavailable
+from mav_sat.experiments.harness.firmware import TEST_INSTANCES, find_firmware
+from mav_sat.experiments.harness.mission import FirmwareMissionConfig, run_firmware_mission
+from mav_sat.experiments.harness.netns import namespaces_unavailable
 
 pytestmark = pytest.mark.firmware
 

@@ -64,6 +64,7 @@ class Import:
     names: tuple[str, ...]  # dotted names this statement can bind (``from a import b``: a and a.b)
     line: int
     module_level: bool  # runs when the module is imported (not in a function, not TYPE_CHECKING)
+    type_only: bool = False  # under ``if TYPE_CHECKING:``: never runs
 
 
 def module_name(root: Path, path: Path) -> str:
@@ -96,10 +97,10 @@ def imports_of(root: Path, path: Path) -> list[Import]:
         package = package[:-1]
     found: list[Import] = []
 
-    def visit(node: ast.AST, module_level: bool) -> None:
+    def visit(node: ast.AST, module_level: bool, type_only: bool = False) -> None:
         for child in ast.iter_child_nodes(node):
             if isinstance(child, ast.Import):
-                found.append(Import(tuple(a.name for a in child.names), child.lineno, module_level))
+                found.append(Import(tuple(a.name for a in child.names), child.lineno, module_level, type_only))
             elif isinstance(child, ast.ImportFrom):
                 if child.level:  # relative: resolve against this module's package
                     base = package[:len(package) - child.level + 1]
@@ -107,19 +108,19 @@ def imports_of(root: Path, path: Path) -> list[Import]:
                 else:
                     mod = child.module or ""
                 names = (mod, *(f"{mod}.{a.name}" for a in child.names if a.name != "*"))
-                found.append(Import(names, child.lineno, module_level))
+                found.append(Import(names, child.lineno, module_level, type_only))
             elif isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
-                visit(child, False)
+                visit(child, False, type_only)
             elif (dynamic := _dynamic_import(child)) is not None:  # importlib.import_module("x")
-                found.append(Import((dynamic,), child.lineno, module_level))
-                visit(child, module_level)
+                found.append(Import((dynamic,), child.lineno, module_level, type_only))
+                visit(child, module_level, type_only)
             elif isinstance(child, ast.If) and _is_type_checking(child.test):
                 for stmt in child.body:
-                    visit(ast.Module(body=[stmt], type_ignores=[]), False)
+                    visit(ast.Module(body=[stmt], type_ignores=[]), False, True)
                 for stmt in child.orelse:
-                    visit(ast.Module(body=[stmt], type_ignores=[]), module_level)
+                    visit(ast.Module(body=[stmt], type_ignores=[]), module_level, type_only)
             else:
-                visit(child, module_level)
+                visit(child, module_level, type_only)
 
     visit(tree, True)
     return found
@@ -156,10 +157,80 @@ def long_modules(root: Path, limit: int = MAX_LINES) -> dict[str, int]:
     return out
 
 
+
+def import_cycles(root: Path, tops: tuple[str, ...] = ("mav_sat",)) -> list[list[str]]:
+    """The import cycles among the modules under ``tops``: each a sorted list of the modules of
+    one strongly connected component of the graph "module A imports module B", counting every
+    import that can run (module level and function bodies; not ``if TYPE_CHECKING:``). An import
+    ``from a.b import c`` is an edge to ``a.b.c`` when that is a module, else to ``a.b``."""
+    mods = {module_name(root, p): p for top in tops for p in sorted((root / top).rglob("*.py"))
+            if "__pycache__" not in p.parts}
+    graph: dict[str, set[str]] = {}
+    for mod, path in mods.items():
+        edges = set()
+        for imp in imports_of(root, path):
+            if imp.type_only:
+                continue
+            names = imp.names
+            if len(names) > 1 and all(n.startswith(names[0] + ".") for n in names[1:]):  # from a import b, c
+                names = tuple(n if n in mods else names[0] for n in names[1:])
+            for name in names:
+                parts = name.split(".")
+                target = next((".".join(parts[:k]) for k in range(len(parts), 0, -1)
+                               if ".".join(parts[:k]) in mods), None)
+                if target is not None and target != mod:
+                    edges.add(target)
+        graph[mod] = edges
+    # Tarjan's strongly connected components, iteratively (no recursion limit)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles: list[list[str]] = []
+    for start in graph:
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = len(index)
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            v, children = work[-1]
+            w = next(children, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on_stack.discard(w)
+                    comp.append(w)
+                    if w == v:
+                        break
+                if len(comp) > 1:
+                    cycles.append(sorted(comp))
+    return sorted(cycles)
+
 # -- the real tree ---------------------------------------------------------------------------
 def test_imports_point_one_way():
     bad = violations(ROOT)
     assert not bad, "forbidden imports:\n" + "\n".join(bad)
+
+
+def test_no_import_cycles():
+    cycles = import_cycles(ROOT)
+    assert not cycles, "import cycles (move what both need into a module of its own): " + "; ".join(
+        " <-> ".join(c) for c in cycles)
 
 
 def test_no_module_over_500_lines():
@@ -192,7 +263,8 @@ def fake_tree(tmp_path: Path) -> Path:
     _write(tmp_path, "mav_sat/learning/dyn.py", "import importlib\nm = importlib.import_module('mavsdk.offboard')\n"
                                                "n = importlib.import_module(f'mav_sat.{m}')\n")
     _write(tmp_path, "mav_sat/onboard/dyn.py", "def f():\n    return __import__('ray')\nx = __import__('highspy')\n")
-    _write(tmp_path, "mav_sat/onboard/sweeps.py", "def run():\n    from mav_sat.experiments.sweep import grid\n")
+    _write(tmp_path, "mav_sat/onboard/sweeps.py",
+           "def run():\n    from mav_sat.experiments.harness.sweep import grid\n")
     _write(tmp_path, "mav_sat/_util/__init__.py", "")
     _write(tmp_path, "mav_sat/_util/geo.py", "from . import fileio\nfrom ..onboard.frames import wrap\n")
     _write(tmp_path, "mav_sat/sitl/__init__.py", "")
@@ -234,3 +306,16 @@ def test_line_limit_counts_lines(tmp_path: Path):
     _write(tmp_path, "mav_sat/sitl/b.py", "x = 1\n" * (MAX_LINES + 1))
     _write(tmp_path, "tools/c.py", "x = 1\n" * (MAX_LINES + 100))  # tools/ is not held to it
     assert long_modules(tmp_path) == {"mav_sat/sitl/b.py": MAX_LINES + 1}
+
+
+def test_cycle_finder_finds_a_lazy_cycle_and_ignores_type_only_imports(tmp_path: Path):
+    _write(tmp_path, "mav_sat/__init__.py", "")
+    _write(tmp_path, "mav_sat/a.py", "from mav_sat.b import f\n")
+    _write(tmp_path, "mav_sat/b.py", "def f():\n    from mav_sat import a\n")  # lazy: still a cycle
+    _write(tmp_path, "mav_sat/c.py", "import mav_sat.d\n")
+    _write(tmp_path, "mav_sat/d.py", "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import mav_sat.c\n")
+    _write(tmp_path, "mav_sat/p/q.py", "from mav_sat.p import r\nx = 1\n")  # a submodule: no cycle
+    _write(tmp_path, "mav_sat/p/r.py", "")
+    _write(tmp_path, "mav_sat/p/s.py", "from mav_sat.p import VALUE, r\n")  # the package's own name
+    _write(tmp_path, "mav_sat/p/__init__.py", "from mav_sat.p.q import x\nfrom mav_sat.p.s import r\nVALUE = 1\n")
+    assert import_cycles(tmp_path) == [["mav_sat.a", "mav_sat.b"], ["mav_sat.p", "mav_sat.p.s"]]

@@ -138,7 +138,7 @@ def test_a_controller_flies_a_policy_of_its_own_scenario_and_refuses_another_tea
 
 
 def test_the_mission_tells_the_sitl_the_policys_scenario():
-    from mav_sat.experiments.mission.fake import _sitl_scenario_args
+    from mav_sat.experiments.harness.mission.fake import _sitl_scenario_args
 
     paper = Scenario()
     assert _sitl_scenario_args(paper, paper) == []
@@ -152,7 +152,7 @@ def test_the_mission_tells_the_sitl_the_policys_scenario():
 @pytest.mark.integration
 @pytest.mark.timeout(600)
 def test_a_beyond_policy_flies_a_mission_on_the_fake(tmp_path):
-    from mav_sat.experiments.mission import MissionConfig, run_mission
+    from mav_sat.experiments.harness.mission import MissionConfig, run_mission
     from mav_sat.sitl.testing import port_block
 
     res = run_mission(MissionConfig(vehicles=4, policy=str(BEYOND / "n4_m4.npz"), episodes=1, seed=7, speedup=5.0,

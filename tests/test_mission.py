@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from mav_sat._util.udp_ports import udp_port_bound, wait_udp_bound
-from mav_sat.experiments.mission import Faults, MissionConfig, run_mission
+from mav_sat.experiments.harness.mission import Faults, MissionConfig, run_mission
 from mav_sat.policy import Policy, load_policy, save_policy
 from mav_sat.sitl.testing import MavClient, SitlProcess, port_block
 
@@ -240,7 +240,7 @@ def test_sigterm_returns_and_lands(tmp_path, n1_policy):
 
 def test_the_mission_runner_knows_the_sitls_area_origin():
     """The runner gives a team's controllers the sitl's --area-origin without importing sitl."""
-    from mav_sat.experiments.mission import SITL_AREA_ORIGIN
+    from mav_sat.experiments.harness.mission import SITL_AREA_ORIGIN
     from mav_sat.sitl.config import SitlConfig
 
     assert SITL_AREA_ORIGIN == SitlConfig().area_origin
@@ -326,7 +326,7 @@ def test_firmware_missions_tune_arducopter_for_the_lattice_and_a_user_parameter_
     """ArduCopter's default GUIDED shaping (2.5 m/s^2, 5 m/s^3) ran a decision and more behind the
     policy's 3 m moves; a mission sets the top of the documented ranges, and ``--autopilot-param``
     of the same name replaces it (a user may put the firmware's default back)."""
-    from mav_sat.experiments.mission.real import stack_params
+    from mav_sat.experiments.harness.mission.real import stack_params
 
     assert stack_params("arducopter") == {"WPNAV_ACCEL": 500.0, "PSC_JERK_XY": 20.0}
     assert stack_params("px4-sih") == {}

@@ -97,7 +97,7 @@ def test_demo_without_the_recording_extras_flies_without_a_recording(tmp_path, m
     nothing (it used to fail after the flight, exit 1). The mission itself is stubbed here."""
     import importlib.util
 
-    import mav_sat.experiments.mission as mission
+    import mav_sat.experiments.harness.mission as mission
 
     seen = {}
 

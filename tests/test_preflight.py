@@ -199,7 +199,7 @@ def test_a_vehicle_far_from_the_area_is_refused_before_any_parameter_is_touched(
 
 @pytest.mark.parametrize("stack, flavour", [("px4-sih", "px4"), ("arducopter", "ardupilot")])
 def test_a_firmware_mission_gives_every_vehicle_its_own_rtl_layer_and_a_return_on_companion_loss(stack, flavour):
-    from mav_sat.experiments.mission.real import vehicle_params
+    from mav_sat.experiments.harness.mission.real import vehicle_params
 
     rtl = "RTL_RETURN_ALT" if flavour == "px4" else "RTL_ALT"
     team = [vehicle_params(stack, i, 10.0 + 3.0 * i) for i in range(4)]

@@ -1,4 +1,4 @@
-"""Stored benchmark results (mav_sat.experiments.provenance): a dirty tree is refused or loudly
+"""Stored benchmark results (mav_sat.experiments.harness.provenance): a dirty tree is refused or loudly
 marked, outputs under results/ do not make a tree dirty, the files carry command, commit and load."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mav_sat.experiments import provenance
-from mav_sat.experiments.provenance import DirtyTreeError, start, start_cli, tree_state, write_result
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.provenance import DirtyTreeError, start, start_cli, tree_state, write_result
 
 
 def _git(root: Path, *args: str) -> str:

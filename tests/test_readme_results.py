@@ -1,4 +1,4 @@
-"""The README's results table says what the stored results say (mav_sat.experiments.results_table).
+"""The README's results table says what the stored results say (mav_sat.experiments.harness.results_table).
 
 Reads README.md, results/*.json and the shipped policies' metadata; runs no benchmark. Every
 stored result and shipped policy names a clean commit of this branch's history.
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from mav_sat.experiments.provenance import FORMAT
-from mav_sat.experiments.results_table import (
+from mav_sat.experiments.harness.provenance import FORMAT
+from mav_sat.experiments.harness.results_table import (
     Source,
     load_source,
     measured_text,

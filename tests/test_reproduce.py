@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
-from mav_sat.experiments.sweep import LocalBackend, parse_overrides
+from mav_sat.experiments.harness.sweep import LocalBackend, parse_overrides
+from mav_sat.experiments.studies.reproduce import ReproduceConfig, reproduce
 
 TINY_SET = ["chunk_episodes=250", "eval_every=250", "eval_episodes=40"]
 TINY = ReproduceConfig(runs=2, episodes=1000, eval_episodes=60, base_seed=3, filter_size=3,
@@ -75,7 +75,7 @@ GATED_REPRODUCE = textwrap.dedent("""
     # control (``make test &``) inherits SIGINT ignored, and the child would sleep through it
     signal.signal(signal.SIGINT, signal.default_int_handler)
     from mav_sat.cli import main
-    from mav_sat.experiments.sweep import engine
+    from mav_sat.experiments.harness.sweep import engine
     stored = []
     write_result = engine.write_result
 
@@ -157,7 +157,7 @@ def test_reproduce_refuses_a_dirty_source_tree(tmp_path: Path) -> None:
     assert _git(clone, "-c", "user.name=test", "-c", "user.email=test@localhost", "commit", "--quiet",
                 "--allow-empty", "-m", "this tree's package").returncode == 0
     assert _git(clone, "status", "--porcelain").stdout == ""
-    code = clone / "mav_sat" / "experiments" / "reproduce.py"
+    code = clone / "mav_sat" / "experiments" / "studies" / "reproduce.py"
     code.write_text(code.read_text(encoding="utf-8") + "\n# an uncommitted change\n", encoding="utf-8")
     out, runs = tmp_path / "out", tmp_path / "runs"
     cmd = [sys.executable, "-m", "mav_sat.cli", "reproduce", "--runs", "1", "--episodes", "1000",
@@ -166,7 +166,7 @@ def test_reproduce_refuses_a_dirty_source_tree(tmp_path: Path) -> None:
     proc = subprocess.run(cmd, cwd=clone, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "mav_sat/experiments/reproduce.py" in lines[0] and "--allow-dirty" in lines[0]
+    assert len(lines) == 1 and "mav_sat/experiments/studies/reproduce.py" in lines[0] and "--allow-dirty" in lines[0]
     assert not runs.exists() and not out.exists()
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from mav_sat.experiments import provenance
+from mav_sat.experiments.harness import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,4 +1,4 @@
-"""The scaling study (mav_sat.experiments.scaling) on a tiny configuration, on the sweep engine."""
+"""The scaling study (mav_sat.experiments.studies.scaling) on a tiny configuration, on the sweep engine."""
 
 from __future__ import annotations
 
@@ -10,7 +10,10 @@ import pytest
 pytest.importorskip("numba")
 pytest.importorskip("highspy")
 
-from mav_sat.experiments import scaling, scaling_report  # noqa: E402  (after the skips)
+from mav_sat.experiments.studies import (
+    scaling,
+    scaling_report,  # noqa: E402  (after the skips)
+)
 
 
 def test_tiny_study(tmp_path: Path) -> None:
@@ -42,8 +45,8 @@ def test_tiny_study(tmp_path: Path) -> None:
     assert r["weights_bytes_per_agent"] == 64 * 2**6 * 9 * 4
     cost = recs["cost/3/3"]
     assert cost["env_step_s_per_agent_step"] > 0 and cost["train_step_s_per_agent_step"] > 0
-    scaling_report.write_md(rows, [cost], tmp_path / "s.md", {"command": "x", "commit": "c", "wall_s": 1.0,
-                                                             "cpu_s": 1.0, "jobs": 1, "work": tmp_path,
+    scaling_report.write_md(rows, [cost], tmp_path / "s.md", {"command": "x", "commit": "c", "eval_seed": 12345,
+                                                             "wall_s": 1.0, "cpu_s": 1.0, "jobs": 1, "work": tmp_path,
                                                              "notes": []})
     md = (tmp_path / "s.md").read_text()
     assert "| 3 | 3 |" in md and "load average not recorded" in md

@@ -1,4 +1,4 @@
-"""The search-ceiling study of issue 15 (mav_sat.experiments.search_ceiling): a path's value is
+"""The search-ceiling study of issue 15 (mav_sat.experiments.studies.search_ceiling): a path's value is
 the tracked steps after its first detection, and the searches only ever improve a path."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mav_sat.experiments import search_ceiling as ceil
-from mav_sat.experiments.scaling import CONFIGS
+from mav_sat.experiments.studies import search_ceiling as ceil
+from mav_sat.experiments.studies.scaling import CONFIGS
 from mav_sat.learning.episodes import sample_episodes
 
 SC = {c.name: c for c in CONFIGS}["n4_m4"].scenario()
@@ -55,7 +55,7 @@ def test_the_searches_never_return_a_worse_path_and_climbing_ends_where_no_edit_
 
 def test_the_reference_rule_searches_each_target_towards_its_own_side() -> None:
     pytest.importorskip("numba", reason="the reference team's search value is compiled (the train extra)")
-    from mav_sat.experiments import heuristic
+    from mav_sat.learning import heuristic
 
     parts = heuristic.particles(SC, 200)
     names = SC.action_names

@@ -135,7 +135,7 @@ def test_a_step_policy_flies_the_simulators_path_through_the_controller(tmp_path
     (its state is then its own cell and the step only). The fake's vehicles are made stiff here so
     that they arrive on each cell within the step (by default they lag one decision, as real
     firmware does, which would hide the step offset this test is about)."""
-    from mav_sat.experiments.mission import MissionConfig, run_mission
+    from mav_sat.experiments.harness.mission import MissionConfig, run_mission
     from mav_sat.sitl.testing import port_block
 
     sc = Scenario(n_agents=1)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mav_sat.cli import main
-from mav_sat.experiments.sweep import (
+from mav_sat.experiments.harness.sweep import (
     Grid,
     LocalBackend,
     SweepMismatchError,
@@ -25,7 +25,7 @@ from mav_sat.experiments.sweep import (
     result_path,
     run_tasks,
 )
-from mav_sat.experiments.sweep.backends import exited
+from mav_sat.experiments.harness.sweep.backends import exited
 from mav_sat.policy import load_policy
 
 TINY = ["--set", "chunk_episodes=100", "--set", "eval_every=100", "--set", "eval_episodes=20"]
@@ -248,7 +248,7 @@ def test_local_and_ray_give_identical_weights(tmp_path: Path) -> None:
 
 
 def test_node_check_names_every_difference_in_one_line() -> None:
-    from mav_sat.experiments.sweep import nodecheck
+    from mav_sat.experiments.harness.sweep import nodecheck
 
     driver = nodecheck.environment()
     assert driver["mav_sat"] is not None and driver["packages"]["numpy"] == np.__version__

@@ -25,7 +25,7 @@ from typing import Any
 import psutil
 import pytest
 
-from mav_sat.experiments.sweep import Grid, LocalBackend, Task, file_path, parse_overrides, run_tasks
+from mav_sat.experiments.harness.sweep import Grid, LocalBackend, Task, file_path, parse_overrides, run_tasks
 from mav_sat.policy import load_policy
 
 pytest.importorskip("ray")

@@ -6,8 +6,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from mav_sat.experiments.sweep import LocalBackend, Task, TaskOutput, codeversion, result_path, run_tasks
-from mav_sat.experiments.sweep.grid import Grid, p1_task, train_task
+from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, codeversion, result_path, run_tasks
+from mav_sat.experiments.harness.sweep.grid import Grid, p1_task, train_task
 
 
 def cube(payload: dict[str, Any]) -> TaskOutput:
@@ -51,7 +51,7 @@ def test_source_hash_follows_the_bytes_of_the_files(tmp_path: Path) -> None:
 
 def test_code_version_covers_the_result_sources_and_the_task_file() -> None:
     files = codeversion.source_files()
-    names = {p.relative_to(Path(codeversion.__file__).resolve().parents[3]).as_posix() for p in files}
+    names = {p.relative_to(Path(codeversion.__file__).resolve().parents[4]).as_posix() for p in files}
     assert {"mav_sat/policy.py", "mav_sat/learning/qlearning.py", "mav_sat/learning/training.py",
             "mav_sat/optimal/dp.py"} <= names
     assert not any(n.startswith("mav_sat/onboard/") for n in names)

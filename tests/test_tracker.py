@@ -1,6 +1,6 @@
 """Tracker: closed-form KF steps, gating and GNN, then simulated tracks on the paper's lines.
 
-Simulated figures come from ``mav_sat.experiments.tracker_eval.simulate``: 20 seeded runs per
+Simulated figures come from ``mav_sat.experiments.studies.tracker_eval.simulate``: 20 seeded runs per
 case, sensor model with range sigma 0.5 m, 5 deg sectors, 10 % dropouts, 0.2 false
 returns per scan, R0 = 5 m.
 Measured on three disjoint seed batches (the tests run the first; ``python
@@ -30,7 +30,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mav_sat.experiments.tracker_eval import SimResult, simulate, summary
+from mav_sat.experiments.studies.tracker_eval import SimResult, simulate, summary
 from mav_sat.learning.scenario import Scenario
 from mav_sat.onboard.ranging import returns_to_points
 from mav_sat.onboard.tracker import Tracker, TrackerConfig, gnn_associate

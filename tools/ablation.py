@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Ablation study of the learning core: what each change does to greedy F, over seeds.
 
-The command line of :mod:`mav_sat.experiments.ablation`: each row trains ``--seeds``
+The command line of :mod:`mav_sat.experiments.studies.ablation`: each row trains ``--seeds``
 independent runs of one variant (the paper's defaults with one change) for N in ``--agents``
 with the rewards asked, scores every run's greedy team on the same 1000 evaluation episodes
 (seed 12345) and prints mean ± std over runs as a Markdown table. Each run is a sweep task
@@ -10,7 +10,7 @@ under ``--work`` (resume; a code change recomputes).
     python tools/ablation.py --agents 2,4 --seeds 4 --work runs/ablation
 
 ``--beyond`` runs the issue-15 study instead: each change of
-``mav_sat.experiments.ablation.BEYOND_VARIANTS`` on the scaling configurations named by
+``mav_sat.experiments.studies.ablation.BEYOND_VARIANTS`` on the scaling configurations named by
 ``--configs`` (seeds 1..``--seeds``), with P1 on the same evaluation episodes, written as a
 Markdown table to ``--out``; every run's policy is kept under ``--work``/policies:
 
@@ -26,7 +26,8 @@ from pathlib import Path
 from mav_sat._util.cli_options import HelpFormatter
 from mav_sat._util.fileio import atomic_write_text
 from mav_sat.errors import ExitCode
-from mav_sat.experiments.ablation import (
+from mav_sat.experiments.harness.sweep import LocalBackend, default_workers, run_tasks
+from mav_sat.experiments.studies.ablation import (
     BEYOND_VARIANTS,
     VARIANTS,
     beyond_table,
@@ -35,7 +36,6 @@ from mav_sat.experiments.ablation import (
     table_markdown,
     tasks_for,
 )
-from mav_sat.experiments.sweep import LocalBackend, default_workers, run_tasks
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,8 +4,8 @@ For each autopilot: start it (real firmware in a network namespace of its own, t
 ``python -m mav_sat.sitl`` on free loopback ports), take off to 10 m, fly agent 0's first ``--steps``
 moves of ``policies/n4_d.npz`` (greedy, seeded episodes) one per second of autopilot time with
 position-only setpoints, and measure at each next decision the distance between the commanded
-cell and the position the autopilot reports (mav_sat.experiments.arrival). Writes
-results/<name>.json and .md (mav_sat.experiments.provenance; a dirty tree is refused).
+cell and the position the autopilot reports (mav_sat.experiments.studies.arrival). Writes
+results/<name>.json and .md (mav_sat.experiments.harness.provenance; a dirty tree is refused).
 
     nice -n 19 python tools/arrival_error.py
     nice -n 19 python tools/arrival_error.py --only arducopter --param WPNAV_ACCEL=800 --name arrival_error_ac_tuned
@@ -26,10 +26,10 @@ import time
 from typing import Any
 
 from mav_sat._util.cli_options import HelpFormatter
-from mav_sat.experiments import provenance
-from mav_sat.experiments.arrival import edge_moves, fly_moves, policy_moves
-from mav_sat.experiments.firmware import FirmwareInstance, find_firmware
-from mav_sat.experiments.netns import NetNamespace
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.firmware import FirmwareInstance, find_firmware
+from mav_sat.experiments.harness.netns import NetNamespace
+from mav_sat.experiments.studies.arrival import edge_moves, fly_moves, policy_moves
 from mav_sat.onboard.link.pymavlink_link import mavlink2_connection
 
 KINDS = ("px4-sih", "arducopter", "fake-px4", "fake-ardupilot")
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="autopilot parameter at start (real firmware only; repeat)")
     p.add_argument("--pattern", choices=("policy", "edge"), default="policy",
                    help="policy: the policy's first --steps moves; edge: full-speed 3 m runs that stop "
-                        "(mav_sat.experiments.arrival.edge_moves)")
+                        "(mav_sat.experiments.studies.arrival.edge_moves)")
     p.add_argument("--name", default=None,
                    help="result name: results/<name>.json and .md (default arrival_error, or edge_overshoot "
                         "with --pattern edge)")

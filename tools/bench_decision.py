@@ -27,7 +27,7 @@ the vehicle). Target for the full decision: p99 <= 1 ms.
     python tools/bench_decision.py [--decisions 5000] [--peers 3] [--clutter 0.2] [--no-gc]
     python tools/bench_decision.py --figures      # also print the tracking figures
 
-Writes results/bench_decision.json and .md (mav_sat.experiments.provenance).
+Writes results/bench_decision.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments import provenance  # noqa: E402
-from mav_sat.experiments.tracker_eval import PAPER_POIS, simulate, summary  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
+from mav_sat.experiments.studies.tracker_eval import PAPER_POIS, simulate, summary  # noqa: E402
 from mav_sat.learning.scenario import Scenario  # noqa: E402
 from mav_sat.onboard.controller.decision import DecisionMaker  # noqa: E402
 from mav_sat.onboard.controller.protocol import PEER_POINT_COV  # noqa: E402

@@ -10,7 +10,7 @@ a busy host (issue 13): speed is measured here, not asserted in tests/.
     python tools/bench_decision_hook.py [--decisions 2000] [--save FILE.rrd] [--json]
                                         [--results DIR] [--allow-dirty]
 
-Writes results/bench_decision_hook.json and .md (mav_sat.experiments.provenance: command,
+Writes results/bench_decision_hook.json and .md (mav_sat.experiments.harness.provenance: command,
 commit, host load and cores beside the figures).
 """
 
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments import provenance  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
 from mav_sat.viz import RecordingOptions, start  # noqa: E402
 
 

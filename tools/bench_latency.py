@@ -58,8 +58,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments import provenance  # noqa: E402
-from mav_sat.experiments.tracker_eval import PAPER_POIS  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
+from mav_sat.experiments.studies.tracker_eval import PAPER_POIS  # noqa: E402
 from mav_sat.onboard.controller import ControllerConfig, protocol  # noqa: E402
 from mav_sat.onboard.controller.loop import FlightController, placement_for_home  # noqa: E402
 from mav_sat.onboard.controller.phase import Phase  # noqa: E402

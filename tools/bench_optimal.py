@@ -14,7 +14,7 @@ machines of different speed can be compared. Every run also checks that the meth
 
     .venv/bin/python tools/bench_optimal.py [--one-core] [--episodes 1000] [--milp-episodes 30]
 
-Writes results/bench_optimal.json and .md (mav_sat.experiments.provenance).
+Writes results/bench_optimal.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from mav_sat._util.cli_options import HelpFormatter
-from mav_sat.experiments import provenance
+from mav_sat.experiments.harness import provenance
 from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.scenario import Scenario, paper_scenario
 from mav_sat.optimal import solve_episodes

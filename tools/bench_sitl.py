@@ -11,7 +11,7 @@ machine's load, and the episodes scored.
 
     .venv/bin/python tools/bench_sitl.py --speedup 50 --duration-s 300
 
-Writes results/bench_sitl.json and .md (mav_sat.experiments.provenance).
+Writes results/bench_sitl.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mav_sat._util.cli_options import RawDescriptionHelpFormatter  # noqa: E402
 from mav_sat.errors import ExitCode  # noqa: E402
-from mav_sat.experiments import provenance  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
 from mav_sat.sitl.testing import MavClient, SitlProcess  # noqa: E402
 
 START_XY = (25.0, 25.0)  # the scenario's agent start = every home (sitl default)

@@ -7,7 +7,7 @@ worker process and one with a worker per core, each into a fresh directory, so s
 
     .venv/bin/python tools/bench_sweep.py [--tasks 16] [--episodes 5000] [--agents 4]
 
-Writes results/bench_sweep.json and .md (mav_sat.experiments.provenance).
+Writes results/bench_sweep.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 
 from mav_sat._util.cli_options import RawDescriptionHelpFormatter
-from mav_sat.experiments import provenance
-from mav_sat.experiments.sweep import Grid, LocalBackend, default_workers, run_tasks
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.sweep import Grid, LocalBackend, default_workers, run_tasks
 
 
 def timed_sweep(grid: Grid, workers: int, out: Path) -> tuple[float, float]:

@@ -7,7 +7,7 @@ number means the same on any machine. Target: >= 1.5 million agent-steps/s per c
 
     python tools/bench_train.py [--agents 4] [--episodes 4000] [--reference-episodes 3]
 
-Writes results/bench_train.json and .md (mav_sat.experiments.provenance).
+Writes results/bench_train.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from mav_sat._util.cli_options import HelpFormatter
-from mav_sat.experiments import provenance
+from mav_sat.experiments.harness import provenance
 from mav_sat.learning import qlearning as ql
 from mav_sat.learning import qlearning_reference as ref
 from mav_sat.learning.episodes import sample_episodes

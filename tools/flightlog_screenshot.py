@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     import rerun.experimental as rx
 
-    from mav_sat.experiments.netns import stop_process
+    from mav_sat.experiments.harness.netns import stop_process
     from mav_sat.viz import rerun_executable
 
     # its own session: the rerun wrapper starts the viewer as a child, and both are stopped as a group

@@ -12,7 +12,7 @@ sitl handled a message (``handler_exceptions``: a bug of the fake, not a statist
                                   [--firmware px4] [--json]
 
 Each mission takes about (30 s + ~4 s) * episodes / speedup of wall time. Writes
-results/mission_check.json and .md (mav_sat.experiments.provenance).
+results/mission_check.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments import provenance  # noqa: E402
-from mav_sat.experiments.mission import Faults, MissionConfig, run_mission  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
+from mav_sat.experiments.harness.mission import Faults, MissionConfig, run_mission  # noqa: E402
 
 CONTROLLER_FIGURES = ("agent", "steps_flown", "decision_latency_ms", "mean_decision_lag_ms", "scan_waits_timed_out",
                       "report_waits_timed_out")

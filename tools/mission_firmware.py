@@ -12,7 +12,7 @@ For each: flight F, the simulator's F, their ratio, reported positions outside t
 smallest separation, each vehicle's decision arrival error p50/p99, late arrivals / resnaps /
 scan and report waits that timed out (where F is lost), wall time, speed factor and the host's
 load average before and after (``os.getloadavg``). Writes results/mission_firmware.json + .md
-(``mav_sat.experiments.provenance``: refuses a dirty tree unless ``--allow-dirty``).
+(``mav_sat.experiments.harness.provenance``: refuses a dirty tree unless ``--allow-dirty``).
 
     python tools/mission_firmware.py [--vehicles 4] [--policy policies/n4_d.npz] [--seeded 5]
         [--only fake --only px4-sih ...] [--speedup 1] [--fake-speedup 5] [--no-faults]
@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments import provenance  # noqa: E402
-from mav_sat.experiments.mission import (  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
+from mav_sat.experiments.harness.mission import (  # noqa: E402
     Faults,
     FirmwareMissionConfig,
     MissionConfig,

@@ -1,7 +1,7 @@
 """Every controller of a firmware mission killed at once mid-episode (issue 22's must-show).
 
 A four-vehicle mission on real PX4 SIH (or ArduCopter) started with the parameters the pre-flight
-checks ask for (``mav_sat.experiments.mission.real.vehicle_params``: a return on a lost companion,
+checks ask for (``mav_sat.experiments.harness.mission.real.vehicle_params``: a return on a lost companion,
 each RTL altitude at its agent's layer); ``--kill-after-s`` wall seconds after the first scored
 step every ``mav-sat fly`` gets SIGKILL at once, and the autopilots are left to their own failsafe
 for ``--wait-s``. Prints one JSON object: the smallest 3-D distance between two airborne vehicles
@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mav_sat.experiments.mission import FirmwareMissionConfig, run_firmware_mission  # noqa: E402
+from mav_sat.experiments.harness.mission import FirmwareMissionConfig, run_firmware_mission  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,7 +4,7 @@ same episodes, and whether the controllers kept time (issue 15: 8 vehicles with 
     python tools/mission_team.py [--policy policies/beyond/n8_m4.npz] [--vehicles 8] [--episodes 6]
                                  [--seed 12345] [--speedups 1.0,0.5] [--name mission_n8_m4] [--json]
 
-One ``mav_sat.experiments.mission.run_mission`` per speed-up (the same episodes, sampled from the
+One ``mav_sat.experiments.harness.mission.run_mission`` per speed-up (the same episodes, sampled from the
 policy's own scenario). Per speed-up it stores the sitl's ground-truth F and the simulator's F per
 episode, the sitl's safety counts (ticks outside the area, handler exceptions), and each
 controller's timing figures: decisions flown, late arrivals and re-snaps (the vehicle not at its
@@ -12,7 +12,7 @@ cell at the next decision), scan and report waits that timed out (a decision tak
 peer's report or its own scan of that step), the mean lag of a decision after its designed time
 (simulated ms) and its compute time (p50 / p99 wall ms). The host's load average (``os.getloadavg``,
 what ``uptime`` prints) is recorded before and after each run: the host is shared. Writes
-results/<name>.json and .md (mav_sat.experiments.provenance).
+results/<name>.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments import provenance  # noqa: E402
-from mav_sat.experiments.mission import MissionConfig, run_mission  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
+from mav_sat.experiments.harness.mission import MissionConfig, run_mission  # noqa: E402
 
-#: The mission's figures kept per speed-up (mav_sat.experiments.mission.run_mission).
+#: The mission's figures kept per speed-up (mav_sat.experiments.harness.mission.run_mission).
 KEPT = ("episodes", "episodes_flown", "sitl_mean_f", "sim_mean_f", "sim_mean_f_flown", "ratio", "per_episode",
         "outside_area_samples", "outside_area_max_m", "handler_exceptions", "setpoints_outside_fence", "stalled",
         "wall_time_s", "exit_codes")

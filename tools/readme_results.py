@@ -16,7 +16,7 @@ sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
 from mav_sat._util.fileio import atomic_write_text  # noqa: E402
-from mav_sat.experiments.results_table import load_source, measured_text, results_rows, rewrite_measured  # noqa: E402
+from mav_sat.experiments.harness.results_table import load_source, measured_text, results_rows, rewrite_measured  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.fileio import atomic_write_text  # noqa: E402
 from mav_sat.errors import ExitCode  # noqa: E402
-from mav_sat.experiments.provenance import FORMAT, render_markdown  # noqa: E402
+from mav_sat.experiments.harness.provenance import FORMAT, render_markdown  # noqa: E402
 
 
 @cache
@@ -43,7 +43,7 @@ def tool_summary(tool: str) -> Callable[[dict[str, Any]], list[str]] | None:
 
 
 def stored_results(root: Path = ROOT) -> list[Path]:
-    """Every results/**/*.json written by mav_sat.experiments.provenance."""
+    """Every results/**/*.json written by mav_sat.experiments.harness.provenance."""
     out = []
     for path in sorted((root / "results").rglob("*.json")):
         doc = json.loads(path.read_text(encoding="utf-8"))

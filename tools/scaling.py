@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Scaling study (issue 7): learned F against P1, step costs and memory as N and M grow.
 
-The command line of :func:`mav_sat.experiments.scaling.study`: every unit of work is a task of
+The command line of :func:`mav_sat.experiments.studies.scaling.study`: every unit of work is a task of
 the sweep engine under ``--work`` (one atomic JSON file each, with the code version), so a
 killed study resumes and a code change recomputes; at the end it writes
 ``results/scaling.md`` and ``results/scaling_*.png``. Like every benchmark it refuses a source
@@ -19,9 +19,9 @@ import sys
 from pathlib import Path
 
 from mav_sat._util.cli_options import HelpFormatter
-from mav_sat.experiments import provenance
-from mav_sat.experiments.scaling import CONFIGS, study
-from mav_sat.experiments.sweep import default_workers
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.sweep import default_workers
+from mav_sat.experiments.studies.scaling import CONFIGS, study
 
 
 def main(argv: list[str] | None = None) -> int:

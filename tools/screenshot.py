@@ -38,8 +38,9 @@ log = logging.getLogger("screenshot")
 
 
 def fly_fig3(workdir: Path, policy_path: Path, port_base: int) -> Path:
-    """Fly the Fig. 3 episode: sitl + 4 controller processes (``mav_sat.experiments.mission``); its truth file."""
-    from mav_sat.experiments.mission import MissionConfig, run_mission
+    """Fly the Fig. 3 episode: sitl + 4 controller processes (``mav_sat.experiments.harness.mission``);
+    its truth file."""
+    from mav_sat.experiments.harness.mission import MissionConfig, run_mission
     from mav_sat.learning.episodes import fig3_episode, save_episodes_file
 
     ep_file = workdir / "fig3.json"

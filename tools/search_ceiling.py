@@ -3,7 +3,7 @@
 For each target of the scaling study's N = 4, M = 4 configuration (targets from all sides), the
 open-loop search path of the reference team's rule, the best of the four sides' rule paths mapped
 to it by the square's symmetry and climbed, and the best path simulated annealing then finds
-(mav_sat.experiments.search_ceiling), each scored as if the target were tracked on every step
+(mav_sat.experiments.studies.search_ceiling), each scored as if the target were tracked on every step
 after its first detection. Paths are searched on
 ``--train-episodes`` trajectories (seed ``--train-seed``) and scored on the scaling study's 500
 evaluation episodes (seed 12345), where P1 is solved here too, and on ``--holdout`` further
@@ -13,7 +13,7 @@ reach of any team with the paper's sensing that gives each target one pursuer.
 
     .venv/bin/python tools/search_ceiling.py [--train-episodes 3000] [--anneal 400]
 
-Writes results/search_ceiling.json and .md (mav_sat.experiments.provenance).
+Writes results/search_ceiling.json and .md (mav_sat.experiments.harness.provenance).
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ import time
 import numpy as np
 
 from mav_sat._util.cli_options import HelpFormatter
-from mav_sat.experiments import provenance
-from mav_sat.experiments.scaling import CONFIGS, EVAL_SEED
-from mav_sat.experiments.search_ceiling import anneal, base_rule_path, local_search, path_values, reflect
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.studies.scaling import CONFIGS, EVAL_SEED
+from mav_sat.experiments.studies.search_ceiling import anneal, base_rule_path, local_search, path_values, reflect
 from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.scenario import SIDES
 
@@ -34,7 +34,7 @@ TARGET_SHARE = 0.85  # issue 15's target at N = 4, M = 4
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mav_sat.experiments import heuristic
+    from mav_sat.learning import heuristic
     from mav_sat.optimal import solve_episodes
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)

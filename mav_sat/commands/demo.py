@@ -36,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mav_sat.errors import ExitCode, UsageError
-    from mav_sat.experiments.mission import MissionConfig, run_mission
-    from mav_sat.experiments.paper import paper_value
+    from mav_sat.experiments.harness.mission import MissionConfig, run_mission
+    from mav_sat.experiments.studies.paper import paper_value
     from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
     from mav_sat.optimal import solve_episodes
     from mav_sat.policy import load_policy

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mav_sat.errors import UsageError, user_values
-    from mav_sat.experiments.paper import paper_value
+    from mav_sat.experiments.studies.paper import paper_value
     from mav_sat.learning.episodes import resolve_episodes
     from mav_sat.learning.training import evaluate_policy
     from mav_sat.policy import load_policy

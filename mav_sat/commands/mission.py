@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     import math
 
     from mav_sat.errors import ExitCode, UsageError, user_values
-    from mav_sat.experiments.mission import MissionConfig, parse_faults, run_mission
+    from mav_sat.experiments.harness.mission import MissionConfig, parse_faults, run_mission
 
     if args.firmware in ("px4-sih", "arducopter"):
         return _run_firmware(args)
@@ -125,7 +125,7 @@ def _run_firmware(args: argparse.Namespace) -> int:
     import math
 
     from mav_sat.errors import ExitCode, UsageError, user_values
-    from mav_sat.experiments.mission import FirmwareMissionConfig, parse_faults, run_firmware_mission
+    from mav_sat.experiments.harness.mission import FirmwareMissionConfig, parse_faults, run_firmware_mission
 
     if args.vehicles < 1 or args.vehicles > 10:
         raise UsageError(f"--vehicles must be in 1..10 on real firmware, got {args.vehicles}")

@@ -17,7 +17,7 @@ HELP = ("reproduce the paper's evaluation (20 runs x N in {2, 4} x reward in {G,
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from mav_sat.experiments.reproduce import ReproduceConfig
+    from mav_sat.experiments.studies.reproduce import ReproduceConfig
 
     d = ReproduceConfig()
     p.add_argument("--runs", type=int, default=d.runs, help="independent runs per N and reward")
@@ -44,11 +44,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     # A table names the commit it was made on: refuse uncommitted code (a UserError, exit 2),
     # as the benchmarks do.
-    from mav_sat.experiments import provenance
+    from mav_sat.experiments.harness import provenance
 
     tree = provenance.start("reproduce", allow_dirty=args.allow_dirty).tree
-    from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
-    from mav_sat.experiments.sweep import make_backend, parse_overrides
+    from mav_sat.experiments.harness.sweep import make_backend, parse_overrides
+    from mav_sat.experiments.studies.reproduce import ReproduceConfig, reproduce
 
     with user_values():
         cfg = ReproduceConfig(runs=args.runs, episodes=args.episodes, agents=tuple(args.agents),

@@ -64,8 +64,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mav_sat.experiments.sweep import Grid, make_backend, parse_overrides, run_tasks
-    from mav_sat.experiments.sweep.grid import cell_summary
+    from mav_sat.experiments.harness.sweep import Grid, make_backend, parse_overrides, run_tasks
+    from mav_sat.experiments.harness.sweep.grid import cell_summary
 
     with user_values():
         grid = Grid(agents=tuple(args.agents), rewards=tuple(args.reward), runs=args.runs,

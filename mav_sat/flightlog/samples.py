@@ -1,6 +1,6 @@
 """Small flight logs from real firmware: one short armed flight, trimmed to what the readers use.
 
-:func:`fly_sample` starts one autopilot (``mav_sat.experiments.firmware``) in a network namespace of its
+:func:`fly_sample` starts one autopilot (``mav_sat.experiments.harness.firmware``) in a network namespace of its
 own, flies ``mav-sat fly --start now --steps K`` on it with a recording (``uav_0.rrd``), lets the
 controller land, stops the autopilot and keeps its log; :func:`trim_ulog` / :func:`trim_dataflash`
 make a copy with only the topics / messages :mod:`~mav_sat.flightlog.ulog` and
@@ -48,8 +48,8 @@ def fly_sample(stack: str, out_dir: Path, instance: int, steps: int = 6, speedup
                timeout_s: float = 240.0, policy: Path | None = None) -> Sample:
     """Fly one short flight on ``stack`` (``px4-sih`` / ``arducopter``) at ``instance``; the recording and
     the untrimmed log go to ``out_dir`` (``uav_0.rrd``, ``uav_0.ulg|.bin``). Bounded by ``timeout_s``."""
-    from mav_sat.experiments.firmware import FirmwareInstance, find_firmware
-    from mav_sat.experiments.netns import NetNamespace, stop_process
+    from mav_sat.experiments.harness.firmware import FirmwareInstance, find_firmware
+    from mav_sat.experiments.harness.netns import NetNamespace, stop_process
     from mav_sat.flightlog.files import keep_logs
     from mav_sat.learning.scenario import Scenario
     from mav_sat.onboard.frames import GeodeticOrigin, area_to_geodetic

@@ -17,7 +17,8 @@ it changes from the paper.
   horizon was measured and dropped: with shaping it gained within seed noise at N = 4, M = 4
   for three times the training time; ``results/beyond_ablation.md``.)
 
-numpy only (plus the project's config modules); never imports MAVLink code.
+numpy only (plus the project's config modules); never imports MAVLink code. The names and
+their deviations live in :mod:`mav_sat.learning.method_names`, which training reads too.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+from mav_sat.learning.method_names import DEVIATIONS, METHODS
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig
 from mav_sat.learning.training import TrainConfig
@@ -33,16 +35,6 @@ PAPER_EPISODES = 100_000
 PAPER_DECAY = 0.99997
 PAPER_AREA_M = 50.0
 
-#: What each method changes from the paper (stored in the policy metadata).
-DEVIATIONS: dict[str, str] = {
-    "paper": "none: the paper's hyper-parameters and tile coder",
-    "scaled": ("tile length width 25 m x (area side / 50 m); the paper's 100,000 episodes (another "
-               "budget stretches the decays to end at the paper's final alpha and epsilon); "
-               "potential-based shaping during training only (Phi_j = -shaping_per_m x distance to the "
-               "nearest target no other agent detects, true positions); state, tile hash and policy "
-               "format unchanged"),
-}
-METHODS = tuple(DEVIATIONS)
 
 #: The ``scaled`` recipe's shaping weight (reward per metre).
 SCALED_SHAPING_PER_M = 0.05

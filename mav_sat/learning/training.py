@@ -34,6 +34,7 @@ from mav_sat._util.validate import requirement
 from mav_sat.errors import UserError
 from mav_sat.learning.episodes import Episodes, sample_episodes
 from mav_sat.learning.kernel_args import kernel_args, scene_args
+from mav_sat.learning.method_names import DEVIATIONS
 from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
@@ -264,8 +265,6 @@ class Trainer:
                 "wall_s": round(st.wall_s, 3)}
 
     def policy(self, st: RunState, evaluation: dict[str, Any] | None = None) -> Policy:
-        from mav_sat.learning.methods import DEVIATIONS  # methods builds on this module
-
         method = {"name": self.config.method,
                   "deviation": DEVIATIONS.get(self.config.method, "unknown method")}
         return Policy(scenario=self.scenario, coder_config=self.coder_config, weights=st.weights,

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from mav_sat.viz import paths
+import mav_sat.viz.paths as paths
 
 
 def build_blueprint(labels: Sequence[str], n_agents: int, area_m: tuple[float, float],

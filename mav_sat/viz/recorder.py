@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.viz import paths
+import mav_sat.viz.paths as paths
 from mav_sat.viz.geometry import covariance_ellipse_xy, rectangle_xy
 
 log = logging.getLogger(__name__)

@@ -61,7 +61,7 @@ import math
 import time
 from typing import TYPE_CHECKING
 
-from mav_sat.onboard.controller import preflight
+import mav_sat.onboard.controller.preflight as preflight
 from mav_sat.onboard.controller.modewatch import OFFBOARD, TAKEOFF
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin, earth_radii_m

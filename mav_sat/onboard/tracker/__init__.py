@@ -41,7 +41,7 @@ Public API::
 
 ``returns`` is a ``(K, 2)`` array of ``(range_m, bearing_rad)`` or the
 ``mav_sat.onboard.ranging.DecodedScan`` of an OBSTACLE_DISTANCE message. Times are the caller's
-clock in seconds (non-decreasing). ``mav_sat.experiments.tracker_eval`` is the simulation
+clock in seconds (non-decreasing). ``mav_sat.experiments.studies.tracker_eval`` is the simulation
 harness of the tests and benchmark (not for flight).
 
 Imports numpy, scipy and filterpy only.

@@ -126,7 +126,7 @@ class TrackerConfig:
         * faster (e.g. every OBSTACLE_DISTANCE of a 10 Hz sensor): M = 6 of N = 8 and
           ``K = max(3, round(1 s / scan_period_s))`` (misses for about one second). At 10 Hz
           the 1 Hz numbers confirm ~1 false track per 100 scans at 0.2 false returns per
-          scan; these do not (``mav_sat.experiments.tracker_eval``, tests/test_tracker.py).
+          scan; these do not (``mav_sat.experiments.studies.tracker_eval``, tests/test_tracker.py).
 
         ``overrides`` replace any field.
         """

@@ -147,7 +147,7 @@ class Persona:
 
     def configure_layer(self, rtl_alt_m: float) -> None:
         """Start with the RTL altitude at this vehicle's layer (m above home), as a firmware
-        mission configures each real vehicle (``mav_sat.experiments.mission.real``)."""
+        mission configures each real vehicle (``mav_sat.experiments.harness.mission.real``)."""
 
     def boot_mode(self) -> int:
         raise NotImplementedError

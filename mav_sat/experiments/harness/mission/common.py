@@ -17,7 +17,7 @@ from typing import IO, Any
 
 #: The repository: the child processes run there (``python -m mav_sat.sitl``). Every path handed to
 #: them is made absolute first, so relative paths mean the caller's working folder.
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[4]
 
 
 @dataclass(frozen=True)

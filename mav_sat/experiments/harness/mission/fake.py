@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.experiments.mission.common import (
+from mav_sat.experiments.harness.mission.common import (
     Faults,
     _Proc,
     _record_sim_and_p1,

@@ -1,7 +1,7 @@
 """How much F a search can give at N = 4, M = 4: the ceiling behind issue 15's 85 % target.
 
 With one pursuer per target (target ``i`` enters from side ``i``, the reference team's roles,
-``mav_sat.experiments.heuristic``), the search for a target is an *open-loop* path: until its
+``mav_sat.learning.heuristic``), the search for a target is an *open-loop* path: until its
 target is first detected, what a pursuer sees of it is "not here", which is the same on every
 episode, so the best search is one fixed sequence of moves from the start, whatever the policy
 and however much memory it keeps. If the target is then tracked on every later step, the
@@ -69,7 +69,7 @@ def base_rule_path(scenario: Scenario, target: int, particles: np.ndarray, disco
     """The reference team's search rule for ``target``, flown from the start by one pursuer that
     never detects it, ``(T,)`` actions: at each step the legal move of largest search value over
     the particles ``(K, T + 1, M, 2)`` not yet swept (``heuristic._search_value``)."""
-    from mav_sat.experiments.heuristic import _search_value
+    from mav_sat.learning.heuristic import _search_value
 
     deltas = scenario.action_deltas_m
     r0 = float(scenario.detection_radius_m)

@@ -8,9 +8,9 @@
 Imports: the standard library, numpy and ``mav_sat`` (never ``sitl``: it runs as a process).
 """
 
-from mav_sat.experiments.mission.common import Faults, parse_faults
-from mav_sat.experiments.mission.fake import SITL_AREA_ORIGIN, STALL_S, MissionConfig, run_mission
-from mav_sat.experiments.mission.real import FirmwareMissionConfig, run_firmware_mission
+from mav_sat.experiments.harness.mission.common import Faults, parse_faults
+from mav_sat.experiments.harness.mission.fake import SITL_AREA_ORIGIN, STALL_S, MissionConfig, run_mission
+from mav_sat.experiments.harness.mission.real import FirmwareMissionConfig, run_firmware_mission
 
 __all__ = ["Faults", "FirmwareMissionConfig", "MissionConfig", "SITL_AREA_ORIGIN", "STALL_S", "parse_faults",
            "run_firmware_mission", "run_mission"]

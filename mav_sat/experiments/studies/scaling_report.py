@@ -1,6 +1,6 @@
 """The scaling study's report: ``scaling.md`` and its two figures (F against P1, step costs).
 
-Reads the rows and costs :mod:`mav_sat.experiments.scaling` computed; writes files atomically.
+Reads the rows and costs :mod:`mav_sat.experiments.studies.scaling` computed; writes files atomically.
 Never imports MAVLink code.
 """
 
@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 
 from mav_sat._util.fileio import atomic_write_bytes, atomic_write_text
-from mav_sat.experiments.scaling import COST_NS, EVAL_SEED
 
 NOTES = [
     "Every configuration is trained with the paper's hyper-parameters and tile coder (25 m length "
@@ -35,7 +34,7 @@ NOTES = [
 ]
 
 
-def plot_f(rows: list[dict[str, Any]], out: Path) -> None:
+def plot_f(rows: list[dict[str, Any]], out: Path, eval_seed: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -52,7 +51,7 @@ def plot_f(rows: list[dict[str, Any]], out: Path) -> None:
     ax.plot(x, [r["max_f"] for r in rows], "k_", ms=22, mew=2, label="max F = M x T")
     ax.plot(x + 0.2, [r["stay_f"] for r in rows], "rv", ms=7, label="every agent stays at the start")
     ax.set_ylabel("F (targets detected, summed over steps)")
-    ax.set_title(f"Learned F against P1, {rows[0]['eval_episodes']} evaluation episodes (seed {EVAL_SEED})")
+    ax.set_title(f"Learned F against P1, {rows[0]['eval_episodes']} evaluation episodes (seed {eval_seed})")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     ax2.bar(x, [100 * r["ratio"] for r in rows], 0.5, color="C1")
@@ -76,6 +75,7 @@ def plot_cost(costs: list[dict[str, Any]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    ns_all = sorted({c["n"] for c in costs})
     for i, m in enumerate(sorted({c["m"] for c in costs})):
         cs = sorted((c for c in costs if c["m"] == m), key=lambda c: c["n"])
         ns = [c["n"] for c in cs]
@@ -84,8 +84,8 @@ def plot_cost(costs: list[dict[str, Any]], out: Path) -> None:
     for a, t in ((a1, f"environment step (SearchTrackSim.step, batch {costs[0]['env_batch']})"),
                  (a2, "training step (compiled train_chunk)")):
         a.set_xscale("log", base=2)
-        a.set_xticks(list(COST_NS))
-        a.set_xticklabels([str(n) for n in COST_NS])
+        a.set_xticks(ns_all)
+        a.set_xticklabels([str(n) for n in ns_all])
         a.set_xlabel("number of pursuers N")
         a.set_ylabel("CPU time per agent-step (µs)")
         a.set_title(t, fontsize=10)
@@ -98,7 +98,8 @@ def plot_cost(costs: list[dict[str, Any]], out: Path) -> None:
 
 
 def write_md(rows: list[dict[str, Any]], costs: list[dict[str, Any]], out: Path, meta: dict[str, Any]) -> None:
-    """``scaling.md``: the F-against-P1 table, the cost table, notes; ``meta`` names the run."""
+    """``scaling.md``: the F-against-P1 table, the cost table, notes; ``meta`` names the run
+    (command, commit, times, load, the evaluation episodes' ``eval_seed``)."""
     L = ["# Scaling study (issue 7)", "",
          f"Command: `{meta['command']}` (commit {meta['commit']}). Study time: {meta['wall_s']:.0f} s wall, "
          f"{meta['cpu_s']:.0f} s CPU (the tool and its workers), on {meta['jobs']} worker processes of a "
@@ -111,7 +112,7 @@ def write_md(rows: list[dict[str, Any]], costs: list[dict[str, Any]], out: Path,
          "Method: the paper's method unchanged (tile coding, 64 tilings, 2^6 rows per tiling and agent, "
          "paper hyper-parameters), trained for the episodes shown, seeds as listed; each seed's greedy "
          f"team is scored on the same {rows[0]['eval_episodes'] if rows else '?'} evaluation episodes "
-         f"(seed {EVAL_SEED}), and P1 is solved on those episodes with `solve_episodes(method=\"auto\")`: "
+         f"(seed {meta['eval_seed']}), and P1 is solved on those episodes with `solve_episodes(method=\"auto\")`: "
          "the DP where it is certified (all agents start together and N >= M), the MILP with a per-episode "
          "time limit otherwise. Targets enter west/east for M = 2 (the paper) and from all four sides "
          "(`target_entry=\"all_sides\"`) for M > 2. Agents start at the centre of the area.", "",

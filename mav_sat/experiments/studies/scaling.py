@@ -9,11 +9,11 @@ with a per-episode time limit and its reported gap). It also times one environme
 agent-step for N in :data:`COST_NS` and M in :data:`COST_MS`, and records the weight memory per
 agent.
 
-Every unit of work is a task of the sweep engine (:mod:`mav_sat.experiments.sweep.engine`):
+Every unit of work is a task of the sweep engine (:mod:`mav_sat.experiments.harness.sweep.engine`):
 its result is one atomically written JSON file under the work directory, carrying the code
 version, so a killed study resumes where it stopped and a study rerun after a code change
 recomputes what that code computes. :func:`study` runs it and writes ``scaling.md`` and the
-figures (:mod:`mav_sat.experiments.scaling_report`); ``python tools/scaling.py`` is its
+figures (:mod:`mav_sat.experiments.studies.scaling_report`); ``python tools/scaling.py`` is its
 command line. Never imports MAVLink code.
 """
 
@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from mav_sat._util.fileio import atomic_write_text
-from mav_sat.experiments.sweep import LocalBackend, Task, TaskOutput, run_tasks
-from mav_sat.experiments.sweep.codeversion import code_version
+from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, run_tasks
+from mav_sat.experiments.harness.sweep.codeversion import code_version
 from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig
@@ -289,7 +289,7 @@ def study(configs: list[Config], work: Path, results: Path, jobs: int, command: 
     Wall and CPU time (s, this process and its workers) are summed over the calls that did the
     work (``work/timing.json``), so a resumed study reports the time of all its parts.
     """
-    from mav_sat.experiments import scaling_report
+    from mav_sat.experiments.studies import scaling_report
     from mav_sat.learning.training import git_commit
 
     t0 = time.perf_counter()
@@ -305,9 +305,10 @@ def study(configs: list[Config], work: Path, results: Path, jobs: int, command: 
     rows = summarise(configs, recs)
     costs = [r for r in recs.values() if r["kind"] == "cost"]
     results.mkdir(parents=True, exist_ok=True)
-    scaling_report.plot_f(rows, results / "scaling_f.png")
+    scaling_report.plot_f(rows, results / "scaling_f.png", EVAL_SEED)
     scaling_report.plot_cost(costs, results / "scaling_cost.png")
-    meta = {"command": command, "commit": commit, "wall_s": wall, "cpu_s": cpu, "jobs": jobs, "work": work,
+    meta = {"command": command, "commit": commit, "eval_seed": EVAL_SEED, "wall_s": wall, "cpu_s": cpu, "jobs": jobs,
+            "work": work,
             "notes": list(notes or []), "load_avg_1min_start": load0[0],
             "load_avg_1min_end": os.getloadavg()[0], "cores": os.cpu_count()}
     scaling_report.write_md(rows, costs, results / "scaling.md", meta)

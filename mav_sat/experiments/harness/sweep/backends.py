@@ -1,6 +1,6 @@
 """Where sweep tasks run: a local process pool, or a Ray cluster.
 
-Both run the same function (:func:`mav_sat.experiments.sweep.engine.execute`) on the same payloads, and
+Both run the same function (:func:`mav_sat.experiments.harness.sweep.engine.execute`) on the same payloads, and
 both hand back ``concurrent.futures.Future`` objects, so the driver loop is one piece of code.
 A task's result depends only on its payload (seeds included), never on the backend, the
 worker or the order: the same sweep gives the same weights, bit for bit, on either.
@@ -21,12 +21,12 @@ worker or the order: the same sweep gives the same weights, bit for bit, on eith
   warning line. Each task asks for one CPU.
 
 Results travel back: a task returns its policy bytes and metrics to the driver, which alone
-writes ``--out`` (:func:`mav_sat.experiments.sweep.engine.write_result`); a worker node on
+writes ``--out`` (:func:`mav_sat.experiments.harness.sweep.engine.write_result`); a worker node on
 another machine never needs the driver's disk.
 
 Retries are the engine's, not Ray's (``max_retries=0``): when a node dies (its raylet killed,
 the machine lost) every task that ran there, or whose result was still in that node's object
-store, fails in the driver with a Ray error; :func:`~mav_sat.experiments.sweep.engine.run_tasks`
+store, fails in the driver with a Ray error; :func:`~mav_sat.experiments.harness.sweep.engine.run_tasks`
 submits it again, Ray places it on a live node, and the driver writes it once when it returns.
 One retry policy for both backends (``--retries``, counted in each result's ``attempts``),
 and a task's result depends only on its payload, so a retried task gives the same weights.
@@ -42,9 +42,9 @@ import os
 import signal
 from typing import Any
 
+import mav_sat.experiments.harness.sweep.nodecheck as nodecheck
 from mav_sat.errors import UserError
-from mav_sat.experiments.sweep import nodecheck
-from mav_sat.experiments.sweep.engine import TaskFn, execute
+from mav_sat.experiments.harness.sweep.engine import TaskFn, execute
 
 log = logging.getLogger(__name__)
 BACKENDS = ("local", "ray")

@@ -8,7 +8,7 @@ process; :func:`mismatches` lists how a node differs from the driver, and :func:
 it in one line.
 
 The source digest covers every file of the package except ``__pycache__`` (bytecode and numba's
-kernel caches), which is exactly what :class:`~mav_sat.experiments.sweep.backends.RayBackend`
+kernel caches), which is exactly what :class:`~mav_sat.experiments.harness.sweep.backends.RayBackend`
 ships; so a node that imports a shipped copy has the driver's digest, and a node whose image
 holds an older mav_sat does not.
 

@@ -2,7 +2,7 @@
 
 Each row of the table under ``## Results`` names its source in the last column, as a link
 ``[<file>: <view>](<path>)``: a stored result (``results/<name>.json``, written by a benchmark
-through :mod:`mav_sat.experiments.provenance`, or ``results/table1.json`` by ``mav-sat
+through :mod:`mav_sat.experiments.harness.provenance`, or ``results/table1.json`` by ``mav-sat
 reproduce``) or a shipped policy (``policies/<name>.npz``, whose metadata holds its
 evaluation). :func:`measured_text` makes the row's "measured" cell from that file with the
 formatter registered for ``(<name>, <view>)`` in :data:`VIEWS`, and its "met" cell (whether

@@ -1,7 +1,7 @@
 """The paper's evaluation, end to end: Table 1 and Figs. 2-4 from one resumable sweep.
 
 Runs ``runs`` independent trainings for every N in ``agents`` and reward in {G, D}
-(:class:`mav_sat.experiments.sweep.Grid`), scores each run's greedy team on the run's own evaluation
+(:class:`mav_sat.experiments.harness.sweep.Grid`), scores each run's greedy team on the run's own evaluation
 episodes, solves P1 on the same episodes (and on the learning curve's), then writes:
 
 * ``table1.json`` / ``table1.md``: per N and method (G, D, P1) mean and std over runs of the
@@ -32,10 +32,11 @@ from typing import Any
 import numpy as np
 
 from mav_sat._util.fileio import atomic_write_text
-from mav_sat.experiments import figures, provenance
-from mav_sat.experiments.paper import paper_value
-from mav_sat.experiments.sweep import Grid, Overrides, file_path, run_tasks
-from mav_sat.experiments.sweep.engine import Backend
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.sweep import Grid, Overrides, file_path, run_tasks
+from mav_sat.experiments.harness.sweep.engine import Backend
+from mav_sat.experiments.studies import figures
+from mav_sat.experiments.studies.paper import paper_value
 
 log = logging.getLogger(__name__)
 METHODS = ("G", "D", "P1")
@@ -84,7 +85,7 @@ def reproduce(
     """Run (or resume) the reproduction and write the table and figures; returns table1.json.
 
     ``commit``: what the table names as the code's commit (default: the source tree's, from
-    :func:`mav_sat.experiments.provenance.tree_state`, ending ``+dirty`` when the tree has
+    :func:`mav_sat.experiments.harness.provenance.tree_state`, ending ``+dirty`` when the tree has
     uncommitted changes outside ``results/`` and ``runs/``; the table then opens with a warning).
 
     Raises:

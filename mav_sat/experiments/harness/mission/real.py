@@ -4,7 +4,7 @@
 README's reason for namespaces: port isolation; a mission's ports cannot collide with another
 run's, and nothing inside can reach another address) and starts in it:
 
-* N autopilots (``mav_sat.experiments.firmware``: PX4 SIH from ``PX4_SIH_DIR``, or ArduCopter
+* N autopilots (``mav_sat.experiments.harness.firmware``: PX4 SIH from ``PX4_SIH_DIR``, or ArduCopter
   from ``ARDUCOPTER_BIN`` + ``ARDUCOPTER_DEFAULTS``, else ``../shared/autopilots``), instance
   ``instance_base + i``, system id ``i + 1``, each with its own home: homes ``home_spread_m``
   apart in a row 10 m south of the agent start (a row of vehicles on a field), the team sharing one
@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.experiments.mission.common import (
+from mav_sat.experiments.harness.mission.common import (
     Faults,
     _Proc,
     _record_sim_and_p1,
@@ -263,8 +263,8 @@ def _wait_px4_ready(ns: Any, sysids: list[int], timeout_s: float) -> set[int]:
 
 def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
     """Fly the mission on real firmware; returns the result (module docstring)."""
-    from mav_sat.experiments.firmware import FirmwareInstance, find_firmware
-    from mav_sat.experiments.netns import NetNamespace
+    from mav_sat.experiments.harness.firmware import FirmwareInstance, find_firmware
+    from mav_sat.experiments.harness.netns import NetNamespace
     from mav_sat.learning.episodes import resolve_episodes, save_episodes_file
     from mav_sat.learning.scenario import Scenario
     from mav_sat.learning.training import evaluate_policy

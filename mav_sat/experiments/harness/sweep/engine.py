@@ -17,7 +17,7 @@ ones made by another code version, refuses a result made with another payload
 every task that still fails (log, ``DIR/failed.json``, :attr:`SweepReport.failed`) instead of
 losing it.
 
-The engine knows nothing of training: :mod:`mav_sat.experiments.sweep.grid` defines the tasks.
+The engine knows nothing of training: :mod:`mav_sat.experiments.harness.sweep.grid` defines the tasks.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class Task:
         payload: JSON-able arguments; the task's identity for resume.
         cost: Relative expected run time; larger tasks are submitted first.
         code_version: Which code computes the result (see
-            :mod:`mav_sat.experiments.sweep.codeversion`); a stored result of another code
+            :mod:`mav_sat.experiments.harness.sweep.codeversion`); a stored result of another code
             version is run again, never reused.
     """
 

@@ -1,7 +1,7 @@
 """The code version of a sweep task: which code made a stored result.
 
 A task's payload says *what* to compute (configs, seeds); the code version says *with what*.
-:func:`mav_sat.experiments.sweep.engine.read_result` re-runs a stored task whose code version
+:func:`mav_sat.experiments.harness.sweep.engine.read_result` re-runs a stored task whose code version
 differs from the one asked for, so a result made by old code is never reused silently.
 
 The version is ``mav_sat <package version>; src <sha256>; <library versions>`` where the sha256

@@ -3,7 +3,7 @@
 Each variant is the paper's defaults with one change (:data:`VARIANTS`). For N in ``agents``
 and each reward, ``seeds`` independent runs are trained (seeds 1000, 1001, ...) and every run's
 greedy team is scored on the same :data:`EVAL_EPISODES` fixed evaluation episodes (seed
-:data:`EVAL_SEED`). Each run is a task of the sweep engine (:mod:`mav_sat.experiments.sweep`):
+:data:`EVAL_SEED`). Each run is a task of the sweep engine (:mod:`mav_sat.experiments.harness.sweep`):
 one atomic JSON result per run under the work directory, with the code version, so an
 interrupted study resumes and a code change recomputes. ``python tools/ablation.py`` is its
 command line. Never imports MAVLink code.
@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.experiments.sweep import LocalBackend, Task, TaskOutput, run_tasks
-from mav_sat.experiments.sweep.codeversion import code_version
+from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, run_tasks
+from mav_sat.experiments.harness.sweep.codeversion import code_version
 from mav_sat.learning.rewards import REWARDS
 
 EVAL_SEED = 12345
@@ -125,9 +125,9 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
 
 # -- beyond the paper (issue 15): each change on the larger configurations, against P1 --------
 _LN10 = math.log(10.0)
-#: The method name of the hand-written reference rows (``mav_sat.experiments.heuristic``).
+#: The method name of the hand-written reference rows (``mav_sat.learning.heuristic``).
 HEURISTIC = "heuristic"
-#: Training overrides that are ``mav_sat.experiments.guided.guided_run``'s, not TrainConfig's.
+#: Training overrides that are ``mav_sat.learning.guided.guided_run``'s, not TrainConfig's.
 GUIDE_KEYS = ("demo_fraction", "demo_until", "demo_particles")
 
 
@@ -210,11 +210,11 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
 
 def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     """Train one seed of a beyond variant on a scaling configuration; greedy F on the
-    configuration's evaluation episodes (seed :data:`mav_sat.experiments.scaling.EVAL_SEED`)."""
+    configuration's evaluation episodes (seed :data:`mav_sat.experiments.studies.scaling.EVAL_SEED`)."""
     import dataclasses
 
-    from mav_sat.experiments.scaling import EVAL_SEED as SCALING_EVAL_SEED
-    from mav_sat.experiments.scaling import Config
+    from mav_sat.experiments.studies.scaling import EVAL_SEED as SCALING_EVAL_SEED
+    from mav_sat.experiments.studies.scaling import Config
     from mav_sat.learning.episodes import sample_episodes
     from mav_sat.learning.methods import configs_for
     from mav_sat.learning.training import Trainer, evaluate_policy
@@ -230,8 +230,8 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
                                    **{k: v for k, v in tr.items() if k not in GUIDE_KEYS})
     trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
     t0, w0 = time.process_time(), time.perf_counter()
-    if guide:  # demonstrations by the hand-written team (mav_sat.experiments.guided)
-        from mav_sat.experiments.guided import guided_run
+    if guide:  # demonstrations by the hand-written team (mav_sat.learning.guided)
+        from mav_sat.learning.guided import guided_run
 
         state = guided_run(trainer, **guide)
     else:
@@ -249,11 +249,11 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
 
 
 def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
-    """The hand-written reference team (``mav_sat.experiments.heuristic``, not learned) on the
+    """The hand-written reference team (``mav_sat.learning.heuristic``, not learned) on the
     configuration's evaluation episodes; the seed draws its belief's particles."""
-    from mav_sat.experiments.heuristic import heuristic_scores
-    from mav_sat.experiments.scaling import EVAL_SEED as SCALING_EVAL_SEED
+    from mav_sat.experiments.studies.scaling import EVAL_SEED as SCALING_EVAL_SEED
     from mav_sat.learning.episodes import sample_episodes
+    from mav_sat.learning.heuristic import heuristic_scores
 
     sc = cfg.scenario()
     t0, w0 = time.process_time(), time.perf_counter()
@@ -269,22 +269,22 @@ def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
 
 def beyond_tasks(names: list[str], configs: list[str], seeds: list[int],
                  policy_dir: Path | None = None) -> list[Task]:
-    """One task per (variant, configuration of ``mav_sat.experiments.scaling.CONFIGS``, seed);
+    """One task per (variant, configuration of ``mav_sat.experiments.studies.scaling.CONFIGS``, seed);
     key ``beyond/<variant slug>/<config>/seed<s>``, plus one P1 task per configuration. With
     ``policy_dir`` each run also writes its policy to ``policy_dir/<variant slug>/<config>_seed<s>.npz``.
 
     Raises:
         ValueError: an unknown variant or configuration name, or no seed.
     """
-    from mav_sat.experiments.scaling import CONFIGS, p1_task
+    from mav_sat.experiments.studies.scaling import CONFIGS, p1_task
 
     by_name = {c.name: c for c in CONFIGS}
     unknown = [v for v in names if v not in BEYOND_VARIANTS] + [c for c in configs if c not in by_name]
     if unknown or not seeds:
         raise ValueError(f"unknown variant(s) or configuration(s) {unknown} (or no seeds); variants: "
                          f"{list(BEYOND_VARIANTS)}; configurations: {list(by_name)}")
-    from mav_sat.experiments import guided, heuristic
-    from mav_sat.experiments.sweep.codeversion import source_hash
+    from mav_sat.experiments.harness.sweep.codeversion import source_hash
+    from mav_sat.learning import guided, heuristic
 
     # beyond_task's results also depend on the reference team and the guided driver
     helpers = source_hash([Path(heuristic.__file__), Path(guided.__file__)])

@@ -14,8 +14,8 @@ qualified: ``train.gamma``, ``scenario.detection_radius_m``, ``coder.n_tilings``
 parsed by the field's type and validated by building the configs before anything runs.
 
 Task functions (:func:`train_task`, :func:`p1_task`) run in workers; they return bytes and
-JSON and write nothing themselves (see :mod:`mav_sat.experiments.sweep.engine`). Every task
-carries the code version of its function (:mod:`mav_sat.experiments.sweep.codeversion`), so a
+JSON and write nothing themselves (see :mod:`mav_sat.experiments.harness.sweep.engine`). Every task
+carries the code version of its function (:mod:`mav_sat.experiments.harness.sweep.codeversion`), so a
 result made by other code runs again.
 """
 
@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from mav_sat.experiments.sweep.codeversion import code_version
-from mav_sat.experiments.sweep.engine import Task, TaskOutput
+from mav_sat.experiments.harness.sweep.codeversion import code_version
+from mav_sat.experiments.harness.sweep.engine import Task, TaskOutput
 from mav_sat.learning.rewards import REWARDS
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig

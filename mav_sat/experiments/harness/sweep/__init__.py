@@ -8,8 +8,8 @@
 Used by ``mav-sat sweep`` and ``mav-sat reproduce``. Never imports MAVLink code.
 """
 
-from mav_sat.experiments.sweep.backends import BACKENDS, LocalBackend, RayBackend, default_workers, make_backend
-from mav_sat.experiments.sweep.engine import (
+from mav_sat.experiments.harness.sweep.backends import BACKENDS, LocalBackend, RayBackend, default_workers, make_backend
+from mav_sat.experiments.harness.sweep.engine import (
     SweepMismatchError,
     SweepReport,
     Task,
@@ -19,7 +19,7 @@ from mav_sat.experiments.sweep.engine import (
     result_path,
     run_tasks,
 )
-from mav_sat.experiments.sweep.grid import EVAL_SEED_OFFSET, Grid, Overrides, parse_overrides
+from mav_sat.experiments.harness.sweep.grid import EVAL_SEED_OFFSET, Grid, Overrides, parse_overrides
 
 __all__ = ["BACKENDS", "EVAL_SEED_OFFSET", "Grid", "LocalBackend", "Overrides", "RayBackend",
            "SweepMismatchError", "SweepReport", "Task", "TaskOutput", "default_workers", "file_path",

@@ -3,7 +3,7 @@
 Q-learning is off-policy: its update ``r + gamma max_a' Q(s', a') - Q(s, a)`` learns the greedy
 policy's values whatever policy chose the actions. Here a share ``demo_fraction`` of the training
 episodes of every chunk, while fewer than ``demo_until`` episodes are done, is flown by the
-hand-written reference team (:mod:`mav_sat.experiments.heuristic`, the paper's sensing plus a
+hand-written reference team (:mod:`mav_sat.learning.heuristic`, the paper's sensing plus a
 belief over the target model) instead of by epsilon-greedy; every other episode is the ordinary
 training. The update, the rewards (and shaping), the state, the tile coder and the policy are the
 run's own: the executed policy is still each agent's greedy Q table, flown onboard unchanged.
@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mav_sat.experiments.heuristic import heuristic_flights
 from mav_sat.learning.episodes import sample_episodes
+from mav_sat.learning.heuristic import heuristic_flights
 from mav_sat.learning.kernel_args import kernel_args
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.training import RunState, Trainer

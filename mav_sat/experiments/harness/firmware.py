@@ -10,7 +10,7 @@ Where the firmware is found (first match wins), see :func:`find_firmware`:
   parent folders, so a git worktree under ``wt/`` finds it too);
 * else nothing, with a one-line reason that points to ``docs/real-autopilots.md``.
 
-:class:`FirmwareInstance` runs one autopilot inside a :class:`~mav_sat.experiments.netns.NetNamespace`
+:class:`FirmwareInstance` runs one autopilot inside a :class:`~mav_sat.experiments.harness.netns.NetNamespace`
 in a fresh work folder (parameters at defaults), exposes its MAVLink URLs (valid inside that
 namespace), and :meth:`~FirmwareInstance.stop` stops it by PID (process group) with a bounded
 wait and deletes the work folder. Instance ``i`` has sysid ``i + 1`` on both stacks.
@@ -19,7 +19,7 @@ PX4 keeps ``/tmp/px4_lock-i`` and ``/tmp/px4-sock-i`` outside any network namesp
 with the same instance number cannot run at once, so parallel runs take distinct numbers (the
 tests use :data:`TEST_INSTANCES`, away from a developer's instance 0).
 
-Imports: the standard library and :mod:`mav_sat.experiments.netns` only (no pymavlink).
+Imports: the standard library and :mod:`mav_sat.experiments.harness.netns` only (no pymavlink).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from mav_sat.experiments.netns import NetNamespace, stop_process
+from mav_sat.experiments.harness.netns import NetNamespace, stop_process
 
 __all__ = ["KINDS", "TEST_INSTANCES", "ArduCopterFirmware", "FirmwareInstance", "Px4SihFirmware",
            "find_firmware"]
@@ -44,7 +44,7 @@ KINDS: tuple[str, ...] = ("px4-sih", "arducopter")
 TEST_INSTANCES: tuple[int, ...] = (5, 6, 7, 8, 9)
 DOCS = "docs/real-autopilots.md"
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 @dataclass(frozen=True)
