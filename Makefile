@@ -44,8 +44,8 @@ test-slow: $(STAMP)
 test-full: test test-slow
 
 # The fast tier under coverage.py (child processes too), then the check that every module of
-# mav_sat/ and sitl/ had a line run by it (tools/coverage_check.py). coverage-check alone checks
-# the data of a `make test` run with MAV_SAT_COVERAGE=1 (.ci/run).
+# mav_sat/ and mav_sat/sitl/ had a line run by it (tools/coverage_check.py). coverage-check alone
+# checks the data of a `make test` run with MAV_SAT_COVERAGE=1 (.ci/run).
 coverage: $(STAMP)
 	rm -f .coverage-fast .coverage-fast.*
 	$(MAKE) test MAV_SAT_COVERAGE=1
@@ -56,7 +56,7 @@ coverage-check: $(STAMP)
 	$(PY) tools/coverage_check.py --data .coverage-fast
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check mav_sat sitl tests tools
+	$(VENV)/bin/ruff check mav_sat tests tools
 	$(VENV)/bin/mypy
 
 bench: $(STAMP)

@@ -46,7 +46,7 @@ def test_every_shipped_policy_is_package_data_of_the_wheel():
 
 def test_every_python_package_of_the_tree_is_in_the_wheel():
     dist = _setup_kwargs()
-    for top in ("mav_sat", "sitl"):
+    for top in ("mav_sat",):
         for init in (ROOT / top).rglob("__init__.py"):
             name = ".".join(init.parent.relative_to(ROOT).parts)
             assert name in dist.packages, f"{name} is not packaged"
@@ -97,7 +97,7 @@ def test_demo_without_the_recording_extras_flies_without_a_recording(tmp_path, m
     nothing (it used to fail after the flight, exit 1). The mission itself is stubbed here."""
     import importlib.util
 
-    import mav_sat.experiments.mission as mission
+    import mav_sat.experiments.harness.mission as mission
 
     seen = {}
 

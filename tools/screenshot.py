@@ -32,13 +32,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
+from mav_sat.errors import ExitCode  # noqa: E402
 
 log = logging.getLogger("screenshot")
 
 
 def fly_fig3(workdir: Path, policy_path: Path, port_base: int) -> Path:
-    """Fly the Fig. 3 episode: sitl + 4 controller processes (``mav_sat.experiments.mission``); its truth file."""
-    from mav_sat.experiments.mission import MissionConfig, run_mission
+    """Fly the Fig. 3 episode: sitl + 4 controller processes (``mav_sat.experiments.harness.mission``);
+    its truth file."""
+    from mav_sat.experiments.harness.mission import MissionConfig, run_mission
     from mav_sat.learning.episodes import fig3_episode, save_episodes_file
 
     ep_file = workdir / "fig3.json"
@@ -193,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             screenshot(rrd, args.out, args.step, args.window, args.timeout_s, args.max_kb, args.width_px, args.settle_s)
         except (RuntimeError, TimeoutError, OSError) as exc:
             print(f"screenshot: the viewer could not render: {exc}", file=sys.stderr)
-            return 1
+            return int(ExitCode.INCOMPLETE)
     return 0
 
 
