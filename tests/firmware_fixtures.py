@@ -7,6 +7,11 @@ afterwards; a test that asks for one is skipped with one line when that firmware
 (bounded retries) and waits for the autopilot's HEARTBEAT. Tests using them carry
 ``@pytest.mark.firmware``.
 
+Instance numbers come from :data:`instances`, a pool of this process's numbers
+(:func:`instance_numbers`: ``MAV_SAT_FIRMWARE_INSTANCES``, and in a pytest-xdist worker its own
+slice of them); a test that starts autopilots itself takes them there too (``instances.take(2)``
+for a two-vehicle mission).
+
 Speed-ups: ``MAV_SAT_PX4_SPEEDUP`` / ``MAV_SAT_ARDUCOPTER_SPEEDUP`` (read when the fixture
 runs) override the defaults below, measured to stay reliable on a loaded 2-core host.
 """
