@@ -170,6 +170,10 @@ class SitlConfig:
             ekf_origin_east_m.
         alt_layer_m: Vehicle i's readiness altitude is flight_alt_m + i * alt_layer_m (each
             agent flies its own layer, as the controller does).
+        horizontal_separation_m: The team's horizontal separation (the controller's
+            --horizontal-separation-m): vehicle i of N is ready at its slot of the start cell,
+            bearing 360 i / N deg from x on a circle of radius (sep + 0.5 m) / (2 sin(180 / N
+            deg)) around it (the start itself for N = 1 or sep 0).
         apm_streams: Telemetry of the ArduPilot persona before a client asks: stock (HEARTBEAT
             only, as a stock ArduCopter whose MAVn_* stream rates are 0) or configured (as one
             whose stream-rate parameters are set: POSITION 10 Hz, EXT_STAT 2 Hz, EXTRA1 4 Hz ...).
@@ -220,6 +224,7 @@ class SitlConfig:
     ekf_origin_east_m: float = 3.0
     ekf_origin_north_m: float = -2.0
     alt_layer_m: float = 2.0
+    horizontal_separation_m: float = 1.5
     apm_streams: Literal["stock", "configured"] = "stock"
     apm_throttle_low: bool = False
     physics_dt_s: float = 0.01
@@ -250,6 +255,8 @@ class SitlConfig:
         need(self.targets >= 1, f"--targets must be >= 1, got {self.targets}")
         need(math.isfinite(self.flight_alt_m) and 1.0 <= self.flight_alt_m <= self.limits.max_alt_m,
              f"--flight-alt-m must be in [1, {self.limits.max_alt_m}], got {self.flight_alt_m}")
+        need(math.isfinite(self.horizontal_separation_m) and self.horizontal_separation_m >= 0,
+             f"--horizontal-separation-m must be a finite number >= 0, got {self.horizontal_separation_m}")
         need(self.ready_tol_m > 0, f"--ready-tol-m must be > 0, got {self.ready_tol_m}")
         need(self.duration_s >= 0, f"--duration-s must be >= 0, got {self.duration_s}")
         for name in ("offboard_port_base", "autopilot_port_base", "swarm_port_base"):

@@ -31,8 +31,8 @@ log = logging.getLogger("sitl.realworld")
 #: The SitlConfig fields the world around real autopilots uses.
 WORLD_FIELDS = ("vehicles", "seed", "episodes", "episodes_file", "targets", "truth", "flight_alt_m", "ready_tol_m",
                 "exit_when_done", "duration_s", "host", "swarm_port_base", "swarm_hub_port", "area_origin",
-                "home_spread_m", "alt_layer_m", "physics_dt_s", "ranging_rate_hz", "range_noise_m", "range_dropout",
-                "range_false_rate", "fault_seed", "json")
+                "home_spread_m", "alt_layer_m", "horizontal_separation_m", "physics_dt_s", "ranging_rate_hz",
+                "range_noise_m", "range_dropout", "range_false_rate", "fault_seed", "json")
 STACK_PERSONA: dict[str, Literal["px4", "ardupilot"]] = {"px4-sih": "px4", "arducopter": "ardupilot"}
 
 

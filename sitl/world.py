@@ -9,8 +9,11 @@ Scoring is the learning env's, unchanged: at step ``k = 1..T``, at simulated tim
 on the vehicles' true horizontal positions and ``F_k = global_reward(det)``.
 
 Episode protocol (docs/sitl.md): episode ``e`` is scheduled when every vehicle is ready
-(armed, airborne, within ``ready_tol_m`` of the agent start horizontally and of
-``flight_alt_m`` vertically, in offboard/guided); it starts at the next whole simulated
+(armed, airborne, within ``ready_tol_m`` of its slot of the agent start horizontally and of
+its layer ``flight_alt_m + i alt_layer_m`` vertically, in offboard/guided; vehicle ``i`` of ``N``'s
+slot is ``start + r (cos(2 pi i / N), sin(2 pi i / N))``, ``r = (sep + 0.5 m) / (2 sin(pi / N))``,
+``sep`` = ``horizontal_separation_m``, the start itself for ``N = 1`` or ``sep = 0``: the
+controller's ``mav_sat.onboard.controller.separation``, from its description); it starts at the next whole simulated
 second + 1 s. It is announced as a ground station would, with the team command
 (``COMMAND_INT`` 31010 from 255/190 on every companion's swarm link: episode ``e``, START,
 start time in the vehicles' UNIX time, i.e. the sitl clock's; see docs/sitl.md) at 1 Hz from
@@ -26,6 +29,11 @@ position against the area ``0 <= x <= area_x_m, 0 <= y <= area_y_m`` (boundary i
 counts the ticks it was outside (``outside_area_samples``, per vehicle, the whole run: takeoff
 and landing included), with the farthest excursion (``outside_area_max_m``). This is the
 figure to report about the fence, not the controller's own count of setpoints it refused.
+
+Separation truth: from the first episode's scheduling to the last one's end, after every physics
+tick the world takes the smallest horizontal distance between two airborne vehicles
+(``min_horizontal_m``, with when and which, ``min_horizontal_at``): the figure for the team's
+horizontal separation (take-off and landing are left out: the fake's homes may coincide).
 
 The world never tells the controller the truth: it only writes it to the ``--truth`` file
 and, with ``--save`` / ``--rerun-connect``, to the flight recording (``Recorder.log_truth_record``).
@@ -53,6 +61,8 @@ log = logging.getLogger(__name__)
 WAITING, SCHEDULED, RUNNING, DONE = "waiting", "scheduled", "running", "done"
 #: The team command (MAV_CMD_USER_1) and its kinds (param2).
 TEAM_COMMAND, TEAM_START, TEAM_END = 31010, 0, 1
+#: The start slots of a team are this much farther apart than its horizontal separation (m).
+SLOT_CLEARANCE_M = 0.5
 
 
 class World:
@@ -107,6 +117,9 @@ class World:
         #: Farthest each vehicle went outside the area (m, horizontal distance to the box).
         self.outside_area_max_m = [0.0] * len(self.vehicles)
         self._outside_in_episode = [0] * len(self.vehicles)
+        #: Smallest horizontal distance between two airborne vehicles during the episodes (m).
+        self.min_horizontal_m = float("inf")
+        self.min_horizontal_at: dict[str, Any] = {}
 
     # -- targets ------------------------------------------------------------------------
     def episode_time_s(self) -> float:
@@ -141,12 +154,34 @@ class World:
         dx, dy = max(-x, 0.0, x - ax), max(-y, 0.0, y - ay)
         self.outside_area_max_m[i] = max(self.outside_area_max_m[i], float(np.hypot(dx, dy)))
 
+    def measure_separation(self) -> None:
+        """Update ``min_horizontal_m`` with the airborne vehicles' true positions now."""
+        up = [v for v in self.vehicles if v.known and v.airborne]
+        for a in range(len(up)):
+            for b in range(a + 1, len(up)):
+                d = float(np.hypot(up[a].x - up[b].x, up[a].y - up[b].y))
+                if d < self.min_horizontal_m:
+                    self.min_horizontal_m = d
+                    self.min_horizontal_at = {"sim_time_s": round(self.clock.now_s, 3), "episode": self.episode,
+                                              "state": self.state, "vehicles": [up[a].index, up[b].index]}
+
     # -- readiness ----------------------------------------------------------------------
+    def start_slot(self, index: int) -> tuple[float, float]:
+        """Vehicle ``index``'s slot of the start cell (area frame, m; module docstring)."""
+        n = len(self.vehicles)
+        sep = float(getattr(self.cfg, "horizontal_separation_m", 0.0))
+        if n <= 1 or sep <= 0.0:
+            return float(self.start_xy[0]), float(self.start_xy[1])
+        r = (sep + SLOT_CLEARANCE_M) / (2.0 * np.sin(np.pi / n))
+        a = 2.0 * np.pi * index / n
+        return float(self.start_xy[0] + r * np.cos(a)), float(self.start_xy[1] + r * np.sin(a))
+
     def vehicle_ready(self, v: VehicleSource) -> bool:
         tol = self.cfg.ready_tol_m
         alt = self.cfg.flight_alt_m + v.index * self.cfg.alt_layer_m  # each agent's own layer
+        sx, sy = self.start_slot(v.index)  # and its own slot
         return (v.known and v.armed and v.airborne and v.offboard
-                and float(np.hypot(v.x - self.start_xy[0], v.y - self.start_xy[1])) <= tol
+                and float(np.hypot(v.x - sx, v.y - sy)) <= tol
                 and abs(v.alt - alt) <= tol)
 
     def all_ready(self) -> bool:
@@ -158,6 +193,8 @@ class World:
         tick = self.clock.tick
         if self.count_each_tick:
             self.count_outside_area()
+        if self.state in (SCHEDULED, RUNNING) or (self.state == WAITING and self.episode > 0):
+            self.measure_separation()
         if self.state == WAITING:
             go = self.all_ready() if self.cfg.start_when_ready else (
                 self.episode > 0 or self.clock.now_s >= self.cfg.autostart_delay_s)
@@ -279,4 +316,9 @@ class World:
                      "episodes_done": len(self.results),
                      "outside_area_samples": list(self.outside_area_samples),
                      "outside_area_max_m": [round(d, 4) for d in self.outside_area_max_m],
+                     "min_horizontal_m": self.min_horizontal_summary(),
                      "handler_exceptions": handler_exceptions})
+
+    def min_horizontal_summary(self) -> float | None:
+        """``min_horizontal_m`` rounded, None when never measured (fewer than two airborne)."""
+        return None if self.min_horizontal_m == float("inf") else round(self.min_horizontal_m, 4)

@@ -189,7 +189,7 @@ def test_an_airborne_vehicle_in_a_pilots_mode_is_never_taken_until_the_operator_
     _put(ctl, link, 33.9, 19.0, 12.0, IN_AIR, True, ours, 110.0)  # the operator hands it over
     ctl.step()
     assert ctl.phase == Phase.TO_START and link.mode_commands() == [] and ctl.summary()["handovers"] == 1
-    assert _area(ctl, link.sent_global[-1])[:2] == pytest.approx(ctl.start)
+    assert _area(ctl, link.sent_global[-1])[:2] == pytest.approx(ctl.start_slot)  # its slot of the start cell
 
 
 def test_a_vehicle_that_lands_under_the_pilot_is_left_on_the_ground_even_with_the_go(policy):

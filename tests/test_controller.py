@@ -503,7 +503,8 @@ def test_loop_ends_the_episode_on_time_and_heads_back(policy):
     ctl.k_next = 31
     link.state.time_s = 130.0
     ctl.step()
-    assert ctl.phase == Phase.TO_START and ctl.finished == {0} and ctl.setpoint[:2] == (25.0, 25.0)
+    # back to its slot of the start cell (agent 0 of 4: 2 / sqrt(2) m east of it)
+    assert ctl.phase == Phase.TO_START and ctl.finished == {0} and ctl.setpoint[:2] == pytest.approx((25.0 + 2 ** 0.5, 25.0))
     ctl._on_announcement("EP_START", 0, 100.0)  # a late repeat of the finished episode
     assert ctl.phase != Phase.EPISODE
     ctl._on_announcement("EP_END", -1, 131.0)
@@ -529,7 +530,11 @@ def test_team_start_in_unix_time_is_mapped_onto_the_autopilot_clock(policy):
 
 def test_start_now_begins_an_episode_at_the_start_cell(policy):
     ctl, link = _controller(policy, start="now")
-    _at(ctl, link, 25.0, 25.0, 10.0, 50.0)
+    _at(ctl, link, 25.0, 25.0, 10.0, 49.0)
+    ctl.phase = Phase.TO_START
+    ctl.step()
+    assert ctl.phase == Phase.TO_START  # over the start cell, but not at its own slot of it
+    _at(ctl, link, *ctl.start_slot, 10.0, 50.0)
     ctl.phase = Phase.TO_START
     ctl.step()
     assert ctl.phase == Phase.EPISODE and ctl.episode == 0 and ctl.clock.start_s == 50.0

@@ -47,7 +47,8 @@ def test_episode_protocol_truth_ranging_and_swarm(tmp_path):
     ep_file.write_text(json.dumps(EPISODES))
     truth = tmp_path / "truth.jsonl"
     with SitlProcess(["--vehicles", "2", "--persona", "ardupilot", "--speedup", "20", "--episodes-file",
-                      str(ep_file), "--truth", str(truth), "--exit-when-done", "--hub-positions"],
+                      str(ep_file), "--truth", str(truth), "--exit-when-done", "--hub-positions",
+                      "--horizontal-separation-m", "0"],  # both vehicles stay over their home, the start cell
                      log_path=tmp_path / "sitl.log") as s:
         c1, c2 = MavClient(s.ports.offboard_base), MavClient(s.ports.offboard_base + 1)
         comp0 = MavClient(s.ports.swarm_base, sysid=1, compid=191)  # companion of vehicle 0 on the swarm

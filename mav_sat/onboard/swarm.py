@@ -21,6 +21,10 @@ What comes over the swarm link (a mesh radio, or the sitl's hub on loopback):
   receiver adds the copies up and keeps, for each marker, only the parts that came with it
   (within ``REPORT_BURST_WALL_S``): parts whose own marker was lost do not join the next
   decision's report.
+* the point each companion is flying to (its setpoint as sent to its autopilot, after the
+  separation guard: ``mav_sat.onboard.controller.separation``): a ``POSITION_TARGET_GLOBAL_INT``
+  whose ``type_mask`` is ``POSITION_VELOCITY_MASK`` (position and the vehicle's velocity; the
+  cell above is position only), sent when it changes and at least every 0.2 s.
 
 :class:`PeerTable` is the logic (no sockets; unit-tested): it stamps everything with the
 receiver's own autopilot time on arrival (peers' clocks are not trusted), so a sped-up sitl
@@ -48,6 +52,7 @@ from mav_sat.onboard.frames import AreaPlacement
 from mav_sat.onboard.link.pymavlink_link import (
     MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     POSITION_ONLY_MASK,
+    POSITION_VELOCITY_MASK,
     mavlink2_connection,
     read_messages,
 )
@@ -97,6 +102,8 @@ class Peer:
         reports: marker key -> ICAO address -> the ``(x_m, y_m)`` it reported for that decision.
         pending_cell: the lattice cell ``(x_m, y_m, wall_s)`` sent since its last marker, or None.
         cells: marker key -> its lattice cell at that decision.
+        setpoint: the point it last said it flies to ``(x_m, y_m)``, or None.
+        setpoint_time_s: own autopilot time when that came (s).
     """
 
     sysid: int
@@ -108,6 +115,8 @@ class Peer:
     reports: dict[int, dict[int, tuple[float, float]]] = field(default_factory=dict)
     pending_cell: tuple[float, float, float] | None = None
     cells: dict[int, tuple[float, float]] = field(default_factory=dict)
+    setpoint: tuple[float, float] | None = None
+    setpoint_time_s: float = -math.inf
 
 
 class PeerTable:
@@ -138,6 +147,15 @@ class PeerTable:
             return False
         p.pos_area = (float(pos_area[0]), float(pos_area[1]), float(pos_area[2]))
         p.pos_time_s = now_s
+        return True
+
+    def update_setpoint(self, sysid: int, x_m: float, y_m: float, now_s: float) -> bool:
+        """Peer ``sysid`` flies to ``(x_m, y_m)`` (area frame), said at own autopilot time ``now_s``."""
+        p = self.peers.get(sysid)
+        if p is None or not (math.isfinite(x_m) and math.isfinite(y_m)):
+            return False
+        p.setpoint = (float(x_m), float(y_m))
+        p.setpoint_time_s = now_s
         return True
 
     def add_report(self, sysid: int, icao: int, x_m: float, y_m: float, now_s: float,
@@ -190,6 +208,17 @@ class PeerTable:
         """Positions of peers heard within ``stale_s`` (sysid -> area frame point)."""
         return {s: p.pos_area for s, p in self.peers.items()
                 if p.pos_area is not None and now_s - p.pos_time_s <= self.stale_s}
+
+    def fresh_plans(self, now_s: float) -> dict[int, tuple[tuple[float, float], tuple[float, float] | None]]:
+        """Each fresh peer's ``(position (x_m, y_m), setpoint (x_m, y_m) or None)``, area frame,
+        by agent index (sysid - 1); a setpoint older than ``stale_s`` counts as none."""
+        out = {}
+        for s, p in self.peers.items():
+            if p.pos_area is None or now_s - p.pos_time_s > self.stale_s:
+                continue
+            sp = p.setpoint if now_s - p.setpoint_time_s <= self.stale_s else None
+            out[s - 1] = ((p.pos_area[0], p.pos_area[1]), sp)
+        return out
 
     def state_positions(self, key: int, now_s: float, missing_at: tuple[float, float] | None = None,
                         ) -> dict[int, tuple[float, float]]:
@@ -356,6 +385,8 @@ class SwarmLink:
             xy = self._area_point(msg.lat_int, msg.lon_int)
             if xy is None:
                 return "absurd"
+            if msg.type_mask == POSITION_VELOCITY_MASK:  # the point it flies to, not its cell
+                return "" if self.table.update_setpoint(sysid, *xy, now_s) else "non_finite"
             if not self.table.add_cell(sysid, *xy, time.monotonic()):
                 return "non_finite"
             return ""
@@ -388,6 +419,18 @@ class SwarmLink:
             int(round(amsl_m * 1000)), int(round(rel_alt_m * 1000)),
             int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)), hdg)
         self.sent["GLOBAL_POSITION_INT"] += 1
+
+    def send_setpoint(self, x_m: float, y_m: float, rel_alt_m: float, vel_ned_m_s: tuple[float, float, float],
+                      time_ms: int) -> None:
+        """The point we fly to (area frame; altitude above home) for the peers' separation
+        guards: one POSITION_TARGET_GLOBAL_INT with position and our velocity."""
+        lat, lon, _ = self.placement.area_to_geodetic(x_m, y_m, 0.0)
+        vn, ve, vd = (max(-100.0, min(100.0, float(v))) for v in vel_ned_m_s)
+        self.conn.mav.position_target_global_int_send(
+            int(time_ms) & 0xFFFFFFFF, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_VELOCITY_MASK,
+            int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), float(rel_alt_m),
+            vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.sent["POSITION_TARGET_GLOBAL_INT"] += 1
 
     def send_reports(self, tracks: list[tuple[int, float, float, float, float]], key: int,
                      time_ms: int, cell: tuple[float, float, float] | None = None, copies: int = 1) -> None:

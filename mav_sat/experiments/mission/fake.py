@@ -90,6 +90,8 @@ class MissionConfig:
         workdir: where logs, truth and the episodes file go (default: a temporary folder).
         extra_fly_args: more ``mav-sat fly`` arguments for every controller.
         extra_sitl_args: more ``python -m sitl`` arguments.
+        horizontal_separation_m: the team's horizontal separation, given to the sitl's world
+            and to every controller (None: both defaults, which agree; 0: off).
     """
 
     vehicles: int
@@ -107,6 +109,7 @@ class MissionConfig:
     workdir: str | None = None
     extra_fly_args: tuple[str, ...] = ()
     extra_sitl_args: tuple[str, ...] = ()
+    horizontal_separation_m: float | None = None
     record: str | None = None
     """Rerun recording to write (``.rrd``): the sitl's ground truth, every controller's beliefs,
     and the simulator and P1 on the same episodes, merged into one recording."""
@@ -206,6 +209,10 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
                 *cfg.faults.sitl_args(), *cfg.extra_sitl_args]
     if cfg.signing_key:
         sitl_cmd += ["--signing-key", str(Path(cfg.signing_key).resolve())]
+    sep_args: list[str] = []
+    if cfg.horizontal_separation_m is not None:  # the world's start slots and the controllers' guard agree
+        sep_args = ["--horizontal-separation-m", repr(float(cfg.horizontal_separation_m))]
+        sitl_cmd += sep_args
     ctl_key = cfg.signing_key if cfg.controller_signing_key is None else cfg.controller_signing_key
     ctl_key = str(Path(ctl_key).resolve()) if ctl_key else ""
     policy_path = str(Path(cfg.policy).resolve())
@@ -243,7 +250,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
              "--targets", str(sc.n_targets), "--offboard-port-base", str(p["offboard"]),
              "--swarm-port-base", str(p["swarm"]), "--json", *origin_args,
              "--arm",  # the runner is the operator: it gives the go (the sitl's team command carries none)
-             *cfg.extra_fly_args]
+             *sep_args, *cfg.extra_fly_args]
         if ctl_key:
             c += ["--signing-key", ctl_key]
         return c + rec_args.get(f"uav_{i}", [])
@@ -360,6 +367,9 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         "outside_area_samples": None if outside_per_vehicle is None else int(sum(outside_per_vehicle)),
         "outside_area_samples_per_vehicle": outside_per_vehicle,
         "outside_area_max_m": sitl_summary.get("outside_area_max_m"),
+        # the sitl's truth: the smallest horizontal distance between two airborne vehicles in the episodes
+        "min_horizontal_m": sitl_summary.get("min_horizontal_m"),
+        "min_horizontal_at": sitl_summary.get("min_horizontal_at"),
         "handler_exceptions": handler_exceptions,
         "setpoints_outside_fence": outside,
         "sitl_rejected": rejected, "sitl_signature_rejected": sitl_summary.get("signature_rejected"),

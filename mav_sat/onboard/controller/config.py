@@ -62,6 +62,13 @@ class ControllerConfig:
         ranging: Connection string of the ranging sensor's link (pymavlink form or mavsdk URL, as
             for the autopilot link); empty
             for the autopilot link; none to fly search-only (no detections).
+        ranging_clock: What a ranging scan's boot-clock time_usec counts from: autopilot (the
+            autopilot's boot clock: a sensor forwarded by the autopilot, or the sitl's world) or
+            sensor (the sensor's own power-up: mapped onto the autopilot's clock by the smallest
+            arrival - stamp of the last 100 scans). A UNIX time_usec (2001 or later) is always
+            mapped through the autopilot's SYSTEM_TIME / TIMESYNC. On a separate ranging link
+            as on the autopilot link, the pose and yaw (BODY_FRD scans) are the autopilot's at
+            the scan's time.
         backend: MAVLink library of the autopilot link.
         flavour: Autopilot flavour; empty (the default) to take it from the HEARTBEAT.
         area_origin: Geodetic position "LAT,LON,ALT" (deg, deg, m AMSL) of the area corner
@@ -82,6 +89,14 @@ class ControllerConfig:
         alt_layer_m: Height between the agents' altitude layers (m): no two agents share one.
         min_peer_distance_m: A new cell closer than this (3-D, m) to a peer's last known
             position is not flown; the vehicle stays where it is for that decision.
+        horizontal_separation_m: Horizontal minimum distance between any two vehicles of the
+            team (m), whatever their layers; 0 turns it off. The team waits at the start cell
+            in slots 0.5 m farther apart (agent K of N at bearing 360 K / N deg from x on a circle
+            of radius (sep + 0.5) / (2 sin(180 / N deg))); the sitl world's --horizontal-separation-m must match), and every setpoint
+            passes a guard: agent K keeps this far from where agents 0..K-1 are and fly to
+            (and from their ways there), flies into no peer, and goes round them on the shortest
+            way inside the fence (deflections counted in the summary). The policy's cells stay the
+            paper's, where agents may share one.
         alt_min_m: Lowest altitude the geofence allows (m).
         alt_max_m: Highest altitude the geofence allows (m).
         fence_margin_m: Keep-out distance from the area's sides (m): a lattice cell closer to a
@@ -164,6 +179,7 @@ class ControllerConfig:
     autopilot: str = ""
     swarm: str = ""
     ranging: str = ""
+    ranging_clock: Literal["autopilot", "sensor"] = "autopilot"
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
     flavour: Literal["", "px4", "ardupilot"] = ""
     area_origin: str = ""
@@ -173,6 +189,7 @@ class ControllerConfig:
     altitude_m: float = 10.0
     alt_layer_m: float = 2.0
     min_peer_distance_m: float = 1.5
+    horizontal_separation_m: float = 1.5
     alt_min_m: float = 2.0
     alt_max_m: float = 30.0
     fence_margin_m: float = 2.0
@@ -217,6 +234,8 @@ class ControllerConfig:
         need(self.flavour in FLAVOURS, f"flavour must be px4, ardupilot or empty, got {self.flavour!r}")
         need(self.failsafe in FAILSAFES, f"failsafe must be one of {FAILSAFES}, got {self.failsafe!r}")
         need(self.on_recovery in RECOVERIES, f"on_recovery must be one of {RECOVERIES}, got {self.on_recovery!r}")
+        need(self.ranging_clock in ("autopilot", "sensor"),
+             f"ranging_clock must be autopilot or sensor, got {self.ranging_clock!r}")
         need(self.start in STARTS, f"start must be one of {STARTS}, got {self.start!r}")
         need(isinstance(self.report_copies, int) and not isinstance(self.report_copies, bool)
              and 1 <= self.report_copies <= 10,
@@ -227,7 +246,7 @@ class ControllerConfig:
                      "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
                      "heartbeat_timeout_wall_s", "failsafe_delay_s", "connect_timeout_s",
-                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "takeoff_timeout_s", "arm_retry_s",
+                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "horizontal_separation_m", "takeoff_timeout_s", "arm_retry_s",
                      "return_speed_m_s", "max_home_distance_m"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0,

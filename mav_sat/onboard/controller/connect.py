@@ -247,7 +247,7 @@ def take_control(ctl: FlightController, rearm: bool = True) -> None:
     ctl.setpoints.enabled = True
     ctl.link.start_offboard_global(*ctl.setpoints.to_global(c.x_m, c.y_m), c.altitude_m)
     ctl.modes.expect(ctl.link.flavour, OFFBOARD, time.monotonic())
-    ctl.setpoints.set(ctl.start[0], ctl.start[1])
+    ctl.setpoints.set(*ctl.start_slot)
     ctl.phase = Phase.TO_START
     log.info("vehicle %d in offboard at %.1f m, flying to the start cell", cfg.sysid, alt)
     replay_pending_start(ctl)
@@ -289,7 +289,7 @@ def handed_over(ctl: FlightController) -> None:
     ctl.stats["handovers"] += 1
     ctl.setpoints.enabled = True
     ctl.modes.expect(ctl.link.flavour, OFFBOARD, time.monotonic())
-    ctl.setpoints.set(ctl.start[0], ctl.start[1])
+    ctl.setpoints.set(*ctl.start_slot)
     ctl.phase = Phase.TO_START
     replay_pending_start(ctl)
 

@@ -43,6 +43,7 @@ from mav_sat.errors import ExitCode
 from mav_sat.onboard.controller import connect, landing, protocol, reactions
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.controller.connect import parse_origin, placement_for_home
+from mav_sat.onboard.controller.deconflict import Deconflict
 from mav_sat.onboard.controller.decision import DecisionMaker
 from mav_sat.onboard.controller.episode import EpisodeClock
 from mav_sat.onboard.controller.failsafe import FAILSAFE, OK, Failsafe
@@ -51,6 +52,7 @@ from mav_sat.onboard.controller.modewatch import LAND, RTL, ModeWatch, expected_
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.controller.protocol import PEER_POINT_COV, Detection
 from mav_sat.onboard.controller.pump import IoPump
+from mav_sat.onboard.controller.separation import Separation, slot_offset_m
 from mav_sat.onboard.controller.setpoints import SetpointStream
 from mav_sat.onboard.frames import AreaPlacement
 from mav_sat.onboard.geofence import Geofence
@@ -102,6 +104,10 @@ class FlightController:
         self.sc = policy.scenario
         self.link = link
         self.ranging_link = ranging_link
+        if ranging_link is not None:  # the sensor's own link: the autopilot's clock, pose and yaw for its scans
+            ranging_link.map_scans_with(link.state, cfg.ranging_clock)
+        elif cfg.ranging_clock != "autopilot":  # the autopilot link's own mapping, with the sensor's clock
+            link.map_scans_with(link.state, cfg.ranging_clock)
         self.signing_key = signing_key
         self.use_ranging = cfg.ranging_url is not None
         if cfg.swarm_url is not None and not cfg.area_origin and self.sc.n_agents > 1:
@@ -120,6 +126,16 @@ class FlightController:
         self.io = IoPump(link, ranging_link, self.stats)
         self.setpoints = SetpointStream(link, self.fence, self.decider, self.stats, cfg.setpoint_period_s,
                                         cfg.setpoint_wall_period_s)
+        # horizontal separation: this agent's slot at the start cell, and the guard on every setpoint
+        dx, dy = slot_offset_m(cfg.agent, self.sc.n_agents, cfg.horizontal_separation_m)
+        self.start_slot = (self.start[0] + dx, self.start[1] + dy)
+        if not self.fence.contains(*self.start_slot, cfg.flight_altitude_m):
+            raise ValueError(f"agent {cfg.agent}'s start slot {self.start_slot} (horizontal_separation_m "
+                             f"{cfg.horizontal_separation_m}) is outside the geofence: lower the separation")
+        self.deconflict = Deconflict(Separation(cfg.agent, cfg.horizontal_separation_m, self.fence,
+                                                cfg.flight_altitude_m),
+                                     self.peers, self.own_area, lambda: self.swarm, link, self.stats)
+        self.setpoints.guard = self.deconflict
         self.clock = EpisodeClock(self.sc.dt_s, self.sc.horizon_steps)
         self.phase = Phase.TO_START
         self.phase_before_hold = Phase.TO_START
@@ -363,8 +379,8 @@ class FlightController:
                         self.clock.k_next)
 
     def at_start(self, here: tuple[float, float, float]) -> bool:
-        """At the start cell and the flight altitude (``here``: area frame, m)."""
-        return (math.hypot(here[0] - self.start[0], here[1] - self.start[1]) <= AT_START_TOL_M
+        """At this agent's slot of the start cell and the flight altitude (``here``: area frame, m)."""
+        return (math.hypot(here[0] - self.start_slot[0], here[1] - self.start_slot[1]) <= AT_START_TOL_M
                 and abs(here[2] - self.cfg.flight_altitude_m) <= AT_START_TOL_M)
 
     # -- the end --------------------------------------------------------------------------------
@@ -411,7 +427,7 @@ class FlightController:
             "max_loop_pause_ms": st["max_loop_pause_ms"], "loop_pauses": st["loop_pauses"],
             "armed_by": self.armed_by, "waited_for_go_s": round(self._waited("waited_for_go_s", Phase.WAIT_GO), 1),
             "waited_for_operator_s": round(self._waited("waited_for_operator_s", Phase.WAIT_HANDOVER), 1),
-            "handovers": st["handovers"],
+            "handovers": st["handovers"], **self.deconflict.summary(),
         }
 
     def _waited(self, key: str, phase: Phase) -> float:

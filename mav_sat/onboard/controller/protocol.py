@@ -185,7 +185,7 @@ def end_episode(ctl: FlightController) -> None:
     if episode is not None:
         ctl.episodes_flown.append(episode)
     ctl.phase = Phase.TO_START
-    ctl.setpoints.set(*ctl.start)
+    ctl.setpoints.set(*ctl.start_slot)
 
 
 # -- decisions -------------------------------------------------------------------------------

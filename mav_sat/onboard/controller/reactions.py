@@ -90,7 +90,7 @@ def _hold(ctl: FlightController) -> None:
 def _recover(ctl: FlightController) -> None:
     ctl.phase = Phase.TO_START if ctl.phase_before_hold != Phase.EPISODE else Phase.EPISODE
     if ctl.phase == Phase.TO_START:
-        ctl.setpoints.set(*ctl.start)
+        ctl.setpoints.set(*ctl.start_slot)
     else:  # back to the lattice, at the current step (the missed decisions are gone)
         ctl.clock.skip_to_now(ctl.io.ap_now())
         if ctl.lattice.cell is not None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 from mav_sat.onboard.controller.decision import DecisionMaker
@@ -51,6 +52,10 @@ class SetpointStream:
         setpoint: the current setpoint ``(x_m, y_m, altitude_m)``, area frame, or None.
         home_setpoint: the return's setpoint (:meth:`set_home`), the one allowed outside the fence.
         enabled: setpoints go out (cleared for good when the controller stops commanding).
+        guard: the horizontal separation guard (``controller.deconflict``): plan ``(x, y,
+            altitude)`` in, the point to fly ``(x, y)`` out, at every send of a setpoint other
+            than home's; None: the plan is flown.
+        flown: the last point sent ``(x_m, y_m, altitude_m)`` (after the guard), or None.
     """
 
     def __init__(self, link: VehicleLink, fence: Geofence, decider: DecisionMaker, stats: Counter[str],
@@ -65,6 +70,8 @@ class SetpointStream:
         self.setpoint: tuple[float, float, float] | None = None
         self.home_setpoint: tuple[float, float, float] | None = None
         self.enabled = True
+        self.guard: Callable[[float, float, float], tuple[float, float]] | None = None
+        self.flown: tuple[float, float, float] | None = None
         self._sent_ap_s = -math.inf
         self._sent_wall_s = -math.inf
         self._own_cache: tuple[Any, Any] = (None, None)
@@ -124,9 +131,13 @@ class SetpointStream:
         if self.setpoint is None or not self.enabled:
             return
         x, y, a = self.setpoint
-        if not self.fence.contains(x, y, a) and self.setpoint != self.home_setpoint:  # the last gate
+        home = self.setpoint == self.home_setpoint
+        if self.guard is not None and not home:
+            x, y = self.guard(x, y, a)  # the separation guard: inside the fence, apart from the peers
+        if not self.fence.contains(x, y, a) and not home:  # the last gate
             self.stats["setpoints_outside_fence"] += 1
             return
+        self.flown = (x, y, a)
         self.link.send_position_global(*self.to_global(x, y), a)
         self.stats["setpoints_sent"] += 1
         self._sent_ap_s = self.link.state.time_s or 0.0

@@ -33,6 +33,9 @@ on real firmware; see docs/deploy.md).
 The state and the event types (:class:`VehicleState`, :class:`Scan`, :class:`Announcement`)
 live in :mod:`mav_sat.onboard.link.state`; this module re-exports them.
 
+Scans on a separate ranging link get the autopilot link's clock mapping, pose and yaw
+(:meth:`VehicleLink.map_scans_with`, :mod:`mav_sat.onboard.link.scan_clock`).
+
 Imports: numpy, ``mav_sat.onboard.link.*`` and ``mav_sat.onboard.ranging`` only (no MAVLink
 library: the backends bring theirs).
 """
@@ -74,6 +77,7 @@ from mav_sat.onboard.link.state import (
     VehicleState,
     decode_param_value,
 )
+from mav_sat.onboard.link.scan_clock import ScanClock
 from mav_sat.onboard.link.validate import (
     AUTOPILOT_COMPONENT_ID,
     NOT_AUTOPILOT_TYPES,
@@ -174,10 +178,20 @@ class VehicleLink(abc.ABC):
         self.flavour = flavour
         self.signing_key = signing_key
         self.state = VehicleState(sysid=sysid)
+        #: Maps a scan's time_usec onto the autopilot clock and gives the pose at that time: this
+        #: link's own state, or, for a separate ranging link, the autopilot link's (map_scans_with).
+        self.scan_clock = ScanClock(self.state)
         self.sent: Counter[str] = Counter()
         #: Called in every long wait (connect, wait_healthy): True ends it with LinkStopped.
         self.should_stop: Callable[[], bool] = lambda: False
         self._heartbeat_due_wall = -math.inf
+
+    def map_scans_with(self, autopilot: VehicleState, clock: str = "autopilot") -> None:
+        """This link carries a ranging sensor apart from the autopilot: map its scans' times
+        onto ``autopilot``'s clock and take their pose and yaw from ``autopilot``'s history
+        (:mod:`mav_sat.onboard.link.scan_clock`; ``clock``: what a boot-clock stamp counts from,
+        "autopilot" or "sensor")."""
+        self.scan_clock = ScanClock(autopilot, clock)
 
     # -- lifecycle -------------------------------------------------------------------------
     @abc.abstractmethod
@@ -404,23 +418,24 @@ class VehicleLink(abc.ABC):
         return None
 
     def _scan(self, msg: Any) -> Scan | None:
-        """A ranging scan on the autopilot clock, with the vehicle's pose at its time. The
-        scan's ``time_usec`` never moves the autopilot clock: UNIX time (ArduPilot's reading)
-        is mapped through SYSTEM_TIME, a boot time is taken as the autopilot's, and a UNIX
-        time without a mapping yet counts as "now". A body-frame (FRD) scan is rotated by
-        the yaw at its time; without a known yaw it is dropped (``no_yaw``)."""
+        """A ranging scan on the autopilot clock, with the vehicle's pose at its time, through
+        ``scan_clock`` (the same mapping on the autopilot link and on a separate one): the
+        scan's ``time_usec`` never moves the autopilot clock; UNIX time (ArduPilot's reading) is
+        mapped through SYSTEM_TIME / TIMESYNC, else this computer's clock (counted
+        ``scan_time_unmapped``); a boot time is the autopilot's or the sensor's own
+        (``scan_clock.clock``). A body-frame (FRD) scan is rotated by the yaw at its time;
+        without a known yaw it is dropped (``no_yaw``), and without an autopilot time at all
+        (``no_autopilot_time``)."""
         s = self.state
-        usec = int(msg.time_usec)
-        if usec >= UNIX_USEC_MIN:
-            mapped = s.unix_to_boot_s(usec / 1e6)
-            if mapped is None:
-                s.dropped["scan_time_unmapped"] += 1
-            t = mapped if mapped is not None else (s.time_s if s.time_s is not None else 0.0)
-        else:
-            t = usec / 1e6
-        pose = s.pose_at(t)
-        yaw = pose[3] if pose is not None else s.yaw_rad
-        scan = decode_obstacle_distance(msg, yaw_rad=yaw)
+        clock = self.scan_clock
+        t, how = clock.map(int(msg.time_usec))
+        if t is None:
+            s.dropped["scan_" + how] += 1
+            return None
+        if how == "unix_local":
+            s.dropped["scan_time_unmapped"] += 1
+        pose = clock.pose_at(t)
+        scan = decode_obstacle_distance(msg, yaw_rad=pose[3] if pose is not None else clock.yaw_at(t))
         if not scan.ok:
             s.dropped["no_yaw" if "yaw" in scan.rejected else "bad_scan"] += 1
             return None
