@@ -504,7 +504,8 @@ def test_loop_ends_the_episode_on_time_and_heads_back(policy):
     link.state.time_s = 130.0
     ctl.step()
     # back to its slot of the start cell (agent 0 of 4: 2 / sqrt(2) m east of it)
-    assert ctl.phase == Phase.TO_START and ctl.finished == {0} and ctl.setpoint[:2] == pytest.approx((25.0 + 2 ** 0.5, 25.0))
+    assert ctl.phase == Phase.TO_START and ctl.finished == {0}
+    assert ctl.setpoint[:2] == pytest.approx((25.0 + 2 ** 0.5, 25.0))
     ctl._on_announcement("EP_START", 0, 100.0)  # a late repeat of the finished episode
     assert ctl.phase != Phase.EPISODE
     ctl._on_announcement("EP_END", -1, 131.0)

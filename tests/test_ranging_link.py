@@ -164,10 +164,11 @@ def test_a_sensor_reboot_starts_the_offset_over():
 
 
 def test_the_controller_maps_its_separate_ranging_links_scans_with_the_autopilot_link():
+    from pathlib import Path
+
     from mav_sat.onboard.controller import ControllerConfig
     from mav_sat.onboard.controller.loop import FlightController
     from mav_sat.policy import load_policy
-    from pathlib import Path
 
     policy = load_policy(Path(__file__).resolve().parent.parent / "policies" / "n4_d.npz")
     link = PymavlinkLink(f"udpin:127.0.0.1:{free_udp_port()}", sysid=1)

@@ -14,7 +14,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-
 from mav_sat.onboard.controller.deconflict import Deconflict
 from mav_sat.onboard.controller.protocol import too_close
 from mav_sat.onboard.controller.separation import (

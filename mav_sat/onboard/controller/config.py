@@ -92,10 +92,11 @@ class ControllerConfig:
         horizontal_separation_m: Horizontal minimum distance between any two vehicles of the
             team (m), whatever their layers; 0 turns it off. The team waits at the start cell
             in slots 0.5 m farther apart (agent K of N at bearing 360 K / N deg from x on a circle
-            of radius (sep + 0.5) / (2 sin(180 / N deg))); the sitl world's --horizontal-separation-m must match), and every setpoint
-            passes a guard: agent K keeps this far from where agents 0..K-1 are and fly to
-            (and from their ways there), flies into no peer, and goes round them on the shortest
-            way inside the fence (deflections counted in the summary). The policy's cells stay the
+            of radius (sep + 0.5) / (2 sin(180 / N deg)); the sitl world's
+            --horizontal-separation-m must match), and every setpoint passes a guard: agent K
+            keeps this far from where agents 0..K-1 are and fly to (and from their ways there),
+            flies into no peer, and goes round them on the shortest way inside the fence
+            (deflections counted in the summary). The policy's cells stay the
             paper's, where agents may share one.
         alt_min_m: Lowest altitude the geofence allows (m).
         alt_max_m: Highest altitude the geofence allows (m).
@@ -246,7 +247,8 @@ class ControllerConfig:
                      "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
                      "heartbeat_timeout_wall_s", "failsafe_delay_s", "connect_timeout_s",
-                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "horizontal_separation_m", "takeoff_timeout_s", "arm_retry_s",
+                     "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "horizontal_separation_m",
+                     "takeoff_timeout_s", "arm_retry_s",
                      "return_speed_m_s", "max_home_distance_m"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0,

@@ -43,8 +43,8 @@ from mav_sat.errors import ExitCode
 from mav_sat.onboard.controller import connect, landing, protocol, reactions
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.controller.connect import parse_origin, placement_for_home
-from mav_sat.onboard.controller.deconflict import Deconflict
 from mav_sat.onboard.controller.decision import DecisionMaker
+from mav_sat.onboard.controller.deconflict import Deconflict
 from mav_sat.onboard.controller.episode import EpisodeClock
 from mav_sat.onboard.controller.failsafe import FAILSAFE, OK, Failsafe
 from mav_sat.onboard.controller.lattice import LatticeCell

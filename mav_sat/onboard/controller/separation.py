@@ -44,6 +44,7 @@ and ``mav_sat.onboard.geofence``.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -65,7 +66,7 @@ SLOT_CLEARANCE_M = 0.5
 #: A new deflection is clear by this much more than the separation (m).
 HYSTERESIS_M = 0.25
 #: Waypoints round each peer for a detour, and how far beyond its widening they lie (m).
-DETOUR_POINTS = 16
+DETOUR_POINTS = 12
 DETOUR_SPACE_M = 0.3
 #: A deflected point is kept only until the vehicle is this close to it (m): there a new one
 #: is chosen, so a vehicle steps round a peer instead of stopping beside it.
@@ -186,12 +187,10 @@ class Separation:
         if (last is not None and last != plan and self._inside(last) and math.dist(q, last) > ARRIVED_M
                 and ok(last)):
             return Resolution(last, True, True, nearest)  # on its way to the waypoint chosen before
-        cands = [c for centre in (plan, q) for c in _rings(centre, self.sep_m) if self._inside(c)]
-        best = None
-        detour = self._detour(plan, q, first, later)
-        if detour is not None and ok(detour):
-            best = detour
-        else:
+        best = self._detour(plan, q, first, later)
+        cands: list[Point] = []
+        if best is None or not ok(best):
+            cands = [c for centre in (plan, q) for c in _rings(centre, self.sep_m) if self._inside(c)]
             best = min((c for c in cands if ok(c, HYSTERESIS_M)), key=lambda c: math.dist(c, plan), default=None)
         if best is not None:
             self._last = best
@@ -204,8 +203,8 @@ class Separation:
         """The first waypoint of the shortest way from ``q`` towards ``plan`` round the peers:
         each higher-priority peer is the segment from its position to its setpoint, each
         lower-priority one its position, both widened to ``sep + HYSTERESIS_M``; the way runs
-        through ``DETOUR_POINTS`` points on each of two rings round each (``DETOUR_SPACE_M`` and
-        three times it beyond the widening),
+        through ``DETOUR_POINTS`` points on a ring round each (``DETOUR_SPACE_M`` beyond the
+        widening),
         inside the fence, on straight legs that keep the widening (Dijkstra). It ends at the
         plan when the plan is clear of every peer, else at the point of the way nearest it.
         A first leg from ``q`` inside a widening may only keep or grow its distance to that
@@ -215,54 +214,54 @@ class Separation:
         obstacles += [(p.position, p.position) for p in later]
 
         obs = np.asarray(obstacles, dtype=np.float64).reshape(-1, 2, 2)
+        qa = np.asarray([q], dtype=np.float64)
         # a leg from q may not bring it closer to a peer it is already nearer than the widening to
-        from_q = np.minimum(keep, _segments_distance_m(q, np.asarray([q]), obs)[0]) - TOL_M
+        from_q = np.minimum(keep, _points_distance_m(qa, obs)[0]) - TOL_M
         centres = np.unique(obs.reshape(-1, 2), axis=0)
         ang = 2.0 * np.pi * np.arange(DETOUR_POINTS) / DETOUR_POINTS
         ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        pts = np.concatenate([c + r * ring for c in centres
-                              for r in (keep + DETOUR_SPACE_M, keep + 3.0 * DETOUR_SPACE_M)])
+        pts = np.concatenate([c + (keep + DETOUR_SPACE_M) * ring for c in centres])
         (xlo, xhi), (ylo, yhi) = self.fence.x_bounds_m, self.fence.y_bounds_m
         inside = (pts[:, 0] >= xlo) & (pts[:, 0] <= xhi) & (pts[:, 1] >= ylo) & (pts[:, 1] <= yhi)
         pts = pts[inside]
         pts = pts[np.all(_points_distance_m(pts, obs) >= keep, axis=1)]
         plan_free = bool(np.all(_points_distance_m(np.asarray([plan]), obs) >= keep))
-        nodes = np.vstack([[q], pts, [plan]] if plan_free else [[q], pts])
+        nodes = np.vstack([qa, pts, [plan]] if plan_free else [qa, pts])
         n = nodes.shape[0]
-        # Dijkstra over the visibility graph, the legs from each node checked at once
-        dist = np.full(n, np.inf)
-        prev = np.full(n, -1)
+        # the visibility graph: every leg checked at once, then Dijkstra over it
+        i, j = np.triu_indices(n, 1)
+        gaps = _legs_distance_m(nodes[i], nodes[j], obs)
+        limit = np.where((i == 0)[:, None], from_q[None, :], keep - TOL_M)
+        usable = np.all(gaps >= limit, axis=1)
+        length = np.hypot(*(nodes[j] - nodes[i]).T)
+        adj: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+        for a, b, w in zip(i[usable].tolist(), j[usable].tolist(), length[usable].tolist(), strict=True):
+            adj[a].append((b, w))
+            if a != 0:  # legs into q are never needed
+                adj[b].append((a, w))
+        dist = [math.inf] * n
+        prev = [-1] * n
         dist[0] = 0.0
-        done = np.zeros(n, dtype=bool)
-        while True:
-            open_ = np.where(~done & np.isfinite(dist))[0]
-            if open_.size == 0:
-                break
-            u = int(open_[np.argmin(dist[open_])])
-            done[u] = True
+        heap = [(0.0, 0)]
+        while heap:
+            d, u = heapq.heappop(heap)
+            if d > dist[u]:
+                continue
             if plan_free and u == n - 1:
                 break
-            todo = np.where(~done)[0]
-            if todo.size == 0:
-                break
-            d = dist[u] + np.hypot(*(nodes[todo] - nodes[u]).T)
-            better = d < dist[todo]
-            if not better.any():
-                continue
-            todo, d = todo[better], d[better]
-            gaps = _segments_distance_m(tuple(nodes[u]), nodes[todo], obs)
-            ok = np.all(gaps >= (from_q if u == 0 else keep - TOL_M), axis=1)
-            dist[todo[ok]], prev[todo[ok]] = d[ok], u
-        reached = np.where(np.isfinite(dist[1:]))[0] + 1
-        if reached.size == 0:
+            for v, w in adj[u]:
+                if d + w < dist[v]:
+                    dist[v], prev[v] = d + w, u
+                    heapq.heappush(heap, (d + w, v))
+        reached = [k for k in range(1, n) if dist[k] < math.inf]
+        if not reached:
             return None
-        if plan_free and np.isfinite(dist[n - 1]):
+        if plan_free and dist[n - 1] < math.inf:
             goal = n - 1
         else:
-            to_plan = np.hypot(*(nodes[reached] - np.asarray(plan)).T)
-            goal = int(reached[np.lexsort((dist[reached], to_plan))[0]])
+            goal = min(reached, key=lambda k: (math.dist(tuple(nodes[k]), plan), dist[k]))
         while prev[goal] != 0:
-            goal = int(prev[goal])
+            goal = prev[goal]
         return (float(nodes[goal][0]), float(nodes[goal][1]))
 
     def passes_clear_of(self, c: Point, here: Point, position: Point) -> bool:
@@ -286,42 +285,22 @@ def _points_distance_m(p: np.ndarray, obs: np.ndarray) -> np.ndarray:
     return np.hypot(*np.moveaxis(p[:, None, :] - s0 - t[..., None] * d, -1, 0))
 
 
-def _segments_distance_m(a0: Point, a1: np.ndarray, obs: np.ndarray) -> np.ndarray:
-    """Distance of each segment ``a0 -> a1[k]`` (``a1`` ``(n, 2)``) to each segment ``obs``
-    ``(m, 2, 2)``: ``(n, m)``, 0 where they cross."""
-    n, m = a1.shape[0], obs.shape[0]
-    a0v = np.broadcast_to(np.asarray(a0, dtype=np.float64), (n, 2))
-    d = np.minimum(_points_distance_m(a0v[:1], obs).repeat(n, axis=0), _points_distance_m(a1, obs))
-    for end in (0, 1):  # the obstacles' ends to the legs
-        e = obs[:, end, :]
-        seg = np.stack([a0v, a1], axis=1)  # (n, 2, 2)
-        d = np.minimum(d, _points_distance_m(e, seg).T)
+def _legs_distance_m(a0: np.ndarray, a1: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """Distance of each leg ``a0[k] -> a1[k]`` (``(n, 2)`` each) to each segment ``obs``
+    ``(m, 2, 2)``: ``(n, m)``, 0 where they cross (the smallest of the four end-to-segment
+    distances otherwise)."""
+    n = a1.shape[0]
+    legs = np.stack([a0, a1], axis=1)  # (n, 2, 2)
+    d = np.minimum(_points_distance_m(a0, obs), _points_distance_m(a1, obs))
+    d = np.minimum(d, _points_distance_m(obs[:, 0, :], legs).T)
+    d = np.minimum(d, _points_distance_m(obs[:, 1, :], legs).T)
+
     def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
-    A0, A1 = a0v[:, None, :], a1[:, None, :]
+    A0, A1 = a0[:, None, :], a1[:, None, :]
     B0, B1 = obs[None, :, 0, :], obs[None, :, 1, :]
-    d1, d2, d3, d4 = cross(B0, B1, A0), cross(B0, B1, A1), cross(A0, A1, B0), cross(A0, A1, B1)
-    crossing = (d1 * d2 < 0) & (d3 * d4 < 0)
-    return np.where(crossing, 0.0, d).reshape(n, m)
-
-
-def _segment_distance_m(a0: Point, a1: Point, b0: Point, b1: Point) -> float:
-    """Smallest distance between the segments ``a0 a1`` and ``b0 b1`` (points when the ends
-    coincide), m."""
-    def point_seg(p: Point, s0: Point, s1: Point) -> float:
-        dx, dy = s1[0] - s0[0], s1[1] - s0[1]
-        ll = dx * dx + dy * dy
-        t = 0.0 if ll <= 0.0 else min(1.0, max(0.0, ((p[0] - s0[0]) * dx + (p[1] - s0[1]) * dy) / ll))
-        return math.hypot(p[0] - s0[0] - t * dx, p[1] - s0[1] - t * dy)
-
-    def cross(o: Point, a: Point, b: Point) -> float:
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    d1, d2 = cross(b0, b1, a0), cross(b0, b1, a1)
-    d3, d4 = cross(a0, a1, b0), cross(a0, a1, b1)
-    if ((d1 > 0) != (d2 > 0)) and ((d3 > 0) != (d4 > 0)) and d1 and d2 and d3 and d4:
-        return 0.0  # they cross
-    return min(point_seg(a0, b0, b1), point_seg(a1, b0, b1), point_seg(b0, a0, a1), point_seg(b1, a0, a1))
+    crossing = (cross(B0, B1, A0) * cross(B0, B1, A1) < 0) & (cross(A0, A1, B0) * cross(A0, A1, B1) < 0)
+    return np.where(crossing, 0.0, d).reshape(n, -1)
 
 
 def _rings(centre: Point, sep_m: float) -> list[Point]:

@@ -67,6 +67,7 @@ from mav_sat.onboard.link.modes import (
     PX4_RTL,
     mode_name,
 )
+from mav_sat.onboard.link.scan_clock import ScanClock
 from mav_sat.onboard.link.state import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_PX4,
@@ -77,7 +78,6 @@ from mav_sat.onboard.link.state import (
     VehicleState,
     decode_param_value,
 )
-from mav_sat.onboard.link.scan_clock import ScanClock
 from mav_sat.onboard.link.validate import (
     AUTOPILOT_COMPONENT_ID,
     NOT_AUTOPILOT_TYPES,
