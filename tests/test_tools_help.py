@@ -25,3 +25,11 @@ def test_help_runs(tool: str):
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.startswith("usage: "), res.stdout[:500]
     assert "Traceback" not in res.stderr, res.stderr[-3000:]
+
+
+@pytest.mark.parametrize("tool", TOOLS)
+def test_no_tool_edits_sys_path(tool: str):
+    """A tool imports the installed package (``make`` installs the checkout, editable) like any
+    other program; a ``sys.path`` edit would hide a broken install or run another tree's code."""
+    source = (ROOT / "tools" / tool).read_text(encoding="utf-8")
+    assert "sys.path.insert" not in source and "sys.path.append" not in source, tool

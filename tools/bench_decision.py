@@ -43,22 +43,21 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.studies.tracker_eval import PAPER_POIS, simulate, summary
+from mav_sat.learning.scenario import Scenario
+from mav_sat.onboard.controller.decision import DecisionMaker
+from mav_sat.onboard.controller.protocol import PEER_POINT_COV
+from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin
+from mav_sat.onboard.geofence import Geofence
+from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance
+from mav_sat.onboard.swarm import merge_points
+from mav_sat.onboard.tracker import Tracker, TrackerConfig
+from mav_sat.policy import load_policy
+from mav_sat.sitl.sensor_model import RangingSensorModel
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments.harness import provenance  # noqa: E402
-from mav_sat.experiments.studies.tracker_eval import PAPER_POIS, simulate, summary  # noqa: E402
-from mav_sat.learning.scenario import Scenario  # noqa: E402
-from mav_sat.onboard.controller.decision import DecisionMaker  # noqa: E402
-from mav_sat.onboard.controller.protocol import PEER_POINT_COV  # noqa: E402
-from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin  # noqa: E402
-from mav_sat.onboard.geofence import Geofence  # noqa: E402
-from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance  # noqa: E402
-from mav_sat.onboard.swarm import merge_points  # noqa: E402
-from mav_sat.onboard.tracker import Tracker, TrackerConfig  # noqa: E402
-from mav_sat.policy import load_policy  # noqa: E402
-from mav_sat.sitl.sensor_model import RangingSensorModel  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 PIECES = ("decode", "tracker", "decide", "setpoint", "total", "cpu", "fuse")
 

@@ -26,12 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.experiments.harness import provenance
+from mav_sat.viz import RecordingOptions, start
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments.harness import provenance  # noqa: E402
-from mav_sat.viz import RecordingOptions, start  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(decisions: int, save: Path) -> dict[str, object]:

@@ -54,21 +54,20 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.studies.tracker_eval import PAPER_POIS
+from mav_sat.onboard.controller import ControllerConfig, protocol
+from mav_sat.onboard.controller.loop import FlightController, placement_for_home
+from mav_sat.onboard.controller.phase import Phase
+from mav_sat.onboard.link.base import Scan
+from mav_sat.onboard.link.pymavlink_link import PymavlinkLink
+from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance
+from mav_sat.onboard.swarm import SwarmLink, icao_address, report_key
+from mav_sat.policy import load_policy
+from mav_sat.sitl.sensor_model import RangingSensorModel
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments.harness import provenance  # noqa: E402
-from mav_sat.experiments.studies.tracker_eval import PAPER_POIS  # noqa: E402
-from mav_sat.onboard.controller import ControllerConfig, protocol  # noqa: E402
-from mav_sat.onboard.controller.loop import FlightController, placement_for_home  # noqa: E402
-from mav_sat.onboard.controller.phase import Phase  # noqa: E402
-from mav_sat.onboard.link.base import Scan  # noqa: E402
-from mav_sat.onboard.link.pymavlink_link import PymavlinkLink  # noqa: E402
-from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance  # noqa: E402
-from mav_sat.onboard.swarm import SwarmLink, icao_address, report_key  # noqa: E402
-from mav_sat.policy import load_policy  # noqa: E402
-from mav_sat.sitl.sensor_model import RangingSensorModel  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 PIECES = ("wait", "scan", "step", "compute", "compute_cpu", "controller")
 HOME = (47.397742, 8.545594, 488.0)

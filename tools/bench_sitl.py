@@ -23,16 +23,13 @@ import os
 import resource
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from mav_sat._util.cli_options import RawDescriptionHelpFormatter  # noqa: E402
-from mav_sat.errors import ExitCode  # noqa: E402
-from mav_sat.experiments.harness import provenance  # noqa: E402
-from mav_sat.sitl.testing import MavClient, SitlProcess  # noqa: E402
+from mav_sat._util.cli_options import RawDescriptionHelpFormatter
+from mav_sat.errors import ExitCode
+from mav_sat.experiments.harness import provenance
+from mav_sat.sitl.testing import MavClient, SitlProcess
 
 START_XY = (25.0, 25.0)  # the scenario's agent start = every home (sitl default)
 AREA = 50.0

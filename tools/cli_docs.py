@@ -22,12 +22,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.errors import ExitCode
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402 - after the tree is importable
-from mav_sat.errors import ExitCode  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 DOC = ROOT / "docs" / "cli.md"
 WIDTH = 100

@@ -16,13 +16,11 @@ import json
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-PACKAGES = ("mav_sat",)
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.errors import ExitCode
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402 - after the tree is importable
-from mav_sat.errors import ExitCode  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("mav_sat",)
 
 
 def module_files(root: Path) -> list[Path]:

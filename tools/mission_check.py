@@ -22,12 +22,11 @@ import json
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.mission import Faults, MissionConfig, run_mission
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments.harness import provenance  # noqa: E402
-from mav_sat.experiments.harness.mission import Faults, MissionConfig, run_mission  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 CONTROLLER_FIGURES = ("agent", "steps_flown", "decision_latency_ms", "mean_decision_lag_ms", "scan_waits_timed_out",
                       "report_waits_timed_out")

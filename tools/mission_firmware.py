@@ -27,18 +27,17 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments.harness import provenance  # noqa: E402
-from mav_sat.experiments.harness.mission import (  # noqa: E402
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.mission import (
     Faults,
     FirmwareMissionConfig,
     MissionConfig,
     run_firmware_mission,
     run_mission,
 )
+
+ROOT = Path(__file__).resolve().parent.parent
 
 FAULTS = Faults(noise_m=0.5, loss=0.2, delay_ms=100.0)
 RUNS = ("fake", "px4-sih", "arducopter", "px4-sih+faults")

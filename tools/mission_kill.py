@@ -18,13 +18,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat.experiments.harness.mission import FirmwareMissionConfig, run_firmware_mission
 
-from mav_sat.experiments.harness.mission import FirmwareMissionConfig, run_firmware_mission  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,12 +23,11 @@ import os
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.mission import MissionConfig, run_mission
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.experiments.harness import provenance  # noqa: E402
-from mav_sat.experiments.harness.mission import MissionConfig, run_mission  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 #: The mission's figures kept per speed-up (mav_sat.experiments.harness.mission.run_mission).
 KEPT = ("episodes", "episodes_flown", "sitl_mean_f", "sim_mean_f", "sim_mean_f_flown", "ratio", "per_episode",

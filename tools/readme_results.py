@@ -11,12 +11,11 @@ import argparse
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat._util.fileio import atomic_write_text
+from mav_sat.experiments.harness.results_table import load_source, measured_text, results_rows, rewrite_measured
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat._util.fileio import atomic_write_text  # noqa: E402
-from mav_sat.experiments.harness.results_table import load_source, measured_text, results_rows, rewrite_measured  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def main(argv: list[str] | None = None) -> int:

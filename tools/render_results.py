@@ -21,12 +21,11 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.fileio import atomic_write_text
+from mav_sat.errors import ExitCode
+from mav_sat.experiments.harness.provenance import FORMAT, render_markdown
 
-from mav_sat._util.fileio import atomic_write_text  # noqa: E402
-from mav_sat.errors import ExitCode  # noqa: E402
-from mav_sat.experiments.harness.provenance import FORMAT, render_markdown  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 @cache

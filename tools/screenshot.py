@@ -28,11 +28,10 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from mav_sat._util.cli_options import HelpFormatter
+from mav_sat.errors import ExitCode
 
-from mav_sat._util.cli_options import HelpFormatter  # noqa: E402
-from mav_sat.errors import ExitCode  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 log = logging.getLogger("screenshot")
 
