@@ -21,7 +21,7 @@ from mav_sat.onboard.link.pymavlink_link import PymavlinkLink, mavlink2_connecti
 from mav_sat.onboard.link.scan_clock import ScanClock
 from mav_sat.onboard.link.state import VehicleState
 from mav_sat.onboard.ranging import MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_NED, return_to_area
-from sitl.testing import free_udp_port
+from mav_sat.sitl.testing import free_udp_port
 
 ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 PLACEMENT = AreaPlacement(ORIGIN)

@@ -29,7 +29,7 @@ from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin
 from mav_sat.onboard.geofence import Geofence
 from mav_sat.onboard.link.pymavlink_link import PymavlinkLink
 from mav_sat.onboard.swarm import PeerTable, SwarmLink
-from sitl.testing import free_udp_port
+from mav_sat.sitl.testing import free_udp_port
 
 FENCE = Geofence(50.0, 50.0, 2.0, 30.0, 2.0)
 SEP = 1.5

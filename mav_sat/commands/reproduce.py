@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from mav_sat.commands.sweep import add_backend_arguments, csv_list
-from mav_sat.errors import user_values
+from mav_sat.errors import ExitCode, user_values
 
 HELP = ("reproduce the paper's evaluation (20 runs x N in {2, 4} x reward in {G, D}, P1 on the same "
         "episodes): table1.md, table1.json and the Fig. 2-4 PNGs in runs/reproduce/results (--out results: over "
@@ -17,7 +17,7 @@ HELP = ("reproduce the paper's evaluation (20 runs x N in {2, 4} x reward in {G,
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from mav_sat.experiments.reproduce import ReproduceConfig
+    from mav_sat.experiments.studies.reproduce import ReproduceConfig
 
     d = ReproduceConfig()
     p.add_argument("--runs", type=int, default=d.runs, help="independent runs per N and reward")
@@ -44,11 +44,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     # A table names the commit it was made on: refuse uncommitted code (a UserError, exit 2),
     # as the benchmarks do.
-    from mav_sat.experiments import provenance
+    from mav_sat.experiments.harness import provenance
 
     tree = provenance.start("reproduce", allow_dirty=args.allow_dirty).tree
-    from mav_sat.experiments.reproduce import ReproduceConfig, reproduce
-    from mav_sat.experiments.sweep import make_backend, parse_overrides
+    from mav_sat.experiments.harness.sweep import make_backend, parse_overrides
+    from mav_sat.experiments.studies.reproduce import ReproduceConfig, reproduce
 
     with user_values():
         cfg = ReproduceConfig(runs=args.runs, episodes=args.episodes, agents=tuple(args.agents),
@@ -65,12 +65,12 @@ def run(args: argparse.Namespace) -> int:
                               commit=tree.commit + ("+dirty" if tree.dirty else ""))
     except RuntimeError as exc:
         print(f"mav-sat reproduce: {exc}", file=sys.stderr)
-        return 1
+        return int(ExitCode.INCOMPLETE)
     print((args.out / "table1.md").read_text(encoding="utf-8"))
     bad = [k for k, v in table["checks"]["d_above_g"].items() if not v]
-    if bad:  # not 3: that code means someone else took a vehicle (mav_sat.errors.ExitCode)
+    if bad:
         print(f"mav-sat reproduce: the check D above G failed for {', '.join(map(str, bad))}", file=sys.stderr)
-        return 1
+        return int(ExitCode.INCOMPLETE)
     return 0
 
 
