@@ -36,6 +36,10 @@ def test_demo_flies_records_and_the_recording_matches_the_truth(tmp_path, capsys
     steps = [r for r in truth if r["type"] == "step"]
     episode = next(r for r in truth if r["type"] == "episode")
     assert len(steps) == 30 and episode["F"] == steps[-1]["F"]
+    # issue 22: the team waits for the start in its slots, the horizontal separation (1.5 m) apart
+    # whatever the layers (it stacked over the start cell, 0 m apart, before); the sitl's truth
+    end = next(r for r in truth if r["type"] == "end")
+    assert end["min_horizontal_by_state_m"]["scheduled"] >= 1.5, end
 
     paths = data.entity_paths
     expected = {"/score/F_step", "/score/F_total", "/map/area", "/map/poi_box"}

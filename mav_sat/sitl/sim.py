@@ -278,6 +278,7 @@ class Sitl:
             "outside_area_max_m": [round(d, 4) for d in self.world.outside_area_max_m],
             "min_horizontal_m": self.world.min_horizontal_summary(),
             "min_horizontal_at": self.world.min_horizontal_at,
+            "min_horizontal_by_state_m": self.world.min_horizontal_by_state_m,
             "swarm_relayed": self.swarm.relayed,
             "vehicles": [{**ap.summary(), "ranging_sent": sensor.sent}
                          for ap, sensor in zip(self.aps, self.sensors, strict=True)],

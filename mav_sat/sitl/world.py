@@ -32,7 +32,8 @@ figure to report about the fence, not the controller's own count of setpoints it
 
 Separation truth: from the first episode's scheduling to the last one's end, after every physics
 tick the world takes the smallest horizontal distance between two airborne vehicles
-(``min_horizontal_m``, with when and which, ``min_horizontal_at``): the figure for the team's
+(``min_horizontal_m``, with when and which, ``min_horizontal_at``, and per protocol state,
+``min_horizontal_by_state_m``): the figure for the team's
 horizontal separation (take-off and landing are left out: the fake's homes may coincide).
 
 The world never tells the controller the truth: it only writes it to the ``--truth`` file
@@ -120,6 +121,8 @@ class World:
         #: Smallest horizontal distance between two airborne vehicles during the episodes (m).
         self.min_horizontal_m = float("inf")
         self.min_horizontal_at: dict[str, Any] = {}
+        #: ... and per protocol state (scheduled: the team at its start slots; running; waiting)
+        self.min_horizontal_by_state_m: dict[str, float] = {}
 
     # -- targets ------------------------------------------------------------------------
     def episode_time_s(self) -> float:
@@ -160,6 +163,8 @@ class World:
         for a in range(len(up)):
             for b in range(a + 1, len(up)):
                 d = float(np.hypot(up[a].x - up[b].x, up[a].y - up[b].y))
+                if d < self.min_horizontal_by_state_m.get(self.state, float("inf")):
+                    self.min_horizontal_by_state_m[self.state] = round(d, 4)
                 if d < self.min_horizontal_m:
                     self.min_horizontal_m = d
                     self.min_horizontal_at = {"sim_time_s": round(self.clock.now_s, 3), "episode": self.episode,
@@ -317,6 +322,7 @@ class World:
                      "outside_area_samples": list(self.outside_area_samples),
                      "outside_area_max_m": [round(d, 4) for d in self.outside_area_max_m],
                      "min_horizontal_m": self.min_horizontal_summary(),
+                     "min_horizontal_by_state_m": dict(self.min_horizontal_by_state_m),
                      "handler_exceptions": handler_exceptions})
 
     def min_horizontal_summary(self) -> float | None:

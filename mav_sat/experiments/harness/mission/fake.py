@@ -370,6 +370,7 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
         # the sitl's truth: the smallest horizontal distance between two airborne vehicles in the episodes
         "min_horizontal_m": sitl_summary.get("min_horizontal_m"),
         "min_horizontal_at": sitl_summary.get("min_horizontal_at"),
+        "min_horizontal_by_state_m": sitl_summary.get("min_horizontal_by_state_m"),
         "handler_exceptions": handler_exceptions,
         "setpoints_outside_fence": outside,
         "sitl_rejected": rejected, "sitl_signature_rejected": sitl_summary.get("signature_rejected"),
