@@ -3,6 +3,7 @@ same episodes, and whether the controllers kept time (issue 15: 8 vehicles with 
 
     python tools/mission_team.py [--policy policies/beyond/n8_m4.npz] [--vehicles 8] [--episodes 6]
                                  [--seed 12345] [--speedups 1.0,0.5] [--name mission_n8_m4] [--json]
+                                 [--horizontal-separation-m SEP]
 
 One ``mav_sat.experiments.harness.mission.run_mission`` per speed-up (the same episodes, sampled from the
 policy's own scenario). Per speed-up it stores the sitl's ground-truth F and the simulator's F per
@@ -11,7 +12,10 @@ controller's timing figures: decisions flown, late arrivals and re-snaps (the ve
 cell at the next decision), scan and report waits that timed out (a decision taken without a
 peer's report or its own scan of that step), the mean lag of a decision after its designed time
 (simulated ms) and its compute time (p50 / p99 wall ms). The host's load average (``os.getloadavg``,
-what ``uptime`` prints) is recorded before and after each run: the host is shared. Writes
+what ``uptime`` prints) is recorded before and after each run: the host is shared. With
+``--horizontal-separation-m`` the team's separation (issue 22; 0: off, the paper's stack) goes to
+the sitl's world and every controller, and the sitl's smallest horizontal distance between two
+airborne vehicles (per protocol state) is kept. Writes
 results/<name>.json and .md (mav_sat.experiments.harness.provenance).
 """
 
@@ -32,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: The mission's figures kept per speed-up (mav_sat.experiments.harness.mission.run_mission).
 KEPT = ("episodes", "episodes_flown", "sitl_mean_f", "sim_mean_f", "sim_mean_f_flown", "ratio", "per_episode",
         "outside_area_samples", "outside_area_max_m", "handler_exceptions", "setpoints_outside_fence", "stalled",
-        "wall_time_s", "exit_codes")
+        "wall_time_s", "exit_codes", "min_horizontal_m", "min_horizontal_by_state_m")
 TIMING = ("steps_flown", "late_arrivals", "resnaps", "scan_waits_timed_out", "report_waits_timed_out",
           "stale_peer_reports")
 
@@ -65,7 +69,19 @@ def _run_line(r: dict) -> str:
             f"report waits timed out, mean decision lag {t['mean_decision_lag_ms']:.1f} ms (worst controller "
             f"{t['max_mean_decision_lag_ms']:.1f}), compute p99 <= {t['max_compute_p99_ms']:.1f} ms; "
             f"{r['outside_area_samples']} ticks outside the area, {r['handler_exceptions']} sitl handler exceptions; "
-            f"load {r['load_avg_before'][0]:.2f} -> {r['load_avg_after'][0]:.2f}; {r['wall_time_s']:.0f} s wall")
+            f"load {r['load_avg_before'][0]:.2f} -> {r['load_avg_after'][0]:.2f}; {r['wall_time_s']:.0f} s wall"
+            + _separation(r))
+
+
+def _separation(r: dict) -> str:
+    """The separation's figures of a run that has them (runs stored before issue 22 have none)."""
+    if r.get("min_horizontal_m") is None:
+        return ""
+    by_state = ", ".join(f"{k} {v:.2f}" for k, v in sorted((r.get("min_horizontal_by_state_m") or {}).items()))
+    sep = r.get("horizontal_separation_m")
+    deflections = sum(int((c or {}).get("separation_deflections") or 0) for c in r.get("controllers") or [])
+    return (f"; horizontal separation {'default' if sep is None else f'{sep:g} m'}: smallest horizontal distance "
+            f"between two airborne vehicles {r['min_horizontal_m']:.2f} m ({by_state}), {deflections} deflections")
 
 
 def summary_lines(doc: dict) -> list[str]:
@@ -85,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port-base", type=int, default=37200, help="first of the missions' 50 UDP ports")
     ap.add_argument("--name", default="mission_n8_m4", help="result name (results/<name>.json)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--horizontal-separation-m", type=float, default=None, metavar="SEP",
+                    help="the team's horizontal separation for the sitl's world and every controller "
+                         "(default: both defaults; 0: off)")
     provenance.add_result_options(ap)
     a = ap.parse_args(argv)
     a.policy = a.policy or str(ROOT / "policies" / "beyond" / "n8_m4.npz")
@@ -97,10 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     for speed in speedups:
         load_before = os.getloadavg()
         res = run_mission(MissionConfig(vehicles=a.vehicles, policy=a.policy, episodes=a.episodes, seed=a.seed,
-                                        speedup=speed, port_base=a.port_base))
+                                        speedup=speed, port_base=a.port_base,
+                                        horizontal_separation_m=a.horizontal_separation_m))
         load_after = os.getloadavg()
         t = timing_summary(res["controllers"])
-        runs.append({"speedup": speed, "load_avg_before": [round(x, 2) for x in load_before],
+        runs.append({"speedup": speed, "horizontal_separation_m": a.horizontal_separation_m,
+                     "load_avg_before": [round(x, 2) for x in load_before],
                      "load_avg_after": [round(x, 2) for x in load_after],
                      **{k: res[k] for k in KEPT}, "timing": t, "controllers": res["controllers"]})
         if not a.json:
