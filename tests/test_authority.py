@@ -158,7 +158,11 @@ def test_the_arm_order_of_a_team_command_is_the_go_and_its_start_is_kept(policy)
     assert ctl.phase == Phase.WAIT_GO and link.commands == []
     protocol.on_team_command(ctl, TeamCommand(START, 4, 2e9, 0, (255, 190), arm=True))
     link.state.unix_minus_boot_s = 2e9 - 200.0  # the start is at autopilot time 200 s: to come
-    ctl.step()
+    phases = []
+    for _ in range(3):  # one tick each: the go, the arming, the take-off (nothing blocks)
+        ctl.step()
+        phases.append(ctl.phase)
+    assert phases == [Phase.ARMING, Phase.TAKING_OFF, Phase.EPISODE], phases
     assert link.commands[:3] == ["arm", "takeoff", "offboard"], link.commands
     assert ctl.summary()["armed_by"] == "team command"
     assert ctl.phase == Phase.EPISODE and ctl.episode == 4  # the START heard while waiting, acted on
@@ -229,14 +233,10 @@ def test_a_signal_while_the_autopilot_arms_disarms_on_the_ground_without_a_take_
 def test_resume_after_a_failsafe_never_overrides_the_failsafe_mode(policy, flavour, rtl):
     """on_recovery resume: the link is back and the vehicle flies the RTL the controller asked
     for as its failsafe: it is not taken out of RTL; it waits for the operator's OFFBOARD/GUIDED."""
-    from mav_sat.onboard.controller import reactions
-    from mav_sat.onboard.controller.failsafe import FAILSAFE
-
     ctl, link = _controller(policy, flavour=flavour, on_recovery="resume")
     _put(ctl, link, 30.0, 30.0, 10.0, IN_AIR, True, rtl)
-    ctl.failsafe.state = FAILSAFE
-    ctl.phase = Phase.FAILSAFE
-    reactions.check_failsafe(ctl)  # heartbeat back: "resumed"
+    ctl.phase, ctl.link_lost = Phase.FAILSAFE, True
+    ctl.step()  # heartbeat back: "resumed"
     assert ctl.failsafe.events["resumed"] == 1
     for _ in range(5):
         ctl.step()

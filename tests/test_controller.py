@@ -19,7 +19,6 @@ from hypothesis import strategies as st
 
 from mav_sat.onboard.controller import ControllerConfig, DecisionMaker, Failsafe, LatticeCell, load_toml, snap
 from mav_sat.onboard.controller.episode import EpisodeClock, decision_time_s, step_at
-from mav_sat.onboard.controller.failsafe import FAILSAFE, HOLD, OK
 from mav_sat.onboard.controller.loop import placement_for_home
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.geofence import Geofence
@@ -121,40 +120,21 @@ def test_episode_clock_rejoins_skips_a_gap_and_finishes():
 
 
 # -- failsafe ------------------------------------------------------------------------------
-def test_failsafe_hold_then_rtl_within_the_delay_then_resume():
-    fs = Failsafe(timeout_s=5.0, timeout_wall_s=1.0, delay_s=3.0, action="rtl", on_recovery="resume")
-    assert fs.update(1.0, 0.2, 0.1, 10.0, 100.0) == "" and fs.state == OK
-    # heartbeats missing 6 s of autopilot time and 1.5 s of wall time: lost
-    assert fs.update(6.0, 1.5, 0.1, 16.0, 101.5) == "heartbeat_lost" and fs.state == HOLD
-    assert fs.update(7.0, 1.7, 0.1, 17.0, 101.7) == "" and fs.state == HOLD
-    # 3 s of autopilot time later: the failsafe
-    assert fs.update(9.5, 2.0, 0.1, 19.1, 102.0) == "failsafe_rtl" and fs.state == FAILSAFE
-    assert fs.update(0.0, 0.0, 0.0, 30.0, 103.0) == "resumed" and fs.state == OK
-    assert fs.events == {"heartbeat_lost": 1, "failsafe_rtl": 1, "resumed": 1}
-
-
-def test_failsafe_bounded_in_wall_time_when_nothing_arrives():
-    fs = Failsafe(timeout_s=5.0, timeout_wall_s=1.0, delay_s=3.0, action="land", on_recovery="stay")
-    # the autopilot clock is frozen (nothing arrives), wall time runs
-    assert fs.update(0.5, 4.0, 4.0, 10.0, 104.0) == ""
-    assert fs.update(0.5, 5.5, 5.5, 10.0, 105.5) == "heartbeat_lost"
-    assert fs.update(0.5, 8.6, 8.6, 10.0, 108.6) == "failsafe_land"
-    # back, but configured to stay safe
-    assert fs.update(0.0, 0.0, 0.0, 20.0, 109.0) == "recovered_staying_safe"
-    assert fs.state == FAILSAFE
-    assert fs.update(0.0, 0.0, 0.0, 21.0, 110.0) == ""
-
-
-def test_failsafe_recovers_from_a_short_loss_without_failsafe():
+def test_failsafe_lost_needs_autopilot_and_wall_silence():
+    """The HOLD / FAILSAFE states are the flight machine's (tests/test_flight_machine.py); the
+    rule for "lost" is the Failsafe's."""
     fs = Failsafe(timeout_s=5.0, timeout_wall_s=1.0, delay_s=3.0)
-    fs.update(6.0, 1.5, 0.1, 16.0, 101.5)
-    assert fs.update(0.1, 0.1, 0.0, 17.0, 101.6) == "link_recovered" and fs.state == OK
+    assert not fs.lost(1.0, 0.2, 0.1)
+    assert fs.lost(6.0, 1.5, 0.1)  # 6 s of autopilot time and 1.5 s of wall time
+    assert not fs.lost(0.5, 4.0, 4.0) and fs.lost(0.5, 5.5, 5.5)  # nothing arrives: wall time judges
+    assert fs.hold_over(16.0, 101.5, 19.1, 102.0) and not fs.hold_over(16.0, 101.5, 17.0, 101.7)
+    assert fs.hold_over(10.0, 105.5, 10.0, 108.6)  # the autopilot clock frozen: bounded in wall time
 
 
 def test_failsafe_not_tripped_by_a_sped_up_clock_alone():
     fs = Failsafe(timeout_s=5.0, timeout_wall_s=1.0)
     # 8 s of simulated silence (x10 sitl, 20 % loss) but only 0.8 s of wall time
-    assert fs.update(8.0, 0.8, 0.01, 50.0, 100.0) == "" and fs.state == OK
+    assert not fs.lost(8.0, 0.8, 0.01)
 
 
 # -- swarm ---------------------------------------------------------------------------------
@@ -444,6 +424,7 @@ def _controller(policy, agent=0, **cfg_kw):
     link = _FakeLink()
     ctl = FlightController(cfg, policy, link)  # type: ignore[arg-type]
     ctl.placement = placement_for_home(47.4, 8.5, 400.0, (25.0, 25.0))
+    ctl.phase = Phase.TO_START  # connected, in offboard (tests of connecting set CONNECTING)
     return ctl, link
 
 
@@ -589,39 +570,40 @@ def test_uncommanded_mode_change_stops_commanding_and_exits_non_zero(policy):
 
 def test_recovery_after_a_failsafe_never_rearms_a_landed_vehicle(policy):
     """on_recovery resume: the vehicle landed and disarmed during the failsafe: left alone."""
-    from mav_sat.onboard.controller import reactions
-
     ctl, link = _controller(policy, on_recovery="resume")
     _at(ctl, link, 25.0, 25.0, 0.0, 99.0)
     link.state.armed = False
-    ctl.failsafe.state = FAILSAFE
-    ctl.phase = Phase.FAILSAFE
+    ctl.phase, ctl.link_lost = Phase.FAILSAFE, True
     link.heartbeat_age = lambda wall: (0.0, 0.0)
-    reactions.check_failsafe(ctl)  # heartbeat back: "resumed"
+    ctl.step()  # heartbeat back: "resumed"
     assert ctl.failsafe.events["resumed"] == 1
     assert "arm" not in link.commands and "takeoff" not in link.commands
     assert ctl.phase == Phase.DONE and ctl.exit_code == 4  # ExitCode.NO_VEHICLE: left to the failsafe
 
 
-@pytest.mark.parametrize("state", [HOLD, FAILSAFE])
+@pytest.mark.parametrize("state", [Phase.HOLD, Phase.FAILSAFE])
 def test_a_flight_that_ends_with_the_link_lost_exits_4(policy, state):
     """Stopped (a signal) while the autopilot's heartbeat is lost: ExitCode.NO_VEHICLE, not 0."""
     ctl, link = _controller(policy)
     assert ctl.exit_code == 0
-    ctl.failsafe.state = state
+    ctl.phase, ctl.link_lost = state, True
+    assert ctl.exit_code == 4
+    ctl.stop_requested = "SIGTERM"
+    link.heartbeat_age = lambda wall: (60.0, 60.0)  # still lost
+    for _ in range(3):
+        ctl.step()
+    if state == Phase.FAILSAFE:  # the autopilot flies its failsafe: the controller ends, exit 4
+        assert ctl.phase == Phase.DONE
     assert ctl.exit_code == 4
 
 
 def test_link_back_with_on_recovery_stay_exits_4(policy):
     """on_recovery stay: the link came back after the failsafe, the vehicle is left to it: exit 4."""
-    from mav_sat.onboard.controller import reactions
-
     ctl, link = _controller(policy, on_recovery="stay")
     _at(ctl, link, 25.0, 25.0, 10.0, 99.0)
-    ctl.failsafe.state = FAILSAFE
-    ctl.phase = Phase.FAILSAFE
+    ctl.phase, ctl.link_lost = Phase.FAILSAFE, True
     link.heartbeat_age = lambda wall: (0.0, 0.0)
-    reactions.check_failsafe(ctl)  # heartbeat back: "recovered_staying_safe"
+    ctl.step()  # heartbeat back: "recovered_staying_safe"
     assert ctl.phase == Phase.DONE and ctl.exit_code == 4
 
 
@@ -791,38 +773,52 @@ def _refusing_arm(link, refusals, retriable=True):
     return calls
 
 
-def test_arming_refused_for_a_while_is_asked_again_until_it_passes(policy):
-    from mav_sat.onboard.controller.connect import arm
+def _arm(ctl, bound_wall_s=30.0):
+    """The go on a connected vehicle on the ground: tick ARMING until it leaves (bounded in wall
+    time: the retries are ARM_RETRY_PERIOD_S of wall time apart)."""
+    import time
 
+    from mav_sat.onboard.controller import connect
+
+    ctl.phase = Phase.CONNECTING
+    ctl.go_by = "fly --arm"
+    connect.take_control(ctl.ctx)
+    assert ctl.phase == Phase.ARMING
+    deadline = time.monotonic() + bound_wall_s
+    while time.monotonic() < deadline:
+        if ctl.phase != Phase.ARMING:
+            return
+        ctl.step()
+    raise AssertionError("ARMING never ended")
+
+
+def test_arming_refused_for_a_while_is_asked_again_until_it_passes(policy):
     ctl, link = _controller(policy, arm_retry_s=10.0)
     _ready_to_arm(ctl, link)
     _refusing_arm(link, 2)
-    arm(ctl)
+    _arm(ctl)
     assert link.state.armed and link.commands.count("arm") == 3 and ctl.stats["arm_refusals"] == 2
+    assert ctl.phase == Phase.TAKING_OFF and link.commands[-1] == "takeoff"
 
 
 def test_arming_gives_up_when_the_bound_runs_out_or_the_refusal_is_final(policy):
-    from mav_sat.onboard.controller.connect import arm
     from mav_sat.onboard.link.base import CommandRefused
 
     ctl, link = _controller(policy, arm_retry_s=2.0)
     _ready_to_arm(ctl, link)
     _refusing_arm(link, 100)
     with pytest.raises(CommandRefused, match="still refused after 2 s .2 attempts"):
-        arm(ctl)
+        _arm(ctl)
     assert not link.state.armed and link.commands.count("arm") == 2
     ctl, link = _controller(policy, arm_retry_s=10.0)
     _ready_to_arm(ctl, link)
     _refusing_arm(link, 100, retriable=False)  # e.g. MAV_RESULT UNSUPPORTED: asking again cannot help
     with pytest.raises(CommandRefused, match="MAV_RESULT 1"):
-        arm(ctl)
+        _arm(ctl)
     assert link.commands.count("arm") == 1
 
 
 def test_a_signal_while_arming_is_retried_never_arms(policy):
-    from mav_sat.onboard.controller.connect import arm
-    from mav_sat.onboard.link.base import LinkStopped
-
     ctl, link = _controller(policy, arm_retry_s=30.0)
     _ready_to_arm(ctl, link)
     _refusing_arm(link, 1)
@@ -830,12 +826,13 @@ def test_a_signal_while_arming_is_retried_never_arms(policy):
 
     def poll(timeout_s):
         polls["n"] += 1
-        ctl.stop_requested = "SIGTERM"  # the signal comes in the wait before the next attempt
+        if "arm" in link.commands:
+            ctl.stop_requested = "SIGTERM"  # the signal comes in the wait before the next attempt
         return []
     link.poll = poll
-    with pytest.raises(LinkStopped, match="SIGTERM before arming"):
-        arm(ctl)
+    _arm(ctl)
     assert link.commands.count("arm") == 1 and not link.state.armed
+    assert ctl.phase == Phase.DONE and ctl.exit_code == 0 and ctl.summary()["armed_by"] == ""
 
 
 def test_a_signal_during_take_off_lands_where_it_is_without_a_setpoint(policy):
@@ -864,6 +861,7 @@ def test_a_signal_during_take_off_lands_where_it_is_without_a_setpoint(policy):
         link.commands.append("arm")
         s.armed = True
     link.arm = arm
+    ctl.phase = Phase.CONNECTING
     ctl.take_control()
     assert "land" in link.commands and link.sent_global == [], link.sent_global
     assert ctl.phase == Phase.DONE

@@ -2,14 +2,16 @@
 
 * ``config``: :class:`ControllerConfig`, every setting documented once (TOML + CLI);
 * ``lattice``: the controller's own lattice cell (late / short arrivals, resnaps);
-* ``failsafe``: the heartbeat-loss state machine (hold, RTL/LAND, recovery);
+* ``failsafe``: the rules of the heartbeat-loss failsafe (when lost, how long the hold);
 * ``decision``: features -> policy greedy legal action -> lattice setpoint -> geofence;
-* ``loop``: :class:`FlightController`, the decision loop on the autopilot's clock, built from
-  ``phase`` (the :class:`~mav_sat.onboard.controller.phase.Phase` enum), ``connect``
-  (connection, placement, take-off, offboard), ``pump`` (the I/O pump), ``setpoints`` (the
-  fenced, streamed setpoint), ``episode`` (the episode clock ``t_k = t0 + (k - 1) dt_s``),
-  ``protocol`` (announcements, scans, when and with what each decision is taken),
-  ``reactions`` (what the loop does on each failsafe event) and ``landing``.
+* ``loop``: :class:`FlightController`, which ticks the flight state machine: ``phase`` (the
+  :class:`~mav_sat.onboard.controller.phase.Phase` enum and the table of allowed transitions),
+  ``context`` (what the handlers work on, and the one ``transition()``), ``machine`` (one tick:
+  pump, the airborne checks, the phase's handler), and the handlers' modules: ``connect``
+  (connecting, the go, arming, take-off, the hand-over), ``reactions`` (the link check, HOLD,
+  FAILSAFE), ``landing`` (return and landing), ``protocol`` (announcements, scans, decisions);
+  with ``pump`` (the I/O pump), ``setpoints`` (the fenced, streamed setpoint) and ``episode``
+  (the episode clock ``t_k = t0 + (k - 1) dt_s``).
 
 Runs from the core install (numpy, pymavlink, filterpy, scipy); mavsdk only if chosen.
 """

@@ -1,17 +1,23 @@
 """Connection and taking control: from a link that is not yet open to a vehicle in offboard
 at the flight altitude, heading for the start cell -- when, and only when, the controller may.
 
-Sequence (:func:`connect_and_take_control`): connect (first HEARTBEAT), ask for the telemetry
-the controller needs, wait for a healthy vehicle with a home, open the ranging link, place the
-area on Earth (:func:`area_placement`), open the swarm link, then :func:`take_control` decides
-what the controller may do (below). With the go: arm (ArduCopter: GUIDED first, the link does
-it), take off, wait (bounded by ``takeoff_timeout_s``) for this agent's altitude layer, enter
-offboard (PX4 OFFBOARD / ArduPilot GUIDED) at the current position, send the start cell. A
-signal (SIGTERM) ends every wait: while connecting (and while arming is retried) the link
-raises :class:`~mav_sat.onboard.link.base.LinkStopped`; a signal that comes while the
-autopilot arms is not followed by a take-off (the vehicle is disarmed on the ground); during
-the take-off the controller lands where it is (the climb is vertical above home; a flight
-"home" at the flight altitude would finish the climb).
+The handlers of the phases CONNECTING, WAIT_GO, ARMING, TAKING_OFF and WAIT_HANDOVER of the
+flight state machine (``controller.phase``), each one tick over the
+:class:`~mav_sat.onboard.controller.context.FlightContext` (the I/O was pumped by the tick).
+
+CONNECTING (:func:`connecting`): connect (the link's bounded wait for the first HEARTBEAT), ask
+for the telemetry the controller needs, then tick by tick wait (bounded by ``healthy_timeout_s``)
+for a healthy vehicle with a home, open the ranging link, place the area on Earth
+(:func:`area_placement`), open the swarm link, then :func:`take_control` decides what the
+controller may do (below). With the go, ARMING: arm (ArduCopter: GUIDED first, the link does
+it), then TAKING_OFF: take off, wait (bounded by ``takeoff_timeout_s``) for this agent's altitude
+layer, enter offboard (PX4 OFFBOARD / ArduPilot GUIDED) at the current position, send the start
+cell (TO_START). A signal (SIGTERM) ends every wait: while connecting (the link raises
+:class:`~mav_sat.onboard.link.base.LinkStopped` in its own wait) and while arming is retried
+nothing is armed; a signal that comes while the autopilot arms is not followed by a take-off
+(the vehicle is disarmed on the ground); during the take-off the controller lands where it is
+(the climb is vertical above home; a flight "home" at the flight altitude would finish the
+climb).
 
 Authority (decided in :func:`take_control`, one place):
 
@@ -65,21 +71,23 @@ from mav_sat.onboard.controller import preflight
 from mav_sat.onboard.controller.modewatch import OFFBOARD, TAKEOFF
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin, earth_radii_m
-from mav_sat.onboard.link.base import CommandRefused, LinkError, LinkStopped, VehicleState
+from mav_sat.onboard.link.base import CommandRefused, LinkError, VehicleState
 from mav_sat.onboard.swarm import SwarmLink
 
 if TYPE_CHECKING:
-    from mav_sat.onboard.controller.loop import FlightController
+    from mav_sat.onboard.controller.context import FlightContext
 
 log = logging.getLogger(__name__)
 
-__all__ = ["arm", "area_placement", "connect_and_take_control", "handed_over", "home_of", "parse_origin",
-           "placement_for_home", "take_control", "wait_for_go", "wait_for_operator", "wait_tick"]
+__all__ = ["area_placement", "arming", "connecting", "handed_over", "home_of", "parse_origin", "placement_for_home",
+           "take_control", "taking_off", "wait_go", "wait_handover"]
 
 #: Reached the flight altitude when within this (m).
 TAKEOFF_ALT_TOL_M = 0.5
 #: Ask again this often while the autopilot refuses to arm (wall s).
 ARM_RETRY_PERIOD_S = 1.5
+#: While connecting, ask for the telemetry again this often until it comes (wall s).
+TELEMETRY_REQUEST_PERIOD_S = 2.0
 
 
 def parse_origin(text: str) -> GeodeticOrigin:
@@ -127,214 +135,243 @@ def area_placement(area_origin: str, home: tuple[float, float, float],
     return placement_for_home(home[0], home[1], home[2], start_m)
 
 
-def connect_and_take_control(ctl: FlightController) -> None:
-    """Connect, wait for a healthy vehicle, place the area, open the swarm, take control."""
-    cfg = ctl.cfg
-    log.info("vehicle %d: connecting to the autopilot on %s", cfg.sysid, cfg.autopilot_url)
-    ctl.link.connect(cfg.connect_timeout_s)
-    log.info("vehicle %d: autopilot system %d (%s) on %s", cfg.sysid, ctl.link.state.sysid,
-             ctl.link.state.flavour, cfg.autopilot_url)
-    ctl.link.request_telemetry()
-    ctl.link.wait_healthy(cfg.healthy_timeout_s)
-    if ctl.ranging_link is not None:
-        ctl.ranging_link.open()  # type: ignore[attr-defined]
-    ctl.placement = area_placement(cfg.area_origin, home_of(ctl.link.state), ctl.start)
-    s = ctl.link.state
+def connecting(ctx: FlightContext) -> None:
+    """CONNECTING, one tick: first the link's connect (its own bounded wait for the first
+    HEARTBEAT) and the telemetry request; then, each tick, the telemetry the controller needs
+    (asked again every ``TELEMETRY_REQUEST_PERIOD_S``, bounded by ``healthy_timeout_s``); once
+    it is in, the ranging link, the area placement, the swarm, and :func:`take_control`.
+
+    Raises:
+        LinkError: no HEARTBEAT or no healthy vehicle within the bounds (names what never came).
+    """
+    cfg, d = ctx.cfg, ctx.data
+    if ctx.stop_requested:
+        log.warning("vehicle %d: %s while connecting", cfg.sysid, ctx.stop_requested)
+        ctx.finish(f"{ctx.stop_requested} while connecting: nothing armed")
+        return
+    wall = time.monotonic()
+    if not d.healthy:
+        log.info("vehicle %d: connecting to the autopilot on %s", cfg.sysid, cfg.autopilot_url)
+        ctx.link.connect(cfg.connect_timeout_s)
+        log.info("vehicle %d: autopilot system %d (%s) on %s", cfg.sysid, ctx.link.state.sysid,
+                 ctx.link.state.flavour, cfg.autopilot_url)
+        d.healthy = True
+        d.deadline_wall_s = wall + cfg.healthy_timeout_s
+        return
+    missing = ctx.link.missing_telemetry()
+    if missing:
+        if wall >= d.deadline_wall_s:
+            raise LinkError(f"vehicle {ctx.link.state.sysid} on {cfg.autopilot_url} not healthy within "
+                            f"{cfg.healthy_timeout_s} s: no {', '.join(missing)}; does the autopilot stream "
+                            "telemetry (ArduPilot: stream rates / SET_MESSAGE_INTERVAL)?")
+        if wall >= d.next_request_wall_s:
+            ctx.link.request_telemetry()
+            d.next_request_wall_s = wall + TELEMETRY_REQUEST_PERIOD_S
+        return
+    if ctx.ranging_link is not None:
+        ctx.ranging_link.open()  # type: ignore[attr-defined]
+    ctx.placement = area_placement(cfg.area_origin, home_of(ctx.link.state), ctx.start)
+    s = ctx.link.state
     if s.ekf_origin is not None or s.home_local_ned is not None:
         log.info("vehicle %d: EKF origin %s, home at %s from it (local NED, m): setpoints are geodetic",
                  cfg.sysid, s.ekf_origin, s.home_local_ned)
-    log.info("area placement: origin %s, home at %s (area frame)", ctl.placement.origin,
-             ctl.placement.home_area_m)
+    log.info("area placement: origin %s, home at %s (area frame)", ctx.placement.origin,
+             ctx.placement.home_area_m)
     if cfg.swarm_url is not None:
-        ctl.swarm = SwarmLink(cfg.swarm_url, cfg.sysid, ctl.peers, ctl.placement, ctl.signing_key)
-    take_control(ctl)
+        ctx.swarm = SwarmLink(cfg.swarm_url, cfg.sysid, ctx.peers, ctx.placement, ctx.signing_key)
+    take_control(ctx)
 
 
-def arm(ctl: FlightController) -> None:
-    """Arm, asking again while the autopilot refuses for a while (see the module docstring).
-
-    The pre-flight checks (``controller.preflight``) run first: a refusal never arms.
-
-    Raises:
-        PreflightRefused: a pre-flight check refused (exit 5).
-        LinkStopped: a signal came before the vehicle was armed.
-        CommandRefused: a refusal that will not pass, or ``arm_retry_s`` ran out.
-    """
-    preflight.run_checks(ctl)
-    cfg = ctl.cfg
-    deadline = time.monotonic() + cfg.arm_retry_s
-    tries = 0
-    while True:
-        if ctl.stop_requested:
-            raise LinkStopped(f"{ctl.stop_requested} before arming")
-        tries += 1
-        try:
-            ctl.link.arm()
-            if tries > 1:
-                log.info("vehicle %d: armed at attempt %d", cfg.sysid, tries)
-            return
-        except CommandRefused as exc:
-            left = deadline - time.monotonic()
-            if not exc.retriable or left < ARM_RETRY_PERIOD_S:
-                if exc.retriable:
-                    raise CommandRefused(
-                        f"vehicle {cfg.sysid}: arming still refused after {cfg.arm_retry_s:.0f} s ({tries} attempts, "
-                        f"last: {exc}); check the autopilot's pre-flight / pre-arm messages (STATUSTEXT, e.g. "
-                        "in a ground station)", exc.what, exc.result, False) from exc
-                raise
-            if tries == 1:
-                log.warning("vehicle %d: %s; asking again every %.1f s for up to %.0f s (autopilots refuse "
-                            "for a while after boot or a landing)", cfg.sysid, exc, ARM_RETRY_PERIOD_S,
-                            cfg.arm_retry_s)
-            ctl.stats["arm_refusals"] += 1
-        wait_until = time.monotonic() + ARM_RETRY_PERIOD_S
-        while time.monotonic() < wait_until and not ctl.stop_requested:
-            ctl.pump(0.05)
-
-
-def take_control(ctl: FlightController, rearm: bool = True) -> None:
+def take_control(ctx: FlightContext, rearm: bool = True) -> None:
     """Decide what the controller may do with the vehicle as it finds it (see "Authority" in the
-    module docstring), then do it: continue an airborne vehicle in OFFBOARD / GUIDED; wait for the
-    operator (phase WAIT_HANDOVER) with one airborne in any other mode; wait for the go (phase
-    WAIT_GO) with one on the ground and no go yet; with the go, arm, take off, enter offboard at
-    the current position and head for the start cell.
+    module docstring): continue an airborne vehicle in OFFBOARD / GUIDED (TO_START); wait for the
+    operator (WAIT_HANDOVER) with one airborne in any other mode; wait for the go (WAIT_GO) with
+    one on the ground and no go yet; with the go, ARMING. Returns at once (one transition).
 
     ``rearm`` False (after a failsafe) never arms: a vehicle on the ground raises LinkError.
-    Raises LinkError when an autopilot refuses; returns early (phase RETURNING, then DONE) on a
-    signal during take-off, and as soon as someone else changes the mode.
     """
-    cfg, s = ctl.cfg, ctl.link.state
-    alt = cfg.flight_altitude_m
+    cfg, s = ctx.cfg, ctx.link.state
     if s.armed and s.in_air():
         if s.offboard_active():
-            handed_over(ctl)
+            handed_over(ctx)
         else:
-            wait_for_operator(ctl)
+            wait_for_operator(ctx)
         return
     if not rearm:
         raise LinkError(f"vehicle {cfg.sysid} is not armed and airborne (armed {s.armed}, mode {s.mode}): "
                         "it is not taken off again after a failsafe")
-    if not ctl.go_by:
-        wait_for_go(ctl)
+    if not ctx.go_by:
+        wait_for_go(ctx)
         return
-    arm(ctl)
-    ctl.armed_by = ctl.go_by
-    if ctl.stop_requested:  # a signal while the autopilot was arming: no take-off
+    preflight.run_checks(ctx)
+    ctx.transition(Phase.ARMING, f"the go ({ctx.go_by})")
+    ctx.data.deadline_wall_s = time.monotonic() + cfg.arm_retry_s
+
+
+def arming(ctx: FlightContext) -> None:
+    """ARMING, one tick: ask the autopilot to arm when the next attempt is due (see "Arming" in the
+    module docstring); armed, take off (TAKING_OFF); a signal before it armed ends the flight with
+    nothing armed, one while it armed disarms on the ground.
+
+    Raises:
+        CommandRefused: a refusal that will not pass, or ``arm_retry_s`` ran out.
+    """
+    cfg, d = ctx.cfg, ctx.data
+    if ctx.stop_requested:
+        log.warning("vehicle %d: %s before arming", cfg.sysid, ctx.stop_requested)
+        ctx.finish(f"{ctx.stop_requested} before arming: nothing armed")
+        return
+    if time.monotonic() < d.next_wall_s:
+        return
+    d.tries += 1
+    try:
+        ctx.link.arm()
+    except CommandRefused as exc:
+        left = d.deadline_wall_s - time.monotonic()
+        if not exc.retriable or left < ARM_RETRY_PERIOD_S:
+            if exc.retriable:
+                raise CommandRefused(
+                    f"vehicle {cfg.sysid}: arming still refused after {cfg.arm_retry_s:.0f} s ({d.tries} attempts, "
+                    f"last: {exc}); check the autopilot's pre-flight / pre-arm messages (STATUSTEXT, e.g. "
+                    "in a ground station)", exc.what, exc.result, False) from exc
+            raise
+        if d.tries == 1:
+            log.warning("vehicle %d: %s; asking again every %.1f s for up to %.0f s (autopilots refuse "
+                        "for a while after boot or a landing)", cfg.sysid, exc, ARM_RETRY_PERIOD_S, cfg.arm_retry_s)
+        ctx.stats["arm_refusals"] += 1
+        d.next_wall_s = time.monotonic() + ARM_RETRY_PERIOD_S
+        return
+    if d.tries > 1:
+        log.info("vehicle %d: armed at attempt %d", cfg.sysid, d.tries)
+    ctx.armed_by = ctx.go_by
+    if ctx.stop_requested:  # a signal while the autopilot was arming: no take-off
         log.warning("vehicle %d: %s while arming: disarming on the ground, no take-off", cfg.sysid,
-                    ctl.stop_requested)
-        ctl.link.disarm()
-        ctl.phase = Phase.DONE
+                    ctx.stop_requested)
+        ctx.link.disarm()
+        ctx.finish(f"{ctx.stop_requested} while arming: disarmed on the ground")
         return
-    ctl.link.takeoff(alt)
-    ctl.modes.expect(ctl.link.flavour, TAKEOFF, time.monotonic())
-    deadline = time.monotonic() + cfg.takeoff_timeout_s
-    while True:
-        ctl.pump(0.02)
-        if ctl.stop_requested:
-            log.warning("vehicle %d: %s during take-off: landing where it is", cfg.sysid, ctl.stop_requested)
-            ctl.return_and_land(go_home=False)
-            return
-        if ctl.check_mode():
-            return
-        here = ctl.own_area()
-        if here is not None and abs(here[2] - alt) < TAKEOFF_ALT_TOL_M:
-            break
-        if time.monotonic() >= deadline:
+    ctx.link.takeoff(cfg.flight_altitude_m)
+    ctx.modes.expect(ctx.link.flavour, TAKEOFF, time.monotonic())
+    ctx.transition(Phase.TAKING_OFF, f"armed ({ctx.armed_by})")
+    ctx.data.deadline_wall_s = time.monotonic() + cfg.takeoff_timeout_s
+
+
+def taking_off(ctx: FlightContext) -> None:
+    """TAKING_OFF, one tick (a signal is the airborne checks': land where it is): at the layer,
+    enter offboard at the current position and head for the start cell (TO_START).
+
+    Raises:
+        LinkError: the layer not reached within ``takeoff_timeout_s``.
+    """
+    cfg = ctx.cfg
+    alt = cfg.flight_altitude_m
+    here = ctx.own_area()
+    if here is None or abs(here[2] - alt) >= TAKEOFF_ALT_TOL_M:
+        if time.monotonic() >= ctx.data.deadline_wall_s:
             raise LinkError(f"vehicle {cfg.sysid} did not reach {alt} m within {cfg.takeoff_timeout_s:.0f} s")
-    here = ctl.own_area()
-    x, y = (here[0], here[1]) if here is not None else ctl.start
-    c = ctl.decider.fence_point(x, y)
-    ctl.setpoints.enabled = True
-    ctl.link.start_offboard_global(*ctl.setpoints.to_global(c.x_m, c.y_m), c.altitude_m)
-    ctl.modes.expect(ctl.link.flavour, OFFBOARD, time.monotonic())
-    ctl.setpoints.set(ctl.start[0], ctl.start[1])
-    ctl.phase = Phase.TO_START
+        return
+    c = ctx.decider.fence_point(here[0], here[1])
+    ctx.setpoints.enabled = True
+    ctx.link.start_offboard_global(*ctx.setpoints.to_global(c.x_m, c.y_m), c.altitude_m)
+    ctx.modes.expect(ctx.link.flavour, OFFBOARD, time.monotonic())
+    ctx.setpoints.set(ctx.start[0], ctx.start[1])
+    ctx.transition(Phase.TO_START, f"at {alt:g} m, in offboard")
     log.info("vehicle %d in offboard at %.1f m, flying to the start cell", cfg.sysid, alt)
-    replay_pending_start(ctl)
+    replay_pending_start(ctx)
 
 
-def wait_for_go(ctl: FlightController) -> None:
-    """Phase WAIT_GO: on the ground, connected, nothing armed; said once. The pre-flight checks run
+def wait_for_go(ctx: FlightContext) -> None:
+    """Into WAIT_GO: on the ground, connected, nothing armed; said once. The pre-flight checks run
     first, so that the operator learns of a refusal before giving the go (they run again at the go)."""
-    preflight.run_checks(ctl)
-    how = "mav-sat start --arm, or fly --arm" if ctl.swarm is not None else \
+    preflight.run_checks(ctx)
+    how = "mav-sat start --arm, or fly --arm" if ctx.swarm is not None else \
         "fly --arm: there is no swarm link for a team command"
-    log.info("vehicle %d: waiting for the go (%s)", ctl.cfg.sysid, how)
-    ctl.phase = Phase.WAIT_GO
-    ctl.wait_since_wall_s = time.monotonic()
+    log.info("vehicle %d: waiting for the go (%s)", ctx.cfg.sysid, how)
+    ctx.transition(Phase.WAIT_GO, "on the ground, no go")
+    ctx.start_waiting()
 
 
-def wait_for_operator(ctl: FlightController) -> None:
-    """Phase WAIT_HANDOVER: airborne in a mode the controller did not command (a pilot's, the
+def wait_for_operator(ctx: FlightContext) -> None:
+    """Into WAIT_HANDOVER: airborne in a mode the controller did not command (a pilot's, the
     autopilot's failsafe, or left from before a restart); no mode is commanded, said once."""
-    s = ctl.link.state
-    want = "GUIDED" if ctl.link.flavour == "ardupilot" else "OFFBOARD"
-    log.warning("vehicle %d is airborne in %s: waiting for the operator to switch it to %s", ctl.cfg.sysid,
+    s = ctx.link.state
+    want = "GUIDED" if ctx.link.flavour == "ardupilot" else "OFFBOARD"
+    log.warning("vehicle %d is airborne in %s: waiting for the operator to switch it to %s", ctx.cfg.sysid,
                 s.mode, want)
-    if ctl.recorder is not None:
-        ctl.recorder.log_event("failsafe", f"airborne in {s.mode}: waiting for {want}", t_s=None,
-                               agent_id=ctl.cfg.agent)
-    ctl.modes.stop()
-    ctl.setpoints.enabled = True  # only the hold at the current position goes out (ignored outside OFFBOARD)
-    ctl.phase = Phase.WAIT_HANDOVER
-    ctl.wait_since_wall_s = time.monotonic()
+    if ctx.recorder is not None:
+        ctx.recorder.log_event("failsafe", f"airborne in {s.mode}: waiting for {want}", t_s=None,
+                               agent_id=ctx.cfg.agent)
+    ctx.modes.stop()
+    ctx.setpoints.enabled = True  # only the hold at the current position goes out (ignored outside OFFBOARD)
+    ctx.transition(Phase.WAIT_HANDOVER, f"airborne in {s.mode}, not ours")
+    ctx.start_waiting()
 
 
-def handed_over(ctl: FlightController) -> None:
+def handed_over(ctx: FlightContext) -> None:
     """An airborne vehicle in OFFBOARD / GUIDED: the operator's hand-over. Continue from where it
     is to the start cell; no mode is commanded (it is in the one we fly in)."""
-    s = ctl.link.state
-    log.info("vehicle %d: airborne in %s: handed over by the operator, flying to the start cell", ctl.cfg.sysid,
+    s = ctx.link.state
+    log.info("vehicle %d: airborne in %s: handed over by the operator, flying to the start cell", ctx.cfg.sysid,
              s.mode)
-    ctl.stats["handovers"] += 1
-    ctl.setpoints.enabled = True
-    ctl.modes.expect(ctl.link.flavour, OFFBOARD, time.monotonic())
-    ctl.setpoints.set(ctl.start[0], ctl.start[1])
-    ctl.phase = Phase.TO_START
-    replay_pending_start(ctl)
+    ctx.stats["handovers"] += 1
+    ctx.setpoints.enabled = True
+    ctx.modes.expect(ctx.link.flavour, OFFBOARD, time.monotonic())
+    ctx.setpoints.set(ctx.start[0], ctx.start[1])
+    ctx.transition(Phase.TO_START, f"handed over in {s.mode}")
+    replay_pending_start(ctx)
 
 
-def replay_pending_start(ctl: FlightController) -> None:
+def replay_pending_start(ctx: FlightContext) -> None:
     """The last START team command heard while waiting (its copies may stop before the vehicle is
     up), acted on now: a running episode is rejoined, a coming one started from the start cell."""
-    cmd, ctl.pending_start = ctl.pending_start, None
+    cmd, ctx.pending_start = ctx.pending_start, None
     if cmd is not None:
         from mav_sat.onboard.controller.protocol import on_team_command
 
-        on_team_command(ctl, cmd)
+        on_team_command(ctx, cmd)
 
 
-def wait_tick(ctl: FlightController) -> None:
-    """One tick of WAIT_GO or WAIT_HANDOVER (the I/O was pumped by the caller): a signal ends it
-    (nothing armed, nothing commanded); a go leads to the arming; a hand-over to the start cell;
-    while waiting for the operator the hold at the current position streams (PX4 refuses a switch
-    to OFFBOARD without a setpoint stream above 2 Hz; outside OFFBOARD / GUIDED both ignore it, see
-    :meth:`~mav_sat.onboard.controller.setpoints.SetpointStream.hold_here`)."""
-    s = ctl.link.state
-    waited = time.monotonic() - ctl.wait_since_wall_s
-    key = "waited_for_go_s" if ctl.phase == Phase.WAIT_GO else "waited_for_operator_s"
-    if ctl.stop_requested:
-        log.info("vehicle %d: %s while waiting (%.0f s): nothing armed or commanded", ctl.cfg.sysid,
-                 ctl.stop_requested, waited)
-        ctl.waited_s[key] += waited
-        ctl.phase = Phase.DONE
+def _signal_while_waiting(ctx: FlightContext) -> bool:
+    if not ctx.stop_requested:
+        return False
+    waited = ctx.stop_waiting()
+    log.info("vehicle %d: %s while waiting (%.0f s): nothing armed or commanded", ctx.cfg.sysid,
+             ctx.stop_requested, waited)
+    ctx.finish(f"{ctx.stop_requested} while waiting")
+    return True
+
+
+def wait_go(ctx: FlightContext) -> None:
+    """WAIT_GO, one tick: a signal ends it (nothing armed, nothing commanded); the go leads to the
+    arming; a vehicle someone else took off meanwhile is judged as at the start."""
+    s = ctx.link.state
+    if _signal_while_waiting(ctx):
         return
-    if ctl.phase == Phase.WAIT_GO:
-        if ctl.go_by or (s.armed and s.in_air()):  # the go, or someone else took off meanwhile
-            ctl.waited_s[key] += waited
-            if ctl.go_by:
-                log.info("vehicle %d: the go (%s) after %.1f s", ctl.cfg.sysid, ctl.go_by, waited)
-            take_control(ctl)
+    if ctx.go_by or (s.armed and s.in_air()):  # the go, or someone else took off meanwhile
+        waited = ctx.stop_waiting()
+        if ctx.go_by:
+            log.info("vehicle %d: the go (%s) after %.1f s", ctx.cfg.sysid, ctx.go_by, waited)
+        take_control(ctx)
+
+
+def wait_handover(ctx: FlightContext) -> None:
+    """WAIT_HANDOVER, one tick: a signal ends it; landed or disarmed under someone else, DONE (exit
+    3); the operator's OFFBOARD / GUIDED continues to the start cell; meanwhile the hold at the
+    current position streams (PX4 refuses a switch to OFFBOARD without a setpoint stream above
+    2 Hz; outside OFFBOARD / GUIDED both ignore it, see
+    :meth:`~mav_sat.onboard.controller.setpoints.SetpointStream.hold_here`)."""
+    s = ctx.link.state
+    if _signal_while_waiting(ctx):
         return
     if not (s.armed and s.in_air()):
-        ctl.waited_s[key] += waited
-        ctl.setpoints.enabled = False
+        ctx.stop_waiting()
+        ctx.setpoints.enabled = False
         log.warning("vehicle %d: landed or disarmed (mode %s) while it belonged to someone else: left on the "
-                    "ground, never re-armed", ctl.cfg.sysid, s.mode)
-        ctl.end_with(f"landed in {s.mode} under someone else")
+                    "ground, never re-armed", ctx.cfg.sysid, s.mode)
+        ctx.end_with(f"landed in {s.mode} under someone else")
         return
     if s.offboard_active():
-        ctl.waited_s[key] += waited
-        handed_over(ctl)
+        ctx.stop_waiting()
+        handed_over(ctx)
         return
-    ctl.setpoints.hold_here(ctl.io.ap_now())
+    ctx.setpoints.hold_here(ctx.io.ap_now())

@@ -1,17 +1,20 @@
-"""Failsafe state machine for a lost autopilot link (pure logic, no I/O).
+"""The rules of the heartbeat-loss failsafe (pure logic, no I/O, no state of its own).
 
-States and transitions (``update`` is called every loop iteration)::
+The states are phases of the one flight state machine (``controller.phase``: HOLD, FAILSAFE;
+``controller.reactions`` acts)::
 
-    OK ──heartbeat lost──▶ HOLD ──failsafe_delay_s──▶ FAILSAFE (command RTL or LAND)
-     ▲                      │                           │
-     └──── link back ───────┘                           ├─ link back, on_recovery=resume ─▶ OK (re-take)
-                                                        └─ link back, on_recovery=stay ───▶ stays FAILSAFE
+    airborne ──heartbeat lost──▶ HOLD ──failsafe_delay_s──▶ FAILSAFE (command RTL or LAND)
+     ▲                             │                           │
+     └──── link back ──────────────┘                           ├─ link back, on_recovery=resume ─▶ (re-take rule)
+                                                               └─ link back, on_recovery=stay ───▶ DONE
 
-"Lost": no HEARTBEAT for ``timeout_s`` of autopilot time (or, when the autopilot sends
-nothing at all, of wall time) *and* for ``timeout_wall_s`` of wall time, so a sped-up sitl
-and a real vehicle are judged alike and packet loss does not trip it. The hold lasts
-``delay_s`` in autopilot time or wall time, whichever elapses first: bounded in real time.
-Every transition is returned as an event name and counted.
+"Lost" (:meth:`Failsafe.lost`): no HEARTBEAT for ``timeout_s`` of autopilot time (or, when the
+autopilot sends nothing at all, of wall time) *and* for ``timeout_wall_s`` of wall time, so a
+sped-up sitl and a real vehicle are judged alike and packet loss does not trip it. The hold
+lasts ``delay_s`` in autopilot time or wall time, whichever elapses first
+(:meth:`Failsafe.hold_over`): bounded in real time. Every event is counted in ``events``
+(``heartbeat_lost``, ``link_recovered``, ``failsafe_rtl`` / ``failsafe_land``, ``resumed``,
+``recovered_staying_safe``).
 """
 
 from __future__ import annotations
@@ -19,9 +22,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
-__all__ = ["Failsafe", "OK", "HOLD", "FAILSAFE"]
-
-OK, HOLD, FAILSAFE = "ok", "hold", "failsafe"
+__all__ = ["Failsafe"]
 
 
 @dataclass
@@ -32,8 +33,7 @@ class Failsafe:
         delay_s: hold this long before the failsafe (s).
         action: ``"rtl"`` or ``"land"``.
         on_recovery: ``"resume"`` or ``"stay"``.
-        state: current state.
-        events: transitions so far, by name.
+        events: events so far, by name.
     """
 
     timeout_s: float = 5.0
@@ -41,10 +41,7 @@ class Failsafe:
     delay_s: float = 3.0
     action: str = "rtl"
     on_recovery: str = "resume"
-    state: str = OK
     events: Counter[str] = field(default_factory=Counter)
-    _since_ap: float = 0.0
-    _since_wall: float = 0.0
 
     def lost(self, hb_ap_age_s: float, hb_wall_age_s: float, rx_wall_age_s: float) -> bool:
         """Whether the link counts as lost (see module docstring)."""
@@ -54,24 +51,11 @@ class Failsafe:
         return hb_ap_age_s > self.timeout_s or (rx_wall_age_s > self.timeout_wall_s
                                                  and hb_wall_age_s > self.timeout_s)
 
-    def update(self, hb_ap_age_s: float, hb_wall_age_s: float, rx_wall_age_s: float,
-               ap_now_s: float, wall_now_s: float) -> str:
-        """Advance; returns the event of this call ("" when nothing changed)."""
-        lost = self.lost(hb_ap_age_s, hb_wall_age_s, rx_wall_age_s)
-        event = ""
-        if self.state == OK and lost:
-            self.state, event = HOLD, "heartbeat_lost"
-            self._since_ap, self._since_wall = ap_now_s, wall_now_s
-        elif self.state == HOLD:
-            if not lost:
-                self.state, event = OK, "link_recovered"
-            elif ap_now_s - self._since_ap >= self.delay_s or wall_now_s - self._since_wall >= self.delay_s:
-                self.state, event = FAILSAFE, f"failsafe_{self.action}"
-        elif self.state == FAILSAFE and not lost:
-            if self.on_recovery == "resume":
-                self.state, event = OK, "resumed"
-            elif not self.events["recovered_staying_safe"]:
-                event = "recovered_staying_safe"
-        if event:
-            self.events[event] += 1
-        return event
+    def hold_over(self, since_ap_s: float, since_wall_s: float, ap_now_s: float, wall_now_s: float) -> bool:
+        """A hold that began at ``since_*`` has lasted ``delay_s`` (autopilot or wall time)."""
+        return ap_now_s - since_ap_s >= self.delay_s or wall_now_s - since_wall_s >= self.delay_s
+
+    @property
+    def event(self) -> str:
+        """The failsafe's own event name: ``failsafe_rtl`` or ``failsafe_land``."""
+        return f"failsafe_{self.action}"

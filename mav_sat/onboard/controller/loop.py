@@ -9,16 +9,20 @@ every episode the sitl (or a mission) announces, decide at each step on the auto
 (``controller.protocol``, times from ``controller.episode``); at the end (all done, ``steps``
 reached, or a signal) return home and land (``controller.landing``).
 
-The parts, each its own module:
+The flight is one explicit state machine, ticked by :meth:`FlightController.step`; its parts,
+each its own module:
 
-* ``phase``: :class:`~mav_sat.onboard.controller.phase.Phase`, what the loop is doing;
-* ``connect``: connection, area placement, arming, take-off, offboard (take control);
+* ``phase``: :class:`~mav_sat.onboard.controller.phase.Phase` and the table of allowed transitions;
+* ``context``: :class:`~mav_sat.onboard.controller.context.FlightContext`, what the handlers work
+  on (links, setpoint stream, clocks, peers, tracker, counters) and the one ``transition()``;
+* ``machine``: the tick (pump once, the same checks in every airborne phase, the phase's handler);
+* ``connect``: CONNECTING, WAIT_GO, ARMING, TAKING_OFF, WAIT_HANDOVER (who may take control);
 * ``pump``: the I/O pump (wait for traffic on every link, read it all) and telemetry re-requests;
 * ``setpoints``: fence, frame conversion and the streamed setpoint (the only way one goes out);
 * ``episode``: the episode clock, ``t_k = t0 + (k - 1) dt_s``;
 * ``protocol``: announcements, scans, and when and with what each decision is taken;
-* ``reactions``: what the loop does on each failsafe event (``controller.failsafe`` decides);
-* ``landing``: back home, land, wait for the touchdown;
+* ``reactions``: the link check, HOLD and FAILSAFE (``controller.failsafe`` has the rules);
+* ``landing``: RETURNING and LANDING;
 * ``modewatch``: a flight mode the controller did not command ends its commanding.
 
 Safety: the controller stops commanding (and exits non-zero) when the mode changes without
@@ -26,13 +30,14 @@ its command or when it leaves the vehicle to a failsafe; any exception in the lo
 RTL or LAND (``failsafe``) before it propagates; a signal ends every wait (connect, take-off,
 return) and the vehicle is landed if it flies.
 
-This module holds the controller's state and one loop iteration (:meth:`FlightController.step`).
+This module builds the parts and the context, runs the machine (:meth:`FlightController.run`),
+commands RTL or LAND on an exception, and writes the summary.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import math
 import time
 from collections import Counter
 from typing import Any
@@ -40,23 +45,22 @@ from typing import Any
 import numpy as np
 
 from mav_sat.errors import ExitCode
-from mav_sat.onboard.controller import connect, landing, protocol, reactions
+from mav_sat.onboard.controller import connect, landing, machine, protocol
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.controller.connect import parse_origin, placement_for_home
+from mav_sat.onboard.controller.context import AT_START_TOL_M, FlightContext
 from mav_sat.onboard.controller.decision import DecisionMaker
 from mav_sat.onboard.controller.episode import EpisodeClock
-from mav_sat.onboard.controller.failsafe import FAILSAFE, OK, Failsafe
+from mav_sat.onboard.controller.failsafe import Failsafe
 from mav_sat.onboard.controller.lattice import LatticeCell
-from mav_sat.onboard.controller.modewatch import LAND, RTL, ModeWatch, expected_modes
-from mav_sat.onboard.controller.phase import Phase
-from mav_sat.onboard.controller.protocol import PEER_POINT_COV, Detection
+from mav_sat.onboard.controller.modewatch import LAND, RTL, expected_modes
+from mav_sat.onboard.controller.phase import COMMANDING, Phase
+from mav_sat.onboard.controller.protocol import PEER_POINT_COV
 from mav_sat.onboard.controller.pump import IoPump
 from mav_sat.onboard.controller.setpoints import SetpointStream
-from mav_sat.onboard.frames import AreaPlacement
 from mav_sat.onboard.geofence import Geofence
-from mav_sat.onboard.link.base import LinkStopped, Scan, VehicleLink
-from mav_sat.onboard.start import TeamCommand
-from mav_sat.onboard.swarm import PeerTable, SwarmLink
+from mav_sat.onboard.link.base import Scan, VehicleLink
+from mav_sat.onboard.swarm import PeerTable
 from mav_sat.onboard.tracker import Tracker, TrackerConfig
 from mav_sat.policy import Policy
 
@@ -64,10 +68,8 @@ log = logging.getLogger(__name__)
 
 # PEER_POINT_COV, parse_origin and placement_for_home live in their parts; named here for
 # the callers that import them from the loop (tools/bench_latency.py, tests).
-__all__ = ["FlightController", "PEER_POINT_COV", "Phase", "parse_origin", "placement_for_home"]
+__all__ = ["AT_START_TOL_M", "FlightController", "PEER_POINT_COV", "Phase", "parse_origin", "placement_for_home"]
 
-#: At the start cell when within this horizontally and in altitude (m).
-AT_START_TOL_M = 0.3
 #: The emergency RTL / LAND on an exception is sent again this often (wall s) until confirmed ...
 EMERGENCY_REPEAT_S = 1.0
 #: ... for at most this long (wall s).
@@ -77,10 +79,17 @@ MAV_RESULT_ACCEPTED = 0
 #: A pause of the loop this long (wall s) while commanding is logged: no setpoint went out in it,
 #: and PX4 leaves offboard after COM_OF_LOSS_T (1 s by default) without one.
 LOOP_PAUSE_WARN_S = 0.5
+#: The phases :meth:`FlightController.take_control` and ``return_and_land`` tick through.
+_PASSING = (Phase.ARMING, Phase.TAKING_OFF, Phase.RETURNING, Phase.LANDING)
+#: The context's attributes, read and written through the controller (its callers' names).
+_CTX_NAMES = frozenset(f.name for f in dataclasses.fields(FlightContext)) | {"placement", "swarm"}
 
 
 class FlightController:
-    """The controller of one vehicle.
+    """The controller of one vehicle: builds the parts and their
+    :class:`~mav_sat.onboard.controller.context.FlightContext` (``ctx``) and ticks the flight
+    state machine (``controller.machine``) until DONE. The context's attributes read as the
+    controller's (``ctl.phase``, ``ctl.stats``, ``ctl.tracker``, ...).
 
     Args:
         cfg: configuration.
@@ -94,168 +103,116 @@ class FlightController:
     def __init__(self, cfg: ControllerConfig, policy: Policy, link: VehicleLink,
                  ranging_link: VehicleLink | None = None, signing_key: bytes | None = None,
                  recorder: Any = None) -> None:
-        self.cfg = cfg
-        self.recorder = recorder
         if recorder is not None:
             recorder.warm_up()  # the first use of each archetype is slow: before the flight, not in it
-        self.policy = policy
-        self.sc = policy.scenario
-        self.link = link
-        self.ranging_link = ranging_link
-        self.signing_key = signing_key
-        self.use_ranging = cfg.ranging_url is not None
-        if cfg.swarm_url is not None and not cfg.area_origin and self.sc.n_agents > 1:
+        sc = policy.scenario
+        if cfg.swarm_url is not None and not cfg.area_origin and sc.n_agents > 1:
             raise ValueError("a team of more than one vehicle needs area_origin (--area-origin LAT,LON,ALT of "
                              "the area's corner): real homes are metres apart, and without it each vehicle "
                              "would centre the area on its own home; a lone vehicle flies with --swarm none")
-        self.fence = Geofence.from_scenario(self.sc, cfg.alt_min_m, cfg.alt_max_m, cfg.fence_margin_m)
-        self.decider = DecisionMaker(policy, cfg.agent, self.fence, cfg.flight_altitude_m, cfg.merge_radius_m)
-        self.start = (float(self.sc.agent_start_m[0]), float(self.sc.agent_start_m[1]))
-        self.lattice = LatticeCell(self.start, 1.0, cfg.arrival_tol_m, cfg.resnap_dist_m)
-        self.tracker = Tracker(TrackerConfig.from_scenario(self.sc))
-        self.peers = PeerTable(cfg.sysid, self.sc.n_agents, cfg.peer_stale_s)
-        self.failsafe = Failsafe(cfg.heartbeat_timeout_s, cfg.heartbeat_timeout_wall_s, cfg.failsafe_delay_s,
-                                 cfg.failsafe, cfg.on_recovery)
-        self.stats: Counter[str] = Counter()
-        self.io = IoPump(link, ranging_link, self.stats)
-        self.setpoints = SetpointStream(link, self.fence, self.decider, self.stats, cfg.setpoint_period_s,
-                                        cfg.setpoint_wall_period_s)
-        self.clock = EpisodeClock(self.sc.dt_s, self.sc.horizon_steps)
-        self.phase = Phase.TO_START
-        self.phase_before_hold = Phase.TO_START
-        #: who gave the go to arm: "fly --arm", "team command", or "" (none yet: never armed)
-        self.go_by = "fly --arm" if cfg.arm else ""
-        self.armed_by = ""  # the go under which this controller armed the vehicle, or ""
-        self.pending_start: TeamCommand | None = None  # a START heard while waiting, acted on once up
-        self.wait_since_wall_s = math.inf  # entry into WAIT_GO / WAIT_HANDOVER (time.monotonic())
-        #: wall time spent waiting (s): for the go, and for the operator's hand-over
-        self.waited_s: dict[str, float] = {"waited_for_go_s": 0.0, "waited_for_operator_s": 0.0}
-        self.stop_requested = ""
-        self.ended = ""  # why the controller stopped commanding before the end, or ""
-        self.all_done = False
-        self.modes = ModeWatch()
-        self.shared_at_s = -math.inf  # autopilot time of the position last shared with the peers (s)
-        self.failsafe_cmd_wall_s = -math.inf
-        self.failsafe_sent_wall_s = -math.inf  # the first failsafe command (wall s)
-        link.should_stop = lambda: bool(self.stop_requested)
-        self.last_scan_s = -math.inf  # autopilot time of the last scan taken into the tracker (s)
-        self.own_detected: list[Detection] = []  # own detections of the current decision
-        # results
-        self.latencies_s: list[float] = []
-        #: per decision (from the second of an episode): distance from the cell commanded at the
-        #: previous decision to the autopilot's reported position (m, horizontal)
-        self.arrival_errors_m: list[float] = []
-        self.episodes_flown: list[int] = []
+        fence = Geofence.from_scenario(sc, cfg.alt_min_m, cfg.alt_max_m, cfg.fence_margin_m)
+        decider = DecisionMaker(policy, cfg.agent, fence, cfg.flight_altitude_m, cfg.merge_radius_m)
+        start = (float(sc.agent_start_m[0]), float(sc.agent_start_m[1]))
+        stats: Counter[str] = Counter()
+        ctx = FlightContext(
+            cfg=cfg, policy=policy, link=link, ranging_link=ranging_link, recorder=recorder,
+            signing_key=signing_key, decider=decider,
+            lattice=LatticeCell(start, 1.0, cfg.arrival_tol_m, cfg.resnap_dist_m),
+            tracker=Tracker(TrackerConfig.from_scenario(sc)),
+            peers=PeerTable(cfg.sysid, sc.n_agents, cfg.peer_stale_s),
+            failsafe=Failsafe(cfg.heartbeat_timeout_s, cfg.heartbeat_timeout_wall_s, cfg.failsafe_delay_s,
+                              cfg.failsafe, cfg.on_recovery),
+            stats=stats, io=IoPump(link, ranging_link, stats),
+            setpoints=SetpointStream(link, fence, decider, stats, cfg.setpoint_period_s, cfg.setpoint_wall_period_s),
+            clock=EpisodeClock(sc.dt_s, sc.horizon_steps), start=start,
+            use_ranging=cfg.ranging_url is not None, go_by="fly --arm" if cfg.arm else "")
+        object.__setattr__(self, "ctx", ctx)
+        self.fence = fence
+        self.sc = sc
+        link.should_stop = lambda: bool(ctx.stop_requested)
         self._step_wall_s: float | None = None  # time.monotonic() at the start of the last step
 
-    # -- state kept by the parts ----------------------------------------------------------------
-    @property
-    def placement(self) -> AreaPlacement | None:
-        return self.setpoints.placement
+    # -- the context's state, under the controller's names -------------------------------------
+    def __getattr__(self, name: str) -> Any:
+        if name == "ctx":
+            raise AttributeError(name)
+        return getattr(self.ctx, name)
 
-    @placement.setter
-    def placement(self, value: AreaPlacement | None) -> None:
-        self.setpoints.placement = value
-
-    @property
-    def swarm(self) -> SwarmLink | None:
-        return self.io.swarm
-
-    @swarm.setter
-    def swarm(self, value: SwarmLink | None) -> None:
-        self.io.swarm = value
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _CTX_NAMES:
+            setattr(self.ctx, name, value)
+        else:
+            object.__setattr__(self, name, value)
 
     @property
     def setpoint(self) -> tuple[float, float, float] | None:
         """The current setpoint ``(x_m, y_m, altitude_m)``, area frame."""
-        return self.setpoints.setpoint
+        return self.ctx.setpoints.setpoint
 
     @property
     def episode(self) -> int | None:
-        return self.clock.episode
+        return self.ctx.clock.episode
 
     @property
     def finished(self) -> set[int]:
-        return self.clock.finished
+        return self.ctx.clock.finished
 
     @property
     def k_next(self) -> int:
-        return self.clock.k_next
+        return self.ctx.clock.k_next
 
     @k_next.setter
     def k_next(self, k: int) -> None:
-        self.clock.k_next = k
+        self.ctx.clock.k_next = k
 
-    # -- the parts, as methods ------------------------------------------------------------------
+    # -- driving the machine ---------------------------------------------------------------------
     def setup(self) -> None:
-        connect.connect_and_take_control(self)
+        """Before the first tick (nothing: connecting is the machine's first phase; tests replace it)."""
 
     def take_control(self, rearm: bool = True) -> None:
-        connect.take_control(self, rearm)
+        """For tests and tools with a connected vehicle: decide (``connect.take_control``), then tick
+        through ARMING and TAKING_OFF (each bounded by its own deadline)."""
+        connect.take_control(self.ctx, rearm)
+        self._tick_while(_PASSING)
 
     def return_and_land(self, timeout_s: float = 60.0, go_home: bool = True) -> None:
-        landing.return_and_land(self, timeout_s, go_home)
+        """For tests and tools: begin the return (``landing.begin_return``), tick until DONE."""
+        landing.begin_return(self.ctx, go_home, timeout_s)
+        self._tick_while(_PASSING)
 
-    def own_area(self) -> tuple[float, float, float] | None:
-        """Own position ``(x_m, y_m, altitude_m)``, area frame, or None."""
-        return self.setpoints.own_area()
+    def _tick_while(self, phases: tuple[Phase, ...]) -> None:
+        while self.ctx.phase in phases:
+            self.step()
 
     def set_setpoint(self, x: float, y: float) -> None:
-        self.setpoints.set(x, y)
+        self.ctx.setpoints.set(x, y)
 
     def pump(self, timeout_s: float) -> None:
         """Wait (bounded, wall s) for traffic, then act on everything that came."""
-        self.io.pump(timeout_s, self._on_scan, self._ignore_announcement)
-        if self.swarm is not None:
-            for cmd in self.swarm.take_commands():
-                protocol.on_team_command(self, cmd)
-
-    def check_mode(self) -> bool:
-        """An uncommanded flight mode: stop commanding for good, say so. Returns whether."""
-        s = self.link.state
-        why = self.modes.check(self.link.flavour, s.armed, s.custom_mode, s.heartbeat_wall_s)
-        if not why:
-            return False
-        log.error("vehicle %d: %s; this controller sends nothing more", self.cfg.sysid, why)
-        if self.recorder is not None:
-            self.recorder.log_event("failsafe", why, t_s=None, agent_id=self.cfg.agent)
-        self.end_with(f"mode change to {self.modes.changed_to}")
-        return True
-
-    def end_with(self, reason: str) -> None:
-        """Stop commanding for good (the vehicle belongs to a pilot or its failsafe): phase DONE."""
-        self.setpoints.enabled = False
-        self.modes.stop()
-        self.ended = reason
-        self.phase = Phase.DONE
+        ctx = self.ctx
+        ctx.io.pump(timeout_s, self._on_scan, self._ignore_announcement)
+        if ctx.swarm is not None:
+            for cmd in ctx.swarm.take_commands():
+                protocol.on_team_command(ctx, cmd)
 
     def _on_scan(self, scan: Scan) -> None:
-        protocol.on_scan(self, scan)
+        protocol.on_scan(self.ctx, scan)
 
     def _on_announcement(self, name: str, value: int, time_s: float) -> None:
-        protocol.on_announcement(self, name, value, time_s)
+        protocol.on_announcement(self.ctx, name, value, time_s)
 
     def _ignore_announcement(self, name: str, value: int, time_s: float) -> None:
         """The sitl world's older NAMED_VALUE_INT EP_START / EP_END: not acted on (no real
         autopilot sends them; episodes start on the team command only), counted."""
-        self.stats["named_announcements_ignored"] += 1
+        self.ctx.stats["named_announcements_ignored"] += 1
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         """Fly until done; returns the summary. Never leaves a flying vehicle without a
         command: an exception ends with RTL or LAND before it propagates."""
         try:
-            try:
-                self.setup()
-            except LinkStopped:
-                log.warning("vehicle %d: %s while connecting", self.cfg.sysid, self.stop_requested)
-                s = self.link.state
-                # landed only if this controller armed it: an airborne vehicle found while
-                # connecting is someone else's (a pilot's, or left from before a restart)
-                if self.armed_by and s.armed and s.in_air() and self.placement is not None:
-                    self.return_and_land()
-                self.phase = Phase.DONE
-            while self.phase != Phase.DONE:
+            self.setup()
+            while self.ctx.phase != Phase.DONE:
                 self.step()
         except BaseException as exc:
             self._emergency(exc)
@@ -264,21 +221,26 @@ class FlightController:
             self.close()
         return self.summary()
 
+    def step(self) -> None:
+        """One tick of the flight state machine (``controller.machine``; public for tests)."""
+        self._note_loop_pause()
+        machine.tick(self.ctx, self.pump)
+
     def _emergency(self, exc: BaseException) -> None:
         """On an exception: command RTL or LAND (``failsafe``) if the vehicle is armed and we
         still command it, again every ``EMERGENCY_REPEAT_S`` until it is acknowledged (COMMAND_ACK
         ACCEPTED) or a HEARTBEAT since shows the mode (or disarmed), for at most
         ``EMERGENCY_CONFIRM_S`` (wall s); never raises (the original error goes on)."""
-        s = self.link.state
-        if not (s.armed and self.setpoints.enabled and self.phase not in (Phase.DONE, Phase.WAIT_GO,
-                                                                         Phase.WAIT_HANDOVER)):
-            return  # not ours to command (waiting for the go or for the operator's hand-over)
-        rtl = self.cfg.failsafe == "rtl"
-        log.error("vehicle %d: %s: %r; commanding %s", self.cfg.sysid, type(exc).__name__, exc,
-                  self.cfg.failsafe.upper())
-        self.setpoints.enabled = False
+        ctx = self.ctx
+        s = ctx.link.state
+        if not (s.armed and ctx.setpoints.enabled and ctx.phase in COMMANDING):
+            return  # not ours to command (connecting, waiting for the go or for the operator's hand-over)
+        rtl = ctx.cfg.failsafe == "rtl"
+        log.error("vehicle %d: %s: %r; commanding %s", ctx.cfg.sysid, type(exc).__name__, exc,
+                  ctx.cfg.failsafe.upper())
+        ctx.setpoints.enabled = False
         cmd_id = MAV_CMD_NAV_RETURN_TO_LAUNCH if rtl else MAV_CMD_NAV_LAND
-        modes = expected_modes(self.link.flavour, RTL if rtl else LAND)
+        modes = expected_modes(ctx.link.flavour, RTL if rtl else LAND)
         s.ack.pop(cmd_id, None)
         first = time.monotonic()
         next_send = first
@@ -287,89 +249,44 @@ class FlightController:
                 now = time.monotonic()
                 seen = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > first
                 if s.ack.get(cmd_id) == MAV_RESULT_ACCEPTED or (seen and (s.custom_mode in modes or not s.armed)):
-                    log.info("vehicle %d: %s confirmed by the autopilot", self.cfg.sysid, self.cfg.failsafe.upper())
+                    log.info("vehicle %d: %s confirmed by the autopilot", ctx.cfg.sysid, ctx.cfg.failsafe.upper())
                     return
                 if now - first >= EMERGENCY_CONFIRM_S:
                     log.error("vehicle %d: %s not confirmed within %.0f s (%d sent); the autopilot's own failsafe "
-                              "must take over", self.cfg.sysid, self.cfg.failsafe.upper(), EMERGENCY_CONFIRM_S,
-                              self.stats["emergency_commands"])
+                              "must take over", ctx.cfg.sysid, ctx.cfg.failsafe.upper(), EMERGENCY_CONFIRM_S,
+                              ctx.stats["emergency_commands"])
                     return
                 if now >= next_send:
                     if rtl:
-                        self.link.return_to_launch()
+                        ctx.link.return_to_launch()
                     else:
-                        self.link.land()
-                    self.stats["emergency_commands"] += 1
+                        ctx.link.land()
+                    ctx.stats["emergency_commands"] += 1
                     next_send = now + EMERGENCY_REPEAT_S
-                self.link.poll(0.05)
+                ctx.link.poll(0.05)
         except Exception as exc2:  # noqa: BLE001 - the original error must propagate
-            log.error("vehicle %d: could not command %s: %r", self.cfg.sysid, self.cfg.failsafe.upper(), exc2)
-
-    def step(self) -> None:
-        """One loop iteration (public for tests)."""
-        cfg = self.cfg
-        self._note_loop_pause()
-        self.pump(0.01)
-        if self.phase in (Phase.WAIT_GO, Phase.WAIT_HANDOVER):
-            # not our vehicle (yet): no failsafe, no mode watch, nothing commanded
-            self.io.check_telemetry(cfg.sysid)
-            protocol.share_position(self)
-            try:
-                connect.wait_tick(self)
-            except LinkStopped:
-                log.warning("vehicle %d: %s before arming", cfg.sysid, self.stop_requested)
-                self.phase = Phase.DONE
-            return
-        reactions.check_failsafe(self)
-        if self.phase == Phase.DONE or self.check_mode():
-            return
-        self.io.check_telemetry(cfg.sysid)
-        protocol.share_position(self)
-        if self.phase == Phase.FAILSAFE and self.stop_requested:
-            self.phase = Phase.DONE  # the autopilot flies its failsafe; nothing more to command
-            return
-        if self.phase in (Phase.HOLD, Phase.FAILSAFE):
-            if self.phase == Phase.HOLD:
-                self.setpoints.stream(self.io.ap_now())
-            elif self.failsafe.state == FAILSAFE:
-                reactions.repeat_failsafe_command(self)
-            return
-        if self.stop_requested or (cfg.steps and self.stats["steps_flown"] >= cfg.steps) or (
-                self.all_done and self.phase != Phase.EPISODE):
-            self.return_and_land()
-            return
-        here = self.own_area()
-        if self.phase == Phase.TO_START and here is not None and self.at_start(here):
-            self.phase = Phase.READY
-        if self.phase == Phase.READY and cfg.start == "now":
-            protocol.start_now(self)
-        if self.phase == Phase.EPISODE:
-            protocol.episode_step(self)
-        self.setpoints.stream(self.io.ap_now())
+            log.error("vehicle %d: could not command %s: %r", ctx.cfg.sysid, ctx.cfg.failsafe.upper(), exc2)
 
     def _note_loop_pause(self) -> None:
         """The longest wall time between two steps (``max_loop_pause_ms``): no setpoint goes out
         in it; one of ``LOOP_PAUSE_WARN_S`` or more while commanding is logged."""
+        ctx = self.ctx
         now = time.monotonic()
         last, self._step_wall_s = self._step_wall_s, now
         if last is None:
             return
         pause_ms = int(round((now - last) * 1000.0))
-        self.stats["max_loop_pause_ms"] = max(self.stats["max_loop_pause_ms"], pause_ms)
-        if pause_ms >= LOOP_PAUSE_WARN_S * 1000.0 and self.setpoints.enabled:
-            self.stats["loop_pauses"] += 1
+        ctx.stats["max_loop_pause_ms"] = max(ctx.stats["max_loop_pause_ms"], pause_ms)
+        if pause_ms >= LOOP_PAUSE_WARN_S * 1000.0 and ctx.setpoints.enabled:
+            ctx.stats["loop_pauses"] += 1
             log.warning("vehicle %d: the loop paused %.2f s (phase %s, decision k=%d): no setpoint went out "
-                        "in it (a starved host?)", self.cfg.sysid, pause_ms / 1000.0, self.phase.value,
-                        self.clock.k_next)
-
-    def at_start(self, here: tuple[float, float, float]) -> bool:
-        """At the start cell and the flight altitude (``here``: area frame, m)."""
-        return (math.hypot(here[0] - self.start[0], here[1] - self.start[1]) <= AT_START_TOL_M
-                and abs(here[2] - self.cfg.flight_altitude_m) <= AT_START_TOL_M)
+                        "in it (a starved host?)", ctx.cfg.sysid, pause_ms / 1000.0, ctx.phase.value,
+                        ctx.clock.k_next)
 
     # -- the end --------------------------------------------------------------------------------
     def close(self) -> None:
-        for obj in (self.swarm, self.ranging_link, self.link):
+        ctx = self.ctx
+        for obj in (ctx.swarm, ctx.ranging_link, ctx.link):
             if obj is not None:
                 try:
                     obj.close()
@@ -377,20 +294,21 @@ class FlightController:
                     pass
 
     def summary(self) -> dict[str, Any]:
-        lat = np.array(self.latencies_s) * 1000.0
-        arr = np.array(self.arrival_errors_m)
-        st = self.stats
-        dropped = dict(self.link.state.dropped)
-        if self.swarm is not None:
-            dropped.update({f"swarm_{k}": v for k, v in self.swarm.dropped.items()})
+        ctx = self.ctx
+        lat = np.array(ctx.latencies_s) * 1000.0
+        arr = np.array(ctx.arrival_errors_m)
+        st = ctx.stats
+        dropped = dict(ctx.link.state.dropped)
+        if ctx.swarm is not None:
+            dropped.update({f"swarm_{k}": v for k, v in ctx.swarm.dropped.items()})
         return {
-            "agent": self.cfg.agent, "sysid": self.cfg.sysid, "flavour": self.link.flavour,
-            "backend": self.cfg.backend, "steps_flown": st["steps_flown"],
+            "agent": ctx.cfg.agent, "sysid": ctx.cfg.sysid, "flavour": ctx.link.flavour,
+            "backend": ctx.cfg.backend, "steps_flown": st["steps_flown"],
             "setpoints_sent": st["setpoints_sent"], "geofence_clamps": st["geofence_clamps"],
             "setpoints_outside_fence": st["setpoints_outside_fence"],
-            "failsafe_events": dict(self.failsafe.events),
-            "episodes_flown": self.episodes_flown, "late_arrivals": self.lattice.late,
-            "resnaps": self.lattice.resnaps, "rejoins": st["rejoins"],
+            "failsafe_events": dict(ctx.failsafe.events),
+            "episodes_flown": ctx.episodes_flown, "late_arrivals": ctx.lattice.late,
+            "resnaps": ctx.lattice.resnaps, "rejoins": st["rejoins"],
             "scan_waits_timed_out": st["scan_waits_timed_out"],
             "report_waits_timed_out": st["report_waits_timed_out"],
             "stale_peer_reports": st["stale_peer_reports"],
@@ -401,23 +319,20 @@ class FlightController:
             "arrival_error_m": {"p50": float(np.percentile(arr, 50)) if arr.size else None,
                                 "p99": float(np.percentile(arr, 99)) if arr.size else None,
                                 "max": float(arr.max()) if arr.size else None, "n": int(arr.size)},
-            "dropped_messages": dropped, "tracker_births": self.tracker.n_births,
-            "stopped_by": self.ended or self.stop_requested or ("done" if self.all_done else ""),
+            "dropped_messages": dropped, "tracker_births": ctx.tracker.n_births,
+            "stopped_by": ctx.ended or ctx.stop_requested or ("done" if ctx.all_done else ""),
             "exit_code": self.exit_code,
-            "autopilot_sysid": self.link.state.sysid, "flight_altitude_m": self.cfg.flight_altitude_m,
+            "autopilot_sysid": ctx.link.state.sysid, "flight_altitude_m": ctx.cfg.flight_altitude_m,
             "peer_distance_holds": st["peer_distance_holds"], "land_commands": st["land_commands"],
             "failsafe_commands": st["failsafe_commands"], "arm_refusals": st["arm_refusals"],
             "emergency_commands": st["emergency_commands"],
             "max_loop_pause_ms": st["max_loop_pause_ms"], "loop_pauses": st["loop_pauses"],
-            "armed_by": self.armed_by, "waited_for_go_s": round(self._waited("waited_for_go_s", Phase.WAIT_GO), 1),
-            "waited_for_operator_s": round(self._waited("waited_for_operator_s", Phase.WAIT_HANDOVER), 1),
+            "armed_by": ctx.armed_by,
+            "waited_for_go_s": round(ctx.waited("waited_for_go_s", Phase.WAIT_GO), 1),
+            "waited_for_operator_s": round(ctx.waited("waited_for_operator_s", Phase.WAIT_HANDOVER), 1),
             "handovers": st["handovers"],
+            "phase_transitions": dict(ctx.transitions),
         }
-
-    def _waited(self, key: str, phase: Phase) -> float:
-        """Wall time spent in ``phase`` so far (s), the current stay included."""
-        now = time.monotonic() - self.wait_since_wall_s if self.phase == phase else 0.0
-        return self.waited_s[key] + now
 
     @property
     def exit_code(self) -> int:
@@ -425,6 +340,7 @@ class FlightController:
         steps, a signal); 4 when the link to the autopilot was lost and the vehicle left to the
         failsafe (lost at the end, or back but not resumed: on_recovery stay); 3 when someone
         else took the vehicle (a flight mode the controller did not command)."""
-        if self.failsafe.state != OK or self.ended.startswith("failsafe"):
+        ctx = self.ctx
+        if ctx.link_lost or ctx.phase in (Phase.HOLD, Phase.FAILSAFE) or ctx.ended.startswith("failsafe"):
             return int(ExitCode.NO_VEHICLE)
-        return int(ExitCode.TAKEN_OVER) if self.ended else int(ExitCode.OK)
+        return int(ExitCode.TAKEN_OVER) if ctx.ended else int(ExitCode.OK)

@@ -57,7 +57,7 @@ from mav_sat.errors import PreflightRefused
 from mav_sat.onboard.link.state import VehicleState
 
 if TYPE_CHECKING:
-    from mav_sat.onboard.controller.loop import FlightController
+    from mav_sat.onboard.controller.context import FlightContext
 
 log = logging.getLogger(__name__)
 
@@ -211,7 +211,7 @@ def check_rtl_altitude(flavour: str, params: dict[str, float], layer_alt_m: floa
             + "; or fly with --set-failsafe-params")
 
 
-def run_checks(ctl: FlightController) -> None:
+def run_checks(ctl: FlightContext) -> None:
     """Every check, before arming; raises PreflightRefused naming every failed one (one line).
 
     With ``set_failsafe_params`` the parameters are first set to :func:`failsafe_params`."""

@@ -41,7 +41,7 @@ from mav_sat.onboard.swarm import PeerTable, merge_points, report_key
 from mav_sat.onboard.tracker import Tracker
 
 if TYPE_CHECKING:
-    from mav_sat.onboard.controller.loop import FlightController
+    from mav_sat.onboard.controller.context import FlightContext
 
 log = logging.getLogger(__name__)
 
@@ -58,10 +58,12 @@ SHARE_PERIOD_S = 0.2
 START_NOW_DELAY_S = 0.0
 
 Detection = tuple[int, float, float, float, float]  # (track_id, x_m, y_m, vx_m_s, vy_m_s), area frame
+#: Phases in which a START is kept for later (acted on once the vehicle is up): not yet flying ours.
+_NOT_UP = (Phase.CONNECTING, Phase.WAIT_GO, Phase.WAIT_HANDOVER, Phase.ARMING, Phase.TAKING_OFF)
 
 
 # -- inputs ----------------------------------------------------------------------------------
-def on_scan(ctl: FlightController, scan: Scan) -> None:
+def on_scan(ctl: FlightContext, scan: Scan) -> None:
     """A ranging scan: into the tracker, during an episode, with the scan's own time and the
     vehicle's position at that time (the pose history; the latest position if none), and the
     full decode (observed and garbled sectors) so only observed sectors count as misses."""
@@ -87,7 +89,7 @@ def on_scan(ctl: FlightController, scan: Scan) -> None:
     ctl.last_scan_s = scan.time_s
 
 
-def on_announcement(ctl: FlightController, name: str, value: int, time_s: float) -> None:
+def on_announcement(ctl: FlightContext, name: str, value: int, time_s: float) -> None:
     """The world's ``EP_START`` / ``EP_END`` (``time_s``: autopilot time of the start, s)."""
     clock = ctl.clock
     if name == "EP_END":
@@ -107,7 +109,7 @@ def on_announcement(ctl: FlightController, name: str, value: int, time_s: float)
         return  # an old announcement
     was_ready = ctl.phase == Phase.READY
     clock.begin(value, time_s, now)
-    ctl.phase = Phase.EPISODE
+    ctl.transition(Phase.EPISODE, f"episode {value} starts at {time_s:.1f} s")
     ctl.tracker.reset()
     ctl.peers.forget_reports()
     ctl.last_scan_s = -math.inf
@@ -125,11 +127,11 @@ def on_announcement(ctl: FlightController, name: str, value: int, time_s: float)
                                f"k={clock.k_next}", t_s=time_s, agent_id=ctl.cfg.agent, level="INFO")
 
 
-def on_team_command(ctl: FlightController, cmd: TeamCommand) -> None:
+def on_team_command(ctl: FlightContext, cmd: TeamCommand) -> None:
     """The ground station's team command: START on this autopilot's clock, or END. Waiting for
     the go (phase WAIT_GO), a START's arm order is the go; the START itself is kept and acted on
     once the vehicle is up (``connect.replay_pending_start``)."""
-    if ctl.phase in (Phase.WAIT_GO, Phase.WAIT_HANDOVER):
+    if ctl.phase in _NOT_UP:
         if cmd.kind == START:
             ctl.pending_start = cmd
             if cmd.arm and ctl.phase == Phase.WAIT_GO and not ctl.go_by:
@@ -160,13 +162,13 @@ def on_team_command(ctl: FlightController, cmd: TeamCommand) -> None:
     on_announcement(ctl, "EP_START", cmd.episode, t0)
 
 
-def start_now(ctl: FlightController) -> None:
+def start_now(ctl: FlightContext) -> None:
     """``start = "now"``: at the start cell, begin the next episode on this autopilot's clock."""
     e = max(ctl.clock.finished, default=-1) + 1
     on_announcement(ctl, "EP_START", e, ctl.io.ap_now() + START_NOW_DELAY_S)
 
 
-def share_position(ctl: FlightController) -> None:
+def share_position(ctl: FlightContext) -> None:
     """Own position (GLOBAL_POSITION_INT) on the swarm link for the peers, every SHARE_PERIOD_S:
     nothing else on a real mesh tells them where we are."""
     s = ctl.link.state
@@ -179,17 +181,17 @@ def share_position(ctl: FlightController) -> None:
     ctl.swarm.send_position(lat, lon, amsl, rel, s.vel_ned, int(round(s.geodetic_time_s * 1000)), s.yaw_rad)
 
 
-def end_episode(ctl: FlightController) -> None:
+def end_episode(ctl: FlightContext) -> None:
     """The episode is over: count it, head back to the start cell."""
     episode = ctl.clock.finish()
     if episode is not None:
         ctl.episodes_flown.append(episode)
-    ctl.phase = Phase.TO_START
+    ctl.transition(Phase.TO_START, f"episode {episode} over")
     ctl.setpoints.set(*ctl.start)
 
 
 # -- decisions -------------------------------------------------------------------------------
-def episode_step(ctl: FlightController) -> None:
+def episode_step(ctl: FlightContext) -> None:
     """Take decision ``k_next`` if its time has come and its inputs are in (or waited for)."""
     clock, cfg = ctl.clock, ctl.cfg
     now = ctl.io.ap_now()
@@ -250,7 +252,7 @@ def detected_tracks(tracker: Tracker, scan_recent: bool, detect_tentative: bool)
     return out
 
 
-def decide(ctl: FlightController, key: int, now: float) -> None:
+def decide(ctl: FlightContext, key: int, now: float) -> None:
     """Decision ``k_next`` now (autopilot time ``now``, s), with the peers' reports of ``key``."""
     clock = ctl.clock
     t0 = time.perf_counter()
@@ -310,7 +312,7 @@ def too_close(peers: list[tuple[float, float, float]], point: tuple[float, float
     return any(math.dist(p, point) < min_m for p in peers)
 
 
-def log_decision(ctl: FlightController, d: Any, cell: Any) -> None:
+def log_decision(ctl: FlightContext, d: Any, cell: Any) -> None:
     """Recording hook: what this controller believed and chose at decision ``k_next``."""
     from mav_sat.viz import global_step
 

@@ -1,12 +1,15 @@
-"""What the controller does on each event of the failsafe state machine
-(:class:`mav_sat.onboard.controller.failsafe.Failsafe`, pure logic; this module acts on it).
+"""The heartbeat-loss part of the flight state machine: the check every airborne phase runs
+(:func:`check_link`), and the handlers of HOLD and FAILSAFE (the rules: ``controller.failsafe``).
 
 =========================  ==================================================================
 event                      reaction
 =========================  ==================================================================
-``heartbeat_lost``         phase HOLD: stream the current position (remember the phase)
-``link_recovered``         back to the start cell, or back on the lattice at the step under
-                           way (the decisions missed meanwhile are gone)
+``heartbeat_lost``         phase HOLD: stream the current position (the phase it interrupted
+                           is kept as ``resume_phase``); in LANDING the autopilot lands
+                           already: phase DONE, left to it
+``link_recovered``         back to the interrupted phase: the start cell (from TO_START or
+                           READY), the lattice at the step under way (EPISODE: the decisions
+                           missed meanwhile are gone), the climb, or the way home
 ``failsafe_rtl`` / _land   phase FAILSAFE: command RTL or LAND, repeated at most once a second
                            until a HEARTBEAT shows that mode (never blindly forever)
 ``resumed``                (``on_recovery = "resume"``) the same rule as at start
@@ -14,13 +17,12 @@ event                      reaction
                            and in OFFBOARD / GUIDED, fly on; airborne in the failsafe's mode
                            (RTL, LAND: a mode the controller did not choose, the autopilot
                            flies it) or any other, wait for the operator to switch it back
-                           (phase WAIT_HANDOVER), never commanding a mode; on the ground, or
-                           if taking control fails, the vehicle is left to its failsafe:
-                           phase DONE, exit non-zero
+                           (phase WAIT_HANDOVER), never commanding a mode; on the ground, the
+                           vehicle is left to its failsafe: phase DONE, exit non-zero
 ``recovered_staying_safe`` phase DONE: the vehicle is left to its failsafe (exit non-zero)
 =========================  ==================================================================
 
-Every event is logged, recorded (when recording) and counted in ``stats``.
+Every event is logged, recorded (when recording) and counted (``Failsafe.events``, ``stats``).
 """
 
 from __future__ import annotations
@@ -36,90 +38,145 @@ from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.link.base import LinkError
 
 if TYPE_CHECKING:
-    from mav_sat.onboard.controller.loop import FlightController
+    from mav_sat.onboard.controller.context import FlightContext
 
 log = logging.getLogger(__name__)
 
-__all__ = ["check_failsafe", "repeat_failsafe_command"]
+__all__ = ["check_link", "failsafe", "hold", "link_lost", "repeat_failsafe_command"]
 
 #: Wall time between two repeats of the failsafe command (s).
 FAILSAFE_REPEAT_WALL_S = 1.0
 
 
-def check_failsafe(ctl: FlightController) -> None:
-    """Advance the failsafe state machine and react to its event, if any."""
+def link_lost(ctx: FlightContext) -> bool:
+    """The autopilot's heartbeat counts as lost now (``Failsafe.lost``)."""
     wall = time.monotonic()
-    ap_age, wall_age = ctl.link.heartbeat_age(wall)
-    event = ctl.failsafe.update(ap_age, wall_age, wall - ctl.io.last_rx_wall_s, ctl.io.ap_now(), wall)
-    if not event:
+    ap_age, wall_age = ctx.link.heartbeat_age(wall)
+    return ctx.failsafe.lost(ap_age, wall_age, wall - ctx.io.last_rx_wall_s)
+
+
+def _event(ctx: FlightContext, event: str) -> None:
+    """Log, record and count a failsafe event."""
+    log.warning("vehicle %d: %s", ctx.cfg.sysid, event)
+    if ctx.recorder is not None:
+        kind = "link" if event in ("heartbeat_lost", "link_recovered") else "failsafe"
+        ctx.recorder.log_event(kind, event, t_s=ctx.ap_time_or_none(), agent_id=ctx.cfg.agent)
+    ctx.failsafe.events[event] += 1
+    ctx.stats[f"failsafe_{event}" if not event.startswith("failsafe") else event] += 1
+
+
+def check_link(ctx: FlightContext) -> None:
+    """The link check of every airborne phase, before its handler: a lost heartbeat starts the
+    hold (LANDING: left to the autopilot), a hold past ``failsafe_delay_s`` becomes the failsafe,
+    the link back ends either (the table above)."""
+    lost = link_lost(ctx)
+    if ctx.phase == Phase.HOLD:
+        if not lost:
+            _event(ctx, "link_recovered")
+            ctx.link_lost = False
+            _recover(ctx)
+        elif ctx.failsafe.hold_over(ctx.data.since_ap_s, ctx.data.since_wall_s, ctx.io.ap_now(), time.monotonic()):
+            _event(ctx, ctx.failsafe.event)
+            ctx.transition(Phase.FAILSAFE, f"heartbeat lost for {ctx.failsafe.delay_s:g} s: "
+                           f"{ctx.cfg.failsafe.upper()}")
+            ctx.failsafe_cmd_wall_s = -math.inf
+            ctx.failsafe_sent_wall_s = -math.inf
+            repeat_failsafe_command(ctx)
         return
-    log.warning("vehicle %d: %s", ctl.cfg.sysid, event)
-    if ctl.recorder is not None:
-        t = ctl.io.ap_now()
-        ctl.recorder.log_event("link" if event in ("heartbeat_lost", "link_recovered") else "failsafe", event,
-                               t_s=t if math.isfinite(t) else None, agent_id=ctl.cfg.agent)
-    ctl.stats[f"failsafe_{event}" if not event.startswith("failsafe") else event] += 1
-    if event == "heartbeat_lost":
-        _hold(ctl)
-    elif event == "link_recovered":
-        _recover(ctl)
-    elif event.startswith("failsafe_"):
-        ctl.phase = Phase.FAILSAFE
-        ctl.failsafe_cmd_wall_s = -math.inf
-        ctl.failsafe_sent_wall_s = -math.inf
-        repeat_failsafe_command(ctl)
-    elif event == "resumed":
-        try:
-            take_control(ctl, rearm=False)
-        except LinkError as exc:
-            log.warning("vehicle %d: could not take control again (%s); leaving it to its failsafe",
-                        ctl.cfg.sysid, exc)
-            ctl.end_with("failsafe: could not take control again")
-    elif event == "recovered_staying_safe":
-        ctl.end_with("failsafe: link back, vehicle left to its failsafe (on_recovery stay)")
-
-
-def _hold(ctl: FlightController) -> None:
-    ctl.phase_before_hold = ctl.phase
-    ctl.phase = Phase.HOLD
-    here = ctl.own_area()
+    if ctx.phase == Phase.FAILSAFE:
+        if not lost:
+            _resume(ctx)
+        return
+    if not lost:
+        return
+    _event(ctx, "heartbeat_lost")
+    if ctx.phase == Phase.LANDING:  # LAND or RTL is commanded: the autopilot finishes on its own
+        log.warning("vehicle %d: link silent while landing; leaving it to the autopilot", ctx.cfg.sysid)
+        ctx.finish("link lost while landing: left to the autopilot")
+        return
+    ctx.link_lost = True
+    ctx.resume_phase = ctx.phase
+    ctx.transition(Phase.HOLD, f"heartbeat lost in {ctx.phase.value}")
+    ctx.data.since_ap_s, ctx.data.since_wall_s = ctx.io.ap_now(), time.monotonic()
+    here = ctx.own_area()
     if here is not None:
-        ctl.setpoints.set(here[0], here[1])
+        ctx.setpoints.set(here[0], here[1])
 
 
-def _recover(ctl: FlightController) -> None:
-    ctl.phase = Phase.TO_START if ctl.phase_before_hold != Phase.EPISODE else Phase.EPISODE
-    if ctl.phase == Phase.TO_START:
-        ctl.setpoints.set(*ctl.start)
-    else:  # back to the lattice, at the current step (the missed decisions are gone)
-        ctl.clock.skip_to_now(ctl.io.ap_now())
-        if ctl.lattice.cell is not None:
-            ctl.setpoints.set(*ctl.lattice.cell)
+def hold(ctx: FlightContext) -> None:
+    """HOLD: stream the current position (the link check decides when it ends)."""
+    ctx.setpoints.stream(ctx.io.ap_now())
 
 
-def failsafe_confirmed(ctl: FlightController) -> bool:
+def _recover(ctx: FlightContext) -> None:
+    back = ctx.resume_phase
+    if back in (Phase.TO_START, Phase.READY):
+        ctx.transition(Phase.TO_START, "link back")
+        ctx.setpoints.set(*ctx.start)
+    elif back == Phase.EPISODE:  # back to the lattice, at the current step (the missed decisions are gone)
+        ctx.transition(Phase.EPISODE, "link back")
+        ctx.clock.skip_to_now(ctx.io.ap_now())
+        if ctx.lattice.cell is not None:
+            ctx.setpoints.set(*ctx.lattice.cell)
+    elif back == Phase.RETURNING:
+        from mav_sat.onboard.controller.landing import continue_return
+
+        ctx.transition(Phase.RETURNING, "link back")
+        continue_return(ctx)
+    else:  # the climb: the take-off goes on (its bound too)
+        ctx.transition(back, "link back")
+
+
+def _resume(ctx: FlightContext) -> None:
+    """The link back after the failsafe: resume (never re-arming, never overriding the failsafe's
+    mode) or, with ``on_recovery = "stay"``, leave the vehicle to it."""
+    if ctx.failsafe.on_recovery != "resume":
+        _event(ctx, "recovered_staying_safe")
+        ctx.end_with("failsafe: link back, vehicle left to its failsafe (on_recovery stay)")
+        return
+    _event(ctx, "resumed")
+    try:
+        take_control(ctx, rearm=False)
+    except LinkError as exc:
+        log.warning("vehicle %d: could not take control again (%s); leaving it to its failsafe",
+                    ctx.cfg.sysid, exc)
+        ctx.end_with("failsafe: could not take control again")
+        return
+    ctx.link_lost = False
+
+
+def failsafe(ctx: FlightContext) -> None:
+    """FAILSAFE: the autopilot flies RTL or LAND; repeat the command until a HEARTBEAT shows it;
+    a signal ends the controller (the autopilot goes on)."""
+    if ctx.stop_requested:
+        ctx.finish(f"{ctx.stop_requested}: the autopilot flies its failsafe")
+        return
+    repeat_failsafe_command(ctx)
+
+
+def failsafe_confirmed(ctx: FlightContext) -> bool:
     """A HEARTBEAT since the failsafe command shows its mode (RTL or LAND), or the vehicle
     disarmed: nothing more to send."""
-    s = ctl.link.state
-    what = RTL if ctl.cfg.failsafe == "rtl" else LAND
-    fresh = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > ctl.failsafe_sent_wall_s
-    return fresh and (s.custom_mode in expected_modes(ctl.link.flavour, what) or not s.armed)
+    s = ctx.link.state
+    what = RTL if ctx.cfg.failsafe == "rtl" else LAND
+    fresh = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > ctx.failsafe_sent_wall_s
+    return fresh and (s.custom_mode in expected_modes(ctx.link.flavour, what) or not s.armed)
 
 
-def repeat_failsafe_command(ctl: FlightController) -> None:
+def repeat_failsafe_command(ctx: FlightContext) -> None:
     """Command the configured failsafe (RTL or LAND), at most once a second of wall time, until
     a HEARTBEAT confirms it (the link may be gone: then it is repeated while none comes)."""
     wall = time.monotonic()
-    if wall - ctl.failsafe_cmd_wall_s < FAILSAFE_REPEAT_WALL_S or (
-            ctl.failsafe_sent_wall_s > -math.inf and failsafe_confirmed(ctl)):
+    if wall - ctx.failsafe_cmd_wall_s < FAILSAFE_REPEAT_WALL_S or (
+            ctx.failsafe_sent_wall_s > -math.inf and failsafe_confirmed(ctx)):
         return
-    ctl.failsafe_cmd_wall_s = wall
-    if ctl.failsafe_sent_wall_s == -math.inf:
-        ctl.failsafe_sent_wall_s = wall
-    ctl.stats["failsafe_commands"] += 1
-    ctl.setpoints.enabled = False  # the autopilot flies the failsafe: no setpoint may fight it
-    if ctl.cfg.failsafe == "rtl":
-        ctl.link.return_to_launch()
+    ctx.failsafe_cmd_wall_s = wall
+    if ctx.failsafe_sent_wall_s == -math.inf:
+        ctx.failsafe_sent_wall_s = wall
+    ctx.stats["failsafe_commands"] += 1
+    ctx.setpoints.enabled = False  # the autopilot flies the failsafe: no setpoint may fight it
+    if ctx.cfg.failsafe == "rtl":
+        ctx.link.return_to_launch()
     else:
-        ctl.link.land()
-    ctl.modes.expect(ctl.link.flavour, RTL if ctl.cfg.failsafe == "rtl" else LAND, wall)
+        ctx.link.land()
+    ctx.modes.expect(ctx.link.flavour, RTL if ctx.cfg.failsafe == "rtl" else LAND, wall)

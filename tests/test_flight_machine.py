@@ -1,0 +1,319 @@
+"""The flight state machine (issue 22), without sockets or processes: the transition table as
+data, the one ``transition()``, and the handlers driven tick by tick over a
+:class:`~mav_sat.onboard.controller.context.FlightContext` whose link is a plain double (a
+state the test sets, a record of every command) and whose clock is the test's. The
+heartbeat-loss failsafe is part of the machine: its scenarios are ticks here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from pathlib import Path
+
+import pytest
+
+from mav_sat.onboard.controller import ControllerConfig, machine
+from mav_sat.onboard.controller.loop import FlightController, placement_for_home
+from mav_sat.onboard.controller.modewatch import OFFBOARD, TAKEOFF
+from mav_sat.onboard.controller.phase import (
+    AIRBORNE,
+    TRANSITIONS,
+    IllegalTransition,
+    Phase,
+    transition_table_markdown,
+)
+from mav_sat.onboard.link.modes import PX4_LAND, PX4_OFFBOARD, PX4_POSCTL, PX4_RTL, PX4_TAKEOFF
+from mav_sat.onboard.link.state import VehicleState
+from mav_sat.policy import load_policy
+
+ROOT = Path(__file__).resolve().parent.parent
+N4 = ROOT / "policies" / "n4_d.npz"
+LANDED, IN_AIR = 1, 2  # MAV_LANDED_STATE
+
+
+# -- the table -------------------------------------------------------------------------------
+def test_the_table_names_every_phase_and_done_is_the_only_terminal():
+    assert set(TRANSITIONS) == set(Phase)
+    assert all(to <= set(Phase) for to in TRANSITIONS.values())
+    assert [p for p, to in TRANSITIONS.items() if not to] == [Phase.DONE]
+    assert all(p not in to for p, to in TRANSITIONS.items()), "a change to the same phase is no change"
+
+
+def _reachable(start: Phase) -> set[Phase]:
+    seen, todo = {start}, deque([start])
+    while todo:
+        for q in TRANSITIONS[todo.popleft()]:
+            if q not in seen:
+                seen.add(q)
+                todo.append(q)
+    return seen
+
+
+def test_every_phase_is_reachable_from_connecting_and_every_phase_can_end():
+    assert _reachable(Phase.CONNECTING) == set(Phase)
+    assert all(Phase.DONE in _reachable(p) for p in Phase)
+
+
+def test_the_vehicle_is_never_armed_from_a_phase_that_is_not_the_go():
+    """Only CONNECTING (with ``fly --arm``) and WAIT_GO (the go) lead to ARMING; nothing airborne,
+    waiting for the operator or after a failsafe arms."""
+    assert {p for p, to in TRANSITIONS.items() if Phase.ARMING in to} == {Phase.CONNECTING, Phase.WAIT_GO}
+    assert {p for p, to in TRANSITIONS.items() if Phase.HOLD in to} <= AIRBORNE
+
+
+def test_the_table_in_docs_deploy_is_the_codes():
+    text = (ROOT / "docs" / "deploy.md").read_text(encoding="utf-8")
+    assert transition_table_markdown() in text, \
+        "docs/deploy.md's transition table differs from phase.TRANSITIONS: paste transition_table_markdown()"
+
+
+# -- a context with a link double ------------------------------------------------------------
+class _Link:
+    """A VehicleLink's surface: a state the test sets, a record of every command sent."""
+
+    def __init__(self) -> None:
+        self.state = VehicleState(sysid=1)
+        self.state.autopilot = 12
+        self.flavour = "px4"
+        self.commands: list[str] = []
+        self.sent_global: list[tuple[float, float, float]] = []
+        self.should_stop = lambda: False
+        self.hb_age = (0.0, 0.0)
+        self.companion_sysid = 1
+
+    def poll(self, timeout_s):
+        return []
+
+    def heartbeat_age(self, wall):
+        return self.hb_age
+
+    def request_telemetry(self, *a):
+        pass
+
+    def send_position_global(self, lat, lon, rel_alt, vel_ned_m_s=None):
+        self.sent_global.append((lat, lon, rel_alt))
+
+    def return_to_launch(self):
+        self.commands.append("rtl")
+
+    def start_offboard_global(self, lat, lon, rel_alt):
+        self.commands.append("offboard")
+
+    def land(self):
+        self.commands.append("land")
+
+    def close(self):
+        pass
+
+
+class _Recorder:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, str]] = []
+
+    def warm_up(self):
+        pass
+
+    def log_event(self, kind, text, **kw):
+        self.events.append((kind, text))
+
+    def log_decision(self, *a, **kw):
+        pass
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return load_policy(N4)
+
+
+@pytest.fixture
+def wall(monkeypatch):
+    """The wall clock (time.monotonic) of every module, stepped by the test."""
+    t = [1000.0]
+    monkeypatch.setattr(time, "monotonic", lambda: t[0])
+    return t
+
+
+def _ctx(policy, phase: Phase, **kw):
+    cfg = ControllerConfig(policy=str(N4), agent=0, swarm="none", start="now", failsafe_delay_s=3.0,
+                           heartbeat_timeout_s=5.0, **kw)
+    link = _Link()
+    rec = _Recorder()
+    ctx = FlightController(cfg, policy, link, recorder=rec).ctx  # type: ignore[arg-type]
+    ctx.placement = placement_for_home(47.4, 8.5, 400.0, (25.0, 25.0))
+    ctx.phase = phase
+    ctx.data.land_what = "land"
+    _put(ctx, 30.0, 30.0, 10.0, 100.0)
+    ctx.link.state.armed, ctx.link.state.landed_state = True, IN_AIR
+    return ctx, link, rec
+
+
+def _put(ctx, x, y, alt, t_s, mode=PX4_OFFBOARD):
+    lat, lon, _ = ctx.placement.area_to_geodetic(x, y, 0.0)
+    s = ctx.link.state
+    s.geodetic = (float(lat), float(lon), 400.0 + alt, alt)
+    s.geodetic_time_s = s.time_s = t_s
+    s.custom_mode = mode
+    s.heartbeat_wall_s = time.monotonic()
+
+
+def _tick(ctx):
+    machine.tick(ctx, lambda timeout_s: None)
+
+
+# -- transition() ----------------------------------------------------------------------------
+def test_transition_logs_counts_and_records_every_change_and_refuses_one_not_in_the_table(policy, caplog):
+    ctx, link, rec = _ctx(policy, Phase.TO_START)
+    with caplog.at_level("INFO"):
+        ctx.transition(Phase.READY, "at the start cell")
+    assert ctx.phase == Phase.READY and ctx.transitions == {"TO_START->READY": 1}
+    assert "phase to_start -> ready: at the start cell" in caplog.text
+    assert rec.events == [("phase", "to_start -> ready: at the start cell")]
+    ctx.transition(Phase.READY, "again")  # no change: nothing
+    assert ctx.transitions == {"TO_START->READY": 1} and len(rec.events) == 1
+    with pytest.raises(IllegalTransition, match="READY -> ARMING is not in the transition table"):
+        ctx.transition(Phase.ARMING, "a bug")
+    assert ctx.phase == Phase.READY
+
+
+# -- the failsafe, folded into the machine ---------------------------------------------------
+def test_heartbeat_lost_holds_then_rtl_within_the_delay_then_resume_waits_for_the_operator(policy, wall):
+    """The old Failsafe.update scenario as ticks: lost -> HOLD (current position), 3 s later
+    FAILSAFE (RTL, repeated until the HEARTBEAT shows it), link back -> resumed; the vehicle flies
+    the RTL we asked for: not taken out of it (WAIT_HANDOVER), nothing commanded."""
+    ctx, link, rec = _ctx(policy, Phase.EPISODE, on_recovery="resume")
+    ctx.clock.begin(0, 90.0, 100.0)
+    link.hb_age = (6.0, 1.5)  # 6 s of autopilot time, 1.5 s of wall time: lost
+    _tick(ctx)
+    assert ctx.phase == Phase.HOLD and ctx.resume_phase == Phase.EPISODE and ctx.link_lost
+    wall[0] += 2.0
+    _tick(ctx)
+    assert ctx.phase == Phase.HOLD and link.commands == []
+    wall[0] += 1.0  # 3 s of wall time in the hold
+    _tick(ctx)
+    assert ctx.phase == Phase.FAILSAFE and link.commands == ["rtl"]
+    wall[0] += 0.5
+    _tick(ctx)
+    assert link.commands == ["rtl"]  # at most once a second
+    wall[0] += 0.6
+    _tick(ctx)
+    assert link.commands == ["rtl", "rtl"]  # no HEARTBEAT showed it: again
+    link.hb_age = (0.0, 0.0)
+    _put(ctx, 30.0, 30.0, 10.0, 110.0, mode=PX4_RTL)
+    _tick(ctx)
+    assert ctx.phase == Phase.WAIT_HANDOVER and link.commands == ["rtl", "rtl"] and not ctx.link_lost
+    assert dict(ctx.failsafe.events) == {"heartbeat_lost": 1, "failsafe_rtl": 1, "resumed": 1}
+    assert ctx.transitions == {"EPISODE->HOLD": 1, "HOLD->FAILSAFE": 1, "FAILSAFE->WAIT_HANDOVER": 1}
+    assert ("link", "heartbeat_lost") in rec.events and ("failsafe", "failsafe_rtl") in rec.events
+
+
+def test_the_hold_is_bounded_in_wall_time_when_nothing_arrives_and_stay_leaves_it_to_the_failsafe(policy, wall):
+    ctx, link, _ = _ctx(policy, Phase.TO_START, failsafe="land", on_recovery="stay")
+    link.hb_age = (0.5, 5.5)  # the autopilot clock frozen (nothing arrives), wall time runs
+    ctx.io.last_rx_wall_s = wall[0] - 5.5
+    _tick(ctx)
+    assert ctx.phase == Phase.HOLD
+    wall[0] += 3.1
+    _tick(ctx)
+    assert ctx.phase == Phase.FAILSAFE and link.commands == ["land"]
+    link.hb_age = (0.0, 0.0)
+    ctx.io.last_rx_wall_s = wall[0]
+    _tick(ctx)
+    assert ctx.phase == Phase.DONE and ctx.failsafe.events["recovered_staying_safe"] == 1
+    assert ctx.ended.startswith("failsafe")  # exit 4 (FlightController.exit_code)
+
+
+def test_a_short_loss_returns_to_the_phase_it_interrupted(policy, wall):
+    """From EPISODE back to the lattice at the step under way; from TAKING_OFF back to the climb."""
+    ctx, link, _ = _ctx(policy, Phase.EPISODE)
+    ctx.clock.begin(0, 90.0, 100.0)
+    ctx.lattice.reset((30.0, 30.0))
+    link.hb_age = (6.0, 1.5)
+    _tick(ctx)
+    link.hb_age = (0.0, 0.0)
+    _put(ctx, 30.0, 30.0, 10.0, 105.0)
+    _tick(ctx)
+    assert ctx.phase == Phase.EPISODE and ctx.clock.k_next >= 16 and ctx.failsafe.events["link_recovered"] == 1
+    ctx, link, _ = _ctx(policy, Phase.TAKING_OFF)
+    ctx.data.deadline_wall_s = wall[0] + 60.0
+    _put(ctx, 25.0, 25.0, 4.0, 100.0, mode=PX4_TAKEOFF)
+    link.hb_age = (6.0, 1.5)
+    _tick(ctx)
+    assert ctx.phase == Phase.HOLD
+    link.hb_age = (0.0, 0.0)
+    _tick(ctx)
+    assert ctx.phase == Phase.TAKING_OFF and link.commands == []
+
+
+@pytest.mark.parametrize("phase", [Phase.TAKING_OFF, Phase.TO_START, Phase.READY, Phase.EPISODE, Phase.RETURNING])
+def test_the_same_link_check_holds_in_every_airborne_phase(policy, wall, phase):
+    ctx, link, _ = _ctx(policy, phase)
+    ctx.data.deadline_wall_s = wall[0] + 60.0
+    link.hb_age = (6.0, 1.5)
+    _tick(ctx)
+    assert ctx.phase == Phase.HOLD and ctx.resume_phase == phase
+    wall[0] += 3.0
+    _tick(ctx)
+    assert ctx.phase == Phase.FAILSAFE and link.commands == ["rtl"]
+
+
+def test_link_lost_while_landing_leaves_the_landing_to_the_autopilot(policy, wall):
+    ctx, link, _ = _ctx(policy, Phase.LANDING)
+    ctx.data.deadline_wall_s = wall[0] + 60.0
+    link.hb_age = (6.0, 1.5)
+    _tick(ctx)
+    assert ctx.phase == Phase.DONE and link.commands == []
+
+
+@pytest.mark.parametrize("phase, what", [(Phase.TAKING_OFF, TAKEOFF), (Phase.TO_START, OFFBOARD),
+                                         (Phase.EPISODE, OFFBOARD), (Phase.RETURNING, OFFBOARD)])
+def test_a_mode_we_did_not_command_ends_commanding_in_every_airborne_phase(policy, wall, phase, what):
+    ctx, link, _ = _ctx(policy, phase)
+    ctx.data.deadline_wall_s = wall[0] + 60.0
+    ctx.modes.expect("px4", what, wall[0] - 10.0)
+    _put(ctx, 30.0, 30.0, 10.0, 100.0, mode=PX4_POSCTL)
+    n = len(link.sent_global)
+    _tick(ctx)
+    assert ctx.phase == Phase.DONE and ctx.ended == "mode change to POSCTL" and not ctx.setpoints.enabled
+    assert len(link.sent_global) == n and link.commands == []
+
+
+@pytest.mark.parametrize("phase, then", [(Phase.TAKING_OFF, Phase.LANDING), (Phase.TO_START, Phase.RETURNING),
+                                         (Phase.READY, Phase.RETURNING), (Phase.EPISODE, Phase.RETURNING),
+                                         (Phase.FAILSAFE, Phase.DONE), (Phase.HOLD, Phase.HOLD)])
+def test_a_signal_in_an_airborne_phase(policy, wall, phase, then):
+    """TAKING_OFF lands where it is, the flight returns home, FAILSAFE leaves it to the autopilot,
+    HOLD keeps holding (no link to command with)."""
+    ctx, link, _ = _ctx(policy, phase)
+    ctx.data.deadline_wall_s = wall[0] + 60.0
+    ctx.data.since_wall_s, ctx.data.since_ap_s = wall[0], 100.0
+    if phase == Phase.HOLD:
+        link.hb_age = (6.0, 1.5)
+    ctx.stop_requested = "SIGTERM"
+    _tick(ctx)
+    assert ctx.phase == then
+
+
+def test_the_return_and_the_landing_are_ticks_not_loops(policy, wall):
+    """RETURNING streams home at the layer one tick at a time; at home LANDING sends LAND, once
+    while the HEARTBEAT shows it; disarmed, DONE."""
+    ctx, link, _ = _ctx(policy, Phase.EPISODE)
+    ctx.stop_requested = "SIGTERM"
+    _tick(ctx)
+    assert ctx.phase == Phase.RETURNING
+    assert math.dist(ctx.placement.geodetic_to_area(*link.sent_global[-1][:2], 0.0)[:2], (25.0, 25.0)) < 1e-6
+    _put(ctx, 25.0, 25.2, 10.0, 101.0)
+    _tick(ctx)
+    assert ctx.phase == Phase.LANDING and link.commands == []
+    _tick(ctx)
+    assert link.commands == ["land"]
+    _put(ctx, 25.0, 25.2, 3.0, 103.0, mode=PX4_LAND)  # a HEARTBEAT after the command
+    wall[0] += 3.0
+    ctx.link.state.heartbeat_wall_s = wall[0]
+    _tick(ctx)
+    assert link.commands == ["land"]
+    ctx.link.state.armed, ctx.link.state.landed_state = False, LANDED
+    _tick(ctx)
+    assert ctx.phase == Phase.DONE and ctx.stats["land_commands"] == 1
+    assert list(ctx.transitions) == ["EPISODE->RETURNING", "RETURNING->LANDING", "LANDING->DONE"]
