@@ -223,8 +223,12 @@ class FlightController:
 
     def step(self) -> None:
         """One tick of the flight state machine (``controller.machine``; public for tests)."""
+        before = self.ctx.phase
         self._note_loop_pause()
         machine.tick(self.ctx, self.pump)
+        if before in (Phase.CONNECTING, Phase.ARMING) or (before == Phase.WAIT_GO and self.ctx.phase != before):
+            # the link's own exchanges (connect, parameters, arm) before anything streams: not a pause
+            self._step_wall_s = None
 
     def _emergency(self, exc: BaseException) -> None:
         """On an exception: command RTL or LAND (``failsafe``) if the vehicle is armed and we
