@@ -131,5 +131,7 @@ def tick(ctx: FlightContext, pump: Callable[[float], None], pump_timeout_s: floa
     except LinkStopped as exc:  # the link's own wait ended by a signal: only before the vehicle is ours
         if ctx.phase in AIRBORNE:
             raise
-        log.warning("vehicle %d: %s (%s)", ctx.cfg.sysid, ctx.stop_requested or "stopped", exc)
-        ctx.finish(f"{ctx.stop_requested or 'stopped'} before arming")
+        why = ctx.stop_requested or "stopped"
+        where = "while connecting" if ctx.phase == Phase.CONNECTING else "before arming"
+        log.warning("vehicle %d: %s %s (%s)", ctx.cfg.sysid, why, where, exc)
+        ctx.finish(f"{why} {where}: nothing armed")
