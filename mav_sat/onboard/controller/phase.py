@@ -70,6 +70,8 @@ TRANSITIONS: dict[Phase, frozenset[Phase]] = {
 
 #: Phases in which the vehicle can be airborne under this controller: every tick runs the same
 #: checks in each (heartbeat loss, an uncommanded mode change, a signal) before the handler.
+#: WAIT_HANDOVER is not one: the vehicle flies, but not under us (a pilot's or the autopilot's
+#: mode), so nothing is commanded there whatever happens; its handler watches for the hand-over.
 AIRBORNE = frozenset({P.TAKING_OFF, P.TO_START, P.READY, P.EPISODE, P.HOLD, P.FAILSAFE, P.RETURNING, P.LANDING})
 #: Phases in which the controller commands the vehicle: an exception ends with RTL or LAND.
 COMMANDING = AIRBORNE | {P.ARMING}
