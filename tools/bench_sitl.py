@@ -1,6 +1,6 @@
 """Benchmark: 4 vehicles plus the world at speed-up 50 (or more) on one core.
 
-Starts ``python -m sitl`` (single-threaded: one core; ``--pin`` pins it to the first CPU),
+Starts ``python -m mav_sat.sitl`` (single-threaded: one core; ``--pin`` pins it to the first CPU),
 flies every vehicle from pymavlink clients in this process: GUIDED or OFFBOARD,
 arm, take off to the flight altitude over the agent start, then a random lattice move
 (1 or 3 m along x or y) every simulated second during episodes and back to the start
@@ -30,8 +30,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mav_sat._util.cli_options import RawDescriptionHelpFormatter  # noqa: E402
+from mav_sat.errors import ExitCode  # noqa: E402
 from mav_sat.experiments import provenance  # noqa: E402
-from sitl.testing import MavClient, SitlProcess  # noqa: E402
+from mav_sat.sitl.testing import MavClient, SitlProcess  # noqa: E402
 
 START_XY = (25.0, 25.0)  # the scenario's agent start = every home (sitl default)
 AREA = 50.0
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if code != 0 or not out.strip():
         print(f"bench_sitl: the sitl failed (exit code {code})", file=sys.stderr)
-        return 1
+        return int(ExitCode.INCOMPLETE)
     summary = json.loads(out.strip().splitlines()[-1])
     cpu_s = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     wall = summary["wall_time_s"]
