@@ -244,6 +244,7 @@ def test_a_short_loss_returns_to_the_phase_it_interrupted(policy, wall):
     link.hb_age = (0.0, 0.0)
     _tick(ctx)
     assert ctx.phase == Phase.TAKING_OFF and link.commands == []
+    assert ctx.data.deadline_wall_s == wall[0] + ctx.cfg.takeoff_timeout_s  # bounded afresh
 
 
 @pytest.mark.parametrize("phase", [Phase.TAKING_OFF, Phase.TO_START, Phase.READY, Phase.EPISODE, Phase.RETURNING])
@@ -317,3 +318,59 @@ def test_the_return_and_the_landing_are_ticks_not_loops(policy, wall):
     _tick(ctx)
     assert ctx.phase == Phase.DONE and ctx.stats["land_commands"] == 1
     assert list(ctx.transitions) == ["EPISODE->RETURNING", "RETURNING->LANDING", "LANDING->DONE"]
+
+
+def test_a_whole_flight_is_ticks_each_pumping_once_and_no_handler_waits(policy, wall):
+    """From the go to DONE on a link double whose vehicle is where it was sent: every tick pumps
+    exactly once, and no handler reads the link itself (a handler that waited would have to)."""
+    ctx, link, _ = _ctx(policy, Phase.CONNECTING, arm=True, steps=2)
+    s = link.state
+    _put(ctx, 25.0, 25.0, 0.0, 100.0, mode=0)
+    s.armed, s.landed_state = False, LANDED
+    hlat, hlon, _ = ctx.placement.area_to_geodetic(25.0, 25.0, 0.0)
+    s.home, s.ned, s.ned_time_s = (float(hlat), float(hlon), 400.0), (0.0, 0.0, 0.0), 100.0
+    from mav_sat.onboard.controller.preflight import failsafe_params
+
+    link.read_params = lambda names, timeout_s=5.0: {n: v for n, v in failsafe_params("px4", 10.0, 1).items()
+                                                     if n in names}
+    link.arm = lambda: (link.commands.append("arm"), setattr(s, "armed", True))
+    link.takeoff = lambda alt: (link.commands.append("takeoff"), setattr(s, "custom_mode", PX4_TAKEOFF),
+                                setattr(s, "landed_state", IN_AIR))
+    link.start_offboard_global = lambda lat, lon, alt: (link.commands.append("offboard"),
+                                                        setattr(s, "custom_mode", PX4_OFFBOARD))
+    link.land = lambda: (link.commands.append("land"), setattr(s, "custom_mode", PX4_LAND))
+
+    def send(lat, lon, rel_alt, vel_ned_m_s=None):  # the vehicle is where it is sent
+        link.sent_global.append((lat, lon, rel_alt))
+        s.geodetic = (lat, lon, 400.0 + rel_alt, rel_alt)
+    link.send_position_global = send
+    link.poll = lambda timeout_s: pytest.fail("a handler read the link itself")
+    from mav_sat.onboard.controller import connect
+
+    connect.take_control(ctx)
+    pumps = []
+    calls = [0]
+
+    def pump(timeout_s):
+        calls[0] += 1
+    t = 100.0
+    for _ in range(2000):
+        if ctx.phase == Phase.DONE:
+            break
+        calls[0] = 0
+        t += 0.1
+        wall[0] += 0.1
+        s.time_s = s.geodetic_time_s = t
+        s.heartbeat_wall_s = wall[0]
+        if ctx.phase == Phase.TAKING_OFF:
+            s.geodetic = (*s.geodetic[:2], 410.0, 10.0)  # the climb done
+        if "land" in link.commands:
+            s.armed, s.landed_state = False, LANDED
+        machine.tick(ctx, pump)
+        pumps.append(calls[0])
+    assert ctx.phase == Phase.DONE and ctx.stats["steps_flown"] == 2, ctx.transitions
+    assert set(pumps) == {1}
+    assert link.commands == ["arm", "takeoff", "offboard", "land"]
+    assert list(ctx.transitions) == ["CONNECTING->ARMING", "ARMING->TAKING_OFF", "TAKING_OFF->TO_START",
+                                     "TO_START->READY", "READY->EPISODE", "EPISODE->RETURNING",
+                                     "RETURNING->LANDING", "LANDING->DONE"]

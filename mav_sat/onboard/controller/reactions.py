@@ -9,7 +9,8 @@ event                      reaction
                            already: phase DONE, left to it
 ``link_recovered``         back to the interrupted phase: the start cell (from TO_START or
                            READY), the lattice at the step under way (EPISODE: the decisions
-                           missed meanwhile are gone), the climb, or the way home
+                           missed meanwhile are gone), the climb (bounded afresh), or the way
+                           home (bounded afresh)
 ``failsafe_rtl`` / _land   phase FAILSAFE: command RTL or LAND, repeated at most once a second
                            until a HEARTBEAT shows that mode (never blindly forever)
 ``resumed``                (``on_recovery = "resume"``) the same rule as at start
@@ -123,8 +124,9 @@ def _recover(ctx: FlightContext) -> None:
 
         ctx.transition(Phase.RETURNING, "link back")
         continue_return(ctx)
-    else:  # the climb: the take-off goes on (its bound too)
+    else:  # the climb goes on, bounded afresh by takeoff_timeout_s
         ctx.transition(back, "link back")
+        ctx.data.deadline_wall_s = time.monotonic() + ctx.cfg.takeoff_timeout_s
 
 
 def _resume(ctx: FlightContext) -> None:
