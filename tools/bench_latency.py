@@ -97,7 +97,9 @@ class _Scene:
     def __init__(self, policy_path: str, seed: int) -> None:
         self.policy = load_policy(policy_path)
         self.sc = self.policy.scenario
-        self.cfg = ControllerConfig(policy=policy_path, agent=0, ranging="", swarm="")
+        # a team needs its area's corner; the placement below is what the benchmark flies
+        self.cfg = ControllerConfig(policy=policy_path, agent=0, ranging="", swarm="",
+                                    area_origin=",".join(map(str, HOME)))
         self.ap_sink, ap_port = _sink()
         self.swarm_sink, swarm_port = _sink()
         self.link = PymavlinkLink(f"udpout:127.0.0.1:{ap_port}", sysid=1, flavour="px4")
