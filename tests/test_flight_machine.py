@@ -374,3 +374,51 @@ def test_a_whole_flight_is_ticks_each_pumping_once_and_no_handler_waits(policy, 
     assert list(ctx.transitions) == ["CONNECTING->ARMING", "ARMING->TAKING_OFF", "TAKING_OFF->TO_START",
                                      "TO_START->READY", "READY->EPISODE", "EPISODE->RETURNING",
                                      "RETURNING->LANDING", "LANDING->DONE"]
+
+
+class _RangingLink(_Link):
+    """A separate ranging link that, like the pymavlink backend, refuses a read before open()."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.opened, self.polls = False, 0
+
+    def open(self):
+        self.opened = True
+
+    def poll(self, timeout_s):
+        if not self.opened:
+            from mav_sat.onboard.link.base import LinkError
+
+            raise LinkError("link not open; call connect() first")
+        self.polls += 1
+        return []
+
+    def map_scans_with(self, state, clock):
+        pass
+
+
+def test_connecting_with_a_separate_ranging_link_reads_it_only_once_it_is_open(policy):
+    """The machine pumps every tick from CONNECTING on, and the ranging link opens only when the
+    vehicle is healthy: until then the pump reads the autopilot link alone (a firmware mission's
+    controllers once all exited 4 here, 'link not open')."""
+    cfg = ControllerConfig(policy=str(N4), agent=0, swarm="none", start="now", ranging="udpin:127.0.0.1:1")
+    link, ranging = _Link(), _RangingLink()
+    link.connect = lambda timeout_s: None
+    link.missing_telemetry = lambda: ["HOME_POSITION"]  # not healthy yet
+    ctl = FlightController(cfg, policy, link, ranging_link=ranging, recorder=_Recorder())  # type: ignore[arg-type]
+    ctx = ctl.ctx
+    for _ in range(3):  # connect, then two ticks waiting for telemetry
+        machine.tick(ctx, ctl.pump)
+    assert ctx.phase == Phase.CONNECTING and not ranging.opened and ranging.polls == 0
+    link.missing_telemetry = lambda: []
+    s = link.state
+    s.home, s.geodetic, s.geodetic_time_s, s.time_s = (47.4, 8.5, 400.0), (47.4, 8.5, 400.0, 0.0), 100.0, 100.0
+    s.heartbeat_wall_s = time.monotonic()
+    try:
+        machine.tick(ctx, ctl.pump)  # healthy: the ranging link opens (what comes next is not this test's)
+    except Exception:  # noqa: BLE001 - the double has no pre-flight parameters; only the opening matters
+        pass
+    assert ranging.opened
+    ctl.pump(0.0)
+    assert ranging.polls == 1

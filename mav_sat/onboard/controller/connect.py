@@ -170,6 +170,7 @@ def connecting(ctx: FlightContext) -> None:
         return
     if ctx.ranging_link is not None:
         ctx.ranging_link.open()  # type: ignore[attr-defined]
+        ctx.io.ranging_open = True
     ctx.placement = area_placement(cfg.area_origin, home_of(ctx.link.state), ctx.start)
     s = ctx.link.state
     if s.ekf_origin is not None or s.home_local_ned is not None:

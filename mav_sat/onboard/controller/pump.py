@@ -48,6 +48,9 @@ class IoPump:
     def __init__(self, link: VehicleLink, ranging_link: VehicleLink | None, stats: Counter[str]) -> None:
         self.link = link
         self.ranging_link = ranging_link
+        #: the ranging link is opened once the vehicle is healthy (connect.on_connecting); the
+        #: machine pumps every tick from the first, so until then only the autopilot link is read
+        self.ranging_open = False
         self.stats = stats
         self.swarm: SwarmLink | None = None
         self.last_rx_wall_s = time.monotonic()
@@ -84,7 +87,7 @@ class IoPump:
                 time.sleep(timeout_s)
         before = sum(self.link.state.received.values())
         events: list[Scan | Announcement] = list(self.link.poll(0.0))
-        if self.ranging_link is not None:
+        if self.ranging_link is not None and self.ranging_open:
             events.extend(e for e in self.ranging_link.poll(0.0) if isinstance(e, Scan))
         if sum(self.link.state.received.values()) != before:
             self.last_rx_wall_s = time.monotonic()
