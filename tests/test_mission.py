@@ -116,7 +116,10 @@ def test_faults_noise_loss_delay(tmp_path):
 
 @pytest.mark.slow
 def test_killed_controller_restarts_and_rejoins(tmp_path):
-    res = _mission(tmp_path, vehicles=2, policy=N2, episodes=2, seed=5, speedup=5.0, faults=Faults(kill=(1, 0)))
+    # speed-up 1: the killed vehicle's own failsafe (offboard loss, then Return) acts within a few
+    # simulated seconds; at 5 those were less wall time than a restart takes on a loaded host, and
+    # the restarted controller never came to wait for the hand-over (failed at load 7-10)
+    res = _mission(tmp_path, vehicles=2, policy=N2, episodes=2, seed=5, speedup=1.0, faults=Faults(kill=(1, 0)))
     assert res["restarted"] and res["restarted"][0]["agent"] == 1
     # the restarted controller never takes its airborne vehicle back by itself: the runner, as the
     # operator, switched it back to OFFBOARD once the controller waited for that
