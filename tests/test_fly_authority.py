@@ -173,6 +173,12 @@ def test_a_pilots_mode_change_then_the_same_command_again_never_retakes_until_ha
     command started again finds the vehicle airborne in the pilot's mode: it stays there, never
     re-armed or re-commanded; once the operator selects OFFBOARD / GUIDED the controller flies on."""
     w = world(persona, 43300 if persona == "px4" else 43400)
+    if persona == "ardupilot":  # the companion's restart must come within the GCS failsafe's timeout
+        # (both clocks, ArduCopter's FS_GCS_TIMEOUT): 10 s, the most the pre-flight check accepts, not
+        # the default 5 s, which a restart on a loaded host overran (the vehicle then went to RTL)
+        assert w.watch(lambda g: bool(g.heartbeats), 30.0), "no HEARTBEAT from the sitl"  # it knows the GCS now
+        w.gcs.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 10.0, 9)
+        w.gcs.wait("PARAM_VALUE", lambda m: m.param_id == "FS_GCS_TIMEOUT" and m.param_value == 10.0, 10)
     argv = ("--swarm", "none", "--start", "now", "--arm")
     fly, log = w.fly(*argv)
     assert _said(log, "in offboard at", 90.0, fly, w), log.read_text()[-1500:]
