@@ -122,6 +122,7 @@ class Recorder:
                                  tracks=[(1, (0.0, 0.0), np.eye(2))], events=[("geofence", "warm-up")],
                                  action_index=0, k=1)
             scratch.log_decision(0, 1.0, 1, (0.0, 0.0), "stay", np.zeros(2), (0.0, 1.0, 10.0), action_index=0, k=2)
+            scratch.log_decision_timing(0, {"late_s": 0.0})
         finally:
             stream.disconnect()
 
@@ -358,6 +359,15 @@ class Recorder:
         for ev in events:
             kind, text = ev if isinstance(ev, tuple) else ("event", str(ev))
             self.log_event(kind, text, agent_id=agent, label=lab)
+
+    def log_decision_timing(self, agent_id: int | str, values: dict[str, float], *,
+                            label: str | None = None) -> None:
+        """How late one decision was (``values``: name -> number, e.g. ``late_s``, ``compute_ms``),
+        one scalar series each under the agent's decisions, stamped with the time and step of
+        the :meth:`log_decision` just before."""
+        lab, agent = self._lab(label), _agent(agent_id)
+        for name, v in values.items():
+            self._log(paths.decision(lab, agent, f"timing/{name}"), self._rr.Scalars([float(v)]))
 
     def log_event(self, kind: str, text: str, *, t_s: float | None = None, step: int | None = None,
                   agent_id: int | str | None = None, level: str = "WARN", label: str | None = None) -> None:

@@ -107,6 +107,10 @@ class MissionConfig:
     workdir: str | None = None
     extra_fly_args: tuple[str, ...] = ()
     extra_sitl_args: tuple[str, ...] = ()
+    controller_prefix: tuple[str, ...] = ()
+    """A command each controller is started through, which execs it (its PID stays the
+    controller's): e.g. ``taskset -c 1`` to hold every controller to one shared core
+    (tools/bench_load.py); ``{agent}`` in it becomes the agent's index."""
     record: str | None = None
     """Rerun recording to write (``.rrd``): the sitl's ground truth, every controller's beliefs,
     and the simulator and P1 on the same episodes, merged into one recording."""
@@ -271,7 +275,8 @@ def run_mission(cfg: MissionConfig) -> dict[str, Any]:
             tail = (work / "sitl.log").read_text(errors="replace")[-800:]
             raise RuntimeError(f"the sitl exited at once (code {sitl.proc.returncode}): {tail}")
         for i in range(cfg.vehicles):
-            c = _Proc(f"fly{i}", fly_cmd(i), work / f"fly{i}.out", work / f"fly{i}.log")
+            c = _Proc(f"fly{i}", fly_cmd(i), work / f"fly{i}.out", work / f"fly{i}.log",
+                      prefix=[a.replace("{agent}", str(i)) for a in cfg.controller_prefix] or None)
             ctls.append(c)
             procs.append(c)
         killed = False

@@ -124,6 +124,9 @@ class FirmwareMissionConfig:
             ``kill_wait_s`` and end: the world's reports then say where each came down (``final``)
             and the smallest 3-D distance between two airborne vehicles (``min_separation_m``).
         kill_wait_s: wall seconds the autopilots get after the kill.
+        controller_prefix: a command each controller is started through inside the namespace,
+            which execs it (e.g. ``taskset -c 1``: every controller on one shared core);
+            ``{agent}`` in it becomes the agent's index.
     """
 
     vehicles: int
@@ -148,6 +151,7 @@ class FirmwareMissionConfig:
     extra_fly_args: tuple[str, ...] = ()
     kill_after_s: float = 0.0
     kill_wait_s: float = 150.0
+    controller_prefix: tuple[str, ...] = ()
 
 
 def stack_params(stack: str, overrides: tuple[tuple[str, float], ...] = ()) -> dict[str, float]:
@@ -374,7 +378,7 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
             raise RuntimeError(f"the world exited at once: {(work / 'world.log').read_text(errors='replace')[-800:]}")
         for i, inst in enumerate(aps):
             c = _Proc(f"fly{i}", fly_cmd(i, inst), work / f"fly{i}.out", work / f"fly{i}.log",
-                      prefix=ns.nsenter_prefix())
+                      prefix=ns.nsenter_prefix() + [a.replace("{agent}", str(i)) for a in cfg.controller_prefix])
             ctls.append(c)
             procs.append(c)
         size, grew = -1, time.monotonic()

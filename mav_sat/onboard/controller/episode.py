@@ -14,13 +14,16 @@ decision was taken and ``now >= t0 + horizon_steps * dt_s``.
 
 :class:`EpisodeClock` is the bookkeeping of one controller (pure logic, no I/O): the episode
 flown, its start, the next decision, whether this decision's reports were sent, and the
-episodes already finished. Standard library only.
+episodes already finished, and the times of each decision
+(:class:`~mav_sat.onboard.controller.timing.DecisionTimes`). Standard library only.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+from mav_sat.onboard.controller.timing import DecisionTimes
 
 __all__ = ["EpisodeClock", "decision_time_s", "step_at"]
 
@@ -47,6 +50,7 @@ class EpisodeClock:
         k_next: the next decision to take (from 1; ``> horizon_steps`` when all were taken).
         reported: this decision's own detections went to the swarm already.
         finished: episodes flown to their end (a late repeat of their EP_START is ignored).
+        times: per decision, its lateness, waits and compute time.
     """
 
     dt_s: float
@@ -56,6 +60,7 @@ class EpisodeClock:
     k_next: int = 1
     reported: bool = False
     finished: set[int] = field(default_factory=set)
+    times: DecisionTimes = field(default_factory=DecisionTimes)
 
     def decision_time_s(self, k: int | None = None) -> float:
         """Autopilot time (s) of decision ``k`` (default: the next one) of this episode."""

@@ -121,6 +121,7 @@ class FlightController:
         self.setpoints = SetpointStream(link, self.fence, self.decider, self.stats, cfg.setpoint_period_s,
                                         cfg.setpoint_wall_period_s)
         self.clock = EpisodeClock(self.sc.dt_s, self.sc.horizon_steps)
+        self.setpoints.where = self.io.where = lambda: f"{self.phase.value} k={self.clock.k_next}"
         self.phase = Phase.TO_START
         self.phase_before_hold = Phase.TO_START
         #: who gave the go to arm: "fly --arm", "team command", or "" (none yet: never armed)
@@ -412,6 +413,8 @@ class FlightController:
             "armed_by": self.armed_by, "waited_for_go_s": round(self._waited("waited_for_go_s", Phase.WAIT_GO), 1),
             "waited_for_operator_s": round(self._waited("waited_for_operator_s", Phase.WAIT_HANDOVER), 1),
             "handovers": st["handovers"],
+            "timing": {"decision": self.clock.times.summary(), **self.setpoints.gaps.summary(),
+                       **self.io.pauses.summary()},
         }
 
     def _waited(self, key: str, phase: Phase) -> float:

@@ -54,6 +54,8 @@ PEER_POINT_COV = np.diag([0.25, 0.25])
 SCAN_MAX_AGE_S = 0.25
 #: Own position on the swarm link at most this often (autopilot s).
 SHARE_PERIOD_S = 0.2
+#: The per-decision times put in the recording (one scalar series each, under the agent's decisions).
+TIMING_RECORDED = ("start_late_s", "scan_wait_s", "peer_wait_s", "late_s", "compute_ms")
 #: ``start = "now"``: the episode starts this long after the vehicle is at the start cell (s).
 START_NOW_DELAY_S = 0.0
 
@@ -201,12 +203,14 @@ def episode_step(ctl: FlightController) -> None:
     if now < t_dec:
         return
     key = report_key(clock.episode or 0, clock.k_next)
+    clock.times.looked(key, t_dec, now)
     if not clock.reported:
         scan_in = not ctl.use_ranging or ctl.last_scan_s >= t_dec - 1e-6
         if not scan_in and now < t_dec + cfg.scan_wait_s:
             return
         if not scan_in:
             ctl.stats["scan_waits_timed_out"] += 1
+        clock.times.scan_done(key, now)
         ctl.own_detected = detected_tracks(ctl.tracker, ctl.use_ranging and ctl.last_scan_s >= t_dec - SCAN_MAX_AGE_S,
                                            cfg.detect_tentative)
         if ctl.swarm is not None:  # with our lattice cell: the peers' policies take it as our position
@@ -289,8 +293,9 @@ def decide(ctl: FlightController, key: int, now: float) -> None:
     ctl.lattice.command(new_cell)
     ctl.setpoints.put(sp)
     ctl.latencies_s.append(time.perf_counter() - t0)
+    times = clock.times.decided(key, clock.decision_time_s(), now, ctl.latencies_s[-1])
     if ctl.recorder is not None:  # after the setpoint went out: logging never delays it
-        log_decision(ctl, d, cell)
+        log_decision(ctl, d, cell, times)
     # the peers' points also refine our own tracks: after the setpoint, off the critical path
     if peer_pts and ctl.use_ranging and ctl.tracker.time_s is not None:
         try:
@@ -310,8 +315,9 @@ def too_close(peers: list[tuple[float, float, float]], point: tuple[float, float
     return any(math.dist(p, point) < min_m for p in peers)
 
 
-def log_decision(ctl: FlightController, d: Any, cell: Any) -> None:
-    """Recording hook: what this controller believed and chose at decision ``k_next``."""
+def log_decision(ctl: FlightController, d: Any, cell: Any, times: dict[str, Any] | None = None) -> None:
+    """Recording hook: what this controller believed and chose at decision ``k_next``, and
+    how late it was (``times``: its row of :class:`~mav_sat.onboard.controller.timing.DecisionTimes`)."""
     from mav_sat.viz import global_step
 
     sc, k = ctl.sc, ctl.clock.k_next
@@ -324,3 +330,5 @@ def log_decision(ctl: FlightController, d: Any, cell: Any) -> None:
         sc.action_names[d.action], ctl.policy.q_values(ctl.cfg.agent, d.features), ctl.setpoints.setpoint,
         tracks=[(t.id, t.pos_area, t.pos_cov) for t in ctl.tracker.confirmed_tracks],
         events=events, action_index=d.action, k=k)
+    if times is not None:
+        ctl.recorder.log_decision_timing(ctl.cfg.agent, {n: times[n] for n in TIMING_RECORDED})

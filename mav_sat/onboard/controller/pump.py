@@ -9,7 +9,9 @@ arrival order per link: autopilot, ranging, then swarm.
 
 Times: ``ap_now()`` is the autopilot's clock (s; ``-inf`` before its first message);
 ``last_rx_wall_s`` is ``time.monotonic()`` of the last poll in which anything came from the
-autopilot (the failsafe judges silence by it).
+autopilot (the failsafe judges silence by it). Every pump is a loop iteration of whichever
+loop calls it: ``pauses`` (:class:`~mav_sat.onboard.controller.timing.LoopPauses`) splits each
+long pause between two pumps into CPU, run-queue wait (a starved host) and the rest.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
+from mav_sat.onboard.controller.timing import LoopPauses
 from mav_sat.onboard.link.base import Announcement, Scan, VehicleLink
 from mav_sat.onboard.swarm import SwarmLink
 
@@ -43,6 +46,8 @@ class IoPump:
     Attributes:
         swarm: the swarm link, once open (None: no swarm).
         last_rx_wall_s: wall time of the last autopilot traffic (s, ``time.monotonic()``).
+        pauses: the pauses between two pumps.
+        where: ``() -> str``, what the controller does, named with a long pause.
     """
 
     def __init__(self, link: VehicleLink, ranging_link: VehicleLink | None, stats: Counter[str]) -> None:
@@ -52,6 +57,8 @@ class IoPump:
         self.swarm: SwarmLink | None = None
         self.last_rx_wall_s = time.monotonic()
         self._telemetry_req_wall_s = -math.inf
+        self.pauses = LoopPauses()
+        self.where: Callable[[], str] = lambda: ""
 
     def ap_now(self) -> float:
         """The autopilot's clock (s), ``-inf`` before its first timed message."""
@@ -76,6 +83,10 @@ class IoPump:
         the autopilot's and the ranging link's events go to ``on_scan`` / ``on_announcement``
         first, then the swarm is read (stamped with the autopilot time before those events)
         and its announcements ``(name, value, time_s)`` go to ``on_announcement``."""
+        pause = self.pauses.tick(self.where())
+        if pause is not None:
+            log.warning("the loop paused %.2f s (%s): CPU %s s, waiting for a core %s s, other %s s",
+                        pause["wall_s"], pause["where"], pause["cpu_s"], pause["runqueue_s"], pause["other_s"])
         fds = self.fds()
         if timeout_s > 0 and fds:
             try:

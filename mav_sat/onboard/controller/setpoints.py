@@ -17,7 +17,9 @@ is never hit.
 
 Counts (in the controller's ``stats``): ``setpoints_sent``, ``geofence_clamps``,
 ``setpoints_outside_fence`` (the last gate refused one: must stay 0). Once ``enabled`` is
-cleared (someone else has the vehicle) nothing is sent any more.
+cleared (someone else has the vehicle) nothing is sent any more. ``gaps``
+(:class:`~mav_sat.onboard.controller.timing.SetpointGaps`) keeps the largest wall-time gap
+between two setpoints as sent; clearing ``enabled`` ends a stream (the next send is not a gap).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from collections import Counter
 from typing import Any
 
 from mav_sat.onboard.controller.decision import DecisionMaker
+from mav_sat.onboard.controller.timing import SetpointGaps
 from mav_sat.onboard.frames import AreaPlacement
 from mav_sat.onboard.geofence import ClampResult, Geofence
 from mav_sat.onboard.link.base import VehicleLink
@@ -51,6 +54,8 @@ class SetpointStream:
         setpoint: the current setpoint ``(x_m, y_m, altitude_m)``, area frame, or None.
         home_setpoint: the return's setpoint (:meth:`set_home`), the one allowed outside the fence.
         enabled: setpoints go out (cleared for good when the controller stops commanding).
+        gaps: the wall-time gaps between setpoints as sent.
+        where: ``() -> str``, what the controller does (phase, decision), named with the largest gap.
     """
 
     def __init__(self, link: VehicleLink, fence: Geofence, decider: DecisionMaker, stats: Counter[str],
@@ -64,11 +69,23 @@ class SetpointStream:
         self.placement: AreaPlacement | None = None
         self.setpoint: tuple[float, float, float] | None = None
         self.home_setpoint: tuple[float, float, float] | None = None
-        self.enabled = True
+        self._enabled = True
+        self.gaps = SetpointGaps()
+        self.where: Any = lambda: ""
         self._sent_ap_s = -math.inf
         self._sent_wall_s = -math.inf
         self._own_cache: tuple[Any, Any] = (None, None)
         self._geo_cache: tuple[Any, Any] = (None, None)
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    @enabled.setter
+    def enabled(self, value: bool) -> None:
+        if not value:
+            self.gaps.restart()
+        self._enabled = bool(value)
 
     # -- frames ----------------------------------------------------------------------------
     def own_area(self) -> tuple[float, float, float] | None:
@@ -129,6 +146,7 @@ class SetpointStream:
             return
         self.link.send_position_global(*self.to_global(x, y), a)
         self.stats["setpoints_sent"] += 1
+        self.gaps.sent(self.where())
         self._sent_ap_s = self.link.state.time_s or 0.0
         self._sent_wall_s = time.monotonic()
 
