@@ -45,6 +45,8 @@ from mav_sat.experiments import provenance  # noqa: E402
 
 CGROUP_CPU = Path("/sys/fs/cgroup/cpu")
 BUDGETS = ("none", "core", "quota")
+#: How each controller is started, by ``--priority``: as is, niced up, or real-time FIFO.
+PRIORITIES = {"none": (), "nice": ("nice", "-n", "-10"), "fifo": ("chrt", "-f", "10")}
 
 
 def loadavg() -> str:
@@ -88,6 +90,10 @@ class Quota:
             d.mkdir(exist_ok=True)
             (d / "cpu.cfs_period_us").write_text(str(period_us))
             (d / "cpu.cfs_quota_us").write_text(str(int(round(fraction * period_us))))
+            try:  # a real-time (fifo) controller may only run in a group with real-time runtime
+                (d / "cpu.rt_runtime_us").write_text(str(int(round(fraction * period_us))))
+            except OSError:
+                pass
             self.dirs.append(d)
         base = str(CGROUP_CPU / f"mav_sat_bench_load_{os.getpid()}_")
         # sh puts itself in the agent's cgroup, then execs the controller (its PID stays the controller's)
@@ -118,17 +124,17 @@ def percentile(values: list[float], q: float) -> float | None:
     return pct(values, q)
 
 
-def case_figures(res: dict[str, Any], busy: int, budget: str) -> dict[str, Any]:
+def case_figures(res: dict[str, Any], busy: int, budget: str, priority: str) -> dict[str, Any]:
     """The figures of one mission result (``run_mission``'s or ``run_firmware_mission``'s)."""
     ctls = [c or {} for c in res.get("controllers", [])]
     timing = [c.get("timing") or {} for c in ctls]
     late = [float(r["late_s"]) for t in timing for r in (t.get("decision") or {}).get("rows", [])]
     start_late = [float(r["start_late_s"]) for t in timing for r in (t.get("decision") or {}).get("rows", [])]
     compute = [float(r["compute_ms"]) for t in timing for r in (t.get("decision") or {}).get("rows", [])]
-    gaps = [t.get("setpoint_gap_max_s") for t in timing if t.get("setpoint_gap_max_s") is not None]
+    gaps = [float(t["setpoint_gap_max_s"]) for t in timing if t.get("setpoint_gap_max_s") is not None]
     worst = max((p for t in timing for p in t.get("loop_pauses_worst", [])), key=lambda p: p["wall_s"], default=None)
     losses = sum(1 for c in ctls if str(c.get("stopped_by", "")).startswith("mode change"))
-    cpu = [t.get("process_cpu_s") for t in timing if t.get("process_cpu_s") is not None]
+    cpu = [float(t["process_cpu_s"]) for t in timing if t.get("process_cpu_s") is not None]
     sim_s = res.get("episodes_flown", 0) * 30.0
     steps = sum(int(c.get("steps_flown") or 0) for c in ctls)
 
@@ -136,14 +142,19 @@ def case_figures(res: dict[str, Any], busy: int, budget: str) -> dict[str, Any]:
         return None if x is None else round(x, d)
 
     return {
-        "busy": busy, "budget": budget, "episodes": res.get("episodes"), "episodes_flown": res.get("episodes_flown"),
+        "busy": busy, "budget": budget, "priority": priority, "episodes": res.get("episodes"),
+        "episodes_flown": res.get("episodes_flown"),
         "ratio": r(res.get("ratio")), "sitl_mean_f": r(res.get("sitl_mean_f")),
         "sim_mean_f_flown": r(res.get("sim_mean_f_flown")),
         "decisions": len(late), "steps_flown": steps,
-        "late_s_p50": r(percentile(late, 50)), "late_s_p99": r(percentile(late, 99)), "late_s_max": r(max(late, default=None)),
+        "late_s_p50": r(percentile(late, 50)), "late_s_p99": r(percentile(late, 99)),
+        "late_s_max": r(max(late, default=None)),
         "start_late_s_p99": r(percentile(start_late, 99)),
         "compute_ms_p50": r(percentile(compute, 50), 3), "compute_ms_p99": r(percentile(compute, 99), 3),
         "setpoint_gap_max_s": r(max(gaps, default=None)),
+        "setpoint_gap_max_split": max(((t.get("setpoint_gap_max_s") or 0.0, t.get("setpoint_gap_max_split"),
+                                        t.get("setpoint_gap_max_where")) for t in timing), default=None,
+                                      key=lambda x: x[0]),
         "setpoint_gaps_over_0_5s": sum(int(t.get("setpoint_gaps_over_0_5s") or 0) for t in timing),
         "setpoint_gaps_over_1s": sum(int(t.get("setpoint_gaps_over_1s") or 0) for t in timing),
         "loop_pauses_over_0_5s": sum(int(t.get("loop_pauses_over_0_5s") or 0) for t in timing),
@@ -158,7 +169,9 @@ def case_figures(res: dict[str, Any], busy: int, budget: str) -> dict[str, Any]:
     }
 
 
-def run_case(args: argparse.Namespace, busy: int, budget: str, episodes_file: Path, work: Path) -> dict[str, Any]:
+def run_case(args: argparse.Namespace, busy: int, budget: str, priority: str, sender: str, episodes_file: Path,
+             work: Path) -> dict[str, Any]:
+    extra = () if sender == "on" else ("--no-setpoint-sender",)
     prefix: tuple[str, ...] = ()
     quota = None
     if budget == "core":
@@ -166,6 +179,7 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, episodes_file: Pa
     elif budget == "quota":
         quota = Quota(args.quota, args.vehicles)
         prefix = quota.prefix
+    prefix = prefix + PRIORITIES[priority]
     load0 = loadavg()
     procs = Busy(busy)
     t0 = time.monotonic()
@@ -175,7 +189,7 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, episodes_file: Pa
 
             res = run_mission(MissionConfig(vehicles=args.vehicles, policy=str(args.policy), episodes=None, seed=None,
                                             episodes_file=str(episodes_file), speedup=args.speedup,
-                                            workdir=str(work), controller_prefix=prefix,
+                                            workdir=str(work), controller_prefix=prefix, extra_fly_args=extra,
                                             record=str(work / "flight.rrd") if args.record else None))
         else:
             from mav_sat.experiments.mission.real import FirmwareMissionConfig, run_firmware_mission
@@ -183,14 +197,15 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, episodes_file: Pa
             res = run_firmware_mission(FirmwareMissionConfig(
                 vehicles=args.vehicles, policy=str(args.policy), stack="px4-sih", episodes=None, seed=None,
                 episodes_file=str(episodes_file), speed_factor=args.speedup, instance_base=args.instance_base,
-                workdir=str(work), controller_prefix=prefix,
+                workdir=str(work), controller_prefix=prefix, extra_fly_args=extra,
                 record=str(work / "flight.rrd") if args.record else None))
     finally:
         procs.stop()
         throttled = quota.throttled_s() if quota is not None else None
         if quota is not None:
             quota.close()
-    fig = case_figures(res, busy, budget)
+    fig = case_figures(res, busy, budget, priority)
+    fig["sender"] = sender
     fig.update(loadavg_start=load0, loadavg_end=loadavg(), case_wall_s=round(time.monotonic() - t0, 1),
                quota_throttled_s=None if throttled is None else round(throttled, 2))
     return fig
@@ -199,16 +214,19 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, episodes_file: Pa
 def summary_lines(doc: dict[str, Any]) -> list[str]:
     f = doc["figures"]
     cfg = doc["config"]
-    out = [f"{cfg['vehicles']} vehicles on {cfg['firmware']} at x{cfg['speedup']:g}, {f['cases'][0]['episodes']} episodes "
+    out = [f"{cfg['vehicles']} vehicles on {cfg['firmware']} at x{cfg['speedup']:g}, "
+           f"{f['cases'][0]['episodes']} episodes "
            f"(Fig. 3 + {cfg['seeded']} seeded) per case; busy processes beside the mission; budget: none, "
            f"core (every controller taskset on one shared core), quota ({cfg['quota']:g} of a core per controller, "
            "cgroup CFS quota). Lateness: a decision's setpoint after its t_k (autopilot s); gap: between two "
            "setpoints as sent (wall s); loadavg as /proc/loadavg at the case's start (the host is shared).",
-           "| budget | busy | F/sim F | vs ref | late p50 s | late p99 s | gap max s | gaps >= 1 s | pauses >= 0.5 s "
+           "| sender | budget | priority | busy | F/sim F | vs ref | late p50 s | late p99 s | gap max s | gaps >= 1 s "
+           "| pauses >= 0.5 s "
            "| offboard losses | ctl CPU / sim s | loadavg start |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in f["cases"]:
-        out.append(f"| {c['budget']} | {c['busy']} | {c['ratio']} | {c.get('ratio_vs_reference')} | {c['late_s_p50']} "
+        out.append(f"| {c.get('sender', 'on')} | {c['budget']} | {c.get('priority', 'none')} | {c['busy']} "
+                   f"| {c['ratio']} | {c.get('ratio_vs_reference')} | {c['late_s_p50']} "
                    f"| {c['late_s_p99']} | {c['setpoint_gap_max_s']} | {c['setpoint_gaps_over_1s']} "
                    f"| {c['loop_pauses_over_0_5s']} | {c['offboard_losses']} | {c['controller_cpu_per_sim_s']} "
                    f"| {c['loadavg_start']} |")
@@ -224,11 +242,15 @@ def targets(cases: list[dict[str, Any]], cores: int) -> list[str]:
     for c in heavy:
         ok = (c["setpoint_gap_max_s"] or 0) < 0.5 and c["offboard_losses"] == 0
         out.append(f"{'met' if ok else 'MISSED'}: setpoint gap max < 0.5 s and no offboard loss with {c['busy']} busy "
-                   f"(budget {c['budget']}): gap {c['setpoint_gap_max_s']} s, losses {c['offboard_losses']}")
+                   f"(sender {c.get('sender', 'on')}, budget {c['budget']}, priority {c.get('priority', 'none')}): "
+                   f"gap {c['setpoint_gap_max_s']} s, losses {c['offboard_losses']}")
     for c in cases:
         if c["busy"] == 2 and c["ratio"] is not None:
             ok = c["ratio"] >= 0.95
-            out.append(f"{'met' if ok else 'MISSED'}: F / simulator F >= 95 % with 2 busy (budget {c['budget']}): "
+            out.append(f"{'met' if ok else 'MISSED'}: F / simulator F >= 95 % with 2 busy "
+                       f"(sender {c.get('sender', 'on')}, "
+                       f"budget {c['budget']}, "
+                       f"priority {c.get('priority', 'none')}): "
                        f"{100 * c['ratio']:.1f} %")
     return out
 
@@ -245,9 +267,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--busy", default="0,2,4", help="comma-separated numbers of busy processes (default: 0,2,4)")
     ap.add_argument("--budget", default="none,core,quota",
                     help="comma-separated CPU budgets of the controllers: none, core, quota (default: all)")
+    ap.add_argument("--priority", default="none",
+                    help="comma-separated: how the controllers run: none, nice (nice -n -10), fifo (chrt -f 10)")
+    ap.add_argument("--sender", default="on",
+                    help="comma-separated: the controllers' setpoint sender thread on (the default) or off "
+                    "(--no-setpoint-sender: only the loop re-sends, as before)")
     ap.add_argument("--quota", type=float, default=0.25, help="budget quota: fraction of a core per controller")
     ap.add_argument("--instance-base", type=int, default=31, help="PX4 SIH: first instance number")
-    ap.add_argument("--workdir", type=Path, default=None, help="folder for every case's logs (default: a temporary one)")
+    ap.add_argument("--workdir", type=Path, default=None,
+                    help="folder for every case's logs (default: a temporary one)")
     ap.add_argument("--record", action="store_true",
                     help="record every case (rerun .rrd in its work folder), as mav-sat demo does")
     ap.add_argument("--name", default="bench_load", help="result name: <results>/<name>.json and .md")
@@ -256,6 +284,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     busy = [int(x) for x in args.busy.split(",") if x.strip()]
     budgets = [b.strip() for b in args.budget.split(",") if b.strip()]
+    priorities = [b.strip() for b in args.priority.split(",") if b.strip()]
+    senders = [b.strip() for b in args.sender.split(",") if b.strip()]
+    if any(x not in ("on", "off") for x in senders) or not senders:
+        ap.error("--sender takes on, off")
+    if any(p not in PRIORITIES for p in priorities) or not priorities:
+        ap.error(f"--priority takes {', '.join(PRIORITIES)}")
     if any(b not in BUDGETS for b in budgets) or any(n < 0 for n in busy) or not busy or not budgets:
         ap.error(f"--budget takes {', '.join(BUDGETS)}; --busy non-negative integers")
     if not 0 < args.quota <= 1:
@@ -277,22 +311,24 @@ def main(argv: list[str] | None = None) -> int:
     parts = [fig3_episode()] + ([sample_episodes(sc, args.seeded, 12345)] if args.seeded else [])
     save_episodes_file(episodes_file, Episodes.concat(parts))
     cases = []
-    for budget in budgets:
-        for n in busy:
-            print(f"bench_load: budget {budget}, {n} busy; loadavg {loadavg()}", file=sys.stderr, flush=True)
-            c = run_case(args, n, budget, episodes_file, work / f"{budget}_busy{n}")
-            cases.append(c)
-            print(json.dumps({k: c[k] for k in ("budget", "busy", "ratio", "late_s_p50", "late_s_p99",
-                                                "setpoint_gap_max_s", "offboard_losses", "loadavg_start")}),
-                  file=sys.stderr, flush=True)
+    combos = [(snd, b, p, n) for snd in senders for b in budgets for p in priorities for n in busy]
+    for snd, budget, prio, n in combos:
+        print(f"bench_load: sender {snd}, budget {budget}, priority {prio}, {n} busy; loadavg {loadavg()}",
+              file=sys.stderr, flush=True)
+        c = run_case(args, n, budget, prio, snd, episodes_file, work / f"{snd}_{budget}_{prio}_busy{n}")
+        cases.append(c)
+        print(json.dumps({k: c[k] for k in ("sender", "budget", "priority", "busy", "ratio", "late_s_p50", "late_s_p99",
+                                            "setpoint_gap_max_s", "setpoint_gap_max_split", "offboard_losses",
+                                            "loadavg_start")}), file=sys.stderr, flush=True)
     ref = cases[0]
     for c in cases:
         c["ratio_vs_reference"] = (round(c["ratio"] / ref["ratio"], 4) if c["ratio"] is not None and ref["ratio"]
                                    else None)
-    figures = {"reference": {"budget": ref["budget"], "busy": ref["busy"]}, "cases": cases,
+    figures = {"reference": {k: ref[k] for k in ("sender", "budget", "priority", "busy")}, "cases": cases,
                "targets": targets(cases, os.cpu_count() or 1)}
     config = {"firmware": args.firmware, "vehicles": args.vehicles, "policy": str(args.policy), "seeded": args.seeded,
-              "speedup": args.speedup, "busy": busy, "budgets": budgets, "quota": args.quota, "record": args.record}
+              "speedup": args.speedup, "busy": busy, "budgets": budgets, "priorities": priorities,
+              "senders": senders, "quota": args.quota, "record": args.record}
     doc = {"figures": figures, "config": config}
     lines = summary_lines(doc)
     if args.json:

@@ -99,6 +99,9 @@ class ControllerConfig:
             (s); setpoint_wall_period_s bounds it in wall-clock time too.
         setpoint_wall_period_s: Re-send the current setpoint at least this often in wall-clock
             time (s), whatever the autopilot's clock does (setpoint_period_s: in its time).
+        setpoint_sender: Re-send the current setpoint every setpoint_wall_period_s from a thread of its own
+            (pymavlink backend), so a slow decision, log write or recording never stops the
+            stream; off: only the loop re-sends it (as before; for comparison).
         scan_wait_s: A decision waits at most this long after its time for the ranging scan
             of that time (s); the scan comes with the position of that time, so one missing
             by then was lost and the previous scan stands in.
@@ -181,6 +184,7 @@ class ControllerConfig:
     accept_unsigned: bool = False
     setpoint_period_s: float = 0.1
     setpoint_wall_period_s: float = 0.1
+    setpoint_sender: bool = True
     scan_wait_s: float = 0.04
     report_wait_s: float = 0.1
     report_copies: int = 3

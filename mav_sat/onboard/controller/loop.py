@@ -119,7 +119,7 @@ class FlightController:
         self.stats: Counter[str] = Counter()
         self.io = IoPump(link, ranging_link, self.stats)
         self.setpoints = SetpointStream(link, self.fence, self.decider, self.stats, cfg.setpoint_period_s,
-                                        cfg.setpoint_wall_period_s)
+                                        cfg.setpoint_wall_period_s, cfg.setpoint_sender)
         self.clock = EpisodeClock(self.sc.dt_s, self.sc.horizon_steps)
         self.setpoints.where = self.io.where = lambda: f"{self.phase.value} k={self.clock.k_next}"
         self.phase = Phase.TO_START
@@ -370,6 +370,7 @@ class FlightController:
 
     # -- the end --------------------------------------------------------------------------------
     def close(self) -> None:
+        self.setpoints.close()  # the setpoint sender thread first: it sends on the link
         for obj in (self.swarm, self.ranging_link, self.link):
             if obj is not None:
                 try:
@@ -410,6 +411,7 @@ class FlightController:
             "failsafe_commands": st["failsafe_commands"], "arm_refusals": st["arm_refusals"],
             "emergency_commands": st["emergency_commands"],
             "max_loop_pause_ms": st["max_loop_pause_ms"], "loop_pauses": st["loop_pauses"],
+            "setpoints_by_sender": st["setpoints_by_sender"],
             "armed_by": self.armed_by, "waited_for_go_s": round(self._waited("waited_for_go_s", Phase.WAIT_GO), 1),
             "waited_for_operator_s": round(self._waited("waited_for_operator_s", Phase.WAIT_HANDOVER), 1),
             "handovers": st["handovers"],

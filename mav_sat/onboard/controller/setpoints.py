@@ -15,6 +15,15 @@ setpoints the current one is re-sent every ``period_s`` of autopilot time and at
 ``wall_period_s`` of wall time, so an offboard timeout (in simulated time on a sped-up sitl)
 is never hit.
 
+The wall-time re-send has its own thread (:meth:`SetpointStream.start_sender`, on a link
+with a ``send_lock``, the pymavlink one; mavsdk streams the last setpoint itself): the loop's
+thread may be held up by a decision, a wait, a log write on a slow card, the recorder, and
+the current setpoint still goes out every ``wall_period_s``. A lock orders the two threads:
+once ``enabled`` is cleared, or :meth:`SetpointStream.close`, the sender sends nothing more.
+(The sender shares the interpreter lock: Python code of the loop's yields to it every
+``sys.getswitchinterval()``, 5 ms; only a host that gives the process no core at all stops it:
+the controller's priority, docs/deploy.md.)
+
 Counts (in the controller's ``stats``): ``setpoints_sent``, ``geofence_clamps``,
 ``setpoints_outside_fence`` (the last gate refused one: must stay 0). Once ``enabled`` is
 cleared (someone else has the vehicle) nothing is sent any more. ``gaps``
@@ -24,7 +33,9 @@ between two setpoints as sent; clearing ``enabled`` ends a stream (the next send
 
 from __future__ import annotations
 
+import logging
 import math
+import threading
 import time
 from collections import Counter
 from typing import Any
@@ -34,6 +45,8 @@ from mav_sat.onboard.controller.timing import SetpointGaps
 from mav_sat.onboard.frames import AreaPlacement
 from mav_sat.onboard.geofence import ClampResult, Geofence
 from mav_sat.onboard.link.base import VehicleLink
+
+log = logging.getLogger(__name__)
 
 __all__ = ["SetpointStream"]
 
@@ -48,6 +61,7 @@ class SetpointStream:
         stats: counters to add to.
         period_s: re-send at least this often in autopilot time (s).
         wall_period_s: ... and at least this often in wall time (s).
+        sender: re-send it from a thread of its own (:meth:`start_sender`) where the link allows.
 
     Attributes:
         placement: the area placement (None until the controller knows home).
@@ -59,7 +73,7 @@ class SetpointStream:
     """
 
     def __init__(self, link: VehicleLink, fence: Geofence, decider: DecisionMaker, stats: Counter[str],
-                 period_s: float, wall_period_s: float) -> None:
+                 period_s: float, wall_period_s: float, sender: bool = True) -> None:
         self.link = link
         self.fence = fence
         self.decider = decider
@@ -70,6 +84,10 @@ class SetpointStream:
         self.setpoint: tuple[float, float, float] | None = None
         self.home_setpoint: tuple[float, float, float] | None = None
         self._enabled = True
+        self._lock = threading.RLock()
+        self._sender: threading.Thread | None = None
+        self.use_sender = sender
+        self._closed = threading.Event()
         self.gaps = SetpointGaps()
         self.where: Any = lambda: ""
         self._sent_ap_s = -math.inf
@@ -83,9 +101,41 @@ class SetpointStream:
 
     @enabled.setter
     def enabled(self, value: bool) -> None:
-        if not value:
-            self.gaps.restart()
-        self._enabled = bool(value)
+        with self._lock:  # once cleared, the sender thread sends nothing more
+            if not value:
+                self.gaps.restart()
+            self._enabled = bool(value)
+
+    # -- the sender thread -----------------------------------------------------------------
+    def start_sender(self) -> bool:
+        """Start the thread that re-sends the current setpoint every ``wall_period_s`` of wall
+        time whatever the loop's thread does (module docstring); only on a link with a
+        ``send_lock`` (sends from two threads are safe on it). Returns whether it runs."""
+        if (self._sender is not None or not self.use_sender or getattr(self.link, "send_lock", None) is None
+                or self._closed.is_set()):
+            return self._sender is not None
+        self._sender = threading.Thread(target=self._send_forever, name="setpoint-sender", daemon=True)
+        self._sender.start()
+        return True
+
+    def _send_forever(self) -> None:
+        while not self._closed.is_set():
+            with self._lock:
+                due = self._sent_wall_s + self.wall_period_s - time.monotonic()
+                if due <= 0 and self._enabled and self.setpoint is not None:
+                    try:
+                        self.send(by_sender=True)
+                    except Exception as exc:  # noqa: BLE001 - e.g. the link closed under it: the loop goes on
+                        log.warning("setpoint sender stopped: %r", exc)
+                        return
+                    due = self.wall_period_s
+            self._closed.wait(min(max(due, 0.005), self.wall_period_s))
+
+    def close(self) -> None:
+        """Stop the sender thread (before the link closes)."""
+        self._closed.set()
+        if self._sender is not None:
+            self._sender.join(timeout=2.0)
 
     # -- frames ----------------------------------------------------------------------------
     def own_area(self) -> tuple[float, float, float] | None:
@@ -109,10 +159,11 @@ class SetpointStream:
         """Area frame ``(x_m, y_m)`` -> ``(lat_deg, lon_deg)``."""
         assert self.placement is not None
         key = (x, y)
-        if self._geo_cache[0] != key:
+        cache = self._geo_cache  # one read: the sender thread may call this too
+        if cache[0] != key:
             lat, lon, _ = self.placement.area_to_geodetic(x, y, 0.0)
-            self._geo_cache = (key, (float(lat), float(lon)))
-        return self._geo_cache[1]
+            cache = self._geo_cache = (key, (float(lat), float(lon)))
+        return cache[1]
 
     # -- setpoints -------------------------------------------------------------------------
     def set(self, x: float, y: float) -> None:
@@ -136,19 +187,26 @@ class SetpointStream:
         self.setpoint = self.home_setpoint
         self.send()
 
-    def send(self) -> None:
-        """Send the current setpoint (if any, only inside the fence or home, and only while enabled)."""
-        if self.setpoint is None or not self.enabled:
-            return
-        x, y, a = self.setpoint
-        if not self.fence.contains(x, y, a) and self.setpoint != self.home_setpoint:  # the last gate
-            self.stats["setpoints_outside_fence"] += 1
-            return
-        self.link.send_position_global(*self.to_global(x, y), a)
-        self.stats["setpoints_sent"] += 1
-        self.gaps.sent(self.where())
-        self._sent_ap_s = self.link.state.time_s or 0.0
-        self._sent_wall_s = time.monotonic()
+    def send(self, by_sender: bool = False) -> None:
+        """Send the current setpoint (if any, only inside the fence or home, and only while
+        enabled); ``by_sender``: from the sender thread (counted as ``setpoints_by_sender``)."""
+        with self._lock:
+            sp = self.setpoint
+            if sp is None or not self._enabled:
+                return
+            x, y, a = sp
+            if not self.fence.contains(x, y, a) and sp != self.home_setpoint:  # the last gate
+                self.stats["setpoints_outside_fence"] += 1
+                return
+            self.link.send_position_global(*self.to_global(x, y), a)
+            self.stats["setpoints_sent"] += 1
+            if by_sender:
+                self.stats["setpoints_by_sender"] += 1
+            self.gaps.sent(self.where())
+            self._sent_ap_s = self.link.state.time_s or 0.0
+            self._sent_wall_s = time.monotonic()
+        if self._sender is None:
+            self.start_sender()
 
     def hold_here(self, ap_now_s: float) -> None:
         """Stream a hold at the vehicle's current position (fenced), while the controller waits

@@ -15,8 +15,9 @@ recording:
 * :class:`LoopPauses`: each pause between two loop iterations split into the CPU this thread
   used, the time it was runnable but not running (waiting for a core: a starved host), and
   the rest (blocked or sleeping: a wait of its own), read from Linux's
-  ``/proc/thread-self/schedstat`` (run time, run-queue wait, both ns); without it (another OS)
-  only the CPU time (``time.thread_time``) is split off.
+  ``/proc/self/schedstat`` (the main thread's run time and run-queue wait, ns); without it
+  (another OS) only the CPU time (``time.thread_time``) is split off. The largest setpoint
+  gap is split the same way.
 
 Standard library only (numpy-free, so the tests can drive it with made-up clocks).
 """
@@ -38,7 +39,7 @@ GAP_WARN_S = 0.5
 GAP_LOSS_S = 1.0
 #: The slowest loop pauses kept in the summary, with their split.
 WORST_PAUSES_KEPT = 5
-_SCHEDSTAT = "/proc/thread-self/schedstat"
+_SCHEDSTAT = "/proc/self/schedstat"  # the main thread's (the process leader's), from any thread
 
 
 def percentile(values: list[float], q: float) -> float | None:
@@ -53,7 +54,7 @@ def percentile(values: list[float], q: float) -> float | None:
 
 
 def read_schedstat(path: str = _SCHEDSTAT) -> tuple[float, float] | None:
-    """This thread's ``(cpu_s, runqueue_wait_s)`` since it started, or None where Linux's
+    """The main thread's ``(cpu_s, runqueue_wait_s)`` since it started, or None where Linux's
     schedstat is not there (or not readable)."""
     try:
         with open(path, "rb") as fh:
@@ -133,8 +134,12 @@ class SetpointGaps:
         clock: wall clock (s), ``time.monotonic`` unless a test gives its own.
     """
 
-    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, clock: Callable[[], float] = time.monotonic,
+                 sched: Callable[[], tuple[float, float] | None] | None = None) -> None:
         self.clock = clock
+        self.sched = sched if sched is not None else _default_sched()
+        self._last_sched: tuple[float, float] | None = None
+        self.max_gap_split: dict[str, float | None] = {}
         self.last_s: float | None = None
         self.last_where = ""
         self.max_gap_s = 0.0
@@ -146,8 +151,9 @@ class SetpointGaps:
     def sent(self, where: str = "") -> float | None:
         """A setpoint went out now (``where``: e.g. the phase and decision); returns the gap
         since the one before (s), None for the first of a stream."""
-        now = self.clock()
+        now, st = self.clock(), self.sched()
         last, self.last_s = self.last_s, now
+        last_st, self._last_sched = self._last_sched, st
         before, self.last_where = self.last_where, where
         self.n += 1
         if last is None:
@@ -155,6 +161,7 @@ class SetpointGaps:
         gap = now - last
         if gap > self.max_gap_s:
             self.max_gap_s, self.max_gap_where = gap, f"{before} -> {where}" if before != where else where
+            self.max_gap_split = _split(gap, last_st, st)
         self.over_warn += gap >= GAP_WARN_S
         self.over_loss += gap >= GAP_LOSS_S
         return gap
@@ -166,7 +173,24 @@ class SetpointGaps:
 
     def summary(self) -> dict[str, Any]:
         return {"setpoint_gap_max_s": round(self.max_gap_s, 4), "setpoint_gap_max_where": self.max_gap_where,
+                "setpoint_gap_max_split": self.max_gap_split,
                 "setpoint_gaps_over_0_5s": self.over_warn, "setpoint_gaps_over_1s": self.over_loss}
+
+
+def _default_sched() -> Callable[[], tuple[float, float] | None]:
+    """This thread's ``(cpu_s, runqueue_wait_s)``: schedstat, or the CPU time alone (NaN wait)."""
+    return read_schedstat if read_schedstat() is not None else (lambda: (time.thread_time(), math.nan))
+
+
+def _split(wall: float, a: tuple[float, float] | None, b: tuple[float, float] | None) -> dict[str, float | None]:
+    """A pause of ``wall`` s between the schedstat readings ``a`` and ``b``: the CPU this thread
+    used in it, the time it waited for a core, and the rest (blocked or sleeping)."""
+    if a is None or b is None:
+        return {"cpu_s": None, "runqueue_s": None, "other_s": None}
+    cpu, rq = b[0] - a[0], b[1] - a[1]
+    rq_known = not math.isnan(rq)
+    return {"cpu_s": round(cpu, 4), "runqueue_s": round(rq, 4) if rq_known else None,
+            "other_s": round(wall - cpu - (rq if rq_known else 0.0), 4)}
 
 
 class LoopPauses:
@@ -181,9 +205,7 @@ class LoopPauses:
     def __init__(self, clock: Callable[[], float] = time.monotonic,
                  sched: Callable[[], tuple[float, float] | None] | None = None, warn_s: float = GAP_WARN_S) -> None:
         self.clock = clock
-        if sched is None:
-            sched = read_schedstat if read_schedstat() is not None else (lambda: (time.thread_time(), math.nan))
-        self.sched = sched
+        self.sched = sched if sched is not None else _default_sched()
         self.warn_s = warn_s
         self._last: tuple[float, tuple[float, float] | None] | None = None
         self.worst: list[dict[str, Any]] = []
@@ -211,10 +233,7 @@ class LoopPauses:
         if wall < self.warn_s:
             return None
         self.n_long += 1
-        other = wall - cpu - (0.0 if math.isnan(rq) else rq)
-        rec = {"wall_s": round(wall, 4), "cpu_s": None if math.isnan(cpu) else round(cpu, 4),
-               "runqueue_s": None if math.isnan(rq) else round(rq, 4),
-               "other_s": None if math.isnan(other) else round(other, 4), "where": where}
+        rec = {"wall_s": round(wall, 4), **_split(wall, last[1], st), "where": where}
         self.worst.append(rec)
         self.worst.sort(key=lambda r: -r["wall_s"])
         del self.worst[WORST_PAUSES_KEPT:]

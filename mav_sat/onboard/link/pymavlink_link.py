@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 import math
 import select
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -165,6 +166,11 @@ class PymavlinkLink(VehicleLink):
     ArduPilot's signing clock is its stored timestamp + 60 s until it has GPS time, which may
     lie far behind this computer's clock: a receiver starting from its own clock would refuse
     the autopilot's stream as more than a minute old, and an autopilot refuses ours when it is.
+
+    Threads: ``send_lock`` (re-entrant) is held around every frame sent and around reading, so
+    a second thread may send (the controller's setpoint sender,
+    :class:`~mav_sat.onboard.controller.setpoints.SetpointStream`): pymavlink's sequence number,
+    signing timestamp (which reading moves too) and udpin client set are shared by both.
     """
 
     def __init__(self, url: str, sysid: int, flavour: str | None = None,
@@ -184,6 +190,7 @@ class PymavlinkLink(VehicleLink):
         self._speaks_first = target.transport == "udp" and target.direction == "out" and signing_key is None
         self._t0 = time.monotonic()
         self.bad_data = 0
+        self.send_lock = threading.RLock()
 
     # -- lifecycle -------------------------------------------------------------------------
     def open(self) -> None:
@@ -196,6 +203,14 @@ class PymavlinkLink(VehicleLink):
                                             signing_timestamp=0, baud=self.baud, autoreconnect=True)
         except Exception as exc:  # pymavlink raises many kinds for a bad URL / busy port
             raise LinkError(f"cannot open MAVLink connection {self.url!r}: {exc}") from exc
+        mav, lock = self.conn.mav, self.send_lock
+        raw_send = mav.send
+
+        def locked_send(*args: Any, **kwargs: Any) -> Any:  # every *_send of pymavlink ends here
+            with lock:
+                return raw_send(*args, **kwargs)
+
+        mav.send = locked_send
 
     def connect(self, timeout_s: float) -> None:
         self.open()
@@ -258,7 +273,8 @@ class PymavlinkLink(VehicleLink):
                 events.append(ev)
             return "" if sum(self.state.dropped.values()) == before else "dropped"
 
-        read_messages(self.conn, handle, self.state.dropped, url=self.url)
+        with self.send_lock:
+            read_messages(self.conn, handle, self.state.dropped, url=self.url)
         return events
 
     # -- sending ---------------------------------------------------------------------------
