@@ -189,6 +189,7 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, priority: str, se
 
             res = run_mission(MissionConfig(vehicles=args.vehicles, policy=str(args.policy), episodes=None, seed=None,
                                             episodes_file=str(episodes_file), speedup=args.speedup,
+                                            port_base=args.port_base,
                                             workdir=str(work), controller_prefix=prefix, extra_fly_args=extra,
                                             record=str(work / "flight.rrd") if args.record else None))
         else:
@@ -273,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated: the controllers' setpoint sender thread on (the default) or off "
                     "(--no-setpoint-sender: only the loop re-sends, as before)")
     ap.add_argument("--quota", type=float, default=0.25, help="budget quota: fraction of a core per controller")
+    ap.add_argument("--port-base", type=int, default=46100,
+                    help="fake: first of 50 UDP ports of the missions (0: PX4's defaults, which others may hold)")
     ap.add_argument("--instance-base", type=int, default=31, help="PX4 SIH: first instance number")
     ap.add_argument("--workdir", type=Path, default=None,
                     help="folder for every case's logs (default: a temporary one)")
