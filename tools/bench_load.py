@@ -301,6 +301,11 @@ def main(argv: list[str] | None = None) -> int:
         args.speedup = 5.0 if args.firmware == "px4" else 1.0
     run = provenance.start_cli(args.name, args, argv)
 
+    def stop(signum: int, _frame: Any) -> None:  # the mission's, the busy processes' and the cgroups' finally run
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
+
     from mav_sat.learning.episodes import Episodes, fig3_episode, sample_episodes, save_episodes_file
     from mav_sat.policy import load_policy
     from mav_sat.shipped import shipped_policy
