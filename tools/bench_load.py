@@ -90,7 +90,8 @@ class Quota:
             d.mkdir(exist_ok=True)
             (d / "cpu.cfs_period_us").write_text(str(period_us))
             (d / "cpu.cfs_quota_us").write_text(str(int(round(fraction * period_us))))
-            try:  # a real-time (fifo) controller may only run in a group with real-time runtime
+            try:  # a real-time (fifo) controller runs on the group's real-time budget: the same fraction
+                (d / "cpu.rt_period_us").write_text(str(period_us))
                 (d / "cpu.rt_runtime_us").write_text(str(int(round(fraction * period_us))))
             except OSError:
                 pass
