@@ -163,6 +163,11 @@ def case_figures(res: dict[str, Any], busy: int, budget: str, priority: str) -> 
         "runqueue_wait_s": r(sum(float(t.get("loop_runqueue_wait_s") or 0.0) for t in timing), 3),
         "offboard_losses": losses,
         "controller_cpu_s": [r(c, 2) for c in cpu],
+        # the loop thread's CPU over its wall time, connect to exit: the cores one controller uses as it flies
+        "controller_loop_cores": [r(float(t["loop_cpu_s"]) / float(t["loop_wall_s"]), 4) for t in timing
+                                  if t.get("loop_wall_s")],
+        "controller_runqueue_fraction": [r(float(t["loop_runqueue_wait_s"]) / float(t["loop_wall_s"]), 4)
+                                         for t in timing if t.get("loop_wall_s")],
         # CPU per simulated second of flight (episodes only: take-off, transits and landing counted in the CPU)
         "controller_cpu_per_sim_s": r(sum(cpu) / len(cpu) / sim_s, 4) if cpu and sim_s else None,
         "exit_codes": res.get("exit_codes"), "wall_time_s": res.get("wall_time_s") or res.get("wall_s"),
