@@ -41,7 +41,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mav_sat.experiments import provenance  # noqa: E402
+from mav_sat.experiments.harness import provenance  # noqa: E402
 
 CGROUP_CPU = Path("/sys/fs/cgroup/cpu")
 BUDGETS = ("none", "core", "quota")
@@ -191,7 +191,7 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, priority: str, se
     t0 = time.monotonic()
     try:
         if args.firmware == "px4":
-            from mav_sat.experiments.mission import MissionConfig, run_mission
+            from mav_sat.experiments.harness.mission import MissionConfig, run_mission
 
             res = run_mission(MissionConfig(vehicles=args.vehicles, policy=str(args.policy), episodes=None, seed=None,
                                             episodes_file=str(episodes_file), speedup=args.speedup,
@@ -199,7 +199,7 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, priority: str, se
                                             workdir=str(work), controller_prefix=prefix, extra_fly_args=extra,
                                             record=str(work / "flight.rrd") if args.record else None))
         else:
-            from mav_sat.experiments.mission.real import FirmwareMissionConfig, run_firmware_mission
+            from mav_sat.experiments.harness.mission.real import FirmwareMissionConfig, run_firmware_mission
 
             res = run_firmware_mission(FirmwareMissionConfig(
                 vehicles=args.vehicles, policy=str(args.policy), stack="px4-sih", episodes=None, seed=None,

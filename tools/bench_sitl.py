@@ -35,6 +35,8 @@ from mav_sat.experiments.harness import provenance  # noqa: E402
 from mav_sat.sitl.testing import MavClient, SitlProcess  # noqa: E402
 
 START_XY = (25.0, 25.0)  # the scenario's agent start = every home (sitl default)
+FLIGHT_ALT_M = 10.0  # the sitl's --flight-alt-m default
+ALT_LAYER_M = 2.0  # vehicle i is ready at FLIGHT_ALT_M + i * ALT_LAYER_M
 AREA = 50.0
 
 
@@ -58,9 +60,13 @@ def main(argv: list[str] | None = None) -> int:
 
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     before = resource.getrusage(resource.RUSAGE_CHILDREN)  # the sitl is our only child
+    # every EKF origin at its home (the clients' local setpoints are relative to it) and each agent
+    # in its own readiness layer (flight altitude + i * ALT_LAYER_M): else the world never finds
+    # the team ready and no episode starts
     sitl = SitlProcess(["--vehicles", str(args.vehicles), "--persona", args.persona,
                         "--speedup", str(args.speedup), "--duration-s", str(args.duration_s),
-                        "--episodes", "100", "--seed", str(args.seed)], log_path=args.sitl_log)
+                        "--episodes", "100", "--seed", str(args.seed), "--ekf-origin-east-m", "0",
+                        "--ekf-origin-north-m", "0", "--alt-layer-m", str(ALT_LAYER_M)], log_path=args.sitl_log)
     if args.pin and len(cpus) > 1:  # the sitl is single-threaded anyway; pinning only isolates it
         os.sched_setaffinity(sitl.pid, {cpus[0]})
         os.sched_setaffinity(0, set(cpus[1:]))
@@ -106,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     else:
         print("\n  ".join(lines))
-    config = {k: getattr(args, k) for k in ("vehicles", "speedup", "duration_s", "autopilot", "seed", "pin")}
+    config = {k: getattr(args, k) for k in ("vehicles", "speedup", "duration_s", "persona", "seed", "pin")}
     path = provenance.write_result(run, result, lines, args.results, config)
     print(f"-> {path}", file=sys.stderr if args.json else sys.stdout)
     return 0
@@ -118,6 +124,7 @@ def fly(clients: list[MavClient], args: argparse.Namespace, rng: np.random.Gener
     for i, c in enumerate(clients):
         sysid = i + 1
         c.wait("HEARTBEAT", timeout_s=10, sysid=sysid)
+        c.request_streams(sysid)  # nothing but HEARTBEAT comes unasked (as from ArduPilot)
         if px4:
             c.command(sysid, 400, 1)
             c.command(sysid, 22, 0, 0, 0, 0, math.nan, math.nan, math.nan)
@@ -166,7 +173,8 @@ def fly(clients: list[MavClient], args: argparse.Namespace, rng: np.random.Gener
 
 def send(c: MavClient, sysid: int, xy: list[float]) -> None:
     north, east = xy[1] - START_XY[1], xy[0] - START_XY[0]
-    c.mav.set_position_target_local_ned_send(0, sysid, 1, 1, 0x0DF8, north, east, -10.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    down = -(FLIGHT_ALT_M + (sysid - 1) * ALT_LAYER_M)
+    c.mav.set_position_target_local_ned_send(0, sysid, 1, 1, 0x0DF8, north, east, down, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 if __name__ == "__main__":
