@@ -2,7 +2,7 @@
 
 Everything runs as a user runs it (``run_firmware_mission``, the code behind ``mav-sat mission
 --firmware px4-sih|arducopter``): one network namespace holding two autopilots (test instance
-numbers), the world (``python -m sitl.realworld``) and two ``mav-sat fly`` processes, each on its
+numbers), the world (``python -m mav_sat.sitl.realworld``) and two ``mav-sat fly`` processes, each on its
 autopilot's companion link, its own ranging link and the swarm link. The assertions are on what
 the autopilots themselves reported to the world (truth record, outside-area count, separation),
 and on every process and work folder being gone afterwards. The mission bounds every wait
@@ -26,9 +26,9 @@ import subprocess
 import pytest
 from firmware_fixtures import missing_reason
 
-from mav_sat.experiments.firmware import TEST_INSTANCES, find_firmware
-from mav_sat.experiments.mission import FirmwareMissionConfig, run_firmware_mission
-from mav_sat.experiments.netns import namespaces_unavailable
+from mav_sat.experiments.harness.firmware import TEST_INSTANCES, find_firmware
+from mav_sat.experiments.harness.mission import FirmwareMissionConfig, run_firmware_mission
+from mav_sat.experiments.harness.netns import namespaces_unavailable
 
 pytestmark = pytest.mark.firmware
 
