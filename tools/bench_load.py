@@ -80,7 +80,7 @@ class Busy:
 class Quota:
     """One cgroup per agent with a CFS quota of ``fraction`` of a core, removed by :meth:`close`."""
 
-    def __init__(self, fraction: float, agents: int, period_us: int = 100_000) -> None:
+    def __init__(self, fraction: float, agents: int, period_us: int = 100_000, realtime: bool = False) -> None:
         if not (CGROUP_CPU / "cgroup.procs").exists() or not os.access(CGROUP_CPU, os.W_OK):
             raise SystemExit(f"bench_load: --budget quota needs a writable cgroup v1 cpu controller at {CGROUP_CPU} "
                              "(root); use --budget core")
@@ -88,14 +88,18 @@ class Quota:
         for i in range(agents):
             d = CGROUP_CPU / f"mav_sat_bench_load_{os.getpid()}_{i}"
             d.mkdir(exist_ok=True)
+            self.dirs.append(d)
             (d / "cpu.cfs_period_us").write_text(str(period_us))
             (d / "cpu.cfs_quota_us").write_text(str(int(round(fraction * period_us))))
-            try:  # a real-time (fifo) controller runs on the group's real-time budget: the same fraction
-                (d / "cpu.rt_period_us").write_text(str(period_us))
-                (d / "cpu.rt_runtime_us").write_text(str(int(round(fraction * period_us))))
-            except OSError:
-                pass
-            self.dirs.append(d)
+            if realtime:  # a real-time (fifo) controller runs on the group's real-time budget: the same fraction
+                try:
+                    (d / "cpu.rt_period_us").write_text(str(period_us))
+                    (d / "cpu.rt_runtime_us").write_text(str(int(round(fraction * period_us))))
+                except OSError as exc:  # e.g. 4 x 0.25 is more than the 0.95 Linux leaves real-time tasks
+                    self.close()
+                    raise SystemExit(f"bench_load: cannot give cgroup {d.name} {fraction:g} of a core of real-time "
+                                     f"time ({exc}); the groups' sum must stay under kernel.sched_rt_runtime_us / "
+                                     "kernel.sched_rt_period_us") from None
         base = str(CGROUP_CPU / f"mav_sat_bench_load_{os.getpid()}_")
         # sh puts itself in the agent's cgroup, then execs the controller (its PID stays the controller's)
         self.prefix = ("sh", "-c", f'echo $$ > {base}"$0"/cgroup.procs && exec "$@"', "{agent}")
@@ -183,7 +187,7 @@ def run_case(args: argparse.Namespace, busy: int, budget: str, priority: str, se
     if budget == "core":
         prefix = ("taskset", "-c", str(max(os.sched_getaffinity(0))))
     elif budget == "quota":
-        quota = Quota(args.quota, args.vehicles)
+        quota = Quota(args.quota, args.vehicles, realtime=priority == "fifo")
         prefix = quota.prefix
     prefix = prefix + PRIORITIES[priority]
     load0 = loadavg()
