@@ -38,10 +38,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from mav_sat.experiments.harness import provenance  # noqa: E402
+from mav_sat.experiments.harness import provenance
 
 CGROUP_CPU = Path("/sys/fs/cgroup/cpu")
 BUDGETS = ("none", "core", "quota")
