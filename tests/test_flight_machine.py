@@ -121,6 +121,9 @@ class _Recorder:
     def log_decision(self, *a, **kw):
         pass
 
+    def log_decision_timing(self, *a, **kw):
+        pass
+
 
 @pytest.fixture(scope="module")
 def policy():
