@@ -166,6 +166,9 @@ def test_a_peer_that_never_reports_delays_a_decision_by_report_wait_only_and_nev
             def send_position(self, *a, **k):
                 pass
 
+            def send_setpoint(self, *a, **k):
+                pass
+
             def close(self):
                 pass
 
@@ -265,3 +268,27 @@ def test_percentile_is_numpys_linear():
     for q in (0, 50, 99, 100):
         assert percentile(v, q) == pytest.approx(float(np.percentile(v, q)))
     assert percentile([], 50) is None
+
+
+def test_the_sender_re_sends_the_point_last_flown_and_never_runs_the_guard(policy):
+    """The separation guard reads the peers the loop's thread updates: only the loop runs it;
+    the sender re-sends exactly the point the loop flew last."""
+    link = _Link()
+    ctl = _controller(policy, link)
+    try:
+        callers: list[str] = []
+
+        def guard(x, y, a):
+            callers.append(threading.current_thread().name)
+            return x + 1.0, y  # the guard moves the plan 1 m east
+
+        ctl.setpoints.guard = guard
+        got = threading.Event()
+        link.on_send = lambda: got.set() if link.by_sender() >= 3 else None
+        ctl.set_setpoint(25.0, 25.0)
+        assert got.wait(HANG_S)
+        ctl.setpoints.close()
+        assert callers and set(callers) == {"MainThread"}
+        assert ctl.setpoints.flown == (26.0, 25.0, 10.0)
+    finally:
+        ctl.close()

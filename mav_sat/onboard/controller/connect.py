@@ -170,6 +170,7 @@ def connecting(ctx: FlightContext) -> None:
         return
     if ctx.ranging_link is not None:
         ctx.ranging_link.open()  # type: ignore[attr-defined]
+        ctx.io.ranging_open = True
     ctx.placement = area_placement(cfg.area_origin, home_of(ctx.link.state), ctx.start)
     s = ctx.link.state
     if s.ekf_origin is not None or s.home_local_ned is not None:
@@ -274,7 +275,7 @@ def taking_off(ctx: FlightContext) -> None:
     ctx.setpoints.enabled = True
     ctx.link.start_offboard_global(*ctx.setpoints.to_global(c.x_m, c.y_m), c.altitude_m)
     ctx.modes.expect(ctx.link.flavour, OFFBOARD, time.monotonic())
-    ctx.setpoints.set(ctx.start[0], ctx.start[1])
+    ctx.setpoints.set(*ctx.slot)
     ctx.transition(Phase.TO_START, f"at {alt:g} m, in offboard")
     log.info("vehicle %d in offboard at %.1f m, flying to the start cell", cfg.sysid, alt)
     replay_pending_start(ctx)
@@ -316,7 +317,7 @@ def handed_over(ctx: FlightContext) -> None:
     ctx.stats["handovers"] += 1
     ctx.setpoints.enabled = True
     ctx.modes.expect(ctx.link.flavour, OFFBOARD, time.monotonic())
-    ctx.setpoints.set(ctx.start[0], ctx.start[1])
+    ctx.setpoints.set(*ctx.slot)
     ctx.transition(Phase.TO_START, f"handed over in {s.mode}")
     replay_pending_start(ctx)
 

@@ -131,6 +131,10 @@ class FlightContext:
     #: previous decision to the autopilot's reported position (m, horizontal)
     arrival_errors_m: list[float] = field(default_factory=list)
     episodes_flown: list[int] = field(default_factory=list)
+    #: this agent's slot of the start cell (horizontal separation; None: the start cell itself)
+    start_slot: tuple[float, float] | None = None
+    #: the separation guard on every setpoint (``controller.deconflict``), or None
+    deconflict: Any = None
 
     # -- the parts ---------------------------------------------------------------------------
     @property
@@ -157,9 +161,15 @@ class FlightContext:
         """Own position ``(x_m, y_m, altitude_m)``, area frame, or None."""
         return self.setpoints.own_area()
 
+    @property
+    def slot(self) -> tuple[float, float]:
+        """Where this agent waits at the start cell: its slot (horizontal separation), or the cell."""
+        return self.start_slot if self.start_slot is not None else self.start
+
     def at_start(self, here: tuple[float, float, float]) -> bool:
-        """At the start cell and the flight altitude (``here``: area frame, m)."""
-        return (math.hypot(here[0] - self.start[0], here[1] - self.start[1]) <= AT_START_TOL_M
+        """At this agent's slot of the start cell and the flight altitude (``here``: area frame, m)."""
+        slot = self.slot
+        return (math.hypot(here[0] - slot[0], here[1] - slot[1]) <= AT_START_TOL_M
                 and abs(here[2] - self.cfg.flight_altitude_m) <= AT_START_TOL_M)
 
     def ap_time_or_none(self) -> float | None:

@@ -50,6 +50,7 @@ from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.controller.connect import parse_origin, placement_for_home
 from mav_sat.onboard.controller.context import AT_START_TOL_M, FlightContext
 from mav_sat.onboard.controller.decision import DecisionMaker
+from mav_sat.onboard.controller.deconflict import Deconflict
 from mav_sat.onboard.controller.episode import EpisodeClock
 from mav_sat.onboard.controller.failsafe import Failsafe
 from mav_sat.onboard.controller.lattice import LatticeCell
@@ -57,6 +58,7 @@ from mav_sat.onboard.controller.modewatch import LAND, RTL, expected_modes
 from mav_sat.onboard.controller.phase import COMMANDING, Phase
 from mav_sat.onboard.controller.protocol import PEER_POINT_COV
 from mav_sat.onboard.controller.pump import IoPump
+from mav_sat.onboard.controller.separation import Separation, slot_offset_m
 from mav_sat.onboard.controller.setpoints import SetpointStream
 from mav_sat.onboard.geofence import Geofence
 from mav_sat.onboard.link.base import Scan, VehicleLink
@@ -127,6 +129,19 @@ class FlightController:
                                      cfg.setpoint_sender),
             clock=EpisodeClock(sc.dt_s, sc.horizon_steps), start=start,
             use_ranging=cfg.ranging_url is not None, go_by="fly --arm" if cfg.arm else "")
+        if ranging_link is not None:  # the sensor's own link: the autopilot's clock, pose and yaw for its scans
+            ranging_link.map_scans_with(link.state, cfg.ranging_clock)
+        elif cfg.ranging_clock != "autopilot":  # the autopilot link's own mapping, with the sensor's clock
+            link.map_scans_with(link.state, cfg.ranging_clock)
+        # horizontal separation: this agent's slot at the start cell, and the guard on every setpoint
+        dx, dy = slot_offset_m(cfg.agent, sc.n_agents, cfg.horizontal_separation_m)
+        ctx.start_slot = (start[0] + dx, start[1] + dy)
+        if not fence.contains(*ctx.start_slot, cfg.flight_altitude_m):
+            raise ValueError(f"agent {cfg.agent}'s start slot {ctx.start_slot} (horizontal_separation_m "
+                             f"{cfg.horizontal_separation_m}) is outside the geofence: lower the separation")
+        ctx.deconflict = Deconflict(Separation(cfg.agent, cfg.horizontal_separation_m, fence, cfg.flight_altitude_m),
+                                    ctx.peers, ctx.own_area, lambda: ctx.swarm, link, stats)
+        ctx.setpoints.guard = ctx.deconflict
         object.__setattr__(self, "ctx", ctx)
         ctx.setpoints.where = ctx.io.where = lambda: f"{ctx.phase.value} k={ctx.clock.k_next}"
         self.fence = fence
@@ -339,7 +354,7 @@ class FlightController:
             "waited_for_go_s": round(ctx.waited("waited_for_go_s", Phase.WAIT_GO), 1),
             "waited_for_operator_s": round(ctx.waited("waited_for_operator_s", Phase.WAIT_HANDOVER), 1),
             "handovers": st["handovers"],
-            "phase_transitions": dict(ctx.transitions),
+            "phase_transitions": dict(ctx.transitions), **ctx.deconflict.summary(),
             "timing": {"decision": ctx.clock.times.summary(), **ctx.setpoints.gaps.summary(),
                        **ctx.io.pauses.summary()},
         }

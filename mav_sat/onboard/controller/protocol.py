@@ -189,7 +189,7 @@ def end_episode(ctl: FlightContext) -> None:
     if episode is not None:
         ctl.episodes_flown.append(episode)
     ctl.transition(Phase.TO_START, f"episode {episode} over")
-    ctl.setpoints.set(*ctl.start)
+    ctl.setpoints.set(*ctl.slot)
 
 
 # -- decisions -------------------------------------------------------------------------------

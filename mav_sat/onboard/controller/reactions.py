@@ -113,7 +113,7 @@ def _recover(ctx: FlightContext) -> None:
     back = ctx.resume_phase
     if back in (Phase.TO_START, Phase.READY):
         ctx.transition(Phase.TO_START, "link back")
-        ctx.setpoints.set(*ctx.start)
+        ctx.setpoints.set(*ctx.slot)
     elif back == Phase.EPISODE:  # back to the lattice, at the current step (the missed decisions are gone)
         ctx.transition(Phase.EPISODE, "link back")
         ctx.clock.skip_to_now(ctx.io.ap_now())

@@ -38,6 +38,7 @@ import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 from mav_sat.onboard.controller.decision import DecisionMaker
@@ -70,6 +71,11 @@ class SetpointStream:
         enabled: setpoints go out (cleared for good when the controller stops commanding).
         gaps: the wall-time gaps between setpoints as sent.
         where: ``() -> str``, what the controller does (phase, decision), named with the largest gap.
+        guard: the horizontal separation guard (``controller.deconflict``): plan ``(x, y,
+            altitude)`` in, the point to fly ``(x, y)`` out, at every send of the loop's of a
+            setpoint other than home's (the sender thread re-sends the point last flown); None:
+            the plan is flown.
+        flown: the last point sent ``(x_m, y_m, altitude_m)`` (after the guard), or None.
     """
 
     def __init__(self, link: VehicleLink, fence: Geofence, decider: DecisionMaker, stats: Counter[str],
@@ -90,6 +96,8 @@ class SetpointStream:
         self._closed = threading.Event()
         self.gaps = SetpointGaps()
         self.where: Any = lambda: ""
+        self.guard: Callable[[float, float, float], tuple[float, float]] | None = None
+        self.flown: tuple[float, float, float] | None = None
         self._sent_ap_s = -math.inf
         self._sent_wall_s = -math.inf
         self._own_cache: tuple[Any, Any] = (None, None)
@@ -104,6 +112,7 @@ class SetpointStream:
         with self._lock:  # once cleared, the sender thread sends nothing more
             if not value:
                 self.gaps.restart()
+                self.flown = None  # the next stream starts with the loop's own send
             self._enabled = bool(value)
 
     # -- the sender thread -----------------------------------------------------------------
@@ -189,15 +198,27 @@ class SetpointStream:
 
     def send(self, by_sender: bool = False) -> None:
         """Send the current setpoint (if any, only inside the fence or home, and only while
-        enabled); ``by_sender``: from the sender thread (counted as ``setpoints_by_sender``)."""
+        enabled). ``by_sender``: the sender thread's re-send of the point last flown, exactly as
+        the loop sent it (counted as ``setpoints_by_sender``): the sender keeps the stream alive
+        and never moves the target, so it never runs the separation guard, whose peers the
+        loop's thread updates."""
         with self._lock:
             sp = self.setpoint
             if sp is None or not self._enabled:
                 return
-            x, y, a = sp
-            if not self.fence.contains(x, y, a) and sp != self.home_setpoint:  # the last gate
-                self.stats["setpoints_outside_fence"] += 1
-                return
+            if by_sender:
+                if self.flown is None:
+                    return
+                x, y, a = self.flown
+            else:
+                x, y, a = sp
+                home = sp == self.home_setpoint
+                if self.guard is not None and not home:
+                    x, y = self.guard(x, y, a)  # the separation guard: inside the fence, apart from the peers
+                if not self.fence.contains(x, y, a) and not home:  # the last gate
+                    self.stats["setpoints_outside_fence"] += 1
+                    return
+                self.flown = (x, y, a)
             self.link.send_position_global(*self.to_global(x, y), a)
             self.stats["setpoints_sent"] += 1
             if by_sender:
