@@ -125,7 +125,8 @@ class FlightController:
             failsafe=Failsafe(cfg.heartbeat_timeout_s, cfg.heartbeat_timeout_wall_s, cfg.failsafe_delay_s,
                               cfg.failsafe, cfg.on_recovery),
             stats=stats, io=IoPump(link, ranging_link, stats),
-            setpoints=SetpointStream(link, fence, decider, stats, cfg.setpoint_period_s, cfg.setpoint_wall_period_s),
+            setpoints=SetpointStream(link, fence, decider, stats, cfg.setpoint_period_s, cfg.setpoint_wall_period_s,
+                                     cfg.setpoint_sender),
             clock=EpisodeClock(sc.dt_s, sc.horizon_steps), start=start,
             use_ranging=cfg.ranging_url is not None, go_by="fly --arm" if cfg.arm else "")
         if ranging_link is not None:  # the sensor's own link: the autopilot's clock, pose and yaw for its scans
@@ -142,6 +143,7 @@ class FlightController:
                                     ctx.peers, ctx.own_area, lambda: ctx.swarm, link, stats)
         ctx.setpoints.guard = ctx.deconflict
         object.__setattr__(self, "ctx", ctx)
+        ctx.setpoints.where = ctx.io.where = lambda: f"{ctx.phase.value} k={ctx.clock.k_next}"
         self.fence = fence
         self.sc = sc
         link.should_stop = lambda: bool(ctx.stop_requested)
@@ -305,6 +307,7 @@ class FlightController:
     # -- the end --------------------------------------------------------------------------------
     def close(self) -> None:
         ctx = self.ctx
+        ctx.setpoints.close()  # the setpoint sender thread first: it sends on the link
         for obj in (ctx.swarm, ctx.ranging_link, ctx.link):
             if obj is not None:
                 try:
@@ -346,11 +349,14 @@ class FlightController:
             "failsafe_commands": st["failsafe_commands"], "arm_refusals": st["arm_refusals"],
             "emergency_commands": st["emergency_commands"],
             "max_loop_pause_ms": st["max_loop_pause_ms"], "loop_pauses": st["loop_pauses"],
+            "setpoints_by_sender": st["setpoints_by_sender"],
             "armed_by": ctx.armed_by,
             "waited_for_go_s": round(ctx.waited("waited_for_go_s", Phase.WAIT_GO), 1),
             "waited_for_operator_s": round(ctx.waited("waited_for_operator_s", Phase.WAIT_HANDOVER), 1),
             "handovers": st["handovers"],
             "phase_transitions": dict(ctx.transitions), **ctx.deconflict.summary(),
+            "timing": {"decision": ctx.clock.times.summary(), **ctx.setpoints.gaps.summary(),
+                       **ctx.io.pauses.summary()},
         }
 
     @property
