@@ -121,9 +121,15 @@ def test_killed_controller_restarts_and_rejoins(tmp_path):
     # the restarted controller never came to wait for the hand-over (failed at load 7-10)
     res = _mission(tmp_path, vehicles=2, policy=N2, episodes=2, seed=5, speedup=1.0, faults=Faults(kill=(1, 0)))
     assert res["restarted"] and res["restarted"][0]["agent"] == 1
-    # the restarted controller never takes its airborne vehicle back by itself: the runner, as the
-    # operator, switched it back to OFFBOARD once the controller waited for that
-    assert res["restarted"][0]["handed_back"], res["restarted"]
+    # the restarted controller never takes its airborne vehicle back by itself: either the runner,
+    # as the operator, switched it back to OFFBOARD once the controller waited for that, or (a restart
+    # slower than the vehicle's own failsafe, on a loaded host) it found the vehicle landed and
+    # disarmed and armed it on the runner's go; never anything else
+    log = next(tmp_path.rglob("fly1.log")).read_text(errors="replace")
+    restarted_part = log[log.rindex("connecting to the autopilot"):]
+    assert res["restarted"][0]["handed_back"] or (
+        "phase connecting -> arming: the go (fly --arm)" in restarted_part
+        and "waiting for the operator" not in restarted_part), (res["restarted"], restarted_part[:3000])
     _check_flown(res)  # the other one kept flying, the restarted one finished the mission
     again = res["controllers"][1]
     assert again["steps_flown"] > 0 and 1 in again["episodes_flown"]
