@@ -33,3 +33,12 @@ def test_no_tool_edits_sys_path(tool: str):
     other program; a ``sys.path`` edit would hide a broken install or run another tree's code."""
     source = (ROOT / "tools" / tool).read_text(encoding="utf-8")
     assert "sys.path.insert" not in source and "sys.path.append" not in source, tool
+
+
+@pytest.mark.parametrize(("module", "prog"), [("mav_sat.sitl", "mav-sat-sitl"),
+                                             ("mav_sat.sitl.realworld", "python -m mav_sat.sitl.realworld")])
+def test_the_sitl_commands_start_as_modules(module: str, prog: str):
+    """``python -m`` of both sitl commands (the mission runner starts them this way)."""
+    res = subprocess.run([sys.executable, "-m", module, "--help"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0 and res.stdout.startswith("usage: " + prog), res.stderr[-3000:]

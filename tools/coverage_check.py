@@ -6,7 +6,7 @@ a file has no line that ran. Prints each file's line coverage, the files without
     make coverage                       # runs the fast tier under coverage, then this
     python tools/coverage_check.py [--data .coverage-fast] [--write-json FILE]
 
-Exit 0 when every file with statements had at least one line run, 1 otherwise (2: no data).
+Exit 0 when every file with statements had at least one line run, 6 otherwise (2: no data).
 """
 
 from __future__ import annotations
