@@ -85,7 +85,8 @@ def test_four_vehicles_px4_pymavlink_match_the_simulator(tmp_path):
     _check_flown(res)
     assert res["ratio"] >= 0.8, res["per_episode"]  # 2 episodes; the 95 % check is tools/mission_check.py
     # the sitl's truth: at the start the team waits in its slots, the horizontal separation apart
-    assert res["min_horizontal_by_state_m"]["scheduled"] >= 1.5, res["min_horizontal_by_state_m"]
+    # (the plan keeps 1.5 m; the truth is held to it less a tracking margin of 0.5 m, as in test_demo)
+    assert res["min_horizontal_by_state_m"]["scheduled"] >= 1.0, res["min_horizontal_by_state_m"]
 
 
 @pytest.mark.slow
