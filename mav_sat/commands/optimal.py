@@ -42,7 +42,7 @@ def _positive_seconds(text: str) -> float:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mav_sat._util.cli_options import add_dataclass_options
-    from mav_sat.learning.scenario import TARGET_ENTRIES, Scenario
+    from mav_sat.learning.scenario import Scenario
     from mav_sat.optimal import METHODS
 
     parser.add_argument("--agents", type=_int_at_least(1, "--agents"), required=True, metavar="N",
@@ -67,7 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --save/--rerun-connect: record P1's trajectories of the first K episodes")
     group = parser.add_argument_group("scenario", "override the paper's scenario")
     parser.set_defaults(_scenario_fields=add_dataclass_options(
-        group, Scenario, exclude=_SCENARIO_FIELDS_SKIPPED, choices={"target_entry": TARGET_ENTRIES}))
+        group, Scenario, exclude=_SCENARIO_FIELDS_SKIPPED))
 
 
 def run(args: argparse.Namespace) -> int:

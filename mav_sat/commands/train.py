@@ -35,13 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print a JSON summary at the end")
     g = p.add_argument_group("training (TrainConfig)")
     from mav_sat.learning.methods import METHODS
-    from mav_sat.learning.rewards import REWARDS
-    from mav_sat.learning.scenario import TARGET_ENTRIES
 
-    _TRAIN_FIELDS[:] = add_dataclass_options(g, TrainConfig, choices={"method": METHODS, "reward": REWARDS})
+    _TRAIN_FIELDS[:] = add_dataclass_options(g, TrainConfig, choices={"method": METHODS})
     s = p.add_argument_group("scenario (Scenario)")
-    _SCENARIO_FIELDS[:] = add_dataclass_options(s, Scenario, exclude=("n_agents", "n_targets", "env_id"),
-                                                choices={"target_entry": TARGET_ENTRIES})
+    _SCENARIO_FIELDS[:] = add_dataclass_options(s, Scenario, exclude=("n_agents", "n_targets", "env_id"))
     c = p.add_argument_group("tile coder (TileCoderConfig)")
     _CODER_FIELDS[:] = add_dataclass_options(c, TileCoderConfig)
 

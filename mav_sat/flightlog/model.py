@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -73,7 +74,7 @@ class TimedEvent:
     """Something the autopilot logged at ``t_s`` (boot clock): a mode, an arming, a failsafe."""
 
     t_s: float
-    kind: str
+    kind: Literal["mode", "armed", "disarmed", "failsafe", "text"]
     text: str
 
 
@@ -117,7 +118,7 @@ class FlightLog:
     """
 
     path: Path
-    autopilot: str
+    autopilot: Literal["px4", "ardupilot"]
     sysid: int | None
     boot_utc_s: float | None
     utc_source: str

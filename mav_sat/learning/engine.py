@@ -35,7 +35,7 @@ import numpy as np
 
 from mav_sat.learning.episodes import Episodes, check_against_scenario
 from mav_sat.learning.features import DEFAULT_EMPTY_DISTANCE_M, N_FEATURES
-from mav_sat.learning.rewards import REWARDS, agent_rewards, detection_matrix, global_reward
+from mav_sat.learning.rewards import REWARDS, Reward, agent_rewards, detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario
 
 
@@ -106,7 +106,7 @@ class SearchTrackSim:
         g: ``(B,)`` targets detected at step ``t`` (int64).
     """
 
-    def __init__(self, scenario: Scenario, reward: str = "D",
+    def __init__(self, scenario: Scenario, reward: Reward = "D",
                  empty_distance_m: float = DEFAULT_EMPTY_DISTANCE_M) -> None:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a mav_sat.learning.scenario.Scenario, got {type(scenario).__name__}")

@@ -20,7 +20,8 @@ import numpy as np
 from mav_sat.learning.engine import SearchTrackSim, agent_name
 from mav_sat.learning.episodes import Episodes, check_against_scenario, sample_episodes
 from mav_sat.learning.features import DEFAULT_EMPTY_DISTANCE_M, N_FEATURES
-from mav_sat.learning.render import RENDER_MODES, render_ansi, render_rgb
+from mav_sat.learning.render import RENDER_MODES, RenderMode, render_ansi, render_rgb
+from mav_sat.learning.rewards import Reward
 from mav_sat.learning.scenario import ENV_ID, Scenario
 
 try:  # the adapter only; the engine works without the dev extra
@@ -39,9 +40,9 @@ logger = logging.getLogger(__name__)
 # -- PettingZoo adapter ------------------------------------------------------------------
 def parallel_env(
     scenario: Scenario | None = None,
-    reward: str = "D",
+    reward: Reward = "D",
     episodes: Episodes | None = None,
-    render_mode: str | None = None,
+    render_mode: RenderMode | None = None,
     *,
     empty_distance_m: float = DEFAULT_EMPTY_DISTANCE_M,
     observation_dtype: Any = np.float32,
@@ -90,8 +91,8 @@ class SearchTrackParallelEnv(ParallelEnv):
     metadata = {"name": ENV_ID, "render_modes": list(RENDER_MODES), "is_parallelizable": True,
                 "render_fps": 1}
 
-    def __init__(self, scenario: Scenario, reward: str = "D", episodes: Episodes | None = None,
-                 render_mode: str | None = None,
+    def __init__(self, scenario: Scenario, reward: Reward = "D", episodes: Episodes | None = None,
+                 render_mode: RenderMode | None = None,
                  empty_distance_m: float = DEFAULT_EMPTY_DISTANCE_M,
                  observation_dtype: Any = np.float32) -> None:
         if _PZ_IMPORT_ERROR is not None:

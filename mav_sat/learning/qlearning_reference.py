@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from mav_sat.learning.features import N_FEATURES, known_targets, team_features
-from mav_sat.learning.rewards import agent_rewards, detection_matrix, global_reward
+from mav_sat.learning.rewards import Reward, agent_rewards, detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.shaping import potential
 from mav_sat.learning.tiles import TileCoder, tile_rows
@@ -61,7 +61,7 @@ def _observe(scenario: Scenario, coder: TileCoder, w: np.ndarray, agents: np.nda
 def train_reference(
     scenario: Scenario, coder: TileCoder, w: np.ndarray, traj: np.ndarray, rand: np.ndarray,
     ep0: int, alpha0: float, alpha_decay: float, eps0: float, eps_decay: float, gamma: float,
-    reward: str, empty_distance_m: float, shaping_per_m: float = 0.0,
+    reward: Reward, empty_distance_m: float, shaping_per_m: float = 0.0,
 ) -> np.ndarray:
     """Same contract as ``mav_sat.learning.qlearning.train_chunk``; returns F per episode."""
     n, n_t = scenario.n_agents, coder.config.n_tilings

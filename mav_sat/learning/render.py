@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+from typing import Literal, get_args
 
 import numpy as np
 
 from mav_sat.learning.scenario import ENV_ID, Scenario
 
-RENDER_MODES = ("ansi", "rgb_array")
+#: The environment's render modes (PettingZoo ``render_mode``).
+RenderMode = Literal["ansi", "rgb_array"]
+RENDER_MODES: tuple[RenderMode, ...] = get_args(RenderMode)
 
 
 def _agent_char(j: int) -> str:

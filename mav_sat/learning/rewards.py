@@ -14,7 +14,13 @@ optimum planner and the sitl's ground truth. numpy only.
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 import numpy as np
+
+#: The team reward (G: global) or each agent's difference reward (D).
+Reward = Literal["G", "D"]
+REWARDS: tuple[Reward, ...] = get_args(Reward)
 
 
 def detection_matrix(agents_m: np.ndarray, targets_m: np.ndarray, radius_m: float) -> np.ndarray:
@@ -41,7 +47,7 @@ def difference_rewards(det: np.ndarray) -> np.ndarray:
     return np.sum(det & (count == 1), axis=-1)
 
 
-def agent_rewards(det: np.ndarray, reward: str) -> np.ndarray:
+def agent_rewards(det: np.ndarray, reward: Reward) -> np.ndarray:
     """Per-agent rewards ``(..., N)`` for ``reward`` in ``{"G", "D"}``."""
     if reward == "G":
         g = global_reward(det)
@@ -50,5 +56,3 @@ def agent_rewards(det: np.ndarray, reward: str) -> np.ndarray:
         return difference_rewards(det)
     raise ValueError(f"reward must be 'G' or 'D', got {reward!r}")
 
-
-REWARDS = ("G", "D")

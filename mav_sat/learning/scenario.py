@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -38,7 +38,9 @@ ENV_ID = f"{ENV_NAME}_v{ENV_VERSION}"
 
 #: Sides a target can enter from, in the order used by ``target_entry="all_sides"``.
 SIDES = ("west", "east", "south", "north")
-TARGET_ENTRIES = ("west_east", "all_sides")
+#: Where targets enter the area (``Scenario.target_entry``).
+TargetEntry = Literal["west_east", "all_sides"]
+TARGET_ENTRIES: tuple[TargetEntry, ...] = get_args(TargetEntry)
 
 
 @dataclass(frozen=True)
@@ -82,7 +84,7 @@ class Scenario:
     target_speed_m_s: float = 1.0
     target_hover: bool = True
     poi_box_m: float = 10.0
-    target_entry: str = "west_east"
+    target_entry: TargetEntry = "west_east"
     share_detections: bool = True
     env_id: str = field(default=ENV_ID)
 

@@ -35,7 +35,7 @@ from mav_sat.errors import UserError
 from mav_sat.learning.episodes import Episodes, sample_episodes
 from mav_sat.learning.kernel_args import kernel_args, scene_args
 from mav_sat.learning.method_names import DEVIATIONS
-from mav_sat.learning.rewards import REWARDS
+from mav_sat.learning.rewards import REWARDS, Reward
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 from mav_sat.policy import Policy
@@ -76,7 +76,7 @@ class TrainConfig:
             paper's hyper-parameters) or a name of ``mav_sat.learning.methods.METHODS``.
     """
 
-    reward: str = "D"
+    reward: Reward = "D"
     episodes: int = 100_000
     seed: int = 0
     alpha0: float = 0.2

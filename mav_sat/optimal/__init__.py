@@ -33,6 +33,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -49,8 +50,12 @@ __all__ = ["METHODS", "OptimalResults", "brute_force_one", "score_trajectories",
 
 log = logging.getLogger(__name__)
 
-METHODS = ("auto", "dp", "milp")
-MILP_MODELS = ("paths", "arcs")
+#: How P1 is solved: the certified DP where it applies else the MILP, the DP, or the MILP.
+Method = Literal["auto", "dp", "milp"]
+#: The MILP's formulation: the path model with column generation, or the arc-flow model.
+MilpModel = Literal["paths", "arcs"]
+METHODS: tuple[Method, ...] = get_args(Method)
+MILP_MODELS: tuple[MilpModel, ...] = get_args(MilpModel)
 
 
 @dataclass(frozen=True)
@@ -116,9 +121,9 @@ def score_trajectories(scenario: Scenario, targets_m: np.ndarray, agents_m: np.n
 
 
 def solve_episodes(
-    scenario: Scenario, episodes: Episodes, method: str = "auto", time_limit_s: float | None = None,
+    scenario: Scenario, episodes: Episodes, method: Method = "auto", time_limit_s: float | None = None,
     progress: Callable[[int], None] | None = None, warm_start: bool = True, threads: int | None = None,
-    milp_model: str = "paths",
+    milp_model: MilpModel = "paths",
 ) -> OptimalResults:
     """P1 of every episode (see the module docstring for the methods).
 

@@ -24,7 +24,7 @@ from typing import Any
 from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
 from mav_sat.errors import ExitCode, UsageError, one_line, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
-from mav_sat.learning.scenario import TARGET_ENTRIES, Scenario
+from mav_sat.learning.scenario import Scenario
 from mav_sat.sitl.config import (
     LINK_KINDS,
     SitlConfig,
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("sitl")
     names = add_dataclass_options(g, SitlConfig, triples={"area_origin": "LAT LON ALT"})
     sc = p.add_argument_group("scenario (mav_sat.learning.scenario.Scenario; N = --vehicles, M = --targets)")
-    sc_names = add_dataclass_options(sc, Scenario, include=SCENARIO_OPTIONS, choices={"target_entry": TARGET_ENTRIES})
+    sc_names = add_dataclass_options(sc, Scenario, include=SCENARIO_OPTIONS)
     lim = p.add_argument_group("vehicle dynamics")
     lim_names = add_dataclass_options(lim, VehicleLimits)
     f = p.add_argument_group("faults")

@@ -14,13 +14,19 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import Literal, get_args
 
 from mav_sat._util.validate import lat_lon_in_range, requirement
 
 #: Link kinds that faults can be applied to.
-LINK_KINDS = ("offboard", "gcs", "swarm", "ranging")
-PERSONAS = ("px4", "ardupilot")
+LinkKind = Literal["offboard", "gcs", "swarm", "ranging"]
+#: Whose behaviour the fake autopilot imitates.
+PersonaName = Literal["px4", "ardupilot"]
+#: The real firmware the world around real autopilots runs with (``python -m mav_sat.sitl.realworld``).
+Stack = Literal["px4-sih", "arducopter"]
+LINK_KINDS: tuple[LinkKind, ...] = get_args(LinkKind)
+PERSONAS: tuple[PersonaName, ...] = get_args(PersonaName)
+STACKS: tuple[Stack, ...] = get_args(Stack)
 
 #: Component id the world (episode announcements) uses under each vehicle's sysid:
 #: MAV_COMP_ID_ONBOARD_COMPUTER (191).
@@ -197,7 +203,7 @@ class SitlConfig:
     """
 
     vehicles: int = 4
-    persona: Literal["px4", "ardupilot"] = "px4"
+    persona: PersonaName = "px4"
     speedup: float = 1.0
     seed: int = 12345
     episodes: int = 10

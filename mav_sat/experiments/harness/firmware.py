@@ -34,12 +34,14 @@ from pathlib import Path
 from typing import IO, Any
 
 from mav_sat.experiments.harness.netns import NetNamespace, stop_process
+from mav_sat.sitl.config import STACKS, Stack
 
 __all__ = ["KINDS", "TEST_INSTANCES", "ArduCopterFirmware", "FirmwareInstance", "Px4SihFirmware",
            "find_firmware"]
 
 #: The stacks this module knows, as named on the command line (``mav-sat mission --firmware px4-sih|arducopter``).
-KINDS: tuple[str, ...] = ("px4-sih", "arducopter")
+#: The real firmware this module starts.
+KINDS: tuple[Stack, ...] = STACKS
 #: Instance numbers the tests use (PX4's lock files are per number, shared by every namespace).
 TEST_INSTANCES: tuple[int, ...] = (5, 6, 7, 8, 9)
 DOCS = "docs/real-autopilots.md"
@@ -52,7 +54,7 @@ class Px4SihFirmware:
     """A PX4 SITL build with the SIH simulator: ``root/bin/px4`` and ``root/etc/``."""
 
     root: Path
-    kind: str = "px4-sih"
+    kind: Stack = "px4-sih"
 
     def argv_env(self, instance: int, workdir: Path, speedup: float, params: Mapping[str, float | int],
                  home: tuple[float, float, float] | None) -> tuple[list[str], dict[str, str], Path]:
@@ -105,7 +107,7 @@ class ArduCopterFirmware:
 
     binary: Path
     defaults: Path
-    kind: str = "arducopter"
+    kind: Stack = "arducopter"
 
     def argv_env(self, instance: int, workdir: Path, speedup: float, params: Mapping[str, float | int],
                  home: tuple[float, float, float] | None) -> tuple[list[str], dict[str, str], Path]:

@@ -247,7 +247,7 @@ def write_figures(config: ReproduceConfig, grid: Grid, res: dict[str, dict[str, 
             curves[reward] = np.array([[p["eval_f"] for p in run] for run in rows], dtype=float)
         p1_curve = float(res[grid.p1_key(n, None)]["metrics"]["mean_f"])
         paper_p1 = paper_value(n, "P1")
-        paper = {m: v[0] / paper_p1[0] for m in grid.rewards if (v := paper_value(n, m)) and paper_p1}
+        paper: dict[str, float] = {m: v[0] / paper_p1[0] for m in grid.rewards if (v := paper_value(n, m)) and paper_p1}
         name = f"fig2_n{n}.png"
         figures.plot_learning_curves(out_dir / name, episodes, curves, n, config.filter_size, p1_curve,
                                      paper=paper)

@@ -35,7 +35,7 @@ from mav_sat._util.fileio import atomic_write_text
 from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, run_tasks
 from mav_sat.experiments.harness.sweep.codeversion import code_version
 from mav_sat.learning.episodes import sample_episodes
-from mav_sat.learning.scenario import Scenario
+from mav_sat.learning.scenario import Scenario, TargetEntry
 from mav_sat.learning.tiles import TileCoderConfig
 
 log = logging.getLogger(__name__)
@@ -73,7 +73,7 @@ class Config:
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
-    def entry(self) -> str:
+    def entry(self) -> TargetEntry:
         return "all_sides" if self.m > 2 else "west_east"
 
     def scenario(self) -> Scenario:

@@ -17,24 +17,33 @@ import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from mav_sat._util.validate import requirement
+from mav_sat.onboard.controller.failsafe import FAILSAFES, RECOVERIES, FailsafeAction, Recovery
 from mav_sat.onboard.frames import GeodeticOrigin
 from mav_sat.onboard.link.validate import connection_for, parse_connection
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ControllerConfig", "load_toml", "parse_area_origin", "FAILSAFES", "RECOVERIES"]
+__all__ = ["ControllerConfig", "load_toml", "parse_area_origin", "FAILSAFES", "RECOVERIES", "Backend",
+           "Flavour", "RangingClock", "StartMode"]
 
-FAILSAFES = ("rtl", "land")
-RECOVERIES = ("resume", "stay")
-STARTS = ("team", "now")
-FLAVOURS = ("", "px4", "ardupilot")
+#: When episodes start: on the ground station's team command, or at once (a lone vehicle).
+StartMode = Literal["team", "now"]
+#: The autopilot's flavour; "" takes it from the HEARTBEAT.
+Flavour = Literal["", "px4", "ardupilot"]
+#: The MAVLink library of the autopilot link (the names :func:`mav_sat.onboard.link.open_link` takes).
+Backend = Literal["pymavlink", "mavsdk"]
+#: What a ranging scan's boot-clock time_usec counts from.
+RangingClock = Literal["autopilot", "sensor"]
+STARTS: tuple[StartMode, ...] = get_args(StartMode)
+FLAVOURS: tuple[Flavour, ...] = get_args(Flavour)
+BACKENDS: tuple[Backend, ...] = get_args(Backend)
+RANGING_CLOCKS: tuple[RangingClock, ...] = get_args(RangingClock)
 #: Ground altitudes (m AMSL) an area origin may have: the Dead Sea shore to the highest airfields.
 ORIGIN_ALT_MIN_M = -450.0
 ORIGIN_ALT_MAX_M = 6000.0
-BACKENDS = ("pymavlink", "mavsdk")
 #: Settings renamed since: old key -> new field. A TOML file may still use the old key (a
 #: DeprecationWarning says so); the command line knows only the new name.
 RENAMED = {"altitude": "altitude_m"}
@@ -183,12 +192,12 @@ class ControllerConfig:
     autopilot: str = ""
     swarm: str = ""
     ranging: str = ""
-    ranging_clock: Literal["autopilot", "sensor"] = "autopilot"
-    backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
-    flavour: Literal["", "px4", "ardupilot"] = ""
+    ranging_clock: RangingClock = "autopilot"
+    backend: Backend = "pymavlink"
+    flavour: Flavour = ""
     area_origin: str = ""
     autopilot_sysid: int = 0
-    start: Literal["team", "now"] = "team"
+    start: StartMode = "team"
     arm: bool = False
     altitude_m: float = 10.0
     alt_layer_m: float = 2.0
@@ -213,9 +222,9 @@ class ControllerConfig:
     peer_stale_s: float = 2.0
     heartbeat_timeout_s: float = 8.0
     heartbeat_timeout_wall_s: float = 1.0
-    failsafe: Literal["rtl", "land"] = "rtl"
+    failsafe: FailsafeAction = "rtl"
     failsafe_delay_s: float = 3.0
-    on_recovery: Literal["resume", "stay"] = "stay"
+    on_recovery: Recovery = "stay"
     takeoff_timeout_s: float = 60.0
     arm_retry_s: float = 30.0
     max_home_distance_m: float = 300.0
@@ -239,7 +248,7 @@ class ControllerConfig:
         need(self.flavour in FLAVOURS, f"flavour must be px4, ardupilot or empty, got {self.flavour!r}")
         need(self.failsafe in FAILSAFES, f"failsafe must be one of {FAILSAFES}, got {self.failsafe!r}")
         need(self.on_recovery in RECOVERIES, f"on_recovery must be one of {RECOVERIES}, got {self.on_recovery!r}")
-        need(self.ranging_clock in ("autopilot", "sensor"),
+        need(self.ranging_clock in RANGING_CLOCKS,
              f"ranging_clock must be autopilot or sensor, got {self.ranging_clock!r}")
         need(self.start in STARTS, f"start must be one of {STARTS}, got {self.start!r}")
         need(isinstance(self.report_copies, int) and not isinstance(self.report_copies, bool)

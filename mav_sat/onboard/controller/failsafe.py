@@ -21,8 +21,16 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
-__all__ = ["Failsafe"]
+__all__ = ["Failsafe", "FailsafeAction", "Recovery", "FAILSAFES", "RECOVERIES"]
+
+#: What the failsafe commands: return to launch, or land where it is.
+FailsafeAction = Literal["rtl", "land"]
+#: What a link back after the failsafe does: fly on, or leave the vehicle to its failsafe.
+Recovery = Literal["resume", "stay"]
+FAILSAFES: tuple[FailsafeAction, ...] = get_args(FailsafeAction)
+RECOVERIES: tuple[Recovery, ...] = get_args(Recovery)
 
 
 @dataclass
@@ -39,8 +47,8 @@ class Failsafe:
     timeout_s: float = 5.0
     timeout_wall_s: float = 1.0
     delay_s: float = 3.0
-    action: str = "rtl"
-    on_recovery: str = "resume"
+    action: FailsafeAction = "rtl"
+    on_recovery: Recovery = "resume"
     events: Counter[str] = field(default_factory=Counter)
 
     def lost(self, hb_ap_age_s: float, hb_wall_age_s: float, rx_wall_age_s: float) -> bool:

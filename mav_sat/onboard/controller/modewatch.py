@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Final, Literal
 
 from mav_sat.onboard.link.modes import (
     APM_GUIDED,
@@ -39,11 +40,15 @@ from mav_sat.onboard.link.modes import (
     mode_name,
 )
 
-__all__ = ["ModeWatch", "TAKEOFF", "OFFBOARD", "RTL", "LAND", "expected_modes"]
+__all__ = ["ModeWatch", "Commanded", "TAKEOFF", "OFFBOARD", "RTL", "LAND", "expected_modes"]
 
 #: What the controller commanded (keys of :func:`expected_modes`).
-TAKEOFF, OFFBOARD, RTL, LAND = "takeoff", "offboard", "rtl", "land"
-_MODES = {
+Commanded = Literal["takeoff", "offboard", "rtl", "land"]
+TAKEOFF: Final = "takeoff"
+OFFBOARD: Final = "offboard"
+RTL: Final = "rtl"
+LAND: Final = "land"
+_MODES: dict[str, dict[str, tuple[int, ...]]] = {
     "px4": {TAKEOFF: (PX4_TAKEOFF, PX4_HOLD), OFFBOARD: (PX4_OFFBOARD,), RTL: (PX4_RTL, PX4_LAND),
             LAND: (PX4_LAND,)},
     ARDUPILOT: {TAKEOFF: (APM_GUIDED,), OFFBOARD: (APM_GUIDED,), RTL: (APM_RTL, APM_LAND), LAND: (APM_LAND,)},
@@ -51,7 +56,8 @@ _MODES = {
 
 
 def expected_modes(flavour: str | None, what: str) -> frozenset[int]:
-    """The custom_mode values an autopilot of ``flavour`` reports after the command ``what``."""
+    """The custom_mode values an autopilot of ``flavour`` reports after the command ``what``
+    (a :data:`Commanded`)."""
     return frozenset(_MODES[ARDUPILOT if flavour == ARDUPILOT else "px4"][what])
 
 

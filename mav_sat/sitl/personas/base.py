@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from mav_sat.sitl.dynamics import LandedState, Vehicle
 
@@ -51,6 +51,9 @@ class Now:
     wall_s: float
 
 
+#: Where an RTL is: not in one, climbing to the RTL altitude, flying home, landing.
+RtlPhase = Literal["", "climb", "return", "land"]
+
 @dataclass(frozen=True)
 class Setpoint:
     """A validated setpoint in the area frame.
@@ -59,7 +62,7 @@ class Setpoint:
     m/s); ``yaw_rad`` is clockwise from north or None to keep the current heading.
     """
 
-    kind: str
+    kind: Literal["position", "velocity"]
     a: float
     b: float
     c: float
@@ -132,7 +135,7 @@ class Persona:
         self.last_setpoint_at: Now | None = None
         self.armed_on_ground_at: Now | None = None
         self.touchdown_at: float | None = None
-        self.rtl_phase = ""
+        self.rtl_phase: RtlPhase = ""
         self.rtl_alt_m = 0.0
         self.mode = self.boot_mode()
         self.mode_changed = False

@@ -16,14 +16,14 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any
 
 from mav_sat._util.cli_options import HelpFormatter, add_dataclass_options, attach_negative_values, overrides_from_args
 from mav_sat.errors import UsageError, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.sitl.__main__ import record_and_stop_on_signals
-from mav_sat.sitl.config import SitlConfig, parse_blackout, parse_fault
+from mav_sat.sitl.config import STACKS, PersonaName, SitlConfig, Stack, parse_blackout, parse_fault
 from mav_sat.viz.options import add_recording_args
 
 log = logging.getLogger("mav_sat.sitl.realworld")
@@ -33,7 +33,7 @@ WORLD_FIELDS = ("vehicles", "seed", "episodes", "episodes_file", "targets", "tru
                 "exit_when_done", "duration_s", "host", "swarm_port_base", "swarm_hub_port", "area_origin",
                 "home_spread_m", "alt_layer_m", "horizontal_separation_m", "physics_dt_s", "ranging_rate_hz",
                 "range_noise_m", "range_dropout", "range_false_rate", "fault_seed", "json")
-STACK_PERSONA: dict[str, Literal["px4", "ardupilot"]] = {"px4-sih": "px4", "arducopter": "ardupilot"}
+STACK_PERSONA: dict[Stack, PersonaName] = {"px4-sih": "px4", "arducopter": "ardupilot"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter)
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-v info, -vv debug)")
     a = p.add_argument_group("autopilots")
-    a.add_argument("--firmware", required=True, choices=("px4-sih", "arducopter"),
+    a.add_argument("--firmware", required=True, choices=STACKS,
                    help="which real firmware runs: px4-sih (PX4 SIH) or arducopter (ArduCopter SITL)")
     a.add_argument("--instances", required=True, metavar="I,J,...",
                    help="each vehicle's instance number, in vehicle order (sysid = vehicle index + 1)")

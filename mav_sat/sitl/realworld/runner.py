@@ -43,7 +43,15 @@ import numpy as np
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.scenario import Scenario, target_positions
 from mav_sat.sitl.clock import SimClock
-from mav_sat.sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, SitlConfig, parse_area_origin
+from mav_sat.sitl.config import (
+    RANGING_COMPID,
+    STACKS,
+    TEAM_GCS_COMPID,
+    TEAM_GCS_SYSID,
+    SitlConfig,
+    Stack,
+    parse_area_origin,
+)
 from mav_sat.sitl.geodesy import AreaGeodesy
 from mav_sat.sitl.link import Link, Sender
 from mav_sat.sitl.ranging import RangingSensor
@@ -54,7 +62,6 @@ from mav_sat.sitl.world import DONE, RUNNING, SCHEDULED, TEAM_START, World
 
 log = logging.getLogger(__name__)
 
-STACKS = ("px4-sih", "arducopter")
 #: Below this altitude above home (m) a vehicle does not count for the separation (on the ground).
 SEPARATION_MIN_ALT_M = 1.0
 
@@ -143,7 +150,7 @@ class Autopilots:
         telemetry_host: the address the autopilots are reached at.
     """
 
-    stack: str
+    stack: Stack
     instances: tuple[int, ...]
     speed_factor: float = 1.0
     gcs_port: int = 14550

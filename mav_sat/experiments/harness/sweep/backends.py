@@ -40,14 +40,16 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
-from typing import Any
+from typing import Any, Literal, get_args
 
 import mav_sat.experiments.harness.sweep.nodecheck as nodecheck
 from mav_sat.errors import UserError
 from mav_sat.experiments.harness.sweep.engine import TaskFn, execute
 
 log = logging.getLogger(__name__)
-BACKENDS = ("local", "ray")
+#: Where a sweep's tasks run: worker processes on this machine, or a Ray cluster.
+Executor = Literal["local", "ray"]
+BACKENDS: tuple[Executor, ...] = get_args(Executor)
 
 
 class ClusterError(UserError, ValueError):
@@ -265,7 +267,7 @@ def check_nodes(timeout_s: float) -> list[dict[str, Any]]:
     return envs
 
 
-def make_backend(name: str, workers: int | None = None, address: str | None = None,
+def make_backend(name: Executor, workers: int | None = None, address: str | None = None,
                  ship_code: bool = True) -> LocalBackend | RayBackend:
     """The backend called ``name`` (``"local"`` or ``"ray"``)."""
     if name == "local":

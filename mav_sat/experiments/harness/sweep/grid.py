@@ -33,7 +33,7 @@ import numpy as np
 
 from mav_sat.experiments.harness.sweep.codeversion import code_version
 from mav_sat.experiments.harness.sweep.engine import Task, TaskOutput
-from mav_sat.learning.rewards import REWARDS
+from mav_sat.learning.rewards import REWARDS, Reward
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig
 from mav_sat.learning.training import TrainConfig
@@ -146,7 +146,7 @@ class Grid:
     """
 
     agents: tuple[int, ...] = (2, 4)
-    rewards: tuple[str, ...] = ("G", "D")
+    rewards: tuple[Reward, ...] = ("G", "D")
     runs: int = 20
     episodes: int = 100_000
     targets: int = 2
@@ -184,7 +184,7 @@ class Grid:
     def eval_seed(self, run: int) -> int:
         return EVAL_SEED_OFFSET + self.base_seed + run
 
-    def train_config(self, reward: str, run: int) -> TrainConfig:
+    def train_config(self, reward: Reward, run: int) -> TrainConfig:
         return TrainConfig(reward=reward, episodes=self.episodes, seed=self.seed(run), **self.overrides.train)
 
     def coder_config(self) -> TileCoderConfig:
