@@ -31,7 +31,9 @@ def csv_list(kind: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
 
 def add_backend_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by ``sweep`` and ``reproduce``."""
-    p.add_argument("--executor", choices=("local", "ray"), default="local",
+    from mav_sat.experiments.harness.sweep.backends import BACKENDS
+
+    p.add_argument("--executor", choices=BACKENDS, default="local",
                    help="local: a process pool over this machine's cores; ray: tasks on a Ray cluster "
                         "(the 'ray' extra)")
     p.add_argument("--address", default=None,

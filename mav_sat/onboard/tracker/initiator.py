@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from mav_sat.onboard.tracker.config import TrackerConfig
 from mav_sat.onboard.tracker.models import DIM_X, DIM_Z, H
-from mav_sat.onboard.tracker.track import TrackState
+from mav_sat.onboard.tracker.track import TrackSource, TrackState
 
 __all__ = ["inv_2x2", "new_filter", "initiate", "record_scan"]
 
@@ -60,7 +60,7 @@ def initiate(
     R: NDArray[np.float64],
     time_s: float,
     config: TrackerConfig,
-    source: str,
+    source: TrackSource,
     confirmed: bool,
 ) -> TrackState:
     """A new track from one area-frame point ``z`` with covariance ``R`` (module docstring).

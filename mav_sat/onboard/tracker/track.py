@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -16,7 +17,10 @@ from numpy.typing import NDArray
 
 from mav_sat.onboard.tracker.models import IX_POS, IX_VEL
 
-__all__ = ["Track", "TrackState"]
+__all__ = ["Track", "TrackSource", "TrackState"]
+
+#: What created a track: own returns, or a peer's shared point.
+TrackSource = Literal["own", "peer"]
 
 FloatArray = NDArray[np.float64]
 
@@ -50,7 +54,7 @@ class Track:
     hits: int
     consecutive_misses: int
     detected: bool
-    source: str
+    source: TrackSource
 
     @property
     def pos_area(self) -> FloatArray:
@@ -96,7 +100,7 @@ class TrackState:
     kf: KalmanFilter
     born_s: float
     last_update_s: float
-    source: str
+    source: TrackSource
     confirmed: bool = False
     hits: int = 0
     consecutive_misses: int = 0

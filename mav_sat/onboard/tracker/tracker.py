@@ -21,7 +21,7 @@ from mav_sat.onboard.tracker.config import TrackerConfig
 from mav_sat.onboard.tracker.deleter import deletion_reason
 from mav_sat.onboard.tracker.initiator import initiate, record_scan
 from mav_sat.onboard.tracker.models import cv_process_noise, cv_transition
-from mav_sat.onboard.tracker.track import Track, TrackState
+from mav_sat.onboard.tracker.track import Track, TrackSource, TrackState
 from mav_sat.onboard.tracker.updater import fuse_measurements, update_track
 
 __all__ = ["Tracker"]
@@ -277,7 +277,7 @@ class Tracker:
         unclaimed = [int(j) for j in assoc.unassigned_measurements if not claimed_by_gate[j]]
         return hit, unclaimed, pairs
 
-    def _birth(self, z: FloatArray, R: FloatArray, t: float, source: str, confirmed: bool) -> bool:
+    def _birth(self, z: FloatArray, R: FloatArray, t: float, source: TrackSource, confirmed: bool) -> bool:
         if len(self._tracks) >= self.config.max_tracks:
             log.debug("track birth dropped: max_tracks=%d reached", self.config.max_tracks)
             return False
