@@ -39,13 +39,13 @@ def wait_udp_bound(port: int, timeout_s: float, give_up: Callable[[], bool] = la
 
     Returns at once (False) where the port table cannot be read.
     """
-    deadline = time.monotonic() + timeout_s
+    deadline_wall_s = time.monotonic() + timeout_s
     while True:
         bound = udp_port_bound(port)
         if bound is None:
             return False
         if bound:
             return True
-        if give_up() or time.monotonic() >= deadline:
+        if give_up() or time.monotonic() >= deadline_wall_s:
             return False
         time.sleep(0.05)

@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
             "bounds": [float(v) for v in res.bound],
             "gaps": [float(v) for v in res.gap],
             "max_gap": float(res.gap.max(initial=0.0)),
-            "time_s": res.total_s,
+            "time_s": res.total_wall_s,
             "episodes": ({"file": str(args.episodes_file)} if args.episodes_file is not None
                          else {"n": len(episodes), "seed": 12345 if args.seed is None else args.seed}),
             "scenario": scenario.to_dict(),
@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
               f"over {len(episodes)} episodes ({src})")
         print(f"method {args.method}: " + ", ".join(f"{k} x{v}" for k, v in sorted(methods.items()))
               + "; status: " + ", ".join(f"{k} x{v}" for k, v in sorted(statuses.items()))
-              + f"; time {res.total_s:.2f} s")
+              + f"; time {res.total_wall_s:.2f} s")
         if not res.all_optimal:
             print(f"not proven optimal: {len(episodes) - statuses['optimal']} episode(s), "
                   f"largest gap {100 * res.gap.max():.1f}% (bound - F) / bound; mean bound "

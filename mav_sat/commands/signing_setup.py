@@ -84,9 +84,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _first_heartbeat(conn: Any, sysid: int, timeout_s: float) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while (left := deadline - time.monotonic()) > 0:
-        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=min(left, 0.5))
+    deadline_wall_s = time.monotonic() + timeout_s
+    while (left_wall_s := deadline_wall_s - time.monotonic()) > 0:
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=min(left_wall_s, 0.5))
         if hb is None or hb.get_srcComponent() != 1 or hb.type == 6:  # 6: MAV_TYPE_GCS
             continue
         if sysid in (0, hb.get_srcSystem()):
@@ -109,7 +109,7 @@ def setup_signing(conn: Any, key: bytes, sysid: int = 0, disable: bool = False, 
     sysid = hb.get_srcSystem()
     if hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
         raise UsageError(f"system {sysid} is armed: autopilots ignore SETUP_SIGNING while armed; disarm first")
-    now = time.time() if now_unix_s is None else now_unix_s
+    now_unix_s = time.time() if now_unix_s is None else now_unix_s
     accept_all: Any = lambda _mav, _msg_id: True  # noqa: E731 - count signed and unsigned alike
     if disable:  # PX4 takes a blank key only when it comes signed with the key it has
         conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=accept_all)
@@ -117,28 +117,28 @@ def setup_signing(conn: Any, key: bytes, sysid: int = 0, disable: bool = False, 
         conn.mav.signing.secret_key = None  # what follows goes unsigned, as the autopilot now expects
         conn.mav.signing.sign_outgoing = False
     else:
-        conn.mav.setup_signing_send(sysid, 1, list(key), signing_timestamp(now))
+        conn.mav.setup_signing_send(sysid, 1, list(key), signing_timestamp(now_unix_s))
         conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=accept_all,
-                           initial_timestamp=signing_timestamp(now))
+                           initial_timestamp=signing_timestamp(now_unix_s))
     conn.target_system, conn.target_component = sysid, 1
     texts: list[str] = []
     heartbeats: list[bool] = []
     acked = False
-    deadline = time.monotonic() + timeout_s
-    next_send = 0.0
-    settle_until = time.monotonic() + 0.5  # a HEARTBEAT already under way may still be unsigned
-    while time.monotonic() < deadline and not (acked and len(heartbeats) >= 2):
-        if not acked and time.monotonic() >= next_send:
+    deadline_wall_s = time.monotonic() + timeout_s
+    next_send_wall_s = 0.0
+    settle_until_wall_s = time.monotonic() + 0.5  # a HEARTBEAT already under way may still be unsigned
+    while time.monotonic() < deadline_wall_s and not (acked and len(heartbeats) >= 2):
+        if not acked and time.monotonic() >= next_send_wall_s:
             conn.mav.command_long_send(sysid, 1, MAV_CMD_REQUEST_MESSAGE, 0, MSG_ID_AUTOPILOT_VERSION,
                                        0, 0, 0, 0, 0, 0)
-            next_send = time.monotonic() + 1.0
+            next_send_wall_s = time.monotonic() + 1.0
         msg = conn.recv_match(blocking=True, timeout=0.2)
         if msg is None or msg.get_srcSystem() != sysid:
             continue
         t = msg.get_type()
         if t == "STATUSTEXT":
             texts.append(str(msg.text))
-        elif t == "HEARTBEAT" and msg.get_srcComponent() == 1 and time.monotonic() >= settle_until:
+        elif t == "HEARTBEAT" and msg.get_srcComponent() == 1 and time.monotonic() >= settle_until_wall_s:
             heartbeats.append(bool(msg.get_signed()))
         elif t == "COMMAND_ACK" and msg.command == MAV_CMD_REQUEST_MESSAGE:
             acked = msg.result == 0

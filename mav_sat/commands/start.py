@@ -85,19 +85,20 @@ def send_until_acknowledged(conns: list[Any], cmd: Any, vehicles: int, deadline_
     acked: set[int] = set()
     sends = 0
     # with no one to wait for: until the start instant, and at least a few copies
-    stop_at = deadline_unix_s if vehicles else max(cmd.start_unix_s, time.time() + 2.5 * resend_s)
-    next_send = 0.0
+    stop_at_unix_s = deadline_unix_s if vehicles else max(cmd.start_unix_s, time.time() + 2.5 * resend_s)
+    next_send_unix_s = 0.0
     while True:
-        now = time.time()
-        if (vehicles and want <= acked) or now >= stop_at:
+        now_unix_s = time.time()
+        if (vehicles and want <= acked) or now_unix_s >= stop_at_unix_s:
             break
-        if now >= next_send:
+        if now_unix_s >= next_send_unix_s:
             for c in conns:
                 send_team_command(c.mav, cmd.kind, cmd.episode, cmd.start_unix_s, cmd.n_decisions, arm=cmd.arm)
             sends += 1
-            next_send = now + resend_s
+            next_send_unix_s = now_unix_s + resend_s
         for c in conns:
-            msg = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=min(0.05, max(0.001, stop_at - now)))
+            msg = c.recv_match(type="COMMAND_ACK", blocking=True,
+                               timeout=min(0.05, max(0.001, stop_at_unix_s - now_unix_s)))
             if (msg is not None and msg.command == TEAM_COMMAND and msg.result == MAV_RESULT_ACCEPTED
                     and msg.result_param2 == cmd.episode and msg.target_system == c.mav.srcSystem):
                 acked.add(msg.get_srcSystem())
@@ -110,8 +111,8 @@ def run(args: argparse.Namespace) -> int:
     from mav_sat.onboard.link.validate import connection_for
     from mav_sat.onboard.start import END, START, TeamCommand, send_team_command
 
-    now = time.time()
-    when = now if args.end else parse_when(args.at, now)
+    now_unix_s = time.time()
+    when = now_unix_s if args.end else parse_when(args.at, now_unix_s)
     if args.arm and args.end:
         raise UsageError("--arm goes with a START only: END never arms a vehicle")
     start = TeamCommand(END if args.end else START, args.episode, when, args.decisions, arm=args.arm)
@@ -138,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
             except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds for a bad URL / busy port
                 raise UsageError(f"cannot open swarm link {url!r}: {exc}") from exc
         acked, sends = send_until_acknowledged(conns, start, args.vehicles,
-                                               max(start.start_unix_s, now) + args.timeout_s, args.resend_s)
+                                               max(start.start_unix_s, now_unix_s) + args.timeout_s, args.resend_s)
     finally:
         for c in conns:
             c.close()
@@ -150,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         what = "END of" if args.end else ("START (with the arm order) of" if args.arm else "START of")
         print(f"mav-sat start: {what} episode {start.episode} at UNIX {start.start_unix_s:.3f} "
-              f"({start.start_unix_s - now:+.1f} s), sent {sends} times; acknowledged by "
+              f"({start.start_unix_s - now_unix_s:+.1f} s), sent {sends} times; acknowledged by "
               f"{sorted(acked) or 'none'}" + (f"; NOT by {missing}" if missing else ""))
     if missing:
         raise NoVehicle(f"vehicle(s) {missing} did not acknowledge the {out['command']} of episode {start.episode} "

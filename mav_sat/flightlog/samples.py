@@ -62,7 +62,7 @@ def fly_sample(stack: str, out_dir: Path, instance: int, steps: int = 6, speedup
     home = tuple(float(v) for v in area_to_geodetic(*sc.agent_start_m, 0.0, GeodeticOrigin(*SAMPLE_AREA_ORIGIN)))
     origin_arg = ",".join(repr(v) for v in SAMPLE_AREA_ORIGIN)
     rec = out_dir / "uav_0.rrd"
-    t0 = time.monotonic()
+    start_wall_s = time.monotonic()
     with NetNamespace() as ns:
         inst = FirmwareInstance(fw, ns, instance, speedup=speedup, home=home, sysid_override=1,  # type: ignore[arg-type]
                                 workdir=out_dir / f"work_{stack}")
@@ -89,7 +89,7 @@ def fly_sample(stack: str, out_dir: Path, instance: int, steps: int = 6, speedup
         shutil.rmtree(work, ignore_errors=True)
     if not kept:
         raise RuntimeError(f"{stack} wrote no flight log (fly exit code {code}; see {out_dir / 'fly.log'})")
-    return Sample(recording=rec, log=kept[0], stack=stack, fly_exit_code=code, wall_s=time.monotonic() - t0)
+    return Sample(recording=rec, log=kept[0], stack=stack, fly_exit_code=code, wall_s=time.monotonic() - start_wall_s)
 
 
 def _thin(t_s: np.ndarray, rate_hz: float) -> np.ndarray:

@@ -234,7 +234,7 @@ class Trainer:
         if st.episodes_done == 0 and not st.curve:
             st.curve.append(self._curve_row(st, float("nan")))
         while st.episodes_done < end:
-            t0 = time.perf_counter()
+            chunk_start_wall_s = time.perf_counter()
             n = min(cfg.chunk_episodes, cfg.episodes - st.episodes_done)
             episodes = sample_episodes(sc, n, st.episode_rng)
             traj = episodes.trajectories(sc)
@@ -242,7 +242,7 @@ class Trainer:
             f = np.empty(n)
             self._ql.train_chunk(st.weights, traj, rand, st.episodes_done, *args.train, f)
             st.episodes_done += n
-            st.wall_s += time.perf_counter() - t0
+            st.wall_s += time.perf_counter() - chunk_start_wall_s
             row = None
             if st.episodes_done % cfg.eval_every == 0 or st.episodes_done == cfg.episodes:
                 row = self._curve_row(st, float(f.mean()))

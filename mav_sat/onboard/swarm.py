@@ -165,8 +165,8 @@ class PeerTable:
         p = self.peers.get(sysid)
         if p is None or not (math.isfinite(x_m) and math.isfinite(y_m)) or (icao >> 16) != sysid:
             return False
-        wall = time.monotonic() if wall_s is None else wall_s
-        p.pending.append((icao, float(x_m), float(y_m), now_s, wall))
+        now_wall_s = time.monotonic() if wall_s is None else wall_s
+        p.pending.append((icao, float(x_m), float(y_m), now_s, now_wall_s))
         return True
 
     def add_cell(self, sysid: int, x_m: float, y_m: float, wall_s: float | None = None) -> bool:
@@ -184,14 +184,14 @@ class PeerTable:
         p = self.peers.get(sysid)
         if p is None:
             return False
-        wall = time.monotonic() if wall_s is None else wall_s
+        now_wall_s = time.monotonic() if wall_s is None else wall_s
         parts = {icao: (x, y) for icao, x, y, t, w in p.pending
-                 if now_s - t <= self.stale_s and wall - w <= REPORT_BURST_WALL_S}
+                 if now_s - t <= self.stale_s and now_wall_s - w <= REPORT_BURST_WALL_S}
         new = key not in p.reports
         p.reports.setdefault(key, {}).update(parts)
         p.pending.clear()
         if p.pending_cell is not None:
-            if wall - p.pending_cell[2] <= REPORT_BURST_WALL_S:
+            if now_wall_s - p.pending_cell[2] <= REPORT_BURST_WALL_S:
                 p.cells[key] = p.pending_cell[:2]
             p.pending_cell = None
         if new and (p.report_key is None or key > p.report_key):  # not a late copy of an old one

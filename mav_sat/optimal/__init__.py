@@ -76,8 +76,8 @@ class OptimalResults:
             ``""`` for DP episodes.
         bound: ``(E,)`` proven upper bound on P1 (equal to F when optimal).
         gap: ``(E,)`` relative gap ``(bound - F) / max(bound, 1)`` (0 when optimal).
-        solve_s: ``(E,)`` MILP solve time per episode (s), 0 for DP episodes.
-        total_s: Wall time of the whole call (s).
+        solve_s: ``(E,)`` MILP solve time per episode (wall s), 0 for DP episodes.
+        total_wall_s: Wall time of the whole call (s).
     """
 
     per_episode_f: np.ndarray
@@ -89,7 +89,7 @@ class OptimalResults:
     bound: np.ndarray
     gap: np.ndarray
     solve_s: np.ndarray
-    total_s: float
+    total_wall_s: float
 
     @property
     def mean_f(self) -> float:
@@ -142,7 +142,7 @@ def solve_episodes(
         ValueError: unknown method, ``"dp"`` with fewer agents than targets, or a scenario
             whose step lengths are not on a common grid.
     """
-    t_start = time.perf_counter()
+    start_wall_s = time.perf_counter()
     if method not in METHODS:
         raise ConfigError(f"method must be one of {METHODS}, got {method!r}")
     n, m, t1 = scenario.n_agents, scenario.n_targets, scenario.horizon_steps + 1
@@ -162,7 +162,7 @@ def solve_episodes(
     status = ["optimal"] * n_ep
     used = ["dp"] * n_ep
     bound = np.zeros(n_ep)
-    solve_s = np.zeros(n_ep)
+    solve_wall_s = np.zeros(n_ep)
     models = [""] * n_ep
 
     k = min(n, m)
@@ -195,7 +195,7 @@ def solve_episodes(
         for e in np.nonzero(~use_dp)[0]:
             sol = _solve_milp_episode(lattice, reach, targets[e], scenario, seeds[e], cells[e, :k],
                                       time_limit_s, warm_start, threads, milp_model)
-            used[e], models[e], status[e], solve_s[e] = "milp", sol["model"], sol["status"], sol["solve_s"]
+            used[e], models[e], status[e], solve_wall_s[e] = "milp", sol["model"], sol["status"], sol["solve_wall_s"]
             if sol["cells"] is not None:
                 f_milp = _score_cells(scenario, lattice, targets[e], sol["cells"])
                 f_dp = _score_cells(scenario, lattice, targets[e], cells[e])
@@ -220,8 +220,8 @@ def solve_episodes(
     gap = (bound - f) / np.maximum(bound, 1.0)
     return OptimalResults(per_episode_f=f, trajectories_m=positions,
                           actions=_actions(lattice, cells), status=tuple(status),
-                          method=tuple(used), milp_model=tuple(models), bound=bound, gap=gap, solve_s=solve_s,
-                          total_s=time.perf_counter() - t_start)
+                          method=tuple(used), milp_model=tuple(models), bound=bound, gap=gap, solve_s=solve_wall_s,
+                          total_wall_s=time.perf_counter() - start_wall_s)
 
 
 def solve_one(scenario: Scenario, episodes: Episodes, index: int = 0, **kwargs) -> OptimalResults:
@@ -235,7 +235,7 @@ def _solve_milp_episode(lattice, reach, targets_m, scenario, seed_paths, team_ce
     from mav_sat.optimal.colgen import solve_paths
     from mav_sat.optimal.milp import ModelTooLarge, solve_milp
 
-    t0 = time.perf_counter()
+    start_wall_s = time.perf_counter()
     cover = coverage_masks(lattice, targets_m, scenario.detection_radius_m)
     n = scenario.n_agents
     start = team_cells if warm_start else None
@@ -245,11 +245,11 @@ def _solve_milp_episode(lattice, reach, targets_m, scenario, seed_paths, team_ce
         ps = solve_paths(lattice, reach, cover, n, init, time_limit_s=time_limit_s, threads=threads)
         if ps.status == "optimal" or ps.status == "time_limit":
             return {"model": "paths", "status": ps.status, "objective": ps.objective, "bound": ps.bound,
-                    "cells": ps.cells, "solve_s": ps.solve_s}
+                    "cells": ps.cells, "solve_wall_s": ps.solve_wall_s}
         start, upper = ps.cells, ps.bound
         log.info("P1: path model left a gap (F %g, bound %g); arc-flow MILP next", ps.objective, ps.bound)
         if time_limit_s is not None:
-            time_limit_s = max(0.01, time_limit_s - ps.solve_s)
+            time_limit_s = max(0.01, time_limit_s - ps.solve_wall_s)
     try:
         sol = solve_milp(lattice, reach, cover, n, time_limit_s=time_limit_s, start_cells=start,
                          threads=threads, upper_bound=upper)
@@ -258,10 +258,10 @@ def _solve_milp_episode(lattice, reach, targets_m, scenario, seed_paths, team_ce
             raise
         log.warning("P1: %s; keeping the path model's incumbent %g and bound %g", exc, ps.objective, ps.bound)
         return {"model": "paths", "status": "gap", "objective": ps.objective, "bound": ps.bound,
-                "cells": ps.cells, "solve_s": time.perf_counter() - t0}
+                "cells": ps.cells, "solve_wall_s": time.perf_counter() - start_wall_s}
     bound = sol.bound if upper is None else min(sol.bound, upper)
     return {"model": "arcs", "status": sol.status, "objective": sol.objective, "bound": bound,
-            "cells": sol.cells, "solve_s": time.perf_counter() - t0}
+            "cells": sol.cells, "solve_wall_s": time.perf_counter() - start_wall_s}
 
 
 def _actions(lattice: Lattice, cells: np.ndarray) -> np.ndarray:

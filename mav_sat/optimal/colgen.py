@@ -47,7 +47,7 @@ class PathsSolution:
         cells: ``(N, T + 1, 2)`` lattice cells of the agents in that solution.
         n_columns: Paths generated.
         n_rounds: Pricing rounds.
-        solve_s: Wall time (s).
+        solve_wall_s: Wall time (s).
     """
 
     objective: float
@@ -56,7 +56,7 @@ class PathsSolution:
     cells: np.ndarray
     n_columns: int
     n_rounds: int
-    solve_s: float
+    solve_wall_s: float
 
 
 def price(lattice: Lattice, reward: np.ndarray, n_paths: int = 1) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -116,8 +116,8 @@ def solve_paths(
 
     highspy = require_highspy()
 
-    t_start = time.perf_counter()
-    deadline = math.inf if time_limit_s is None else t_start + time_limit_s
+    start_wall_s = time.perf_counter()
+    deadline_wall_s = math.inf if time_limit_s is None else start_wall_s + time_limit_s
     cov = cover & reach[:, None]
     cov[0] = False
     ts, iis = np.nonzero(cov.any(axis=(2, 3)))
@@ -182,7 +182,7 @@ def solve_paths(
         improving the current LP is repeated with the plain duals. Only root rounds update
         the bound (any ``pi >= 0`` gives a valid one): a dive's fixings restrict the problem."""
         while state["rounds"] < max_rounds:
-            if time.perf_counter() > deadline:
+            if time.perf_counter() > deadline_wall_s:
                 state["timed_out"] = True
                 return
             h.run()
@@ -235,9 +235,9 @@ def solve_paths(
 
     def integer_master() -> np.ndarray:
         set_integer(True)
-        left = deadline - time.perf_counter()
-        if math.isfinite(left):
-            h.setOptionValue("time_limit", max(left, 0.01))
+        left_wall_s = deadline_wall_s - time.perf_counter()
+        if math.isfinite(left_wall_s):
+            h.setOptionValue("time_limit", max(left_wall_s, 0.01))
         h.run()
         x = np.asarray(h.getSolution().col_value)
         team = team_of(np.round(x[n_cov:]).astype(np.int64)) if len(x) else stay
@@ -254,33 +254,33 @@ def solve_paths(
     best = integer_master()
     best_f = score(best)
     if best_f < int_bound and not state["timed_out"]:
-        dive = _dive(h, n_cov, n_agents, generate, deadline, inf)
+        dive = _dive(h, n_cov, n_agents, generate, deadline_wall_s, inf)
         if dive is not None:
             team = team_of(dive)
             if score(team) > best_f:
                 best, best_f = team, score(team)
-        if best_f < int_bound and time.perf_counter() < deadline:
+        if best_f < int_bound and time.perf_counter() < deadline_wall_s:
             team = integer_master()  # over the enlarged pool
             if score(team) > best_f:
                 best, best_f = team, score(team)
     if best_f >= int_bound:
         status = "optimal"
-    elif state["timed_out"] or time.perf_counter() > deadline:
+    elif state["timed_out"] or time.perf_counter() > deadline_wall_s:
         status = "time_limit"
     else:
         status = "gap"
     return PathsSolution(objective=float(best_f), bound=int_bound, status=status, cells=best,
                          n_columns=len(paths), n_rounds=int(state["rounds"]),
-                         solve_s=time.perf_counter() - t_start)
+                         solve_wall_s=time.perf_counter() - start_wall_s)
 
 
-def _dive(h, n_cov: int, n_agents: int, generate, deadline: float, inf: float) -> np.ndarray | None:
+def _dive(h, n_cov: int, n_agents: int, generate, deadline_wall_s: float, inf: float) -> np.ndarray | None:
     """Column-generation diving: fix one more agent to the path with the largest LP value,
     re-price, repeat until every agent has a path. Returns path counts, or None on timeout."""
     n_fixed = 0
     fixed: dict[int, int] = {}
     while n_fixed < n_agents:
-        if time.perf_counter() > deadline:
+        if time.perf_counter() > deadline_wall_s:
             return None
         generate(root=False)
         h.run()

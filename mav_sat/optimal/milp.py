@@ -66,7 +66,7 @@ class MilpSolution:
         bound: Proven upper bound on F (HiGHS' dual bound, or the objective when optimal).
         status: ``"optimal"``, ``"time_limit"``, or HiGHS' model status text otherwise.
         cells: ``(N, T + 1, 2)`` lattice cells of the agents, or None without a solution.
-        solve_s: Wall time of the call, building the model included (s).
+        solve_wall_s: Wall time of the call, building the model included (s).
         n_cols: Number of columns of the model (before HiGHS' presolve).
         n_int: Number of integer columns.
     """
@@ -75,7 +75,7 @@ class MilpSolution:
     bound: float
     status: str
     cells: np.ndarray | None
-    solve_s: float
+    solve_wall_s: float
     n_cols: int
     n_int: int
 
@@ -169,7 +169,7 @@ def solve_milp(
     highspy = require_highspy()
     import scipy.sparse as sp
 
-    t_build = time.perf_counter()
+    build_wall_s = time.perf_counter()
     net = build_network(lattice, reach, cover)
     t1 = net.t1
     n_arc, n_zone, n_cov = len(net.arc_tail), len(net.zone_nodes), len(net.cov_rows)
@@ -241,7 +241,7 @@ def solve_milp(
     h.setOptionValue("mip_rel_gap", 0.0)
     h.setOptionValue("mip_abs_gap", 1.0 - 1e-6)  # F is an integer: a gap below 1 proves optimality
     if time_limit_s is not None:  # the limit covers building the model too
-        h.setOptionValue("time_limit", max(0.01, float(time_limit_s) - (time.perf_counter() - t_build)))
+        h.setOptionValue("time_limit", max(0.01, float(time_limit_s) - (time.perf_counter() - build_wall_s)))
     if threads is not None:
         h.setOptionValue("threads", int(threads))
     h.passModel(lp)
@@ -275,7 +275,7 @@ def solve_milp(
                            np.round(ent_x).astype(np.int64), n_agents)
     bound = objective if status == "optimal" else float(info.mip_dual_bound)
     return MilpSolution(objective=objective, bound=bound, status=status, cells=cells,
-                        solve_s=time.perf_counter() - t_build, n_cols=n_col, n_int=n_col - c_y)
+                        solve_wall_s=time.perf_counter() - build_wall_s, n_cols=n_col, n_int=n_col - c_y)
 
 
 def require_highspy():

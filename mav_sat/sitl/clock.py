@@ -25,19 +25,19 @@ class SimClock:
         self.dt_s = float(dt_s)
         self.speedup = math.inf if speedup == 0 else float(speedup)
         self.tick = 0
-        self.wall0 = time.monotonic()
-        self.unix0 = time.time()
+        self.start_wall_s = time.monotonic()
+        self.boot_unix_s = time.time()
 
     @property
     def unix_s(self) -> float:
         """The vehicle's UNIX time (s): the wall clock's at boot plus simulated time since (a
         sped-up vehicle's GPS clock runs sped up too), for SYSTEM_TIME.time_unix_usec."""
-        return self.unix0 + self.tick * self.dt_s
+        return self.boot_unix_s + self.tick * self.dt_s
 
     def unix_at(self, sim_s: float) -> float:
         """The vehicles' UNIX time (s) at simulated time ``sim_s`` (the team start command's
         clock): here the sped-up UNIX clock of :attr:`unix_s`."""
-        return self.unix0 + sim_s
+        return self.boot_unix_s + sim_s
 
     @property
     def now_s(self) -> float:
@@ -59,19 +59,19 @@ class SimClock:
         return max(1, int(round(seconds / self.dt_s)))
 
     def wall_elapsed_s(self) -> float:
-        return time.monotonic() - self.wall0
+        return time.monotonic() - self.start_wall_s
 
     def due_tick(self) -> int:
         """The tick simulated time should have reached by now (wall clock times speedup)."""
         if math.isinf(self.speedup):
             return self.tick + 1
-        return int((time.monotonic() - self.wall0) * self.speedup / self.dt_s)
+        return int((time.monotonic() - self.start_wall_s) * self.speedup / self.dt_s)
 
     def wall_time_of_tick(self, tick: int) -> float:
         """Monotonic wall time at which ``tick`` is due."""
         if math.isinf(self.speedup):
-            return self.wall0
-        return self.wall0 + tick * self.dt_s / self.speedup
+            return self.start_wall_s
+        return self.start_wall_s + tick * self.dt_s / self.speedup
 
     def achieved_rtf(self) -> float:
         """Simulated seconds per wall second achieved so far."""

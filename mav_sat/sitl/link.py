@@ -72,7 +72,7 @@ class Link:
         self.dests = list(dests)
         self.peers: OrderedDict[Addr, float] = OrderedDict()
         self._targets: list[Addr] | None = None
-        self._targets_at = 0.0
+        self._targets_wall_s = 0.0
         self._signing: mavlink2.MAVLinkSigning | None = None
         if signing_key is not None:
             self._signing = mavlink2.MAVLinkSigning()
@@ -145,12 +145,12 @@ class Link:
         return out
 
     def _learn_peer(self, addr: Addr) -> None:
-        now = time.monotonic()
+        now_wall_s = time.monotonic()
         if addr in self.peers:
             self.peers.move_to_end(addr)
         else:
             self._targets = None
-        self.peers[addr] = now
+        self.peers[addr] = now_wall_s
         while len(self.peers) > MAX_PEERS:
             self.peers.popitem(last=False)
 
@@ -159,13 +159,13 @@ class Link:
 
     def targets(self) -> list[Addr]:
         """Fixed destinations plus live peers, without duplicates (cached; peers expire)."""
-        now = time.monotonic()
-        if self._targets is None or now - self._targets_at > 1.0:
-            for a in [a for a, t in self.peers.items() if now - t > PEER_TIMEOUT_WALL_S]:
+        now_wall_s = time.monotonic()
+        if self._targets is None or now_wall_s - self._targets_wall_s > 1.0:
+            for a in [a for a, t in self.peers.items() if now_wall_s - t > PEER_TIMEOUT_WALL_S]:
                 del self.peers[a]
             out = list(self.dests)
             out.extend(a for a in self.peers if a not in out)
-            self._targets, self._targets_at = out, now
+            self._targets, self._targets_wall_s = out, now_wall_s
         return self._targets
 
     # -- sending ------------------------------------------------------------------------

@@ -150,7 +150,7 @@ class Sitl:
     def run(self) -> None:
         """Run until stopped, ``duration_s`` passed, or (``exit_when_done``) episodes ended."""
         self.world.write_header()
-        self.clock.wall0 = time.monotonic()
+        self.clock.start_wall_s = time.monotonic()
         socks = [link.sock for link in self.links]
         by_fd = {link.sock.fileno(): link for link in self.links}
         while not self.stopping:

@@ -128,8 +128,8 @@ class SitlProcess:
 
     def wait(self, timeout_s: float) -> tuple[int, str]:
         """Wait for the process to exit by itself (bounded); stop it if it does not."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and self.proc.poll() is None:
+        deadline_wall_s = time.monotonic() + timeout_s
+        while time.monotonic() < deadline_wall_s and self.proc.poll() is None:
             time.sleep(0.05)
         return self.stop()
 
@@ -162,12 +162,12 @@ class MavClient:
 
     def wait(self, mtype: str | list[str], cond=None, timeout_s: float = 5.0, sysid: int | None = None):
         """The first message of ``mtype`` (from ``sysid``) satisfying ``cond``; raises TimeoutError."""
-        deadline = time.monotonic() + timeout_s
+        deadline_wall_s = time.monotonic() + timeout_s
         while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
+            left_wall_s = deadline_wall_s - time.monotonic()
+            if left_wall_s <= 0:
                 raise TimeoutError(f"no {mtype} matching the condition within {timeout_s} s")
-            m = self.conn.recv_match(type=mtype, blocking=True, timeout=min(left, 0.5))
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=min(left_wall_s, 0.5))
             if m is None:
                 continue
             if sysid is not None and m.get_srcSystem() != sysid:
@@ -177,12 +177,12 @@ class MavClient:
 
     def drain(self, seconds: float = 0.0) -> None:
         """Discard what has arrived (and what arrives within ``seconds``)."""
-        deadline = time.monotonic() + seconds
+        deadline_wall_s = time.monotonic() + seconds
         while True:
-            m = self.conn.recv_match(blocking=seconds > 0, timeout=max(0.01, deadline - time.monotonic()))
-            if m is None and time.monotonic() >= deadline:
+            m = self.conn.recv_match(blocking=seconds > 0, timeout=max(0.01, deadline_wall_s - time.monotonic()))
+            if m is None and time.monotonic() >= deadline_wall_s:
                 return
-            if time.monotonic() > deadline + 1.0:  # a flood: stop discarding, bounded
+            if time.monotonic() > deadline_wall_s + 1.0:  # a flood: stop discarding, bounded
                 return
 
     def command(self, target: int, cmd: int, *params: float, timeout_s: float = 10.0) -> int:

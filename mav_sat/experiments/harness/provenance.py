@@ -106,7 +106,7 @@ class BenchmarkRun:
     tree: TreeState
     started_utc: str
     load_start: tuple[float, float, float]
-    t0_s: float = field(default_factory=time.perf_counter)
+    start_wall_s: float = field(default_factory=time.perf_counter)
 
 
 def start(name: str, argv: Sequence[str] | None = None, *, allow_dirty: bool = False,
@@ -185,7 +185,7 @@ def write_result(run: BenchmarkRun, figures: Mapping[str, Any], summary: Sequenc
         "dirty": run.tree.dirty,
         "dirty_paths": list(run.tree.dirty_paths),
         "started_utc": run.started_utc,
-        "wall_s": round(time.perf_counter() - run.t0_s, 3),
+        "wall_s": round(time.perf_counter() - run.start_wall_s, 3),
         "host": {"cores": os.cpu_count(), "cpus_available": cpus,
                  "load_avg_start": [round(x, 2) for x in run.load_start],
                  "load_avg_end": [round(x, 2) for x in load_end],

@@ -56,12 +56,12 @@ def run_task(payload: dict[str, Any]) -> TaskOutput:
     scenario = Scenario(n_agents=n, **payload["scenario"])
     trainer = Trainer(scenario, TrainConfig(reward=reward, seed=seed, eval_every=10**9, **payload["train"]),
                       TileCoderConfig(**payload["coder"]))
-    t0 = time.process_time()
+    start_cpu_s = time.process_time()
     state = trainer.run()
-    cpu = time.process_time() - t0
+    cpu_s = time.process_time() - start_cpu_s
     f = evaluate_policy(trainer.policy(state), sample_episodes(scenario, payload["eval_episodes"], EVAL_SEED))
     return TaskOutput(metrics={"variant": payload["variant"], "agents": n, "reward": reward, "seed": seed,
-                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1)})
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu_s, 1)})
 
 
 def slug(name: str) -> str:
@@ -229,14 +229,14 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20,
                                    **{k: v for k, v in tr.items() if k not in GUIDE_KEYS})
     trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
-    t0, w0 = time.process_time(), time.perf_counter()
+    start_cpu_s, start_wall_s = time.process_time(), time.perf_counter()
     if guide:  # demonstrations by the hand-written team (mav_sat.learning.guided)
         from mav_sat.learning.guided import guided_run
 
         state = guided_run(trainer, **guide)
     else:
         state = trainer.run()
-    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    cpu_s, elapsed_wall_s = time.process_time() - start_cpu_s, time.perf_counter() - start_wall_s
     policy = trainer.policy(state)
     f = evaluate_policy(policy, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED))
     if payload.get("policy_out"):
@@ -244,7 +244,7 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
                              "episodes_seed": SCALING_EVAL_SEED}
         save_policy(policy, Path(payload["policy_out"]))
     return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
-                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu_s, 1), "wall_s": round(elapsed_wall_s, 1),
                                "episodes": train_cfg.episodes, "policy": payload.get("policy_out")})
 
 
@@ -256,12 +256,12 @@ def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
     from mav_sat.learning.heuristic import heuristic_scores
 
     sc = cfg.scenario()
-    t0, w0 = time.process_time(), time.perf_counter()
+    start_cpu_s, start_wall_s = time.process_time(), time.perf_counter()
     f, first = heuristic_scores(sc, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED),
                                 seed=payload["seed"], **payload["train"])
-    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    cpu_s, elapsed_wall_s = time.process_time() - start_cpu_s, time.perf_counter() - start_wall_s
     return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
-                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu_s, 1), "wall_s": round(elapsed_wall_s, 1),
                                "episodes": 0, "policy": None,
                                "first_detection_mean": float(first.mean()),
                                "never_detected": float((first > sc.horizon_steps).mean())})

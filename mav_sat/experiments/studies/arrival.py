@@ -81,7 +81,7 @@ class ArrivalRun:
         step_m: length of the move commanded at that decision (0, 1 or 3 m; diagonal moves
             do not occur in the paper's action set).
         settle_m: distance from the last cell 3 s (autopilot time) after the last decision.
-        takeoff_s: wall time from the first arming attempt to hovering at the altitude (s).
+        takeoff_wall_s: wall time from the first arming attempt to hovering at the altitude (s).
         excursion_m: the largest distance (m) the reported position went outside the box of
             the cells commanded so far, along either axis (see the module docstring).
     """
@@ -89,7 +89,7 @@ class ArrivalRun:
     errors_m: list[float] = field(default_factory=list)
     step_m: list[float] = field(default_factory=list)
     settle_m: float = math.nan
-    takeoff_s: float = math.nan
+    takeoff_wall_s: float = math.nan
     excursion_m: float = 0.0
 
     def stats(self) -> dict[str, Any]:
@@ -103,7 +103,7 @@ class ArrivalRun:
 
         return {"all": pct(err), "after_0m": pct(err[step < 0.5]),
                 "after_1m": pct(err[(step > 0.5) & (step < 2)]), "after_3m": pct(err[step >= 2]),
-                "settle_3s_m": round(self.settle_m, 3), "takeoff_s": round(self.takeoff_s, 1),
+                "settle_3s_m": round(self.settle_m, 3), "takeoff_s": round(self.takeoff_wall_s, 1),
                 "excursion_max_m": round(self.excursion_m, 3),
                 "errors_m": [round(e, 3) for e in self.errors_m], "step_m": self.step_m}
 
@@ -158,8 +158,8 @@ class _Vehicle:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         self.acks.pop(cmd, None)
         self.conn.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and cmd not in self.acks:
+        deadline_wall_s = time.monotonic() + timeout_s
+        while time.monotonic() < deadline_wall_s and cmd not in self.acks:
             self.pump(0.05)
         return self.acks.get(cmd)
 
@@ -169,14 +169,14 @@ class _Vehicle:
 
 
 def _wait(v: _Vehicle, until: Any, timeout_s: float, tick: Any = None, what: str = "") -> None:
-    deadline = time.monotonic() + timeout_s
-    next_tick = 0.0
+    deadline_wall_s = time.monotonic() + timeout_s
+    next_tick_wall_s = 0.0
     while not until():
-        if time.monotonic() > deadline:
+        if time.monotonic() > deadline_wall_s:
             raise TimeoutError(f"arrival: {what} within {timeout_s} s")
-        if tick is not None and time.monotonic() >= next_tick:
+        if tick is not None and time.monotonic() >= next_tick_wall_s:
             tick()
-            next_tick = time.monotonic() + 0.05
+            next_tick_wall_s = time.monotonic() + 0.05
         v.pump(0.02)
 
 
@@ -198,11 +198,11 @@ def fly_moves(conn: Any, sysid: int, moves_m: list[tuple[float, float]], dt_s: f
     n0, e0, d0 = v.ned
     d_hover = d0 - altitude_m
     run = ArrivalRun()
-    t_arm = time.monotonic()
-    deadline = t_arm + ready_timeout_s
+    arm_start_wall_s = time.monotonic()
+    deadline_wall_s = arm_start_wall_s + ready_timeout_s
     ardupilot = v.autopilot == ARDUPILOT_AUTOPILOT
     while not v.armed:  # the EKF / GPS may need a while before arming is allowed
-        if time.monotonic() > deadline:
+        if time.monotonic() > deadline_wall_s:
             raise TimeoutError(f"arrival: vehicle {sysid} could not be armed within {ready_timeout_s} s")
         if ardupilot:
             v.command(M_DO_SET_MODE, 1, 4)  # GUIDED
@@ -225,7 +225,7 @@ def fly_moves(conn: Any, sysid: int, moves_m: list[tuple[float, float]], dt_s: f
     target = (n0, e0, d_hover)
     _wait(v, lambda: v.ned is not None and math.dist(v.ned, target) < 0.3, 60.0,
           tick=lambda: v.setpoint(*target), what=f"hover at {altitude_m} m")
-    run.takeoff_s = time.monotonic() - t_arm
+    run.takeoff_wall_s = time.monotonic() - arm_start_wall_s
     assert v.time_s is not None
     t0 = v.time_s + 0.5
     cell = (n0, e0)

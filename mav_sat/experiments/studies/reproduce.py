@@ -91,7 +91,7 @@ def reproduce(
     Raises:
         RuntimeError: some task failed every attempt (finished ones stay stored).
     """
-    t0 = time.perf_counter()
+    start_wall_s = time.perf_counter()
     cpu0 = _cpu_now()
     load0 = os.getloadavg()
     if commit is None:
@@ -110,7 +110,7 @@ def reproduce(
     rows = table_rows(grid, res)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = write_figures(config, grid, res, run_dir, out_dir)
-    wall = time.perf_counter() - t0
+    elapsed_wall_s = time.perf_counter() - start_wall_s
     cpu1 = _cpu_now()
     all_task_cpu = sum(r["run"]["cpu_s"] for r in res.values())
     table = {
@@ -123,7 +123,7 @@ def reproduce(
                    "overrides": config.overrides.to_dict(), "std": "over runs, ddof = 0",
                    "pct_of_p1": "100 * mean F / mean P1 on the same episodes"},
         "timing": {
-            "wall_s": round(wall, 1), "driver_and_local_workers_cpu_s": round(
+            "wall_s": round(elapsed_wall_s, 1), "driver_and_local_workers_cpu_s": round(
                 (cpu1[0] - cpu0[0]) + (cpu1[1] - cpu0[1]), 1),
             "task_cpu_s_this_call": round(report.task_cpu_s, 1),
             "task_cpu_s_all_tasks": round(all_task_cpu, 1),

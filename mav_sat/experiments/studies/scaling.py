@@ -115,16 +115,16 @@ def train_task(payload: dict[str, Any]) -> TaskOutput:
     sc = cfg.scenario()
     tc = TrainConfig(reward=reward, episodes=cfg.episodes, seed=seed, eval_every=cfg.episodes,
                      eval_episodes=50, chunk_episodes=min(1000, cfg.episodes))
-    t0, c0 = time.perf_counter(), time.process_time()
+    start_wall_s, start_cpu_s = time.perf_counter(), time.process_time()
     trainer = Trainer(sc, tc, TileCoderConfig())
     st = trainer.run()
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    elapsed_wall_s, cpu = time.perf_counter() - start_wall_s, time.process_time() - start_cpu_s
     pol = trainer.policy(st)
     f = evaluate_policy(pol, sample_episodes(sc, n_eval, EVAL_SEED))
     return TaskOutput(metrics={
         "kind": "train", "config": cfg.name, "reward": reward, "seed": seed, "episodes": cfg.episodes,
         "f_mean": float(f.mean()), "f_std": float(f.std()), "per_episode_f": f.astype(int).tolist(),
-        "train_wall_s": round(wall, 2), "train_cpu_s": round(cpu, 2),
+        "train_wall_s": round(elapsed_wall_s, 2), "train_cpu_s": round(cpu, 2),
         "weights_bytes_per_agent": int(st.weights[0].nbytes)})
 
 
@@ -135,7 +135,7 @@ def p1_task(payload: dict[str, Any]) -> TaskOutput:
     cfg = Config.from_dict(payload["config"])
     sc = cfg.scenario()
     ep = sample_episodes(sc, payload["eval_episodes"], EVAL_SEED)
-    t0, c0 = time.perf_counter(), time.process_time()
+    start_wall_s, start_cpu_s = time.perf_counter(), time.process_time()
     r = solve_episodes(sc, ep, method="auto", time_limit_s=cfg.time_limit_s, threads=1)
     methods = sorted(set(r.method))
     return TaskOutput(metrics={
@@ -144,8 +144,8 @@ def p1_task(payload: dict[str, Any]) -> TaskOutput:
         "gap_mean": float(r.gap.mean()), "gap_max": float(r.gap.max()),
         "n_optimal": sum(s == "optimal" for s in r.status), "n_episodes": len(ep),
         "n_milp": sum(mm == "milp" for mm in r.method), "methods": methods,
-        "time_limit_s": cfg.time_limit_s, "p1_wall_s": round(time.perf_counter() - t0, 2),
-        "p1_cpu_s": round(time.process_time() - c0, 2)})
+        "time_limit_s": cfg.time_limit_s, "p1_wall_s": round(time.perf_counter() - start_wall_s, 2),
+        "p1_cpu_s": round(time.process_time() - start_cpu_s, 2)})
 
 
 def cost_task(payload: dict[str, Any]) -> TaskOutput:
@@ -292,23 +292,23 @@ def study(configs: list[Config], work: Path, results: Path, jobs: int, command: 
     from mav_sat.experiments.studies import scaling_report
     from mav_sat.learning.training import git_commit
 
-    t0 = time.perf_counter()
+    start_wall_s = time.perf_counter()
     load0 = os.getloadavg()
     commit = git_commit() if commit is None else commit
     recs = run_study(tasks_for(configs), work, jobs, progress=progress)
     ru = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     timing = work / "timing.json"
     prev = json.loads(timing.read_text()) if timing.exists() else {"wall_s": 0.0, "cpu_s": 0.0}
-    wall = prev["wall_s"] + time.perf_counter() - t0
+    elapsed_wall_s = prev["wall_s"] + time.perf_counter() - start_wall_s
     cpu = prev["cpu_s"] + sum(r.ru_utime + r.ru_stime for r in ru)
-    atomic_write_text(timing, json.dumps({"wall_s": wall, "cpu_s": cpu}) + "\n")
+    atomic_write_text(timing, json.dumps({"wall_s": elapsed_wall_s, "cpu_s": cpu}) + "\n")
     rows = summarise(configs, recs)
     costs = [r for r in recs.values() if r["kind"] == "cost"]
     results.mkdir(parents=True, exist_ok=True)
     scaling_report.plot_f(rows, results / "scaling_f.png", EVAL_SEED)
     scaling_report.plot_cost(costs, results / "scaling_cost.png")
-    meta = {"command": command, "commit": commit, "eval_seed": EVAL_SEED, "wall_s": wall, "cpu_s": cpu, "jobs": jobs,
-            "work": work,
+    meta = {"command": command, "commit": commit, "eval_seed": EVAL_SEED, "wall_s": elapsed_wall_s, "cpu_s": cpu,
+            "jobs": jobs, "work": work,
             "notes": list(notes or []), "load_avg_1min_start": load0[0],
             "load_avg_1min_end": os.getloadavg()[0], "cores": os.cpu_count()}
     scaling_report.write_md(rows, costs, results / "scaling.md", meta)

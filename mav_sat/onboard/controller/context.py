@@ -212,17 +212,17 @@ class FlightContext:
     def stop_waiting(self) -> float:
         """Add the wait that ends now to ``waited_s``; returns it (wall s)."""
         key = "waited_for_go_s" if self.phase == Phase.WAIT_GO else "waited_for_operator_s"
-        waited = time.monotonic() - self.wait_since_wall_s
-        self.waited_s[key] += waited
+        waited_wall_s = time.monotonic() - self.wait_since_wall_s
+        self.waited_s[key] += waited_wall_s
         self.wait_since_wall_s = math.inf
-        return waited
+        return waited_wall_s
 
     def waited(self, key: str, phase: Phase) -> float:
         """Wall time spent in ``phase`` so far (s), the current stay included."""
-        now = 0.0
+        current_wall_s = 0.0
         if self.phase == phase and math.isfinite(self.wait_since_wall_s):
-            now = time.monotonic() - self.wait_since_wall_s
-        return self.waited_s[key] + now
+            current_wall_s = time.monotonic() - self.wait_since_wall_s
+        return self.waited_s[key] + current_wall_s
 
     def check_mode(self) -> bool:
         """An uncommanded flight mode: stop commanding for good, say so. Returns whether."""

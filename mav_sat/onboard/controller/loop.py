@@ -263,27 +263,27 @@ class FlightController:
         cmd_id = MAV_CMD_NAV_RETURN_TO_LAUNCH if rtl else MAV_CMD_NAV_LAND
         modes = expected_modes(ctx.link.flavour, RTL if rtl else LAND)
         s.ack.pop(cmd_id, None)
-        first = time.monotonic()
-        next_send = first
+        first_wall_s = time.monotonic()
+        next_send_wall_s = first_wall_s
         try:
             while True:
-                now = time.monotonic()
-                seen = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > first
+                now_wall_s = time.monotonic()
+                seen = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > first_wall_s
                 if s.ack.get(cmd_id) == MAV_RESULT_ACCEPTED or (seen and (s.custom_mode in modes or not s.armed)):
                     log.info("vehicle %d: %s confirmed by the autopilot", ctx.cfg.sysid, ctx.cfg.failsafe.upper())
                     return
-                if now - first >= EMERGENCY_CONFIRM_S:
+                if now_wall_s - first_wall_s >= EMERGENCY_CONFIRM_S:
                     log.error("vehicle %d: %s not confirmed within %.0f s (%d sent); the autopilot's own failsafe "
                               "must take over", ctx.cfg.sysid, ctx.cfg.failsafe.upper(), EMERGENCY_CONFIRM_S,
                               ctx.stats["emergency_commands"])
                     return
-                if now >= next_send:
+                if now_wall_s >= next_send_wall_s:
                     if rtl:
                         ctx.link.return_to_launch()
                     else:
                         ctx.link.land()
                     ctx.stats["emergency_commands"] += 1
-                    next_send = now + EMERGENCY_REPEAT_S
+                    next_send_wall_s = now_wall_s + EMERGENCY_REPEAT_S
                 ctx.link.poll(0.05)
         except Exception as exc2:  # noqa: BLE001 - the original error must propagate
             log.error("vehicle %d: could not command %s: %r", ctx.cfg.sysid, ctx.cfg.failsafe.upper(), exc2)
@@ -292,11 +292,11 @@ class FlightController:
         """The longest wall time between two steps (``max_loop_pause_ms``): no setpoint goes out
         in it; one of ``LOOP_PAUSE_WARN_S`` or more while commanding is logged."""
         ctx = self.ctx
-        now = time.monotonic()
-        last, self._step_wall_s = self._step_wall_s, now
-        if last is None:
+        now_wall_s = time.monotonic()
+        last_wall_s, self._step_wall_s = self._step_wall_s, now_wall_s
+        if last_wall_s is None:
             return
-        pause_ms = int(round((now - last) * 1000.0))
+        pause_ms = int(round((now_wall_s - last_wall_s) * 1000.0))
         ctx.stats["max_loop_pause_ms"] = max(ctx.stats["max_loop_pause_ms"], pause_ms)
         if pause_ms >= LOOP_PAUSE_WARN_S * 1000.0 and ctx.setpoints.enabled:
             ctx.stats["loop_pauses"] += 1

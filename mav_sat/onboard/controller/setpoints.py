@@ -130,15 +130,15 @@ class SetpointStream:
     def _send_forever(self) -> None:
         while not self._closed.is_set():
             with self._lock:
-                due = self._sent_wall_s + self.wall_period_s - time.monotonic()
-                if due <= 0 and self._enabled and self.setpoint is not None:
+                due_wall_s = self._sent_wall_s + self.wall_period_s - time.monotonic()
+                if due_wall_s <= 0 and self._enabled and self.setpoint is not None:
                     try:
                         self.send(by_sender=True)
                     except Exception as exc:  # noqa: BLE001 - e.g. the link closed under it: the loop goes on
                         log.warning("setpoint sender stopped: %r", exc)
                         return
-                    due = self.wall_period_s
-            self._closed.wait(min(max(due, 0.005), self.wall_period_s))
+                    due_wall_s = self.wall_period_s
+            self._closed.wait(min(max(due_wall_s, 0.005), self.wall_period_s))
 
     def close(self) -> None:
         """Stop the sender thread (before the link closes)."""

@@ -182,15 +182,16 @@ def _default_sched() -> Callable[[], tuple[float, float] | None]:
     return read_schedstat if read_schedstat() is not None else (lambda: (time.thread_time(), math.nan))
 
 
-def _split(wall: float, a: tuple[float, float] | None, b: tuple[float, float] | None) -> dict[str, float | None]:
-    """A pause of ``wall`` s between the schedstat readings ``a`` and ``b``: the CPU this thread
+def _split(pause_wall_s: float, a: tuple[float, float] | None,
+           b: tuple[float, float] | None) -> dict[str, float | None]:
+    """A pause of ``pause_wall_s`` between the schedstat readings ``a`` and ``b``: the CPU this thread
     used in it, the time it waited for a core, and the rest (blocked or sleeping)."""
     if a is None or b is None:
         return {"cpu_s": None, "runqueue_s": None, "other_s": None}
     cpu, rq = b[0] - a[0], b[1] - a[1]
     rq_known = not math.isnan(rq)
     return {"cpu_s": round(cpu, 4), "runqueue_s": round(rq, 4) if rq_known else None,
-            "other_s": round(wall - cpu - (rq if rq_known else 0.0), 4)}
+            "other_s": round(pause_wall_s - cpu - (rq if rq_known else 0.0), 4)}
 
 
 class LoopPauses:
@@ -222,18 +223,18 @@ class LoopPauses:
         last, self._last = self._last, (now, st)
         if last is None:
             return None
-        wall = now - last[0]
+        pause_wall_s = now - last[0]
         cpu = rq = math.nan
         if st is not None and last[1] is not None:
             cpu, rq = st[0] - last[1][0], st[1] - last[1][1]
             self.cpu_s += cpu
             if not math.isnan(rq):
                 self.runqueue_s += rq
-        self.wall_s += wall
-        if wall < self.warn_s:
+        self.wall_s += pause_wall_s
+        if pause_wall_s < self.warn_s:
             return None
         self.n_long += 1
-        rec = {"wall_s": round(wall, 4), **_split(wall, last[1], st), "where": where}
+        rec = {"wall_s": round(pause_wall_s, 4), **_split(pause_wall_s, last[1], st), "where": where}
         self.worst.append(rec)
         self.worst.sort(key=lambda r: -r["wall_s"])
         del self.worst[WORST_PAUSES_KEPT:]

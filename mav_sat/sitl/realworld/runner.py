@@ -250,7 +250,7 @@ class RealWorld:
     # -- the loop -----------------------------------------------------------------------
     def run(self) -> None:
         self.world.write_header()
-        self.clock.wall0 = time.monotonic()
+        self.clock.start_wall_s = time.monotonic()
         while not self.stopping:
             self.telemetry.maintain()
             due = self.clock.due_tick()

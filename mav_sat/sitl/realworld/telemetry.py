@@ -84,7 +84,7 @@ class TelemetryVehicle:
         self._autopilot = 0
         self._landed: int | None = None
         self._boot_s: float | None = None
-        self._boot_wall: float = 0.0
+        self._boot_wall_s: float = 0.0
         self.unix_minus_boot_s: float | None = None
         self.positions = 0
         self.position_wall_s: float | None = None
@@ -141,7 +141,7 @@ class TelemetryVehicle:
         """The autopilot's clock now (s since its boot), ``-inf`` before its first timed report."""
         if self._boot_s is None:
             return -math.inf
-        return self._boot_s + (time.monotonic() - self._boot_wall) * self.speed_factor
+        return self._boot_s + (time.monotonic() - self._boot_wall_s) * self.speed_factor
 
     def sample_at(self, t_s: float) -> tuple[float, float, float] | None:
         """The reported ``(x, y, alt)`` at autopilot time ``t_s``, interpolated between the two
@@ -165,7 +165,7 @@ class TelemetryVehicle:
     def _advance(self, boot_ms: int) -> None:
         t = boot_ms / 1000.0
         if self._boot_s is None or t >= self._boot_s:
-            self._boot_s, self._boot_wall = t, time.monotonic()
+            self._boot_s, self._boot_wall_s = t, time.monotonic()
 
     def take(self, msg: Any) -> bool:
         """Take one message of this autopilot; True when it was a new position."""
@@ -213,11 +213,11 @@ class _Requests:
 
     def __init__(self, vehicle: TelemetryVehicle) -> None:
         self.vehicle = vehicle
-        self.next_wall = 0.0
+        self.next_wall_s = 0.0
         self.sent = 0
 
     def due(self) -> bool:
-        return time.monotonic() >= self.next_wall
+        return time.monotonic() >= self.next_wall_s
 
     def send(self, mav: Any) -> None:
         for mid, hz in STREAMS_HZ:
@@ -227,7 +227,7 @@ class _Requests:
             mav.command_long_send(self.vehicle.sysid, AUTOPILOT_COMPID, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                   float(mid), -1.0, 0, 0, 0, 0, 0)
         self.sent += 1
-        self.next_wall = time.monotonic() + (10.0 if self.vehicle.known else 2.0)
+        self.next_wall_s = time.monotonic() + (10.0 if self.vehicle.known else 2.0)
 
 
 class UdpTelemetry:
@@ -283,7 +283,7 @@ class _TcpConn:
         self.addr = addr
         self.vehicle = vehicle
         self.sock: socket.socket | None = None
-        self.next_try = 0.0
+        self.next_try_wall_s = 0.0
         self.parser = mavlink2.MAVLink(None, 0, 0)
         self.parser.robust_parsing = True
         self.mav = mavlink2.MAVLink(self, TEAM_GCS_SYSID, TEAM_GCS_COMPID)
@@ -303,21 +303,21 @@ class _TcpConn:
         if self.sock is not None:
             self.sock.close()
         self.sock = None
-        self.next_try = time.monotonic() + 0.5
+        self.next_try_wall_s = time.monotonic() + 0.5
 
     def maintain(self) -> None:
-        if self.sock is None and time.monotonic() >= self.next_try:
+        if self.sock is None and time.monotonic() >= self.next_try_wall_s:
             try:
                 s = socket.create_connection(self.addr, timeout=0.2)
             except OSError:
-                self.next_try = time.monotonic() + 0.5
+                self.next_try_wall_s = time.monotonic() + 0.5
                 return
             s.setblocking(False)
             self.sock = s
             self.connects += 1
             self.parser = mavlink2.MAVLink(None, 0, 0)
             self.parser.robust_parsing = True
-            self.requests.next_wall = 0.0
+            self.requests.next_wall_s = 0.0
         if self.sock is not None and self.requests.due():
             self.requests.send(self.mav)
 

@@ -100,12 +100,12 @@ class Backend(Protocol):
 
 def execute(fn: TaskFn, payload: dict[str, Any]) -> dict[str, Any]:
     """Run one task in a worker and time it (wall and this process's CPU)."""
-    t0, c0 = time.perf_counter(), time.process_time()
+    start_wall_s, start_cpu_s = time.perf_counter(), time.process_time()
     out = fn(payload)
     if not isinstance(out, TaskOutput):
         raise TypeError(f"task function {fn.__module__}.{fn.__qualname__} returned "
                         f"{type(out).__name__}, expected TaskOutput")
-    return {"output": out, "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+    return {"output": out, "wall_s": time.perf_counter() - start_wall_s, "cpu_s": time.process_time() - start_cpu_s,
             "host": socket.gethostname(), "pid": os.getpid()}
 
 
@@ -246,7 +246,7 @@ def run_tasks(
         on_result: Called in the driver after each new result is stored.
         manifest: Written to ``out_dir/sweep.json`` once the stored results are known to fit.
     """
-    t0 = time.perf_counter()
+    start_wall_s = time.perf_counter()
     out_dir = Path(out_dir)
     keys = [t.key for t in tasks]
     if len(set(keys)) != len(keys):
@@ -334,7 +334,7 @@ def run_tasks(
     elif failed_file.exists():
         failed_file.unlink()
     return SweepReport(results=results, ran=ran, skipped=skipped, failed=failed,
-                       wall_s=time.perf_counter() - t0, task_cpu_s=cpu)
+                       wall_s=time.perf_counter() - start_wall_s, task_cpu_s=cpu)
 
 
 
