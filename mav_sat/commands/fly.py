@@ -23,7 +23,13 @@ import json
 import logging
 import signal
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # types only: the command imports these when it runs, so start-up stays light
+    from mav_sat.onboard.controller.config import ControllerConfig
+    from mav_sat.onboard.controller.loop import FlightController
+    from mav_sat.policy import Policy
+    from mav_sat.viz.recorder import Recorder
 
 HELP = "fly a policy on one MAVLink vehicle (the onboard controller of one companion computer)"
 
@@ -49,7 +55,7 @@ def load_key(path: str) -> bytes:
     return load_signing_key(path)
 
 
-def config_from_args(args: argparse.Namespace) -> Any:
+def config_from_args(args: argparse.Namespace) -> ControllerConfig:
     from mav_sat._util.cli_options import overrides_from_args
     from mav_sat.errors import UsageError, user_values
     from mav_sat.onboard.controller.config import ControllerConfig, load_toml
@@ -63,7 +69,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     return cfg
 
 
-def load_checked_policy(cfg: Any) -> Any:
+def load_checked_policy(cfg: ControllerConfig) -> Policy:
     """The policy, refused (PolicyError, a UserError) unless it fits the configuration."""
     from dataclasses import replace
 
@@ -88,7 +94,7 @@ def load_checked_policy(cfg: Any) -> Any:
     return policy
 
 
-def build_controller(cfg: Any, recorder: Any = None) -> Any:
+def build_controller(cfg: ControllerConfig, recorder: Recorder | None = None) -> FlightController:
     from mav_sat.onboard.controller.loop import FlightController
     from mav_sat.onboard.link import open_link
 

@@ -11,7 +11,12 @@ import argparse
 import json
 import sys
 from collections import Counter
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mav_sat.learning.episodes import Episodes
+    from mav_sat.learning.scenario import Scenario
+    from mav_sat.optimal import OptimalResults
 
 HELP = "P1: the optimum team score when target trajectories are known (DP or MILP)"
 
@@ -165,7 +170,7 @@ def _progress_bar(total: int):
     return tqdm(total=total, unit="ep", file=sys.stderr, desc="P1")
 
 
-def _record(args: argparse.Namespace, scenario: Any, episodes: Any, res: Any) -> None:
+def _record(args: argparse.Namespace, scenario: Scenario, episodes: Episodes, res: OptimalResults) -> None:
     """With ``--save``/``--rerun-connect``: P1's trajectories recorded the way a flight is (label ``p1``)."""
     from mav_sat.viz import options_from_args, start
 

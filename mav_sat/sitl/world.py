@@ -46,7 +46,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Sequence
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -54,8 +54,12 @@ from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.rewards import detection_matrix, global_reward
 from mav_sat.learning.scenario import Scenario, target_positions
 from mav_sat.sitl.clock import SimClock
+from mav_sat.sitl.config import SitlConfig
 from mav_sat.sitl.link import Sender
 from mav_sat.sitl.vehicle_source import VehicleSource
+
+if TYPE_CHECKING:  # the recording is optional (rerun): whoever makes one imports it
+    from mav_sat.viz.recorder import Recorder
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +90,7 @@ class World:
             (:meth:`count_position`, real autopilots).
     """
 
-    def __init__(self, cfg: Any, scenario: Scenario, episodes: Episodes,
+    def __init__(self, cfg: SitlConfig, scenario: Scenario, episodes: Episodes,
                  vehicles: Sequence[VehicleSource], announcers: list[Sender], clock: SimClock,
                  truth: IO[str] | None, team: Sender | None = None, count_each_tick: bool = True) -> None:
         self.cfg = cfg
@@ -99,7 +103,7 @@ class World:
         self.clock = clock
         self.truth = truth
         #: Optional flight recording (``mav_sat.viz.Recorder``): gets every truth record.
-        self.recorder: Any = None
+        self.recorder: Recorder | None = None
         #: More fields for the truth header (the world around real autopilots names its stack).
         self.header_extra: dict[str, Any] = {}
         self.state = WAITING

@@ -15,12 +15,15 @@ import logging
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 import mav_sat.viz.paths as paths
 from mav_sat.viz.geometry import covariance_ellipse_xy, rectangle_xy
+
+if TYPE_CHECKING:
+    from mav_sat.learning.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -140,7 +143,7 @@ class Recorder:
         self.stream.log(path, *what, static=static)
 
     # -- the scene ----------------------------------------------------------------------------
-    def log_scene(self, scenario: Any, *, label: str | None = None, blueprint: bool = True,
+    def log_scene(self, scenario: Scenario, *, label: str | None = None, blueprint: bool = True,
                   show_labels: Sequence[str] | None = None) -> None:
         """The static map: a y-up transform, the area rectangle, the POI box; F series styles;
         and (``blueprint``) the layout, re-sent with every label seen so far.

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from mav_sat.learning.rewards import detection_matrix
 from mav_sat.learning.scenario import Scenario
 from mav_sat.viz.paths import global_step
 from mav_sat.viz.recorder import Recorder
+
+if TYPE_CHECKING:
+    from mav_sat.policy import Policy
 
 
 def infer_actions(scenario: Scenario, positions_m: np.ndarray) -> np.ndarray:
@@ -41,7 +44,7 @@ def infer_actions(scenario: Scenario, positions_m: np.ndarray) -> np.ndarray:
 def record_simulated_episodes(
     recorder: Recorder,
     scenario: Scenario,
-    policy: Any | None,
+    policy: Policy | None,
     episodes: Episodes,
     positions_m: np.ndarray,
     detections: np.ndarray | None = None,
@@ -107,7 +110,7 @@ def record_simulated_episodes(
     return f_out
 
 
-def record_greedy_episodes(recorder: Recorder, policy: Any, episodes: Episodes, *, label: str = "sim",
+def record_greedy_episodes(recorder: Recorder, policy: Policy, episodes: Episodes, *, label: str = "sim",
                            blueprint: bool = True, max_episodes: int | None = None) -> np.ndarray:
     """Fly ``policy``'s greedy team in the simulator on ``episodes`` (the first
     ``max_episodes`` of them) and record it; returns their F."""

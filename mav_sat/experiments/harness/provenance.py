@@ -24,6 +24,7 @@ Never imports MAVLink code or the learning kernel: a result file is plain JSON d
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -139,7 +140,8 @@ def start(name: str, argv: Sequence[str] | None = None, *, allow_dirty: bool = F
                         load_start=os.getloadavg())
 
 
-def start_cli(name: str, args: Any, argv: Sequence[str] | None = None, root: Path = REPO_ROOT) -> BenchmarkRun:
+def start_cli(name: str, args: argparse.Namespace, argv: Sequence[str] | None = None,
+              root: Path = REPO_ROOT) -> BenchmarkRun:
     """:func:`start` for a benchmark's ``main``: ``args.allow_dirty`` from
     :func:`add_result_options`; a refusal exits with its one-line message (status 2)."""
     try:

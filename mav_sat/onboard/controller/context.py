@@ -17,7 +17,7 @@ import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.controller.decision import DecisionMaker
@@ -33,6 +33,10 @@ from mav_sat.onboard.link.base import VehicleLink
 from mav_sat.onboard.start import TeamCommand
 from mav_sat.onboard.swarm import PeerTable, SwarmLink
 from mav_sat.onboard.tracker import Tracker
+from mav_sat.policy import Policy
+
+if TYPE_CHECKING:
+    from mav_sat.learning.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +87,7 @@ class FlightContext:
     """One flight's parts and state (see the module docstring)."""
 
     cfg: ControllerConfig
-    policy: Any
+    policy: Policy
     link: VehicleLink
     ranging_link: VehicleLink | None
     recorder: Any
@@ -138,7 +142,7 @@ class FlightContext:
 
     # -- the parts ---------------------------------------------------------------------------
     @property
-    def sc(self) -> Any:
+    def sc(self) -> Scenario:
         return self.policy.scenario
 
     @property

@@ -40,7 +40,7 @@ import dataclasses
 import logging
 import time
 from collections import Counter
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -65,6 +65,9 @@ from mav_sat.onboard.link.base import Scan, VehicleLink
 from mav_sat.onboard.swarm import PeerTable
 from mav_sat.onboard.tracker import Tracker, TrackerConfig
 from mav_sat.policy import Policy
+
+if TYPE_CHECKING:  # the recorder is optional (rerun): imported by whoever makes one
+    from mav_sat.viz.recorder import Recorder
 
 log = logging.getLogger(__name__)
 
@@ -104,7 +107,7 @@ class FlightController:
 
     def __init__(self, cfg: ControllerConfig, policy: Policy, link: VehicleLink,
                  ranging_link: VehicleLink | None = None, signing_key: bytes | None = None,
-                 recorder: Any = None) -> None:
+                 recorder: Recorder | None = None) -> None:
         if recorder is not None:
             recorder.warm_up()  # the first use of each archetype is slow: before the flight, not in it
         sc = policy.scenario

@@ -10,10 +10,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mav_sat._util.validate import requirement
 from mav_sat.onboard.ranging import sector_sigma_bearing_rad
+
+if TYPE_CHECKING:
+    from mav_sat.learning.scenario import Scenario
 
 __all__ = ["TrackerConfig"]
 
@@ -116,7 +119,7 @@ class TrackerConfig:
         return -2.0 * math.log1p(-self.gate_probability)
 
     @classmethod
-    def from_scenario(cls, scenario: Any, scan_period_s: float = 1.0, **overrides: Any) -> TrackerConfig:
+    def from_scenario(cls, scenario: Scenario, scan_period_s: float = 1.0, **overrides: Any) -> TrackerConfig:
         """Defaults for a scenario (duck-typed: ``detection_radius_m``) and a scan rate.
 
         ``sensor_range_m = scenario.detection_radius_m`` (R0). M, N and K count scans, so

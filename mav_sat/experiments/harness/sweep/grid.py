@@ -37,6 +37,7 @@ from mav_sat.learning.rewards import REWARDS, Reward
 from mav_sat.learning.scenario import Scenario
 from mav_sat.learning.tiles import TileCoderConfig
 from mav_sat.learning.training import TrainConfig
+from mav_sat.policy import Policy
 
 EVAL_SEED_OFFSET = 1_000_000
 #: Fields the grid itself sets (with the flag to use instead of ``--set``).
@@ -255,7 +256,7 @@ def visit_histogram(scenario: Scenario, agents_m: np.ndarray) -> np.ndarray:
     return h.astype(np.int64)
 
 
-def _policy_bytes(policy: Any) -> bytes:
+def _policy_bytes(policy: Policy) -> bytes:
     from mav_sat.policy import save_policy
 
     with tempfile.TemporaryDirectory(prefix="mav_sat_task_") as tmp:
