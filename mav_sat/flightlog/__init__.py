@@ -1,4 +1,4 @@
-"""The autopilot's own flight log beside the controller's belief (issue 25).
+"""The autopilot's own flight log beside the controller's belief.
 
 PX4 ULog (``.ulg``, read with pyulog: the ``logs`` extra) and ArduPilot DataFlash (``.bin``, read with
 pymavlink's ``DFReader``) into one :class:`~mav_sat.flightlog.model.FlightLog`; aligned onto a

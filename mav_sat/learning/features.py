@@ -15,7 +15,7 @@ quadrant's mean distance is ``empty_distance_m``. The state has the same size fo
 training kernel; :func:`team_features` applies it to every agent.
 
 Feature sets (recorded in a policy's metadata, ``features.set``): ``paper`` is the 18 numbers
-above; ``paper+step`` (issue 15) appends a 19th, the step index ``t`` of the state (0 at the
+above; ``paper+step`` appends a 19th, the step index ``t`` of the state (0 at the
 start, ``t`` after ``t`` moves), which a controller knows from its episode clock (decision
 ``k`` sees the state of step ``k - 1``). The tile coder says which one a policy uses
 (``TileCoderConfig.step_width``). numpy only.

@@ -1,7 +1,7 @@
 """A hand-written search-and-track team with the paper's sensing: a reference, not a learned policy.
 
-Issue 15 asks whether 85 % of P1 is reachable at N = 4, M = 4 with the sensing the learned
-policies have. This team sees, at every step, exactly what the onboard controller sees: its own
+A yardstick for the learned policies at N = 4, M = 4: how close to P1 a team comes with the
+sensing they have. This team sees, at every step, exactly what the onboard controller sees: its own
 position, the team's positions and the positions of the targets detected at this step by some
 pursuer (the shared reports, no identity). It also knows the scenario's target model (target
 ``i`` enters from side ``i mod 4`` at a uniform point and flies straight at its speed to a POI

@@ -1,4 +1,4 @@
-"""Learning methods by name: the paper's, and recipes that go beyond it (issue 15).
+"""Learning methods by name: the paper's, and recipes that go beyond it.
 
 A method is a recipe that turns a scenario into a :class:`~mav_sat.learning.training.TrainConfig`
 and a :class:`~mav_sat.learning.tiles.TileCoderConfig`. Every method keeps the paper's sensing
@@ -14,8 +14,8 @@ it changes from the paper.
   potential-based shaping (``TrainConfig.shaping_per_m``, training only), on the paper's budget
   of 100,000 episodes; a different ``episodes`` stretches the step-size and exploration decays
   so they end where the paper's end after its 100,000 episodes. (A budget scaled with the
-  horizon was measured and dropped: with shaping it gained within seed noise at N = 4, M = 4
-  for three times the training time; ``results/beyond_ablation.md``.)
+  horizon was tried and dropped: with shaping it gained no more than either alone, for three
+  times the training time; ``tools/ablation.py --beyond`` makes the table.)
 
 numpy only (plus the project's config modules); never imports MAVLink code. The names and
 their deviations live in :mod:`mav_sat.learning.method_names`, which training reads too.

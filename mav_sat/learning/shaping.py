@@ -1,4 +1,4 @@
-"""Potential-based reward shaping for training (issue 15's ``scaled`` method), both forms.
+"""Potential-based reward shaping for training (the ``scaled`` method's), both forms.
 
 During training only, agent ``j``'s reward may carry ``gamma Phi_j(s') - Phi_j(s)`` with::
 

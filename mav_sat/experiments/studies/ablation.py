@@ -123,7 +123,7 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
     return "\n".join(lines) + "\n"
 
 
-# -- beyond the paper (issue 15): each change on the larger configurations, against P1 --------
+# -- beyond the paper: each change on the larger configurations, against P1 ---------------------
 _LN10 = math.log(10.0)
 #: The method name of the hand-written reference rows (``mav_sat.learning.heuristic``).
 HEURISTIC = "heuristic"
@@ -163,7 +163,7 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled, optimistic Q init 5": ({"q_init": 5.0}, {}, "scaled"),
     "scaled + step feature, width 10 steps, 300,000 episodes": ({"episodes": 300_000}, {"step_width": 10.0}, "scaled"),
     "scaled + step feature, width 10 steps, 2^8 rows per tiling": ({}, {"step_width": 10.0, "bits": 8}, "scaled"),
-    # budget scaling (issue 15, N4 M4): decays stretched so they end where the paper's end ...
+    # budget scaling (N4 M4): decays stretched so they end where the paper's end ...
     "scaled, 300,000 episodes": ({"episodes": 300_000}, {}, "scaled"),
     "scaled, 1,000,000 episodes": ({"episodes": 1_000_000}, {}, "scaled"),
     "scaled, 3,000,000 episodes": ({"episodes": 3_000_000}, {}, "scaled"),

@@ -1,4 +1,4 @@
-"""Scaling study (issue 7): learned F against P1, step costs and memory as N and M grow.
+"""Scaling study: learned F against P1, step costs and memory as N and M grow.
 
 For each configuration of :data:`CONFIGS` this trains the paper's method (tile-coded
 independent Q-learning) for a few seeds, scores every seed's greedy team on fixed evaluation

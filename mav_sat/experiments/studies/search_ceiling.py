@@ -1,4 +1,4 @@
-"""How much F a search can give at N = 4, M = 4: the ceiling behind issue 15's 85 % target.
+"""How much F a search can give at N = 4, M = 4: a ceiling for any policy with the paper's sensing.
 
 With one pursuer per target (target ``i`` enters from side ``i``, the reference team's roles,
 ``mav_sat.learning.heuristic``), the search for a target is an *open-loop* path: until its

@@ -112,8 +112,8 @@ class ControllerConfig:
         fence_margin_m: Keep-out distance from the area's sides (m): a lattice cell closer to a
             side than this is flown this far inside it (the policy's cell stays the paper's, boundary
             cells included), so the autopilot's overshoot stays inside the area. The default is
-            above the largest overshoot measured after a full-speed (3 m/s) stop: PX4 SIH 1.2-1.6 m,
-            ArduCopter 0.4 m (results/edge_overshoot*.json).
+            above the overshoot of a full-speed (3 m/s) stop on PX4 SIH and ArduCopter SITL
+            (docs/deploy.md, section 5, has the measurements).
         steps: Stop after this many decisions in all (0: fly until the sitl says all done or
             a signal comes).
         signing_key: MAVLink 2 signing key file (32 raw bytes or 64 hex digits); empty: no
@@ -134,15 +134,14 @@ class ControllerConfig:
             reports of that time (s); a peer whose report is not in by then counts with its
             report of the previous decision.
         report_copies: Send each decision's report (tracks, cell, marker) this many times back
-            to back, so that one lost datagram seldom loses a peer's report: with 20 % loss on
-            the way into and out of a mesh hub (36 % a datagram), a peer's marker and cell both
-            arrive 41 % of the time with 1 copy, 91 % with 3. About 50 bytes a part.
+            to back, so that one lost datagram seldom loses a peer's report (docs/deploy.md,
+            section 5, works out the odds over a lossy link).
         arrival_tol_m: The vehicle has arrived at its cell when within this distance (m).
         resnap_dist_m: Farther than this from its cell at a decision, the vehicle's lattice
             cell is re-taken as the nearest lattice point of where it is (m): after a hold, a
-            failsafe or a restart, not while it is on its way (real firmware runs about one
-            decision behind: arrival error up to 4.8 m on PX4 SIH, 4.2 m on ArduCopter and
-            5.2 m on the lagging fake, results/arrival_error*.json; two 3 m moves is 6 m).
+            failsafe or a restart, not while it is on its way: real firmware runs about one
+            decision behind its cell, so the default lies between the largest arrival errors
+            flown (docs/deploy.md, section 5) and two 3 m moves (6 m).
         merge_radius_m: Known targets closer than this are one target (m).
         detect_tentative: Count a not yet confirmed track that has a return in the latest scan
             as detected, as the simulator detects a target the moment it is in range (the

@@ -35,9 +35,8 @@ class TrackerConfig:
         accel_psd_m2_s3: ``q``, spectral density of the continuous white-noise acceleration
             of the constant-velocity model, per axis (m^2/s^3):
             ``Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis. The targets' only
-            manoeuvre is the stop at their POI (1 m/s lost within a step). ``q = 0.05``
-            gave the lowest position RMSE over 30 seeded runs of the paper's lines, with and
-            without the hover (0.27 m vs 0.29 m at 0.1 and 0.33 m at 0.2, following sensor).
+            manoeuvre is the stop at their POI (1 m/s lost within a step). The default is
+            the value of lowest position RMSE on the paper's lines (docs/deploy.md, section 5).
         init_speed_std_m_s: std of each velocity component of a new track (m/s); the
             velocity starts at 0. ``0.7`` covers a 1 m/s target in any direction (one
             axis of a 1 m/s speed has std ``1/sqrt(2)``).
