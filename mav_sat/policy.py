@@ -179,29 +179,8 @@ def load_policy(
     if not p.is_file():
         raise PolicyError(f"{where} does not exist (expected a .npz written by 'mav-sat train')")
     arrays = _read_members(p, where)
-    weights, meta_bytes = arrays["weights"], arrays["meta"]
-    try:
-        meta = json.loads(meta_bytes.tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise PolicyError(f"{where}: metadata is not valid JSON (corrupted?): {_short(exc)}") from exc
-    if not isinstance(meta, dict):
-        raise PolicyError(f"{where}: metadata must be a JSON object, got {type(meta).__name__}")
-    version = meta.get("format_version")
-    if not isinstance(version, int) or isinstance(version, bool):
-        raise PolicyError(f"{where}: no integer format_version in the metadata")
-    if version > FORMAT_VERSION:
-        raise PolicyError(f"{where} has format version {version}, newer than this mav_sat reads "
-                          f"({FORMAT_VERSION}); upgrade mav_sat")
-    if version < 1:
-        raise PolicyError(f"{where}: format_version {version} is not a valid version (expected 1..{FORMAT_VERSION})")
-    missing_keys = [k for k in _REQUIRED_META if k not in meta]
-    if missing_keys:
-        raise PolicyError(f"{where}: metadata lacks {missing_keys}")
-    stated = meta.pop("checksum")
-    if not isinstance(stated, str) or _checksum(weights, meta) != stated:
-        raise PolicyError(f"{where}: checksum mismatch: the weights or metadata were changed or "
-                          f"corrupted after the file was written")
-    _check_meta_types(meta, where)
+    weights = arrays["weights"]
+    meta = _read_meta(arrays["meta"], weights, where)
     if meta["env_id"] != ENV_ID:
         raise PolicyError(f"{where} was trained on environment {meta['env_id']!r}, but this code is {ENV_ID!r}")
     try:
@@ -235,6 +214,34 @@ def load_policy(
         )
     except PolicyError as exc:
         raise PolicyError(f"{where}: {exc}") from exc
+
+
+def _read_meta(meta_bytes: np.ndarray, weights: np.ndarray, where: str) -> dict[str, Any]:
+    """The policy file's metadata, checked: JSON object, format version, required keys, the
+    checksum over weights and metadata (popped from the result), and the value types."""
+    try:
+        meta = json.loads(meta_bytes.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise PolicyError(f"{where}: metadata is not valid JSON (corrupted?): {_short(exc)}") from exc
+    if not isinstance(meta, dict):
+        raise PolicyError(f"{where}: metadata must be a JSON object, got {type(meta).__name__}")
+    version = meta.get("format_version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise PolicyError(f"{where}: no integer format_version in the metadata")
+    if version > FORMAT_VERSION:
+        raise PolicyError(f"{where} has format version {version}, newer than this mav_sat reads "
+                          f"({FORMAT_VERSION}); upgrade mav_sat")
+    if version < 1:
+        raise PolicyError(f"{where}: format_version {version} is not a valid version (expected 1..{FORMAT_VERSION})")
+    missing_keys = [k for k in _REQUIRED_META if k not in meta]
+    if missing_keys:
+        raise PolicyError(f"{where}: metadata lacks {missing_keys}")
+    stated = meta.pop("checksum")
+    if not isinstance(stated, str) or _checksum(weights, meta) != stated:
+        raise PolicyError(f"{where}: checksum mismatch: the weights or metadata were changed or "
+                          f"corrupted after the file was written")
+    _check_meta_types(meta, where)
+    return meta
 
 
 #: The members of a policy file and the dtype each must have; any other member is refused.

@@ -76,8 +76,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from mav_sat._util.cli_options import overrides_from_args
     from mav_sat.errors import UserError, user_values
     from mav_sat.learning.episodes import resolve_episodes
@@ -105,47 +103,60 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
 
     _record(args, scenario, episodes, res)
+    if args.json:
+        print(json.dumps(_json_summary(args, scenario, episodes, res)))
+    else:
+        _print_summary(args, scenario, episodes, res)
+    return 0
+
+
+def _json_summary(args: argparse.Namespace, scenario: Scenario, episodes: Episodes,
+                  res: OptimalResults) -> dict[str, Any]:
+    """The ``--json`` object: F, what solved each episode, statuses, bounds and gaps, the time."""
+    import numpy as np
+
     statuses = Counter(res.status)
     milp_s = res.solve_s[np.array([m_ == "milp" for m_ in res.method], dtype=bool)]
     methods = Counter(res.method)
-    if args.json:
-        out: dict[str, Any] = {
-            "mean_f": res.mean_f,
-            "std_f": res.std_f,
-            "sem_f": res.std_f / max(1, len(episodes) - 1) ** 0.5,
-            "n_episodes": len(episodes),
-            "per_episode_f": [int(v) for v in res.per_episode_f],
-            "method": args.method,
-            "methods_used": dict(methods),
-            "milp_models": dict(Counter(x for x in res.milp_model if x)),
-            "milp_solve_s": {"median": float(np.median(milp_s)) if len(milp_s) else 0.0,
-                             "max": float(milp_s.max(initial=0.0))},
-            "status_counts": dict(statuses),
-            "statuses": list(res.status),
-            "all_optimal": res.all_optimal,
-            "bounds": [float(v) for v in res.bound],
-            "gaps": [float(v) for v in res.gap],
-            "max_gap": float(res.gap.max(initial=0.0)),
-            "time_s": res.total_wall_s,
-            "episodes": ({"file": str(args.episodes_file)} if args.episodes_file is not None
-                         else {"n": len(episodes), "seed": 12345 if args.seed is None else args.seed}),
-            "scenario": scenario.to_dict(),
-        }
-        print(json.dumps(out))
-    else:
-        src = (f"file {args.episodes_file}" if args.episodes_file is not None
-               else f"seed {12345 if args.seed is None else args.seed}")
-        print(f"P1 (N={scenario.n_agents}, M={scenario.n_targets}, T={scenario.horizon_steps}): "
-              f"mean F = {res.mean_f:.3f} +- {res.std_f:.3f} (std over episodes) "
-              f"over {len(episodes)} episodes ({src})")
-        print(f"method {args.method}: " + ", ".join(f"{k} x{v}" for k, v in sorted(methods.items()))
-              + "; status: " + ", ".join(f"{k} x{v}" for k, v in sorted(statuses.items()))
-              + f"; time {res.total_wall_s:.2f} s")
-        if not res.all_optimal:
-            print(f"not proven optimal: {len(episodes) - statuses['optimal']} episode(s), "
-                  f"largest gap {100 * res.gap.max():.1f}% (bound - F) / bound; mean bound "
-                  f"{res.bound.mean():.3f}")
-    return 0
+    return {
+        "mean_f": res.mean_f,
+        "std_f": res.std_f,
+        "sem_f": res.std_f / max(1, len(episodes) - 1) ** 0.5,
+        "n_episodes": len(episodes),
+        "per_episode_f": [int(v) for v in res.per_episode_f],
+        "method": args.method,
+        "methods_used": dict(methods),
+        "milp_models": dict(Counter(x for x in res.milp_model if x)),
+        "milp_solve_s": {"median": float(np.median(milp_s)) if len(milp_s) else 0.0,
+                         "max": float(milp_s.max(initial=0.0))},
+        "status_counts": dict(statuses),
+        "statuses": list(res.status),
+        "all_optimal": res.all_optimal,
+        "bounds": [float(v) for v in res.bound],
+        "gaps": [float(v) for v in res.gap],
+        "max_gap": float(res.gap.max(initial=0.0)),
+        "time_s": res.total_wall_s,
+        "episodes": ({"file": str(args.episodes_file)} if args.episodes_file is not None
+                     else {"n": len(episodes), "seed": 12345 if args.seed is None else args.seed}),
+        "scenario": scenario.to_dict(),
+    }
+
+
+def _print_summary(args: argparse.Namespace, scenario: Scenario, episodes: Episodes, res: OptimalResults) -> None:
+    """The same in a few lines of text."""
+    statuses, methods = Counter(res.status), Counter(res.method)
+    src = (f"file {args.episodes_file}" if args.episodes_file is not None
+           else f"seed {12345 if args.seed is None else args.seed}")
+    print(f"P1 (N={scenario.n_agents}, M={scenario.n_targets}, T={scenario.horizon_steps}): "
+          f"mean F = {res.mean_f:.3f} +- {res.std_f:.3f} (std over episodes) "
+          f"over {len(episodes)} episodes ({src})")
+    print(f"method {args.method}: " + ", ".join(f"{k} x{v}" for k, v in sorted(methods.items()))
+          + "; status: " + ", ".join(f"{k} x{v}" for k, v in sorted(statuses.items()))
+          + f"; time {res.total_wall_s:.2f} s")
+    if not res.all_optimal:
+        print(f"not proven optimal: {len(episodes) - statuses['optimal']} episode(s), "
+              f"largest gap {100 * res.gap.max():.1f}% (bound - F) / bound; mean bound "
+              f"{res.bound.mean():.3f}")
 
 
 def _check_highspy(method: str, scenario) -> None:

@@ -6,7 +6,9 @@ import argparse
 import dataclasses
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from mav_sat._util.cli_options import add_dataclass_options, overrides_from_args
 from mav_sat.errors import UsageError, user_values
@@ -72,26 +74,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"checkpoint {side['checkpoint']} exists: pass --resume to continue that run, "
                          f"or delete it to start over")
 
-    bar = None
-    if not args.no_progress:
-        try:
-            from tqdm import tqdm
-
-            bar = tqdm(total=config.episodes, initial=state.episodes_done if state else 0,
-                       unit="ep", desc=f"train N={args.agents} {config.reward}", file=sys.stderr,
-                       dynamic_ncols=True)
-        except ImportError:
-            bar = None
-
-    def progress(done: int, stats: dict[str, float]) -> None:
-        if bar is not None:
-            bar.n = done
-            post = {"train_F": f"{stats['train_f']:.1f}"}
-            if "eval_f" in stats:
-                post["eval_F"] = f"{stats['eval_f']:.2f}"
-            bar.set_postfix(post, refresh=False)
-            bar.refresh()
-
+    bar, progress = _progress(not args.no_progress, config.episodes, state.episodes_done if state else 0,
+                              f"train N={args.agents} {config.reward}")
     state = trainer.run(state, checkpoint=side["checkpoint"], checkpoint_every=args.checkpoint_every,
                         progress=progress)
     if bar is not None:
@@ -117,3 +101,28 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out} ({state.episodes_done} episodes, {state.wall_s:.1f} s of training); "
               f"greedy F {ev}")
     return 0
+
+
+def _progress(enabled: bool, total: int, initial: int,
+              desc: str) -> tuple[Any, Callable[[int, dict[str, float]], None]]:
+    """A tqdm bar on stderr (None when not ``enabled`` or tqdm is missing) and the training's
+    progress callback that moves it and shows the latest train and eval F."""
+    bar = None
+    if enabled:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=initial, unit="ep", desc=desc, file=sys.stderr, dynamic_ncols=True)
+        except ImportError:
+            bar = None
+
+    def progress(done: int, stats: dict[str, float]) -> None:
+        if bar is not None:
+            bar.n = done
+            post = {"train_F": f"{stats['train_f']:.1f}"}
+            if "eval_f" in stats:
+                post["eval_F"] = f"{stats['eval_f']:.2f}"
+            bar.set_postfix(post, refresh=False)
+            bar.refresh()
+
+    return bar, progress

@@ -15,6 +15,7 @@ import logging
 import math
 import sys
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -240,7 +241,12 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         need = requirement("invalid controller configuration")
+        self._check_choices(need)
+        self._check_numbers(need)
+        self._check_links(need)
 
+    def _check_choices(self, need: Callable[[bool, str], None]) -> None:
+        """The agent index, the choice fields, the report copies and the autopilot's sysid."""
         need(isinstance(self.agent, int) and 0 <= self.agent <= 254,
              f"agent must be an integer in 0..254, got {self.agent!r}")
         need(self.backend in BACKENDS, f"backend must be pymavlink or mavsdk, got {self.backend!r}")
@@ -255,6 +261,9 @@ class ControllerConfig:
              f"report_copies must be an integer in 1..10, got {self.report_copies!r}")
         need(isinstance(self.autopilot_sysid, int) and -1 <= self.autopilot_sysid <= 255,
              f"autopilot_sysid must be an integer in -1..255, got {self.autopilot_sysid!r}")
+
+    def _check_numbers(self, need: Callable[[bool, str], None]) -> None:
+        """Distances, times and speeds: finite and not negative; the altitudes inside the geofence band."""
         for name in ("altitude_m", "alt_min_m", "alt_max_m", "fence_margin_m", "setpoint_period_s",
                      "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
@@ -279,6 +288,9 @@ class ControllerConfig:
         need(self.resnap_dist_m >= self.arrival_tol_m,
              f"resnap_dist_m {self.resnap_dist_m} must be >= arrival_tol_m {self.arrival_tol_m}")
         need(isinstance(self.steps, int) and self.steps >= 0, f"steps must be an integer >= 0, got {self.steps!r}")
+
+    def _check_links(self, need: Callable[[bool, str], None]) -> None:
+        """Ports, connection strings and the area origin, checked before anything is opened."""
         for name in ("offboard_port_base", "swarm_port_base"):
             p = getattr(self, name)
             need(isinstance(p, int) and 1024 <= p + self.agent <= 65535, f"{name} {p} + agent is not a port")

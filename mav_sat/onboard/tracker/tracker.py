@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -207,23 +208,32 @@ class Tracker:
         for i, j in pairs:
             ids[kept[j]] = self._tracks[i].id
         if initiate:
-            newborn: list[tuple[TrackState, set[int]]] = []
-            for j in unclaimed:
-                s_j = int(src[j])
-                joined = None
-                for st, sources in newborn:
-                    if s_j not in sources and self._gates(st, z[j], R[j]):
-                        joined = (st, sources)
-                        break
-                if joined is not None:
-                    update_track(joined[0], z[j], R[j], t)
-                    joined[1].add(s_j)
-                    ids[kept[j]] = joined[0].id
-                elif self._birth(z[j], R[j], t, source="peer", confirmed=confirmed):
-                    newborn.append((self._tracks[-1], {s_j}))
-                    ids[kept[j]] = self._tracks[-1].id
+            for j, track_id in self._initiate_from_points(z, R, src, unclaimed, t, confirmed):
+                ids[kept[j]] = track_id
         self._delete(t)
         return ids
+
+    def _initiate_from_points(self, z: FloatArray, R: FloatArray, src: np.ndarray, unclaimed: Iterable[int],
+                              t: float, confirmed: bool) -> list[tuple[int, int]]:
+        """Tracks from the points no track claimed: ``(point index, track id)`` of each point
+        that started a track or joined one started in this call by another source."""
+        out: list[tuple[int, int]] = []
+        newborn: list[tuple[TrackState, set[int]]] = []
+        for j in unclaimed:
+            s_j = int(src[j])
+            joined = None
+            for st, sources in newborn:
+                if s_j not in sources and self._gates(st, z[j], R[j]):
+                    joined = (st, sources)
+                    break
+            if joined is not None:
+                update_track(joined[0], z[j], R[j], t)
+                joined[1].add(s_j)
+                out.append((j, joined[0].id))
+            elif self._birth(z[j], R[j], t, source="peer", confirmed=confirmed):
+                newborn.append((self._tracks[-1], {s_j}))
+                out.append((j, self._tracks[-1].id))
+        return out
 
     def _gates(self, st: TrackState, z: FloatArray, R: FloatArray) -> bool:
         """Whether point ``z`` (covariance ``R``) falls in ``st``'s gate."""
