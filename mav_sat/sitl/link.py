@@ -22,7 +22,7 @@ import logging
 import socket
 import time
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -223,7 +223,7 @@ class Sender:
     """
 
     def __init__(self, sysid: int, compid: int, routes: list[tuple[Link, FaultSpec | None, Addr | None]],
-                 clock_now: Any, signing_key: bytes | None, link_id: int = 0) -> None:
+                 clock_now: Callable[[], float], signing_key: bytes | None, link_id: int = 0) -> None:
         self.routes = routes
         #: Routes used instead of ``routes`` while set (the hot telemetry path sets it).
         self.override: list[tuple[Link, FaultSpec | None, Addr | None]] | None = None

@@ -28,6 +28,7 @@ from mav_sat.viz.paths import global_step
 from mav_sat.viz.recorder import Recorder
 
 if TYPE_CHECKING:
+    from mav_sat.optimal import OptimalResults
     from mav_sat.policy import Policy
 
 
@@ -128,9 +129,9 @@ def record_greedy_episodes(recorder: Recorder, policy: Policy, episodes: Episode
     return f
 
 
-def record_optimal_episodes(recorder: Recorder, scenario: Scenario, episodes: Episodes, results: Any = None,
-                            *, label: str = "p1", blueprint: bool = True, max_episodes: int | None = None,
-                            **solve_kwargs: Any) -> Any:
+def record_optimal_episodes(recorder: Recorder, scenario: Scenario, episodes: Episodes,
+                            results: OptimalResults | None = None, *, label: str = "p1", blueprint: bool = True,
+                            max_episodes: int | None = None, **solve_kwargs: Any) -> Any:
     """Record P1's trajectories of ``episodes`` (the first ``max_episodes``), solving them with
     ``mav_sat.optimal.solve_episodes(scenario, episodes, **solve_kwargs)`` unless ``results``
     (for all of ``episodes``) is given; returns the results used (None if nothing recorded)."""

@@ -15,13 +15,16 @@ import math
 import re
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, run_tasks
 from mav_sat.experiments.harness.sweep.codeversion import code_version
 from mav_sat.learning.rewards import REWARDS
+
+if TYPE_CHECKING:  # types only: a task imports the scaling study when it runs
+    from mav_sat.experiments.studies.scaling import Config as ScalingConfig
 
 EVAL_SEED = 12345
 EVAL_EPISODES = 1000
@@ -248,7 +251,7 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
                                "episodes": train_cfg.episodes, "policy": payload.get("policy_out")})
 
 
-def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
+def _heuristic_task(payload: dict[str, Any], cfg: ScalingConfig) -> TaskOutput:
     """The hand-written reference team (``mav_sat.learning.heuristic``, not learned) on the
     configuration's evaluation episodes; the seed draws its belief's particles."""
     from mav_sat.experiments.studies.scaling import EVAL_SEED as SCALING_EVAL_SEED
