@@ -341,8 +341,19 @@ class Recorder:
                 q_text = f" Q={q[action_index]:.3f}"
         if action_index is not None:
             self._log(paths.decision(lab, agent, "action"), rr.Scalars([float(action_index)]))
+        live = self._log_tracks(f"{m}/tracks/{agent}", agent, j, tracks)
+        where = f"k={k} " if k is not None else ""
+        self._log(paths.decision(lab, agent, "log"), rr.TextLog(
+            f"{agent} {where}{action_name}{q_text} -> ({sp[0]:.1f}, {sp[1]:.1f}) tracks {len(live)}", level="DEBUG"))
+        for ev in events:
+            kind, text = ev if isinstance(ev, tuple) else ("event", str(ev))
+            self.log_event(kind, text, agent_id=agent, label=lab)
+
+    def _log_tracks(self, tpath: str, agent: str, j: int, tracks: Iterable[Track]) -> set[int]:
+        """Each track as a dot and its covariance ellipse under ``tpath``; the tracks logged there
+        before and absent now are cleared. Returns the ids logged."""
+        rr = self._rr
         live: set[int] = set()
-        tpath = f"{m}/tracks/{agent}"
         for tid, mean, cov in tracks:
             tid = int(tid)
             live.add(tid)
@@ -356,12 +367,7 @@ class Recorder:
         for tid in self._tracks.get(tpath, set()) - live:
             self._log(f"{tpath}/{tid}", rr.Clear(recursive=True))
         self._tracks[tpath] = live
-        where = f"k={k} " if k is not None else ""
-        self._log(paths.decision(lab, agent, "log"), rr.TextLog(
-            f"{agent} {where}{action_name}{q_text} -> ({sp[0]:.1f}, {sp[1]:.1f}) tracks {len(live)}", level="DEBUG"))
-        for ev in events:
-            kind, text = ev if isinstance(ev, tuple) else ("event", str(ev))
-            self.log_event(kind, text, agent_id=agent, label=lab)
+        return live
 
     def log_decision_timing(self, agent_id: int | str, values: dict[str, float], *,
                             label: str | None = None) -> None:
