@@ -64,14 +64,7 @@ def log_vehicle(stream: Any, agent: str, log: FlightLog, tracks: AreaTracks, al:
     m_est = autopilot_path(agent, "estimate", on_map=True)
     m_sp = autopilot_path(agent, "setpoint", on_map=True)
     m_sim = autopilot_path(agent, "sim_truth", on_map=True)
-    stream.log(autopilot_path(agent, "estimate_vs_truth_m"),
-               rr.SeriesLines(colors=[col], names=[f"{agent}: autopilot estimate - world truth (m)"]), static=True)
-    stream.log(autopilot_path(agent, "setpoint_error_m"),
-               rr.SeriesLines(colors=[col], names=[f"{agent}: received setpoint - estimate (m)"]), static=True)
-    stream.log(autopilot_path(agent, "alt_m"), rr.SeriesLines(colors=[col], names=[f"{agent}: altitude (m)"]),
-               static=True)
-    stream.log(autopilot_path(agent, "battery_v"), rr.SeriesLines(colors=[col], names=[f"{agent}: battery (V)"]),
-               static=True)
+    _log_series_styles(stream, agent, col)
     truth = dict(zip(truth_steps.tolist(), [tuple(r) for r in truth_xy.tolist()], strict=True))
     trail: list[tuple[float, float]] = []
     prev_step: int | None = None
@@ -114,6 +107,27 @@ def log_vehicle(stream: Any, agent: str, log: FlightLog, tracks: AreaTracks, al:
             v = log.battery.at(t_log, "voltage_v")
             if np.isfinite(v):
                 stream.log(autopilot_path(agent, "battery_v"), rr.Scalars([float(v)]))
+    _log_events(stream, agent, log, al)
+
+
+def _log_series_styles(stream: Any, agent: str, col: tuple[int, int, int]) -> None:
+    """The colour and name of each of the vehicle's time series (static)."""
+    import rerun as rr
+
+    stream.log(autopilot_path(agent, "estimate_vs_truth_m"),
+               rr.SeriesLines(colors=[col], names=[f"{agent}: autopilot estimate - world truth (m)"]), static=True)
+    stream.log(autopilot_path(agent, "setpoint_error_m"),
+               rr.SeriesLines(colors=[col], names=[f"{agent}: received setpoint - estimate (m)"]), static=True)
+    stream.log(autopilot_path(agent, "alt_m"), rr.SeriesLines(colors=[col], names=[f"{agent}: altitude (m)"]),
+               static=True)
+    stream.log(autopilot_path(agent, "battery_v"), rr.SeriesLines(colors=[col], names=[f"{agent}: battery (V)"]),
+               static=True)
+
+
+def _log_events(stream: Any, agent: str, log: FlightLog, al: Alignment) -> None:
+    """The autopilot's mode changes, armings and failsafes as text-log lines at their recording time."""
+    import rerun as rr
+
     events = sorted([*log.modes, *log.arming, *log.failsafes], key=lambda e: e.t_s)
     for ev in events:
         t_rec = ev.t_s + al.offset_s
