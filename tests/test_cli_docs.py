@@ -20,8 +20,10 @@ from pathlib import Path
 
 import pytest
 
+from mav_sat.devtools import cli_docs as cli_docs_module
+
 ROOT = Path(__file__).resolve().parent.parent
-cli_docs = runpy.run_path(str(ROOT / "tools" / "cli_docs.py"), run_name="cli_docs_under_test")
+cli_docs = vars(cli_docs_module)  # tools/cli_docs.py is its shim
 TOOLS = cli_docs["tool_paths"]()
 
 #: Options whose values are a fixed set wherever they appear: their help must list them.

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from mav_sat.devtools import render_results as render  # tools/render_results.py is its shim
 from mav_sat.experiments.harness import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,7 +27,6 @@ def _tool(name: str):
     return module
 
 
-render = _tool("render_results")
 STORED = render.stored_results(ROOT)
 
 

@@ -1,42 +1,7 @@
-#!/usr/bin/env python3
-"""The README's results table from the stored results: print each row's "measured" cell, or
-rewrite them in README.md (``--write``). ``tests/test_readme_results.py`` checks the same.
+"""``python tools/readme_results.py``: :func:`mav_sat.devtools.readme_results.main` (``--help`` says what it does)."""
 
-    python tools/readme_results.py [--write]
-"""
-
-from __future__ import annotations
-
-import argparse
-import sys
-from pathlib import Path
-
-from mav_sat._util.cli_options import HelpFormatter
-from mav_sat._util.fileio import atomic_write_text
-from mav_sat.experiments.harness.results_table import load_source, measured_text, results_rows, rewrite_measured
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0], formatter_class=HelpFormatter)
-    ap.add_argument("--write", action="store_true", help="rewrite the measured cells in README.md")
-    args = ap.parse_args(argv)
-    readme = ROOT / "README.md"
-    text = readme.read_text(encoding="utf-8")
-    if args.write:
-        atomic_write_text(readme, rewrite_measured(text, ROOT))
-        print(f"rewrote the measured cells of {readme}")
-        return 0
-    for row in results_rows(text):
-        if row.source is not None:
-            want = measured_text(row.source, load_source(ROOT, row.source))
-            same = "same" if want == row.cells.get("measured") else "DIFFERS"
-            print(f"{row.source.path} [{row.source.view}] ({same}): {want}")
-    return 0
-
+from mav_sat.devtools.readme_results import main
+from mav_sat.errors import run_command
 
 if __name__ == "__main__":
-    from mav_sat.errors import run_command
-
-    sys.exit(run_command("tools/readme_results.py", 0, main))  # the exit codes of mav_sat.errors.ExitCode
+    raise SystemExit(run_command("tools/readme_results.py", 0, main))  # the exit codes of mav_sat.errors.ExitCode

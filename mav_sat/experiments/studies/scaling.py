@@ -15,15 +15,28 @@ version, so a killed study resumes where it stopped and a study rerun after a co
 recomputes what that code computes. :func:`study` runs it and writes ``scaling.md`` and the
 figures (:mod:`mav_sat.experiments.studies.scaling_report`); ``python tools/scaling.py`` is its
 command line. Never imports MAVLink code.
+
+``python tools/scaling.py`` (:func:`main`):
+Scaling study (issue 7): learned F against P1, step costs and memory as N and M grow.
+
+The command line of :func:`mav_sat.experiments.studies.scaling.study`: every unit of work is a task of
+the sweep engine under ``--work`` (one atomic JSON file each, with the code version), so a
+killed study resumes and a code change recomputes; at the end it writes
+``results/scaling.md`` and ``results/scaling_*.png``. Like every benchmark it refuses a source
+tree with uncommitted changes unless ``--allow-dirty`` (then the report's commit ends ``+dirty``).
+
+    python tools/scaling.py --jobs 2
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import logging
 import os
 import resource
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,8 +44,10 @@ from typing import Any
 
 import numpy as np
 
+from mav_sat._util.cli_options import HelpFormatter
 from mav_sat._util.fileio import atomic_write_text
-from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, run_tasks
+from mav_sat.experiments.harness import provenance
+from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, default_workers, run_tasks
 from mav_sat.experiments.harness.sweep.codeversion import code_version
 from mav_sat.learning.episodes import sample_episodes
 from mav_sat.learning.scenario import Scenario
@@ -315,3 +330,28 @@ def study(configs: list[Config], work: Path, results: Path, jobs: int, command: 
     summary = {"rows": rows, "costs": costs, "commit": commit, "command": command}
     atomic_write_text(work / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+#: The first line of ``python tools/...``'s help.
+CLI_DESCRIPTION = 'Scaling study (issue 7): learned F against P1, step costs and memory as N and M grow.'
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=CLI_DESCRIPTION, formatter_class=HelpFormatter)
+    ap.add_argument("--jobs", type=int, default=default_workers(), help="worker processes (default: the cores)")
+    ap.add_argument("--work", type=Path, default=Path("runs/scaling"), help="task results (resume from here)")
+    ap.add_argument("--results", type=Path, default=Path("results"), help="where scaling.md and the figures go")
+    ap.add_argument("--note", action="append", default=[], help="a line for the notes section (repeatable)")
+    ap.add_argument("--allow-dirty", action="store_true",
+                    help="run on a tree with uncommitted changes; the report's commit says +dirty")
+    args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    tree = provenance.start_cli("scaling", args, argv).tree
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    command = "python tools/scaling.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    summary = study(CONFIGS, args.work, args.results, args.jobs, command.strip(), notes=args.note,
+                    commit=tree.commit + ("+dirty" if tree.dirty else ""))
+    print(json.dumps([{k: r[k] for k in ("config", "reward", "f_mean", "p1_mean", "ratio")}
+                      for r in summary["rows"]]))
+    return 0
