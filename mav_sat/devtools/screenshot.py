@@ -90,7 +90,7 @@ def shrink_png(png: bytes, max_kb: int, width: int | None) -> bytes:
 
     img = Image.open(io.BytesIO(png)).convert("RGB")
     if width is not None and img.width > width:
-        img = img.resize((width, round(img.height * width / img.width)), Image.LANCZOS)
+        img = img.resize((width, round(img.height * width / img.width)), Image.Resampling.LANCZOS)
     out = b""
     for colors in (256, 128, 64, 32):
         buf = io.BytesIO()

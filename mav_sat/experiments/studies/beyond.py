@@ -119,7 +119,7 @@ def plot_main(argv: list[str] | None = None) -> int:
     ax.bar([i + 0.2 for i in x], [beyond.get(n, 0.0) for n, _, _ in names], 0.4,
            label="scaled (issue 15; 2^8 rows for N16 M8,\n2^8 rows and 1M episodes for N4 M4)", color="C0")
     for i, (n, _, target) in enumerate(names):
-        ax.hlines(target, i - 0.45, i + 0.45, colors="C3", linestyles="--", label="target" if i == 0 else None)
+        ax.hlines(target, i - 0.45, i + 0.45, colors="C3", linestyles="--", label="target" if i == 0 else "_nolegend_")
         if n not in beyond:
             ax.text(i + 0.2, 0.02, "not run", ha="center", rotation=90, fontsize=8)
     ax.set_xticks(list(x), [lab for _, lab, _ in names])

@@ -48,6 +48,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -251,9 +252,10 @@ def main(argv: list[str] | None = None) -> int:
         paths = np.stack([np.zeros(sc.horizon_steps, dtype=np.int64), bases[i], climbed, annealed])
         best = int(np.argmax(path_values(sc, paths, tr, i)))  # chosen on the training trajectories
         paths = np.concatenate([paths, paths[best:best + 1]])
-        row = {"target": i, "eval": dict(zip(kinds, path_values(sc, paths, ev, i).tolist(), strict=True)),
-               "holdout": dict(zip(kinds, path_values(sc, paths, ho, i).tolist(), strict=True)),
-               "best_path": [names[a] for a in paths[-1]]}
+        row: dict[str, Any] = {
+            "target": i, "eval": dict(zip(kinds, path_values(sc, paths, ev, i).tolist(), strict=True)),
+            "holdout": dict(zip(kinds, path_values(sc, paths, ho, i).tolist(), strict=True)),
+            "best_path": [names[a] for a in paths[-1]]}
         per_target.append(row)
         cells = " | ".join(f"{row['eval'][k]:.2f} ({row['holdout'][k]:.2f})" for k in kinds)
         lines.append(f"| {i} ({SIDES[i % len(SIDES)]}) | {cells} |")

@@ -26,6 +26,7 @@ import json
 import shutil
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,17 +51,17 @@ def _clean_commit() -> str:
     return commit
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     ap.add_argument("--seeds", type=int, default=5, help="training runs (seeds) per configuration")
     ap.add_argument("--work", type=Path, default=Path("runs/shipped"), help="task results (resume from here)")
     ap.add_argument("--dest", type=Path, default=Path("policies"), help="folder the shipped policies are written to")
     ap.add_argument("--configs", default=None,
                     help="N:M:REWARD,... instead of the paper's four (all sides when M > 2)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     commit = _clean_commit()
-    rows = []
-    configs = [(n, 2, r, f"n{n}_{r.lower()}", []) for n, r in CONFIGS]
+    rows: list[dict[str, Any]] = []
+    configs: list[tuple[int, int, str, str, list[str]]] = [(n, 2, r, f"n{n}_{r.lower()}", []) for n, r in CONFIGS]
     if args.configs:
         configs = []
         for item in args.configs.split(","):
@@ -89,7 +90,7 @@ def main() -> None:
             if load_policy(out).commit != commit:
                 raise SystemExit(f"error: {out} records commit {load_policy(out).commit}, not {commit}")
     for n, m, reward, name, extra in configs:
-        results = []
+        results: list[dict[str, Any]] = []
         for seed, out, cmd in trained[name]:
             pol = load_policy(out)
             val = evaluate_policy(pol, sample_episodes(pol.scenario, 1000, VALIDATION_SEED))
@@ -136,4 +137,4 @@ def main() -> None:
         print(f"| `{r['name']}.npz` | `{r['command']}` | {r['best_seed']} | {r['train_wall_s']:.1f} s | "
               f"{r['test_f']:.2f} ± {r['test_std']:.2f} | {r['all_seeds_mean']:.2f} ± {r['all_seeds_std']:.2f} "
               f"({', '.join(f'{v:.2f}' for v in r['all_seeds_test_f'])}) |" + p1_col)
-
+    return 0
