@@ -1,43 +1,35 @@
 """Onboard decision latency on the controller's own code path, beside the wait designed into it.
 
-A real :class:`~mav_sat.onboard.controller.loop.FlightController` (configuration, the shipped
-policy, its DecisionMaker, tracker and peer table) with real pymavlink links on loopback: the
-autopilot link (``PymavlinkLink``) sends its setpoints to a UDP socket of this benchmark, the
-swarm link (``SwarmLink``) its own target reports to another. The autopilot's clock is this
-benchmark's: ``VehicleState.time_s`` and the position are set at every tick, as the link sets
-them when telemetry comes. Per decision ``k`` at ``t_k`` (autopilot time):
+One real controller, built by the composition root of ``mav-sat fly``
+(:func:`mav_sat.commands.fly.build_controller`: configuration, the shipped policy, its links)
+and ticked through its public entry point (:meth:`FlightController.step
+<mav_sat.onboard.controller.loop.FlightController.step>`, one tick of the flight state machine,
+as :meth:`~mav_sat.onboard.controller.loop.FlightController.run` does), flies agent 0 of the
+policy on one vehicle of the fake sitl (``python -m mav_sat.sitl``, PX4 persona, a child process
+on free loopback ports) with ``start = "now"``: it connects, arms, takes off, flies to the start
+cell and decides every ``dt_s`` of autopilot time, on the ranging scans the sitl sends on the
+vehicle's link, until ``--decisions`` decisions (after a warm-up) are flown; then it returns and
+lands. No swarm link: a lone vehicle waits for no peer's reports.
 
-* the controller's episode step (:func:`mav_sat.onboard.controller.protocol.episode_step`, which
-  decides through :func:`~mav_sat.onboard.controller.protocol.decide`) runs every ``--tick-ms``
-  (its loop polls the link every 10 ms);
-* the ranging scan of ``t_k`` arrives ``--scan-delay-ms`` after ``t_k``: OBSTACLE_DISTANCE
-  decoded and handed to the controller's scan handler (``protocol.on_scan``: tracker step), as
-  the link's pump does;
-* the peers' reports for ``k`` enter the peer table ``--report-delay-ms`` after ``t_k``, the
-  way the swarm link's receive path puts them in (``PeerTable.add_report`` / ``mark``; their
-  decoding is not timed);
-* the controller decides as soon as its inputs are in, or when its waits run out
-  (``scan_wait_s``, ``report_wait_s`` of :class:`~mav_sat.onboard.controller.config.ControllerConfig`).
+Figures, per decision (milliseconds), from the controller's own timing
+(:class:`~mav_sat.onboard.controller.timing.DecisionTimes`, autopilot time unless said):
 
-Figures (milliseconds):
+    late         its setpoint went out this long after its scheduled time t_k: the sum of
+    start_late   the loop coming round after t_k,
+    scan_wait    the wait for the ranging scan of t_k (bounded by scan_wait_s) and
+    peer_wait    the wait for the peers' reports (bounded by report_wait_s; none here);
+    compute      the decision itself (wall clock): known targets -> features -> policy ->
+                 lattice -> geofence -> the setpoint sent by pymavlink
+    tick_cpu     thread CPU time of the whole tick that decided (pump: telemetry and the scan
+                 into the tracker; the decision; the setpoint stream), measured around each
+                 ``step()``; beside it the p50 of the ticks that did not decide, measured in
+                 the same run, and their ratio
 
-    wait         autopilot time from t_k to the decision: the designed wait for the scan and
-                 the reports the decision is taken on (bounded by scan_wait_s / report_wait_s)
-    scan         decode + the controller's scan handler, on the scan's arrival (wall clock)
-    step         the controller's episode step that decided: peers' reports -> known targets
-                 -> features -> policy -> lattice -> geofence -> setpoint sent by pymavlink,
-                 then (after the setpoint) the peers' points fused into the own tracks
-    compute      scan + every episode step of the decision from t_k on (the waiting ones
-                 too: one of them sends the own reports to the swarm once the scan is in),
-                 wall clock; compute_cpu: the same in thread CPU time (insensitive to other
-                 processes preempting this one)
-    controller   the controller's own measurement of its decision (``latencies_s``): from
-                 the peers' reports to the setpoint sent, the critical path inside the step
+The sitl counts the setpoints it accepted (its JSON summary), the controller those it sent.
+At ``--speedup`` above 1 the autopilot-time figures grow with it (the loop's waits are wall
+time); the default 1 measures them as flown. Wall clock ``perf_counter``, GC on.
 
-Scene: the shipped N=4 D policy as agent 0, the paper's two targets hovering at their POIs,
-10 % dropouts, three peers reporting both targets. Wall clock ``perf_counter_ns``, GC on.
-
-    python tools/bench_latency.py [--decisions 3000] [--policy policies/n4_d.npz]
+    python tools/bench_latency.py [--decisions 300] [--policy policies/n4_d.npz]
 
 Target: p99 of the compute <= 1 ms. Writes results/bench_latency.json and .md.
 """
@@ -45,215 +37,151 @@ Target: p99 of the compute <= 1 ms. Writes results/bench_latency.json and .md.
 from __future__ import annotations
 
 import argparse
-import socket
+import json
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from mav_sat._util.cli_options import HelpFormatter
 from mav_sat.experiments.harness import provenance
-from mav_sat.experiments.studies.tracker_eval import PAPER_POIS
-from mav_sat.onboard.controller import ControllerConfig, protocol
-from mav_sat.onboard.controller.loop import FlightController, placement_for_home
-from mav_sat.onboard.controller.phase import Phase
-from mav_sat.onboard.link.base import Scan
-from mav_sat.onboard.link.pymavlink_link import PymavlinkLink
-from mav_sat.onboard.ranging import RANGING_COMPONENT_ID, decode_obstacle_distance
-from mav_sat.onboard.swarm import SwarmLink, icao_address, report_key
-from mav_sat.policy import load_policy
-from mav_sat.sitl.sensor_model import RangingSensorModel
 
 ROOT = Path(__file__).resolve().parents[2]
 
-PIECES = ("wait", "scan", "step", "compute", "compute_cpu", "controller")
-HOME = (47.397742, 8.545594, 488.0)
+#: The per-decision figures (ms), in the order they are printed.
+PIECES = ("late", "start_late", "scan_wait", "peer_wait", "compute", "tick_cpu")
+#: A decision-free run this long (wall s) after the controller has flown (connect, take-off,
+#: the flight to the start cell at speed-up 1 take about 30 s) means the scene is broken.
+STALL_WALL_S = 120.0
 
 
-def _sink() -> tuple[socket.socket, int]:
-    """A loopback UDP socket that receives what a link sends (so nothing is sent into the void)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    s.setblocking(False)
-    return s, s.getsockname()[1]
+def _controller(policy: str, offboard_port_base: int, steps: int) -> Any:
+    """The controller ``mav-sat fly`` would build for this scene."""
+    from mav_sat.commands.fly import build_controller
+    from mav_sat.onboard.controller import ControllerConfig
+
+    cfg = ControllerConfig(policy=policy, agent=0, flavour="px4", offboard_port_base=offboard_port_base,
+                           swarm="none", start="now", arm=True, steps=steps)
+    return build_controller(cfg)
 
 
-def _drain(s: socket.socket, parser: Any, counts: dict[str, int]) -> None:
-    while True:
-        try:
-            data = s.recv(65536)
-        except BlockingIOError:
-            return
-        for m in parser.parse_buffer(data) or []:
-            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+def _fly(ctl: Any) -> tuple[list[float], list[float]]:
+    """Tick the controller until DONE; thread CPU (ms) of each tick that decided, and of the others
+    while an episode was flown."""
+    from mav_sat.onboard.controller.phase import Phase
 
-
-class _Scene:
-    """The controller under test and the world around it (targets, peers, scans)."""
-
-    def __init__(self, policy_path: str, seed: int) -> None:
-        self.policy = load_policy(policy_path)
-        self.sc = self.policy.scenario
-        # a team needs its area's corner; the placement below is what the benchmark flies
-        self.cfg = ControllerConfig(policy=policy_path, agent=0, ranging="", swarm="",
-                                    area_origin=",".join(map(str, HOME)))
-        self.ap_sink, ap_port = _sink()
-        self.swarm_sink, swarm_port = _sink()
-        self.link = PymavlinkLink(f"udpout:127.0.0.1:{ap_port}", sysid=1, flavour="px4")
-        self.link.open()
-        self.ctl = FlightController(self.cfg, self.policy, self.link)
-        self.ctl.use_ranging = True  # the scans come through this benchmark, not a link
-        self.placement = placement_for_home(*HOME, tuple(self.sc.agent_start_m))
-        self.ctl.placement = self.placement
-        self.ctl.swarm = SwarmLink(f"udpout:127.0.0.1:{swarm_port}", 1, self.ctl.peers, self.placement)
-        self.rng = np.random.default_rng(seed)
-        self.sensor = RangingSensorModel(max_range_m=self.sc.detection_radius_m, sigma_range_m=0.1,
-                                         dropout_prob=0.1)
-        self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=RANGING_COMPONENT_ID)
-        self.parser = mavlink2.MAVLink(None)
-        self.peer_xy = {2: (24.0, 28.0), 3: (30.0, 22.0), 4: (20.0, 20.0)}
-        self.received: dict[str, int] = {}
-
-    def set_clock(self, now_s: float, xy: tuple[float, float]) -> None:
-        st = self.link.state
-        n, e, d = self.placement.area_to_ned(xy[0], xy[1], self.cfg.altitude_m)
-        st.ned, st.ned_time_s, st.time_s = (float(n), float(e), float(d)), now_s, now_s
-        st.heartbeat_time_s, st.heartbeat_wall_s = now_s, time.monotonic()
-        for s, p in self.peer_xy.items():
-            self.ctl.peers.update_position(s, (p[0], p[1], self.cfg.altitude_m), now_s)
-
-    def scan_message(self, xy: tuple[float, float], t_s: float) -> Any:
-        f = self.sensor.obstacle_distance_fields(np.asarray(xy), PAPER_POIS, self.rng)
-        f["time_usec"] = int(t_s * 1e6)
-        m = self.mav.obstacle_distance_encode(**f)
-        return self.parser.decode(bytearray(m.pack(self.mav)))  # what the link hands over
-
-    def peer_reports(self, key: int, now_s: float) -> None:
-        for s in self.peer_xy:
-            for j, (x, y) in enumerate(PAPER_POIS + self.rng.normal(0.0, 0.2, PAPER_POIS.shape)):
-                self.ctl.peers.add_report(s, icao_address(s, j + 1), float(x), float(y), now_s)
-            self.ctl.peers.mark(s, key, now_s)
-
-    def drain(self) -> None:
-        _drain(self.ap_sink, self.parser, self.received)
-        _drain(self.swarm_sink, self.parser, self.received)
-
-    def close(self) -> None:
-        self.ctl.close()
-        self.ap_sink.close()
-        self.swarm_sink.close()
-
-
-def run(decisions: int, policy_path: str, scan_delay_ms: float = 5.0, report_delay_ms: float = 20.0,
-        tick_ms: float = 10.0, seed: int = 0, warmup: int = 30) -> dict[str, Any]:
-    """Fly ``warmup + decisions`` decisions of the scene; per-decision figures in ms."""
-    sc_ = _Scene(policy_path, seed)
-    ctl, sc = sc_.ctl, sc_.sc
-    dt_s, tick_s = sc.dt_s, tick_ms / 1000.0
-    out: dict[str, list[float]] = {p: [] for p in PIECES}
-    t0_s, episode, k = 100.0, 0, sc.horizon_steps + 1
-    xy = (float(sc.agent_start_m[0]), float(sc.agent_start_m[1]))
+    decided: list[float] = []
+    other: list[float] = []
+    last = time.monotonic()
     try:
-        while len(out["wait"]) < decisions + warmup:
-            if k > sc.horizon_steps:  # a new episode, from the start cell, announced before its start
-                episode += 1
-                t0_s += (sc.horizon_steps + 2) * dt_s
-                xy = (float(sc.agent_start_m[0]), float(sc.agent_start_m[1]))
-                sc_.set_clock(t0_s - 1.0, xy)
-                ctl.phase = Phase.READY
-                protocol.on_announcement(ctl, "EP_START", episode, t0_s)
-                k = 1
-            t_k = t0_s + (k - 1) * dt_s
-            msg = sc_.scan_message(xy, t_k)
-            scan_at, report_at = t_k + scan_delay_ms / 1000.0, t_k + report_delay_ms / 1000.0
-            scan_ns = cpu_ns = all_ns = all_cpu = 0
-            scanned = reported = False
-            steps = ctl.stats["steps_flown"]
-            lat_before = len(ctl.latencies_s)
-            now = t_k
-            decided_at = None
-            while decided_at is None or not (scanned and reported):
-                if now > t_k + 1.0:
-                    raise RuntimeError(f"no decision within 1 s of t_k={t_k:.2f} s: the scene is broken")
-                sc_.set_clock(now, xy)
-                if not scanned and now >= scan_at - 1e-9:
-                    c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-                    protocol.on_scan(ctl, Scan(t_k, decode_obstacle_distance(msg).returns))
-                    scan_ns, cpu_ns = time.perf_counter_ns() - w0, time.thread_time_ns() - c0
-                    scanned = True
-                if not reported and now >= report_at - 1e-9:
-                    sc_.peer_reports(report_key(episode, k), now)
-                    reported = True
-                if decided_at is None:
-                    c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-                    protocol.episode_step(ctl)
-                    decide_ns, decide_cpu = time.perf_counter_ns() - w0, time.thread_time_ns() - c0
-                    all_ns, all_cpu = all_ns + decide_ns, all_cpu + decide_cpu
-                    if ctl.stats["steps_flown"] != steps:
-                        decided_at = now
-                now += tick_s
-            now = decided_at
-            out["wait"].append((now - t_k) * 1000.0)
-            out["scan"].append(scan_ns / 1e6)
-            out["step"].append(decide_ns / 1e6)
-            out["compute"].append((scan_ns + all_ns) / 1e6)
-            out["compute_cpu"].append((cpu_ns + all_cpu) / 1e6)
-            out["controller"].append(ctl.latencies_s[lat_before] * 1000.0 if len(ctl.latencies_s) > lat_before
-                                     else float("nan"))
-            sp = ctl.setpoint
-            if sp is not None:
-                xy = (sp[0], sp[1])  # the vehicle is at its new cell by the next decision
-            k += 1
-            sc_.drain()
-        sc_.drain()
-        received = dict(sc_.received)
-        tracks = ctl.tracker.n_births
+        ctl.setup()
+        while ctl.phase != Phase.DONE:
+            flown, phase = ctl.stats["steps_flown"], ctl.phase
+            c0 = time.thread_time_ns()
+            ctl.step()
+            cpu_ms = (time.thread_time_ns() - c0) / 1e6
+            if ctl.stats["steps_flown"] != flown:
+                decided.append(cpu_ms)
+                last = time.monotonic()
+            elif phase == Phase.EPISODE:
+                other.append(cpu_ms)
+            if time.monotonic() - last > STALL_WALL_S:
+                raise RuntimeError(f"no decision for {STALL_WALL_S:.0f} s (phase {ctl.phase.value}): "
+                                   "the scene is broken")
     finally:
-        sc_.close()
-    arrays = {p: np.asarray(v[warmup:]) for p, v in out.items()}
-    return {"pieces": arrays, "received": received, "tracker_births": tracks,
-            "scan_wait_s": sc_.cfg.scan_wait_s, "report_wait_s": sc_.cfg.report_wait_s,
-            "episodes": episode, "stats": dict(ctl.stats)}
+        ctl.close()
+    return decided, other
+
+
+def run(decisions: int, policy_path: str, speedup: float = 1.0, seed: int = 0, warmup: int = 5) -> dict[str, Any]:
+    """Fly ``warmup + decisions`` decisions of the scene; per-decision figures in ms."""
+    from mav_sat.sitl.testing import SitlProcess
+
+    with tempfile.TemporaryDirectory(prefix="bench_latency_") as tmp:
+        sitl = SitlProcess(["--vehicles", "1", "--persona", "px4", "--speedup", f"{speedup:g}", "--seed", str(seed)],
+                           log_path=Path(tmp) / "sitl.log")
+        try:
+            ctl = _controller(policy_path, sitl.ports.offboard_base, warmup + decisions)
+            decided_cpu, other_cpu = _fly(ctl)
+        finally:
+            code, out = sitl.stop()
+        summary = ctl.summary()
+    lines = out.strip().splitlines()
+    sitl_summary = json.loads(lines[-1]) if lines else {}
+    rows = summary["timing"]["decision"]["rows"][warmup:]
+    if len(rows) < decisions:
+        raise RuntimeError(f"{len(rows)} of {decisions} decisions timed (after {warmup} warm-up): "
+                           f"the controller ended early (exit code {summary['exit_code']})")
+    pieces = {p: np.asarray([r[f"{p}_s"] * 1000.0 for r in rows]) for p in ("late", "start_late", "scan_wait",
+                                                                           "peer_wait")}
+    pieces["compute"] = np.asarray([r["compute_ms"] for r in rows])
+    pieces["tick_cpu"] = np.asarray(decided_cpu[warmup:])
+    vehicles = sitl_summary.get("vehicles") or [{}]
+    return {"pieces": pieces, "other_tick_cpu_ms": np.asarray(other_cpu),
+            "setpoints_received": int(vehicles[0].get("accepted_setpoints", 0)),
+            "setpoints_sent": int(summary["setpoints_sent"]), "steps_flown": int(summary["steps_flown"]),
+            "scan_wait_s": ctl.cfg.scan_wait_s, "report_wait_s": ctl.cfg.report_wait_s,
+            "exit_code": int(summary["exit_code"]), "sitl_exit_code": code,
+            "sitl_speedup_achieved": sitl_summary.get("speedup_achieved")}
+
+
+def _percentiles(v: np.ndarray) -> dict[str, float]:
+    return {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
+            "max_ms": float(v.max()), "mean_ms": float(v.mean())}
+
+
+def figures_and_lines(res: dict[str, Any], a: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
+    """The stored figures and the printed lines of a :func:`run`."""
+    figures: dict[str, Any] = {}
+    lines = [f"{a.decisions} decisions of a controller built as mav-sat fly builds it (agent 0, "
+             f"{Path(a.policy).name}, start now, no swarm) on the fake sitl (PX4 persona, x{a.speedup:g}), "
+             f"after {a.warmup} warm-up decisions"]
+    for p, v in res["pieces"].items():
+        figures[p] = _percentiles(v)
+        lines.append(f"{p:11s} p50 {figures[p]['p50_ms']:.3f} ms, p99 {figures[p]['p99_ms']:.3f} ms, "
+                     f"max {figures[p]['max_ms']:.3f} ms")
+    other = res["other_tick_cpu_ms"]
+    figures["other_tick_cpu_p50_ms"] = float(np.percentile(other, 50)) if other.size else None
+    if figures["other_tick_cpu_p50_ms"]:
+        figures["tick_cpu_over_other_p50"] = figures["tick_cpu"]["p50_ms"] / figures["other_tick_cpu_p50_ms"]
+        lines.append(f"a deciding tick's CPU p50 is {figures['tick_cpu_over_other_p50']:.1f}x that of a tick "
+                     f"without a decision ({figures['other_tick_cpu_p50_ms']:.3f} ms p50, {other.size} ticks, "
+                     f"same run)")
+    figures["designed_wait_ms"] = {"scan": res["scan_wait_s"] * 1000.0, "reports": res["report_wait_s"] * 1000.0}
+    for k in ("setpoints_received", "setpoints_sent", "steps_flown", "sitl_speedup_achieved"):
+        figures[k] = res[k]
+    figures["target_p99_ms"], figures["target_met"] = 1.0, figures["compute"]["p99_ms"] <= 1.0
+    lines.append(f"designed wait bounds: scan {figures['designed_wait_ms']['scan']:.0f} ms, reports "
+                 f"{figures['designed_wait_ms']['reports']:.0f} ms after the decision time; "
+                 f"{res['setpoints_received']} setpoints received by the sitl, {res['setpoints_sent']} sent, "
+                 f"{res['steps_flown']} decisions flown")
+    lines.append(f"target compute p99 <= 1 ms: {'met' if figures['target_met'] else 'NOT met'}")
+    return figures, lines
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0], formatter_class=HelpFormatter)
-    ap.add_argument("--decisions", type=int, default=3000, help="decisions timed")
+    ap.add_argument("--decisions", type=int, default=300, help="decisions timed")
+    ap.add_argument("--warmup", type=int, default=5, help="decisions flown before the timed ones")
     ap.add_argument("--policy", default=None,
                     help="the policy that decides (default: policies/n4_d.npz of this repository)")
-    ap.add_argument("--scan-delay-ms", type=float, default=5.0, help="scan arrival after its decision time")
-    ap.add_argument("--report-delay-ms", type=float, default=20.0, help="peers' reports' arrival after it")
-    ap.add_argument("--tick-ms", type=float, default=10.0, help="the loop's period (autopilot time)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the targets' paths and the sensor noise")
+    ap.add_argument("--speedup", type=float, default=1.0,
+                    help="the sitl's speed-up (above 1 the autopilot-time figures grow with it)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the sitl's episodes (the targets' paths)")
     provenance.add_result_options(ap)
     a = ap.parse_args(argv)
     a.policy = a.policy or str(ROOT / "policies" / "n4_d.npz")
-    if a.decisions < 1:
-        ap.error(f"--decisions must be >= 1, got {a.decisions}")
+    if a.decisions < 1 or a.warmup < 0:
+        ap.error(f"--decisions must be >= 1 and --warmup >= 0, got {a.decisions} and {a.warmup}")
+    if not a.speedup > 0:
+        ap.error(f"--speedup must be > 0, got {a.speedup}")
     run_ = provenance.start_cli("bench_latency", a, argv)
-    res = run(a.decisions, a.policy, a.scan_delay_ms, a.report_delay_ms, a.tick_ms, a.seed)
-    figures: dict[str, Any] = {}
-    lines = [f"{a.decisions} decisions of the controller (agent 0, {Path(a.policy).name}, 3 peers, 2 hovering "
-             f"targets), scan {a.scan_delay_ms:g} ms and reports {a.report_delay_ms:g} ms after each decision "
-             f"time, loop tick {a.tick_ms:g} ms"]
-    for p, v in res["pieces"].items():
-        figures[p] = {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
-                      "max_ms": float(v.max()), "mean_ms": float(v.mean())}
-        lines.append(f"{p:11s} p50 {figures[p]['p50_ms']:.3f} ms, p99 {figures[p]['p99_ms']:.3f} ms, "
-                     f"max {figures[p]['max_ms']:.3f} ms")
-    figures["designed_wait_ms"] = {"scan": res["scan_wait_s"] * 1000.0, "reports": res["report_wait_s"] * 1000.0}
-    figures["setpoints_received"] = res["received"].get("SET_POSITION_TARGET_LOCAL_NED", 0)
-    figures["tracker_births"] = res["tracker_births"]
-    figures["target_p99_ms"], figures["target_met"] = 1.0, figures["compute"]["p99_ms"] <= 1.0
-    lines.append(f"designed wait bounds: scan {figures['designed_wait_ms']['scan']:.0f} ms, reports "
-                 f"{figures['designed_wait_ms']['reports']:.0f} ms after the decision time; "
-                 f"{figures['setpoints_received']} setpoints received over loopback")
-    lines.append(f"target compute p99 <= 1 ms: {'met' if figures['target_met'] else 'NOT met'}")
+    res = run(a.decisions, a.policy, a.speedup, a.seed, a.warmup)
+    figures, lines = figures_and_lines(res, a)
     print("\n  ".join(lines))
-    config = {"decisions": a.decisions, "policy": a.policy, "scan_delay_ms": a.scan_delay_ms,
-              "report_delay_ms": a.report_delay_ms, "tick_ms": a.tick_ms, "seed": a.seed, "warmup": 30}
+    config = {"decisions": a.decisions, "policy": a.policy, "speedup": a.speedup, "seed": a.seed,
+              "warmup": a.warmup}
     print(f"-> {provenance.write_result(run_, figures, lines, a.results, config)}")
     return 0
-

@@ -165,11 +165,12 @@ def _mission(i: int) -> Callable[[Doc], str]:
 
 def _latency(doc: Doc) -> str:
     f = doc["figures"]
-    w, c, t = f["designed_wait_ms"], f["controller"], f["compute"]
-    return (f"setpoint out {c['p50_ms']:.2f} ms p50, {c['p99_ms']:.2f} ms p99 after the decision starts; with the "
-            f"scan handler and the whole step {t['p50_ms']:.2f} / {t['p99_ms']:.2f} ms wall, "
-            f"{f['compute_cpu']['p99_ms']:.2f} ms CPU p99; before it, a wait of {f['wait']['p50_ms']:.0f} ms for "
-            f"the scan and the peers' reports (bounds {w['scan']:.0f} / {w['reports']:.0f} ms); {_load(doc)}")
+    w, c, t, late = f["designed_wait_ms"], f["compute"], f["tick_cpu"], f["late"]
+    return (f"decision {c['p50_ms']:.2f} ms p50, {c['p99_ms']:.2f} ms p99 wall; the tick that decides "
+            f"{t['p50_ms']:.2f} / {t['p99_ms']:.2f} ms CPU p50 / p99 ({f['tick_cpu_over_other_p50']:.1f}x a tick "
+            f"without a decision, same run); setpoint out {late['p50_ms']:.0f} / {late['p99_ms']:.0f} ms after "
+            f"t_k (autopilot time, bounds {w['scan']:.0f} / {w['reports']:.0f} ms); one controller on the fake "
+            f"sitl, {f['setpoints_received']} setpoints received; {_load(doc)}")
 
 
 def _sitl(doc: Doc) -> str:

@@ -69,7 +69,7 @@ from mav_sat.policy import Policy
 log = logging.getLogger(__name__)
 
 # PEER_POINT_COV, parse_origin and placement_for_home live in their parts; named here for
-# the callers that import them from the loop (tools/bench_latency.py, tests).
+# the callers that import them from the loop (tests).
 __all__ = ["AT_START_TOL_M", "FlightController", "PEER_POINT_COV", "Phase", "parse_origin", "placement_for_home"]
 
 #: The emergency RTL / LAND on an exception is sent again this often (wall s) until confirmed ...
