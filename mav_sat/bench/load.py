@@ -262,7 +262,7 @@ def targets(cases: list[dict[str, Any]], cores: int) -> list[str]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--firmware", choices=("px4", "px4-sih"), default="px4",
                     help="the fake autopilot's PX4 persona, or real PX4 SIH (needs root for its network namespace)")
@@ -290,7 +290,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default="bench_load", help="result name: <results>/<name>.json and .md")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     provenance.add_result_options(ap)
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _lists(ap: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[list[int], list[str], list[str], list[str]]:
+    """--busy, --budget, --priority and --sender as lists, checked (a bad one: ``ap.error``)."""
     busy = [int(x) for x in args.busy.split(",") if x.strip()]
     budgets = [b.strip() for b in args.budget.split(",") if b.strip()]
     priorities = [b.strip() for b in args.priority.split(",") if b.strip()]
@@ -303,6 +307,13 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--budget takes {', '.join(BUDGETS)}; --busy non-negative integers")
     if not 0 < args.quota <= 1:
         ap.error("--quota must be in (0, 1]")
+    return busy, budgets, priorities, senders
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    busy, budgets, priorities, senders = _lists(ap, args)
     if args.speedup is None:
         args.speedup = 5.0 if args.firmware == "px4" else 1.0
     run = provenance.start_cli(args.name, args, argv)

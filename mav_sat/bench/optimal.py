@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +59,7 @@ def summary(name: str, t: np.ndarray, ref_s: float) -> str:
             f"   (x{med / ref_s:,.0f} / x{p90 / ref_s:,.0f} / x{mx / ref_s:,.0f} the DP per episode)")
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     ap.add_argument("--episodes", type=int, default=1000, help="episodes for the fast path")
     ap.add_argument("--milp-episodes", type=int, default=30, help="episodes for the MILP route")
@@ -69,17 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--one-core", action="store_true", help="pin this process to one CPU")
     ap.add_argument("--threads", type=int, default=1, help="HiGHS threads")
     provenance.add_result_options(ap)
-    args = ap.parse_args(argv)
-    run = provenance.start_cli("bench_optimal", args, argv)
-    figures: dict[str, dict[str, object]] = {}
-    lines: list[str] = []
-    if args.one_core and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    lines.append(f"cpus available to this process: {len(os.sched_getaffinity(0))}; HiGHS threads {args.threads}; "
-                 f"load average {os.getloadavg()[0]:.1f} (other processes slow wall times; CPU time is not)")
-    print(lines[-1])
+    return ap
 
-    ref = {}
+
+def _dp_reference(args: argparse.Namespace, figures: dict[str, dict[str, object]],
+                  lines: list[str]) -> dict[int, tuple[Any, float]]:
+    """The certified DP on ``--episodes`` episodes for N = 2 and 4: the reference of every ratio."""
+    ref: dict[int, tuple[Any, float]] = {}
     for n, paper in ((2, 46.67), (4, 46.65)):
         sc = paper_scenario(n)
         eps = sample_episodes(sc, args.episodes, args.seed)
@@ -96,6 +93,43 @@ def main(argv: list[str] | None = None) -> int:
               f"+- {res.std_f:.3f} (std over episodes; paper {paper}); certified optimal: "
               f"{sum(s == 'optimal' for s in res.status)}/{len(eps)}")
         print(lines[-1])
+    return ref
+
+
+def _hard_cases(args: argparse.Namespace, per_ep: float, figures: dict[str, dict[str, object]],
+                lines: list[str]) -> None:
+    # fewer agents than targets: the per-target DP does not apply, the MILP route must work
+    for n_h, m_h in ((2, 3), (3, 4)):
+        if not args.hard_episodes:
+            break
+        sc_h = Scenario(n_agents=n_h, n_targets=m_h, target_entry="all_sides")
+        eps_h = sample_episodes(sc_h, args.hard_episodes, args.seed)
+        t0 = time.perf_counter()
+        res = solve_episodes(sc_h, eps_h, method="milp", threads=args.threads)
+        dt = time.perf_counter() - t0
+        models = {k: res.milp_model.count(k) for k in sorted(set(res.milp_model))}
+        figures[f"milp_route_n{n_h}_m{m_h}"] = {"episodes": len(eps_h), **timing(np.asarray(res.solve_s), per_ep),
+                                                "total_s": dt, "models": models, "p1_mean_f": res.mean_f,
+                                                "optimal": sum(s == "optimal" for s in res.status)}
+        lines.append(summary(f"MILP route N={n_h} M={m_h} ({len(eps_h)} ep)", res.solve_s, per_ep)
+              + f"\n{'':<34} total {dt:.2f} s; optimal {sum(s == 'optimal' for s in res.status)}/"
+              f"{len(eps_h)}; settled by {models}; mean P1 {res.mean_f:.2f}")
+        print(lines[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    run = provenance.start_cli("bench_optimal", args, argv)
+    figures: dict[str, dict[str, object]] = {}
+    lines: list[str] = []
+    if args.one_core and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    lines.append(f"cpus available to this process: {len(os.sched_getaffinity(0))}; HiGHS threads {args.threads}; "
+                 f"load average {os.getloadavg()[0]:.1f} (other processes slow wall times; CPU time is not)")
+    print(lines[-1])
+
+    ref = _dp_reference(args, figures, lines)
     n = 4
     sc = paper_scenario(n)
     dp_res, dp_s = ref[n]
@@ -125,23 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     lines.append(f"reference: fast path N={n}, {per_ep * 1e3:.2f} ms per episode (ratios below: x this)")
     lines += rows
     print("\n".join(lines[-1 - len(rows):]))
-    # fewer agents than targets: the per-target DP does not apply, the MILP route must work
-    for n_h, m_h in ((2, 3), (3, 4)):
-        if not args.hard_episodes:
-            break
-        sc_h = Scenario(n_agents=n_h, n_targets=m_h, target_entry="all_sides")
-        eps_h = sample_episodes(sc_h, args.hard_episodes, args.seed)
-        t0 = time.perf_counter()
-        res = solve_episodes(sc_h, eps_h, method="milp", threads=args.threads)
-        dt = time.perf_counter() - t0
-        models = {k: res.milp_model.count(k) for k in sorted(set(res.milp_model))}
-        figures[f"milp_route_n{n_h}_m{m_h}"] = {"episodes": len(eps_h), **timing(np.asarray(res.solve_s), per_ep),
-                                                "total_s": dt, "models": models, "p1_mean_f": res.mean_f,
-                                                "optimal": sum(s == "optimal" for s in res.status)}
-        lines.append(summary(f"MILP route N={n_h} M={m_h} ({len(eps_h)} ep)", res.solve_s, per_ep)
-              + f"\n{'':<34} total {dt:.2f} s; optimal {sum(s == 'optimal' for s in res.status)}/"
-              f"{len(eps_h)}; settled by {models}; mean P1 {res.mean_f:.2f}")
-        print(lines[-1])
+    _hard_cases(args, per_ep, figures, lines)
     config = {k: getattr(args, k) for k in ("episodes", "milp_episodes", "arcs_episodes", "hard_episodes", "seed",
                                             "one_core", "threads")}
     print(f"-> {provenance.write_result(run, figures, lines, args.results, config)}")

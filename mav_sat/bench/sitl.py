@@ -23,6 +23,7 @@ import os
 import resource
 import sys
 import time
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,7 @@ ALT_LAYER_M = 2.0  # vehicle i is ready at FLIGHT_ALT_M + i * ALT_LAYER_M
 AREA = 50.0
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=RawDescriptionHelpFormatter)
     ap.add_argument("--vehicles", type=int, default=4, help="number of sitl vehicles")
     ap.add_argument("--speedup", type=float, default=50.0,
@@ -52,6 +53,40 @@ def main(argv: list[str] | None = None) -> int:
                     help="pin the sitl to the first CPU and this client to the others (on a busy host the "
                     "sitl then competes for that one core)")
     provenance.add_result_options(ap)
+    return ap
+
+
+def _figures(args: argparse.Namespace, summary: dict[str, Any], cpu_s: float) -> tuple[dict[str, Any], list[str]]:
+    """The stored figures and the printed lines, from the sitl's JSON summary and its CPU time."""
+    wall = summary["wall_time_s"]
+    result = {
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "vehicles": args.vehicles, "autopilot": args.persona,
+        "speedup_requested": args.speedup, "speedup_achieved": summary["speedup_achieved"],
+        "ratio_achieved_to_requested": (round(summary["speedup_achieved"] / args.speedup, 4)
+                                        if args.speedup > 0 else None),
+        "sim_time_s": summary["sim_time_s"], "wall_time_s": wall,
+        "sitl_cpu_s": round(cpu_s, 3), "sitl_cpu_fraction_of_one_core": round(cpu_s / wall, 3) if wall else None,
+        # what one dedicated core would give: simulated seconds per second of the sitl's CPU time
+        "sim_s_per_cpu_s": round(summary["sim_time_s"] / cpu_s, 1) if cpu_s > 0 else None,
+        "episodes_scored": summary["episodes_done"],
+        "episode_F": [e["F"] for e in summary["episodes"]],
+        "datagrams_sent": sum(v["tx_datagrams"] for v in summary["links"].values()),
+    }
+    lines = [f"sitl benchmark: {args.vehicles} {args.persona} vehicles + world, requested x{args.speedup:g}",
+             f"achieved real-time factor: x{result['speedup_achieved']} "
+             f"(ratio to requested: {result['ratio_achieved_to_requested']})",
+             f"simulated {result['sim_time_s']} s in {wall} s wall; sitl CPU {result['sitl_cpu_s']} s "
+             f"= {result['sitl_cpu_fraction_of_one_core']} of one core; "
+             f"{result['sim_s_per_cpu_s']} simulated s per CPU s (the speed-up one free core allows)",
+             f"machine load average (1 min): {result['load_average_1min']} on {os.cpu_count()} CPUs",
+             f"episodes scored: {result['episodes_scored']} (F = {result['episode_F']}); "
+             f"datagrams sent: {result['datagrams_sent']}"]
+    return result, lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
     args = ap.parse_args(argv)
     run = provenance.start_cli("bench_sitl", args, argv)
 
@@ -81,30 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(ExitCode.INCOMPLETE)
     summary = json.loads(out.strip().splitlines()[-1])
     cpu_s = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-    wall = summary["wall_time_s"]
-    result = {
-        "load_average_1min": round(os.getloadavg()[0], 2),
-        "vehicles": args.vehicles, "autopilot": args.persona,
-        "speedup_requested": args.speedup, "speedup_achieved": summary["speedup_achieved"],
-        "ratio_achieved_to_requested": (round(summary["speedup_achieved"] / args.speedup, 4)
-                                        if args.speedup > 0 else None),
-        "sim_time_s": summary["sim_time_s"], "wall_time_s": wall,
-        "sitl_cpu_s": round(cpu_s, 3), "sitl_cpu_fraction_of_one_core": round(cpu_s / wall, 3) if wall else None,
-        # what one dedicated core would give: simulated seconds per second of the sitl's CPU time
-        "sim_s_per_cpu_s": round(summary["sim_time_s"] / cpu_s, 1) if cpu_s > 0 else None,
-        "episodes_scored": summary["episodes_done"],
-        "episode_F": [e["F"] for e in summary["episodes"]],
-        "datagrams_sent": sum(v["tx_datagrams"] for v in summary["links"].values()),
-    }
-    lines = [f"sitl benchmark: {args.vehicles} {args.persona} vehicles + world, requested x{args.speedup:g}",
-             f"achieved real-time factor: x{result['speedup_achieved']} "
-             f"(ratio to requested: {result['ratio_achieved_to_requested']})",
-             f"simulated {result['sim_time_s']} s in {wall} s wall; sitl CPU {result['sitl_cpu_s']} s "
-             f"= {result['sitl_cpu_fraction_of_one_core']} of one core; "
-             f"{result['sim_s_per_cpu_s']} simulated s per CPU s (the speed-up one free core allows)",
-             f"machine load average (1 min): {result['load_average_1min']} on {os.cpu_count()} CPUs",
-             f"episodes scored: {result['episodes_scored']} (F = {result['episode_F']}); "
-             f"datagrams sent: {result['datagrams_sent']}"]
+    result, lines = _figures(args, summary, cpu_s)
     if args.json:
         print(json.dumps(result))
     else:

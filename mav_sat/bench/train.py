@@ -29,13 +29,18 @@ from mav_sat.learning.tiles import TileCoder, TileCoderConfig
 from mav_sat.learning.training import TrainConfig
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     ap.add_argument("--agents", type=int, default=4, help="team size N")
     ap.add_argument("--episodes", type=int, default=4000, help="episodes timed for the kernel")
     ap.add_argument("--reference-episodes", type=int, default=3, help="episodes timed for the reference")
     ap.add_argument("--repeats", type=int, default=3, help="kernel timings; the best is reported")
     provenance.add_result_options(ap)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
     args = ap.parse_args(argv)
     run = provenance.start_cli("bench_train", args, argv)
     sc = Scenario(n_agents=args.agents)

@@ -208,10 +208,7 @@ TARGET_SHARE = 0.85  # issue 15's target at N = 4, M = 4
 CLI_DESCRIPTION = 'The search ceiling at N = 4, M = 4 (issue 15): how much of P1 one pursuer per target can reach.'
 
 
-def main(argv: list[str] | None = None) -> int:
-    from mav_sat.learning import heuristic
-    from mav_sat.optimal import solve_episodes
-
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=CLI_DESCRIPTION, formatter_class=HelpFormatter)
     ap.add_argument("--train-episodes", type=int, default=3000, help="trajectories the paths are searched on")
     ap.add_argument("--train-seed", type=int, default=2024, help="seed of the trajectories the paths are searched on")
@@ -220,6 +217,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--anneal", type=int, default=400, help="annealing iterations per target")
     ap.add_argument("--seed", type=int, default=1, help="the annealing's random draws")
     provenance.add_result_options(ap)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mav_sat.learning import heuristic
+    from mav_sat.optimal import solve_episodes
+
+    ap = _parser()
     args = ap.parse_args(argv)
     run = provenance.start_cli("search_ceiling", args, argv)
     cfg = {c.name: c for c in CONFIGS}["n4_m4"]

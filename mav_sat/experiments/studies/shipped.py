@@ -51,29 +51,26 @@ def _clean_commit() -> str:
     return commit
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     ap.add_argument("--seeds", type=int, default=5, help="training runs (seeds) per configuration")
     ap.add_argument("--work", type=Path, default=Path("runs/shipped"), help="task results (resume from here)")
     ap.add_argument("--dest", type=Path, default=Path("policies"), help="folder the shipped policies are written to")
     ap.add_argument("--configs", default=None,
                     help="N:M:REWARD,... instead of the paper's four (all sides when M > 2)")
-    args = ap.parse_args(argv)
-    commit = _clean_commit()
-    rows: list[dict[str, Any]] = []
-    configs: list[tuple[int, int, str, str, list[str]]] = [(n, 2, r, f"n{n}_{r.lower()}", []) for n, r in CONFIGS]
-    if args.configs:
-        configs = []
-        for item in args.configs.split(","):
-            n_s, m_s, r = item.split(":")
-            extra = ["--targets", m_s] + (["--target-entry", "all_sides"] if int(m_s) > 2 else [])
-            configs.append((int(n_s), int(m_s), r.upper(), f"n{n_s}_m{m_s}_{r.lower()}", extra))
+    return ap
+
+
+def _train_every_seed(configs: list[tuple[int, int, str, str, list[str]]], seeds: int, work: Path,
+                      commit: str) -> dict[str, list[tuple[int, Path, list[str]]]]:
+    """Seeds 1..``seeds`` of every configuration trained into ``work`` (kept when ``commit`` made
+    them); per configuration name, ``(seed, file, the train command)``."""
     # every seed of every configuration is trained before anything is copied to --dest: a copy
     # changes the tree, and a training after it would record a +dirty commit
     trained: dict[str, list[tuple[int, Path, list[str]]]] = {}
     for n, _m, reward, name, extra in configs:
-        for seed in range(1, args.seeds + 1):
-            out = args.work / f"{name}_s{seed}.npz"
+        for seed in range(1, seeds + 1):
+            out = work / f"{name}_s{seed}.npz"
             cmd = ["train", "--agents", str(n), *extra, "--reward", reward, "--episodes", "100000",
                    "--seed", str(seed), "--out", str(out), "--no-progress"]
             if out.exists() and load_policy(out).commit != commit:  # from other code: train again
@@ -89,6 +86,40 @@ def main(argv: list[str] | None = None) -> int:
         for _seed, out, _cmd in trained[name]:
             if load_policy(out).commit != commit:
                 raise SystemExit(f"error: {out} records commit {load_policy(out).commit}, not {commit}")
+    return trained
+
+
+def _print_table(rows: list[dict[str, Any]], with_p1: bool) -> None:
+    """The Markdown table for policies/README.md: every seed's test score beside the chosen one's."""
+    p1_head = " P1 on the same episodes | file size |" if with_p1 else ""
+    print("\n| file | command | seed | training time | F on 1000 test episodes (seed 12345) |"
+          " all seeds 1..K on the same episodes |" + p1_head + "\n|---|---|---|---|---|---|"
+          + ("---|---|" if with_p1 else ""))
+    for r in rows:
+        p1_col = ""
+        if r.get("p1") is not None:
+            p1 = r["p1"]
+            proof = "all optimal" if p1["p1_all_optimal"] else f"max gap {100 * p1['p1_gap_max']:.1f} %"
+            p1_col = (f" {p1['p1_f']:.2f} ± {p1['p1_std']:.2f} ({'/'.join(p1['p1_methods'])}, {proof}) |"
+                      f" {p1['file_bytes'] / 1e6:.2f} MB |")
+        print(f"| `{r['name']}.npz` | `{r['command']}` | {r['best_seed']} | {r['train_wall_s']:.1f} s | "
+              f"{r['test_f']:.2f} ± {r['test_std']:.2f} | {r['all_seeds_mean']:.2f} ± {r['all_seeds_std']:.2f} "
+              f"({', '.join(f'{v:.2f}' for v in r['all_seeds_test_f'])}) |" + p1_col)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    commit = _clean_commit()
+    rows: list[dict[str, Any]] = []
+    configs: list[tuple[int, int, str, str, list[str]]] = [(n, 2, r, f"n{n}_{r.lower()}", []) for n, r in CONFIGS]
+    if args.configs:
+        configs = []
+        for item in args.configs.split(","):
+            n_s, m_s, r = item.split(":")
+            extra = ["--targets", m_s] + (["--target-entry", "all_sides"] if int(m_s) > 2 else [])
+            configs.append((int(n_s), int(m_s), r.upper(), f"n{n_s}_m{m_s}_{r.lower()}", extra))
+    trained = _train_every_seed(configs, args.seeds, args.work, commit)
     for n, m, reward, name, extra in configs:
         results: list[dict[str, Any]] = []
         for seed, out, cmd in trained[name]:
@@ -123,18 +154,5 @@ def main(argv: list[str] | None = None) -> int:
         if args.configs:
             rows[-1].update({"targets": m, "p1": p1})
         print(json.dumps(rows[-1]), flush=True)
-    p1_head = " P1 on the same episodes | file size |" if args.configs else ""
-    print("\n| file | command | seed | training time | F on 1000 test episodes (seed 12345) |"
-          " all seeds 1..K on the same episodes |" + p1_head + "\n|---|---|---|---|---|---|"
-          + ("---|---|" if args.configs else ""))
-    for r in rows:
-        p1_col = ""
-        if r.get("p1") is not None:
-            p1 = r["p1"]
-            proof = "all optimal" if p1["p1_all_optimal"] else f"max gap {100 * p1['p1_gap_max']:.1f} %"
-            p1_col = (f" {p1['p1_f']:.2f} ± {p1['p1_std']:.2f} ({'/'.join(p1['p1_methods'])}, {proof}) |"
-                      f" {p1['file_bytes'] / 1e6:.2f} MB |")
-        print(f"| `{r['name']}.npz` | `{r['command']}` | {r['best_seed']} | {r['train_wall_s']:.1f} s | "
-              f"{r['test_f']:.2f} ± {r['test_std']:.2f} | {r['all_seeds_mean']:.2f} ± {r['all_seeds_std']:.2f} "
-              f"({', '.join(f'{v:.2f}' for v in r['all_seeds_test_f'])}) |" + p1_col)
+    _print_table(rows, bool(args.configs))
     return 0
