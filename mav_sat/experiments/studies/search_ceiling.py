@@ -220,6 +220,26 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _target_row(sc: Any, i: int, bases: list[np.ndarray], trajectories: tuple[Any, Any, Any],
+                rng: np.random.Generator, iterations: int, kinds: tuple[str, ...]) -> dict[str, Any]:
+    """Target ``i``'s paths (staying, the rule's, the sides' climbed, annealed, the best of them on
+    the training trajectories) scored on the evaluation and holdout trajectories."""
+    tr, ev, ho = trajectories
+    names = sc.action_names
+    tries = [local_search(sc, reflect(sc, b, k, i), tr, i) for k, b in enumerate(bases)]
+    climbed, _ = max(tries, key=lambda pv: pv[1])
+    annealed, _ = anneal(sc, climbed, tr, i, rng, iterations=iterations)
+    annealed, _ = local_search(sc, annealed, tr, i)
+    paths = np.stack([np.zeros(sc.horizon_steps, dtype=np.int64), bases[i], climbed, annealed])
+    best = int(np.argmax(path_values(sc, paths, tr, i)))  # chosen on the training trajectories
+    paths = np.concatenate([paths, paths[best:best + 1]])
+    row: dict[str, Any] = {
+        "target": i, "eval": dict(zip(kinds, path_values(sc, paths, ev, i).tolist(), strict=True)),
+        "holdout": dict(zip(kinds, path_values(sc, paths, ho, i).tolist(), strict=True)),
+        "best_path": [names[a] for a in paths[-1]]}
+    return row
+
+
 def main(argv: list[str] | None = None) -> int:
     from mav_sat.learning import heuristic
     from mav_sat.optimal import solve_episodes
@@ -246,21 +266,10 @@ def main(argv: list[str] | None = None) -> int:
              "climbed | + annealing, climbed | best path (chosen on the training trajectories) |",
              "|---|---|---|---|---|---|"]
     kinds = ("stay", "base_rule", "sides_climbed", "annealing", "best")
-    names = sc.action_names
     per_target = []
     bases = [base_rule_path(sc, i, parts, heuristic.DISCOUNT) for i in range(sc.n_targets)]
     for i in range(sc.n_targets):
-        tries = [local_search(sc, reflect(sc, b, k, i), tr, i) for k, b in enumerate(bases)]
-        climbed, _ = max(tries, key=lambda pv: pv[1])
-        annealed, _ = anneal(sc, climbed, tr, i, rng, iterations=args.anneal)
-        annealed, _ = local_search(sc, annealed, tr, i)
-        paths = np.stack([np.zeros(sc.horizon_steps, dtype=np.int64), bases[i], climbed, annealed])
-        best = int(np.argmax(path_values(sc, paths, tr, i)))  # chosen on the training trajectories
-        paths = np.concatenate([paths, paths[best:best + 1]])
-        row: dict[str, Any] = {
-            "target": i, "eval": dict(zip(kinds, path_values(sc, paths, ev, i).tolist(), strict=True)),
-            "holdout": dict(zip(kinds, path_values(sc, paths, ho, i).tolist(), strict=True)),
-            "best_path": [names[a] for a in paths[-1]]}
+        row = _target_row(sc, i, bases, (tr, ev, ho), rng, args.anneal, kinds)
         per_target.append(row)
         cells = " | ".join(f"{row['eval'][k]:.2f} ({row['holdout'][k]:.2f})" for k in kinds)
         lines.append(f"| {i} ({SIDES[i % len(SIDES)]}) | {cells} |")
