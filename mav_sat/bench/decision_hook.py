@@ -4,8 +4,8 @@ One hook as a recording controller calls it at every decision: the setpoint arro
 Q-value bar chart, the action scalar, two tracks with their 95 % covariance ellipses and the
 decision's text line, written to a ``.rrd`` file in a temporary folder (``--save`` keeps it).
 Wall clock ``perf_counter``, GC on. A decision period is 1 s (0.1 s for the 10 Hz preset): the
-hook should stay far below it; this used to be a test asserting a 5 ms median, which failed on
-a busy host (issue 13): speed is measured here, not asserted in tests/.
+hook should stay far below it. Speed is measured here, not asserted in tests/ (a busy host would
+fail such a test).
 
     python tools/bench_decision_hook.py [--decisions 2000] [--save FILE.rrd] [--json]
                                         [--results DIR] [--allow-dirty]

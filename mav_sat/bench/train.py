@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
 
     steps = e * sc.horizon_steps * sc.n_agents
     k_rate = steps / kernel_cpu_s(kargs)
-    # the 'scaled' method (issue 15) on the same episodes: same state and tile coder on this
+    # the 'scaled' method on the same episodes: same state and tile coder on this
     # area, plus the shaping potential per agent-step
     scaled_cfg, scaled_coder = configs_for("scaled", sc, reward="D")
     s_rate = steps / kernel_cpu_s(kernel_args(sc, TileCoder.build(scaled_coder), scaled_cfg))

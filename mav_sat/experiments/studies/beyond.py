@@ -1,9 +1,9 @@
-"""The policies beyond the paper (issue 15): shipping one seed of each configuration of the beyond
+"""The policies beyond the paper: shipping one seed of each configuration of the beyond
 study, and its figure (learned F / P1 beside the paper's method).
 
 ``python tools/ship_beyond.py`` (:func:`ship_main`):
-Ship the issue-15 policies: copy one seed of each configuration out of the beyond study and
-score it the way the issue asks.
+Ship the beyond-the-paper policies: copy one seed of each configuration out of the beyond study
+and score it against P1 (``mav-sat evaluate --p1``).
 
 For each configuration this copies ``<work>/policies/<variant>/<config>_seed<seed>.npz`` (written
 by ``tools/ablation.py --beyond``) to ``policies/beyond/<name>.npz`` and runs
@@ -14,11 +14,11 @@ the first one), not picked on any score.
     python tools/ship_beyond.py --work runs/beyond --configs n4_m4,n8_m4
 
 ``python tools/plot_beyond.py`` (:func:`plot_main`):
-F / P1 of the paper's method and of the ``scaled`` method per configuration (issue 15).
+F / P1 of the paper's method and of the ``scaled`` method per configuration.
 
 Reads the paper's ratios from ``results/scaling.md`` (the scaling study) and the beyond ratios
 from ``results/beyond_scaled.md`` (``tools/ablation.py --beyond`` tables, same 500 evaluation
-episodes), and draws them side by side with the issue's targets into ``results/beyond_ratio.png``.
+episodes), and draws them side by side with the target ratios into ``results/beyond_ratio.png``.
 
     python tools/plot_beyond.py
 """
@@ -37,9 +37,9 @@ from mav_sat._util.cli_options import HelpFormatter
 from mav_sat._util.fileio import atomic_write_bytes, atomic_write_text
 
 #: The first lines of the two tools' help.
-SHIP_DESCRIPTION = ("Ship the issue-15 policies: copy one seed of each configuration out of the beyond study "
-                    "and")  # the first line of its docstring, as the tool printed it
-PLOT_DESCRIPTION = "F / P1 of the paper's method and of the ``scaled`` method per configuration (issue 15)."
+SHIP_DESCRIPTION = ("Ship the beyond-the-paper policies: copy one seed of each configuration out of the beyond "
+                    "study and score it against P1.")
+PLOT_DESCRIPTION = "F / P1 of the paper's method and of the ``scaled`` method per configuration."
 
 #: scaling configuration -> shipped file name (policies/beyond/<name>.npz)
 NAMES = {"n4_m4": "n4_m4", "n8_m4": "n8_m4", "n16_m8": "n16_m8", "n8_m4_100m_t60": "n8_m4_area100"}

@@ -17,7 +17,7 @@ figures (:mod:`mav_sat.experiments.studies.scaling_report`); ``python tools/scal
 command line. Never imports MAVLink code.
 
 ``python tools/scaling.py`` (:func:`main`):
-Scaling study (issue 7): learned F against P1, step costs and memory as N and M grow.
+Scaling study: learned F against P1, step costs and memory as N and M grow.
 
 The command line of :func:`mav_sat.experiments.studies.scaling.study`: every unit of work is a task of
 the sweep engine under ``--work`` (one atomic JSON file each, with the code version), so a
@@ -333,7 +333,7 @@ def study(configs: list[Config], work: Path, results: Path, jobs: int, command: 
 
 
 #: The first line of ``python tools/...``'s help.
-CLI_DESCRIPTION = 'Scaling study (issue 7): learned F against P1, step costs and memory as N and M grow.'
+CLI_DESCRIPTION = 'Scaling study: learned F against P1, step costs and memory as N and M grow.'
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ proof that none is better. numpy (plus the reference team's compiled search valu
 MAVLink code.
 
 ``python tools/search_ceiling.py`` (:func:`main`):
-The search ceiling at N = 4, M = 4 (issue 15): how much of P1 one pursuer per target can reach.
+The search ceiling at N = 4, M = 4: how much of P1 one pursuer per target can reach.
 
 For each target of the scaling study's N = 4, M = 4 configuration (targets from all sides), the
 open-loop search path of the reference team's rule, the best of the four sides' rule paths mapped
@@ -201,11 +201,11 @@ def anneal(scenario: Scenario, path: np.ndarray, traj: np.ndarray, target: int, 
     return best, best_v
 
 
-TARGET_SHARE = 0.85  # issue 15's target at N = 4, M = 4
+TARGET_SHARE = 0.85  # the share of P1 the study measures the ceiling against at N = 4, M = 4
 
 
 #: The first line of ``python tools/...``'s help.
-CLI_DESCRIPTION = 'The search ceiling at N = 4, M = 4 (issue 15): how much of P1 one pursuer per target can reach.'
+CLI_DESCRIPTION = 'The search ceiling at N = 4, M = 4: how much of P1 one pursuer per target can reach.'
 
 
 def _parser() -> argparse.ArgumentParser:
