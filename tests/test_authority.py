@@ -18,6 +18,7 @@ from mav_sat.onboard.link.modes import APM_GUIDED, APM_LOITER, APM_RTL, PX4_OFFB
 from mav_sat.onboard.link.state import VehicleState
 from mav_sat.onboard.start import START, TeamCommand
 from mav_sat.policy import load_policy
+from link_doubles import ImmediateRequests
 
 N4 = Path(__file__).resolve().parent.parent / "policies" / "n4_d.npz"
 LANDED, IN_AIR = 1, 2  # MAV_LANDED_STATE
@@ -28,7 +29,7 @@ def policy():
     return load_policy(N4)
 
 
-class _Link:
+class _Link(ImmediateRequests):
     """A VehicleLink's surface: a state the test sets, a record of every command sent."""
 
     def __init__(self, flavour: str = "px4") -> None:

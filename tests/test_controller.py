@@ -24,6 +24,7 @@ from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.geofence import Geofence
 from mav_sat.onboard.swarm import PeerTable, icao_address, merge_points, report_key
 from mav_sat.policy import PolicyError, load_policy
+from link_doubles import ImmediateRequests
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = ROOT / "policies" / "n4_d.npz"
@@ -354,7 +355,7 @@ def test_cli_help_lists_fly_and_mission():
 
 
 # -- the loop, with a fake link (no processes) ----------------------------------------------
-class _FakeLink:
+class _FakeLink(ImmediateRequests):
     """Just enough of a VehicleLink: a state the test sets, a record of what was sent."""
 
     def __init__(self):
@@ -964,34 +965,6 @@ def test_at_the_first_decision_a_peer_whose_cell_did_not_come_is_on_the_start_ce
     assert ctl.lattice.cell == (start[0] + dx, start[1] + dy)
     # the second decision takes the peers where they are again (their cells may be anywhere)
     assert ctl.peers.state_positions(report_key(0, 2), 100.0) == hover
-
-
-def test_the_emergency_command_is_repeated_until_the_autopilot_confirms_it(policy, monkeypatch):
-    """An exception in the loop: RTL again every second (on a fake clock) until a HEARTBEAT shows
-    it, bounded; never only one unacknowledged COMMAND_LONG."""
-    from mav_sat.onboard.controller import loop
-    from mav_sat.onboard.link.modes import PX4_RTL
-
-    clock = {"t": 1000.0}
-    monkeypatch.setattr(loop.time, "monotonic", lambda: clock["t"])
-    ctl, link = _controller(policy)
-    link.state.armed, ctl.phase = True, Phase.EPISODE
-    polls = {"n": 0}
-
-    def poll(timeout_s):
-        polls["n"] += 1
-        clock["t"] += 0.25
-        if polls["n"] == 10:  # 2.5 s on: the autopilot says RTL
-            link.state.custom_mode, link.state.heartbeat_wall_s = PX4_RTL, clock["t"]
-        return []
-    link.poll = poll
-    ctl._emergency(RuntimeError("boom"))
-    assert link.commands.count("rtl") == 3 and polls["n"] == 10  # at 0, 1 and 2 s; confirmed at 2.5 s
-    ctl, link = _controller(policy)  # never confirmed: given up after EMERGENCY_CONFIRM_S
-    link.state.armed, ctl.phase = True, Phase.EPISODE
-    link.poll = lambda timeout_s: clock.__setitem__("t", clock["t"] + 0.25) or []
-    ctl._emergency(RuntimeError("boom"))
-    assert link.commands.count("rtl") == int(loop.EMERGENCY_CONFIRM_S / loop.EMERGENCY_REPEAT_S)
 
 
 def test_the_return_reaches_a_home_outside_the_area_in_its_own_layer_and_only_then_lands(policy):

@@ -27,6 +27,7 @@ from mav_sat.onboard.controller.phase import (
 from mav_sat.onboard.link.modes import PX4_LAND, PX4_OFFBOARD, PX4_POSCTL, PX4_RTL, PX4_TAKEOFF
 from mav_sat.onboard.link.state import VehicleState
 from mav_sat.policy import load_policy
+from link_doubles import ImmediateRequests
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = ROOT / "policies" / "n4_d.npz"
@@ -70,7 +71,7 @@ def test_the_table_in_docs_deploy_is_the_codes():
 
 
 # -- a context with a link double ------------------------------------------------------------
-class _Link:
+class _Link(ImmediateRequests):
     """A VehicleLink's surface: a state the test sets, a record of every command sent."""
 
     def __init__(self) -> None:
@@ -425,3 +426,204 @@ def test_connecting_with_a_separate_ranging_link_reads_it_only_once_it_is_open(p
     assert ranging.opened
     ctl.pump(0.0)
     assert ranging.polls == 1
+
+
+# -- requests answered later: nothing waits, unanswered commands are repeated, then fail ------
+class _LaterLink(_Link):
+    """A link double whose autopilot answers ``delay`` pumps after a copy is sent, and only
+    copies whose confirmation field is at least ``ack_from`` (None: never). Its commands are the
+    real :class:`~mav_sat.onboard.link.requests.CommandRequest` (the repeat rule under test);
+    every copy is recorded as ``(what, confirmation)``; only the test's pump advances them
+    (``advance``): a handler that read the link itself would fail the test."""
+
+    def __init__(self, delay: int = 0, ack_from: int | None = 0, result: int = 0) -> None:
+        super().__init__()
+        self.delay, self.ack_from, self.result = delay, ack_from, result
+        self.copies: list[tuple[str, int]] = []
+        self.open: list = []
+        self.inflight: list[list] = []
+        self.poll = lambda timeout_s: pytest.fail("a handler read the link itself")
+
+    def _command(self, what, cmd, effect=lambda: None):
+        from mav_sat.onboard.link.base import CommandRefused, LinkError
+        from mav_sat.onboard.link.requests import CommandRequest
+
+        box: list = []
+
+        def send(confirmation):
+            self.copies.append((what, confirmation))
+            self.commands.append(what)
+            if self.ack_from is not None and confirmation >= self.ack_from:
+                self.inflight.append([self.delay, box, effect])
+        req = CommandRequest(what, cmd, send, lambda r, m: CommandRefused(m, what, r, r in (1, 2, 4)), LinkError)
+        box.append(req)
+        self.open.append(req)
+        return req
+
+    def advance(self):
+        """The pump's read: answers due now, then every open request serviced."""
+        now = time.monotonic()
+        due = [f for f in self.inflight if f[0] <= 0]
+        self.inflight = [[f[0] - 1, *f[1:]] for f in self.inflight if f[0] > 0]
+        for _, box, effect in due:
+            req = box[0]
+            if not req.done and self.result == 0:
+                effect()
+            req.on_ack(self.result, now)
+        for r in self.open:
+            r.service(now)
+        self.open = [r for r in self.open if not r.done]
+
+    def request_arm(self):
+        return self._command("arm", 400, lambda: setattr(self.state, "armed", True))
+
+    def request_takeoff(self, alt):
+        s = self.state
+        return self._command("takeoff", 22, lambda: (setattr(s, "custom_mode", PX4_TAKEOFF),
+                                                     setattr(s, "landed_state", IN_AIR)))
+
+    def request_offboard_global(self, lat, lon, rel_alt):
+        return self._command("offboard", 176, lambda: setattr(self.state, "custom_mode", PX4_OFFBOARD))
+
+    def request_land(self):
+        return self._command("land", 21, lambda: setattr(self.state, "custom_mode", PX4_LAND))
+
+    def request_rtl(self):
+        return self._command("rtl", 20, lambda: setattr(self.state, "custom_mode", PX4_RTL))
+
+
+@pytest.fixture
+def no_waiting(monkeypatch):
+    """A tick that waits fails the test: time.sleep and select.select (the pump is the test's)."""
+    import select
+
+    monkeypatch.setattr(time, "sleep", lambda s: pytest.fail(f"a tick slept {s} s"))
+    monkeypatch.setattr(select, "select", lambda *a: pytest.fail("a tick waited in select"))
+
+
+def _ready_on_the_ground(ctx, link):
+    s = link.state
+    _put(ctx, 25.0, 25.0, 0.0, 100.0, mode=0)
+    s.armed, s.landed_state = False, LANDED
+    hlat, hlon, _ = ctx.placement.area_to_geodetic(25.0, 25.0, 0.0)
+    s.home, s.ned, s.ned_time_s = (float(hlat), float(hlon), 400.0), (0.0, 0.0, 0.0), 100.0
+    from mav_sat.onboard.controller.preflight import failsafe_params
+
+    link.read_params = lambda names, timeout_s=5.0: {n: v for n, v in failsafe_params("px4", 10.0, 1).items()
+                                                     if n in names}
+
+
+def _fly(ctx, link, wall, ticks=3000, step_s=0.1):
+    """Tick the machine to DONE, the test's pump advancing the link once a tick; the vehicle is
+    where it is sent and climbs at once; returns the pumps of each tick."""
+    s = link.state
+    pumps: list[int] = []
+
+    def send(lat, lon, rel_alt, vel_ned_m_s=None):
+        link.sent_global.append((lat, lon, rel_alt))
+        s.geodetic = (lat, lon, 400.0 + rel_alt, rel_alt)
+    link.send_position_global = send
+    t = 100.0
+    for _ in range(ticks):
+        if ctx.phase == Phase.DONE:
+            break
+        n = [0]
+
+        def pump(timeout_s):
+            n[0] += 1
+            link.advance()
+        t += step_s
+        wall[0] += step_s
+        s.time_s = s.geodetic_time_s = t
+        s.heartbeat_wall_s = wall[0]
+        if ctx.phase == Phase.TAKING_OFF and s.landed_state == IN_AIR:
+            s.geodetic = (*s.geodetic[:2], 410.0, 10.0)  # the climb done
+        if s.custom_mode == PX4_LAND:
+            s.armed, s.landed_state = False, LANDED
+        machine.tick(ctx, pump)
+        pumps.append(n[0])
+    return pumps
+
+
+@pytest.mark.parametrize("delay", [0, 3, 8])
+def test_answers_that_come_ticks_later_fly_the_same_flight_and_no_tick_waits(policy, wall, no_waiting, delay):
+    """Every answer comes ``delay`` ticks after its copy (8 ticks: 0.8 s, under the repeat
+    timeout): the same phases in the same order, one pump per tick, each command sent once
+    (confirmation 0) and nothing sent for it again."""
+    ctx, _, _ = _ctx(policy, Phase.CONNECTING, arm=True, steps=2)
+    link = _LaterLink(delay=delay)
+    ctx.link = ctx.io.link = ctx.setpoints.link = link
+    _ready_on_the_ground(ctx, link)
+    from mav_sat.onboard.controller import connect
+
+    connect.take_control(ctx)
+    pumps = _fly(ctx, link, wall)
+    assert ctx.phase == Phase.DONE and ctx.stats["steps_flown"] == 2, ctx.transitions
+    assert set(pumps) == {1}
+    assert link.copies == [("arm", 0), ("takeoff", 0), ("offboard", 0), ("land", 0)]
+    assert list(ctx.transitions) == ["CONNECTING->ARMING", "ARMING->TAKING_OFF", "TAKING_OFF->TO_START",
+                                     "TO_START->READY", "READY->EPISODE", "EPISODE->RETURNING",
+                                     "RETURNING->LANDING", "LANDING->DONE"]
+
+
+def test_a_command_never_answered_is_repeated_with_the_confirmation_field_then_fails_with_its_reason(
+        policy, wall, no_waiting):
+    """The arm request, unanswered: five copies, confirmation 0..4, one a second, then the
+    machine stops with the reason (the vehicle was never armed: nothing else is commanded)."""
+    from mav_sat.onboard.controller import connect
+    from mav_sat.onboard.link.base import LinkError
+
+    ctx, _, _ = _ctx(policy, Phase.CONNECTING, arm=True)
+    link = _LaterLink(ack_from=None)
+    ctx.link = ctx.io.link = ctx.setpoints.link = link
+    _ready_on_the_ground(ctx, link)
+    connect.take_control(ctx)
+    with pytest.raises(LinkError, match=r"no COMMAND_ACK for arm \(command 400\) after 5 sends over 5\.0 s"):
+        _fly(ctx, link, wall)
+    assert link.copies == [("arm", c) for c in range(5)]
+    assert ctx.phase == Phase.ARMING and not link.state.armed
+
+
+def test_an_unanswered_land_is_asked_again_and_the_landing_still_ends(policy, wall, no_waiting):
+    """LAND acknowledged only from its third copy (confirmation 2): the request repeats it, the
+    vehicle lands, DONE; the HEARTBEATs that still show OFFBOARD meanwhile are no pilot's change."""
+    ctx, _, _ = _ctx(policy, Phase.LANDING)
+    link = _LaterLink(ack_from=2)
+    ctx.link = ctx.io.link = ctx.setpoints.link = link
+    _put(ctx, 25.0, 25.0, 10.0, 100.0)
+    ctx.link.state.armed, ctx.link.state.landed_state = True, IN_AIR
+    ctx.data.land_what = "land"
+    ctx.data.deadline_wall_s = wall[0] + 60.0
+    ctx.modes.expect("px4", OFFBOARD, wall[0])  # flown in OFFBOARD until LAND is accepted
+    _fly(ctx, link, wall)
+    assert ctx.phase == Phase.DONE and link.copies == [("land", 0), ("land", 1), ("land", 2)]
+
+
+@pytest.mark.parametrize("ack_from, copies, how", [(2, 3, "acknowledged"), (None, 5, "not confirmed")])
+def test_the_emergency_rtl_is_a_phase_repeated_until_acknowledged_or_bounded(policy, wall, no_waiting, ack_from,
+                                                                            copies, how):
+    """An exception while flying: EMERGENCY requests RTL; acknowledged only on its 2nd repeat
+    (confirmation 2) it is confirmed after 3 copies; never answered, 5 copies in the 5 s bound,
+    then DONE (the autopilot's own failsafe must take over). Each tick pumps once and waits for
+    nothing; the clock is the test's (0.25 s a tick)."""
+    ctx, _, _ = _ctx(policy, Phase.EPISODE)
+    link = _LaterLink(ack_from=ack_from)
+    ctx.link = ctx.io.link = ctx.setpoints.link = link
+    ctl = FlightController.__new__(FlightController)
+    object.__setattr__(ctl, "ctx", ctx)
+    ticks = [0]
+
+    def pump(timeout_s):
+        ticks[0] += 1
+        wall[0] += 0.25
+        link.advance()
+    object.__setattr__(ctl, "pump", pump)
+    _put(ctx, 30.0, 30.0, 10.0, 100.0)
+    link.state.armed, link.state.landed_state = True, IN_AIR
+    ctx.setpoints.enabled = True
+    ctl._emergency(RuntimeError("a bug"))
+    assert ctx.phase == Phase.DONE
+    assert link.copies == [("rtl", c) for c in range(copies)]
+    assert ctx.stats["emergency_commands"] == copies
+    assert list(ctx.transitions) == ["EPISODE->EMERGENCY", "EMERGENCY->DONE"]
+    assert isinstance(ctx.error, RuntimeError)

@@ -14,6 +14,7 @@ from mav_sat.errors import PreflightRefused
 from mav_sat.onboard.controller import preflight as pf
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.link.state import VehicleState, decode_param_value, encode_param_value
+from link_doubles import ImmediateRequests
 
 AREA = (50.0, 50.0)
 
@@ -141,7 +142,7 @@ def test_the_sitl_encodes_parameters_as_the_controller_decodes_them():
 
 
 # -- run_checks over a controller ------------------------------------------------------------------
-class _Link:
+class _Link(ImmediateRequests):
     """The link surface run_checks uses: state, flavour, companion id, parameters."""
 
     def __init__(self, flavour, params):

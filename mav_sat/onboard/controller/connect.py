@@ -65,7 +65,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import mav_sat.onboard.controller.preflight as preflight
 from mav_sat.onboard.controller.modewatch import OFFBOARD, TAKEOFF
@@ -136,10 +136,11 @@ def area_placement(area_origin: str, home: tuple[float, float, float],
 
 
 def connecting(ctx: FlightContext) -> None:
-    """CONNECTING, one tick: first the link's connect (its own bounded wait for the first
-    HEARTBEAT) and the telemetry request; then, each tick, the telemetry the controller needs
-    (asked again every ``TELEMETRY_REQUEST_PERIOD_S``, bounded by ``healthy_timeout_s``); once
-    it is in, the ranging link, the area placement, the swarm, and :func:`take_control`.
+    """CONNECTING, one tick: first the link's connect request (done at the first HEARTBEAT,
+    bounded by ``connect_timeout_s``; the pump advances it from the next tick on); then, each
+    tick, the telemetry the controller needs (asked again every ``TELEMETRY_REQUEST_PERIOD_S``,
+    bounded by ``healthy_timeout_s``); once it is in, the ranging link, the area placement, the
+    swarm, and :func:`take_control`.
 
     Raises:
         LinkError: no HEARTBEAT or no healthy vehicle within the bounds (names what never came).
@@ -152,10 +153,17 @@ def connecting(ctx: FlightContext) -> None:
     wall = time.monotonic()
     if not d.healthy:
         log.info("vehicle %d: connecting to the autopilot on %s", cfg.sysid, cfg.autopilot_url)
-        ctx.link.connect(cfg.connect_timeout_s)
+        d.request = ctx.link.request_connect(cfg.connect_timeout_s)
+        d.healthy = True  # open: the pump reads the link from the next tick on
+        return
+    if not d.connected:
+        if not d.request.done:
+            return
+        req, d.request = d.request, None
+        req.result()  # NoHeartbeat / LinkError: what never came
         log.info("vehicle %d: autopilot system %d (%s) on %s", cfg.sysid, ctx.link.state.sysid,
                  ctx.link.state.flavour, cfg.autopilot_url)
-        d.healthy = True
+        d.connected = True
         d.deadline_wall_s = wall + cfg.healthy_timeout_s
         return
     missing = ctx.link.missing_telemetry()
@@ -186,8 +194,10 @@ def connecting(ctx: FlightContext) -> None:
 def take_control(ctx: FlightContext, rearm: bool = True) -> None:
     """Decide what the controller may do with the vehicle as it finds it (see "Authority" in the
     module docstring): continue an airborne vehicle in OFFBOARD / GUIDED (TO_START); wait for the
-    operator (WAIT_HANDOVER) with one airborne in any other mode; wait for the go (WAIT_GO) with
-    one on the ground and no go yet; with the go, ARMING. Returns at once (one transition).
+    operator (WAIT_HANDOVER) with one armed in any other mode, airborne or on the ground (armed
+    by someone else, or left armed by a controller before a restart: never armed, taken off or
+    commanded by this one); wait for the go (WAIT_GO) with a disarmed one on the ground and no
+    go yet; with the go, ARMING. Returns at once (one transition).
 
     ``rearm`` False (after a failsafe) never arms: a vehicle on the ground raises LinkError.
     """
@@ -201,110 +211,187 @@ def take_control(ctx: FlightContext, rearm: bool = True) -> None:
     if not rearm:
         raise LinkError(f"vehicle {cfg.sysid} is not armed and airborne (armed {s.armed}, mode {s.mode}): "
                         "it is not taken off again after a failsafe")
+    if s.armed:  # armed on the ground, not by this controller: not ours (whatever the go)
+        wait_for_operator(ctx)
+        return
     if not ctx.go_by:
         wait_for_go(ctx)
         return
-    preflight.run_checks(ctx)
     ctx.transition(Phase.ARMING, f"the go ({ctx.go_by})")
-    ctx.data.deadline_wall_s = time.monotonic() + cfg.arm_retry_s
+    ctx.data.stage = "checks"
+    ctx.data.checks = preflight.start_checks(ctx)
+
+
+def _finish_arming_stage(ctx: FlightContext) -> Any:
+    """The ARMING request of this stage, once done (None while under way)."""
+    d = ctx.data
+    if d.request is None or not d.request.done:
+        return None
+    req, d.request = d.request, None
+    return req
 
 
 def arming(ctx: FlightContext) -> None:
-    """ARMING, one tick: ask the autopilot to arm when the next attempt is due (see "Arming" in the
-    module docstring); armed, take off (TAKING_OFF); a signal before it armed ends the flight with
-    nothing armed, one while it armed disarms on the ground.
+    """ARMING, one tick, by stages: the pre-flight checks (their parameters asked for), then the
+    arm request when the next attempt is due (see "Arming" in the module docstring), then the
+    take-off request, then TAKING_OFF. A signal before the vehicle armed ends the flight with
+    nothing armed; one while the arm request was under way disarms it on the ground.
 
     Raises:
-        CommandRefused: a refusal that will not pass, or ``arm_retry_s`` ran out.
+        PreflightRefused: a check refused (exit 5).
+        CommandRefused: an arming refusal that will not pass, or ``arm_retry_s`` ran out.
+        LinkError: a request unanswered after its repeats, or the take-off refused.
     """
     cfg, d = ctx.cfg, ctx.data
-    if ctx.stop_requested:
-        log.warning("vehicle %d: %s before arming", cfg.sysid, ctx.stop_requested)
-        ctx.finish(f"{ctx.stop_requested} before arming: nothing armed")
-        return
-    if time.monotonic() < d.next_wall_s:
-        return
-    d.tries += 1
-    try:
-        ctx.link.arm()
-    except CommandRefused as exc:
-        left = d.deadline_wall_s - time.monotonic()
-        if not exc.retriable or left < ARM_RETRY_PERIOD_S:
-            if exc.retriable:
-                raise CommandRefused(
-                    f"vehicle {cfg.sysid}: arming still refused after {cfg.arm_retry_s:.0f} s ({d.tries} attempts, "
-                    f"last: {exc}); check the autopilot's pre-flight / pre-arm messages (STATUSTEXT, e.g. "
-                    "in a ground station)", exc.what, exc.result, False) from exc
-            raise
-        if d.tries == 1:
-            log.warning("vehicle %d: %s; asking again every %.1f s for up to %.0f s (autopilots refuse "
-                        "for a while after boot or a landing)", cfg.sysid, exc, ARM_RETRY_PERIOD_S, cfg.arm_retry_s)
-        ctx.stats["arm_refusals"] += 1
-        d.next_wall_s = time.monotonic() + ARM_RETRY_PERIOD_S
-        return
-    if d.tries > 1:
-        log.info("vehicle %d: armed at attempt %d", cfg.sysid, d.tries)
-    ctx.armed_by = ctx.go_by
-    if ctx.stop_requested:  # a signal while the autopilot was arming: no take-off
-        log.warning("vehicle %d: %s while arming: disarming on the ground, no take-off", cfg.sysid,
-                    ctx.stop_requested)
-        ctx.link.disarm()
+    if d.stage == "checks":
+        if ctx.stop_requested:
+            log.warning("vehicle %d: %s before arming", cfg.sysid, ctx.stop_requested)
+            ctx.finish(f"{ctx.stop_requested} before arming: nothing armed")
+            return
+        if not preflight.checks_passed(ctx, d.checks):
+            return
+        d.checks = None
+        d.stage = "arm"
+        d.deadline_wall_s = time.monotonic() + cfg.arm_retry_s
+    if d.stage == "arm":
+        if d.request is None:
+            if ctx.stop_requested:
+                log.warning("vehicle %d: %s before arming", cfg.sysid, ctx.stop_requested)
+                ctx.finish(f"{ctx.stop_requested} before arming: nothing armed")
+                return
+            if time.monotonic() < d.next_wall_s:
+                return
+            d.tries += 1
+            d.request = ctx.link.request_arm()
+        req = _finish_arming_stage(ctx)
+        if req is None:
+            return
+        if isinstance(req.error, CommandRefused):
+            exc = req.error
+            left = d.deadline_wall_s - time.monotonic()
+            if not exc.retriable or left < ARM_RETRY_PERIOD_S:
+                if exc.retriable:
+                    raise CommandRefused(
+                        f"vehicle {cfg.sysid}: arming still refused after {cfg.arm_retry_s:.0f} s ({d.tries} attempts, "
+                        f"last: {exc}); check the autopilot's pre-flight / pre-arm messages (STATUSTEXT, e.g. "
+                        "in a ground station)", exc.what, exc.result, False) from exc
+                raise exc
+            if d.tries == 1:
+                log.warning("vehicle %d: %s; asking again every %.1f s for up to %.0f s (autopilots refuse "
+                            "for a while after boot or a landing)", cfg.sysid, exc, ARM_RETRY_PERIOD_S, cfg.arm_retry_s)
+            ctx.stats["arm_refusals"] += 1
+            d.next_wall_s = time.monotonic() + ARM_RETRY_PERIOD_S
+            return
+        req.result()  # unanswered: LinkError
+        if d.tries > 1:
+            log.info("vehicle %d: armed at attempt %d", cfg.sysid, d.tries)
+        ctx.armed_by = ctx.go_by
+        if ctx.stop_requested:  # a signal while the autopilot was arming: no take-off
+            log.warning("vehicle %d: %s while arming: disarming on the ground, no take-off", cfg.sysid,
+                        ctx.stop_requested)
+            d.stage = "disarm"
+            d.request = ctx.link.request_disarm()
+        else:
+            d.stage = "takeoff"
+            d.request = ctx.link.request_takeoff(cfg.flight_altitude_m)
+    if d.stage == "disarm":
+        req = _finish_arming_stage(ctx)
+        if req is None:
+            return
+        if req.error is not None:
+            log.warning("vehicle %d: disarming: %s (the autopilot disarms a vehicle left on the ground itself)",
+                        cfg.sysid, req.error)
         ctx.finish(f"{ctx.stop_requested} while arming: disarmed on the ground")
         return
-    ctx.link.takeoff(cfg.flight_altitude_m)
-    ctx.modes.expect(ctx.link.flavour, TAKEOFF, time.monotonic())
-    ctx.transition(Phase.TAKING_OFF, f"armed ({ctx.armed_by})")
-    ctx.data.deadline_wall_s = time.monotonic() + cfg.takeoff_timeout_s
+    if d.stage == "takeoff":
+        req = _finish_arming_stage(ctx)
+        if req is None:
+            return
+        req.result()  # refused or unanswered: LinkError (the emergency lands an armed vehicle)
+        ctx.modes.expect(ctx.link.flavour, TAKEOFF, time.monotonic())
+        ctx.transition(Phase.TAKING_OFF, f"armed ({ctx.armed_by}), take-off accepted")
+        ctx.data.deadline_wall_s = time.monotonic() + cfg.takeoff_timeout_s
 
 
 def taking_off(ctx: FlightContext) -> None:
     """TAKING_OFF, one tick (a signal is the airborne checks': land where it is): at the layer,
-    enter offboard at the current position and head for the start cell (TO_START).
+    request offboard (PX4 OFFBOARD / ArduPilot GUIDED) at the current position; once accepted,
+    head for the start cell (TO_START).
 
     Raises:
-        LinkError: the layer not reached within ``takeoff_timeout_s``.
+        LinkError: the layer not reached within ``takeoff_timeout_s``, or offboard refused.
     """
-    cfg = ctx.cfg
+    cfg, d = ctx.cfg, ctx.data
     alt = cfg.flight_altitude_m
+    if d.request is not None:
+        if not d.request.done:
+            return
+        req, d.request = d.request, None
+        req.result()  # refused or unanswered: LinkError (the emergency lands the vehicle)
+        ctx.setpoints.enabled = True
+        ctx.modes.expect(ctx.link.flavour, OFFBOARD, time.monotonic())
+        ctx.setpoints.set(*ctx.slot)
+        ctx.transition(Phase.TO_START, f"at {alt:g} m, in offboard")
+        log.info("vehicle %d in offboard at %.1f m, flying to the start cell", cfg.sysid, alt)
+        replay_pending_start(ctx)
+        return
     here = ctx.own_area()
     if here is None or abs(here[2] - alt) >= TAKEOFF_ALT_TOL_M:
-        if time.monotonic() >= ctx.data.deadline_wall_s:
+        if time.monotonic() >= d.deadline_wall_s:
             raise LinkError(f"vehicle {cfg.sysid} did not reach {alt} m within {cfg.takeoff_timeout_s:.0f} s")
         return
     c = ctx.decider.fence_point(here[0], here[1])
-    ctx.setpoints.enabled = True
-    ctx.link.start_offboard_global(*ctx.setpoints.to_global(c.x_m, c.y_m), c.altitude_m)
-    ctx.modes.expect(ctx.link.flavour, OFFBOARD, time.monotonic())
-    ctx.setpoints.set(*ctx.slot)
-    ctx.transition(Phase.TO_START, f"at {alt:g} m, in offboard")
-    log.info("vehicle %d in offboard at %.1f m, flying to the start cell", cfg.sysid, alt)
-    replay_pending_start(ctx)
+    # while the switch is under way the take-off's modes still hold (PX4 TAKEOFF / HOLD), and OFFBOARD
+    ctx.modes.expect(ctx.link.flavour, TAKEOFF, time.monotonic(), also=OFFBOARD)
+    d.request = ctx.link.request_offboard_global(*ctx.setpoints.to_global(c.x_m, c.y_m), c.altitude_m)
+    taking_off(ctx)  # answered at once by some links
 
 
 def wait_for_go(ctx: FlightContext) -> None:
-    """Into WAIT_GO: on the ground, connected, nothing armed; said once. The pre-flight checks run
-    first, so that the operator learns of a refusal before giving the go (they run again at the go)."""
-    preflight.run_checks(ctx)
+    """Into WAIT_GO: on the ground, connected, nothing armed. The pre-flight checks run first
+    (their parameters asked for), so that the operator learns of a refusal before giving the go
+    (they run again at the go); then "waiting for the go" is said once (:func:`wait_go`)."""
+    ctx.transition(Phase.WAIT_GO, "on the ground, no go")
+    ctx.start_waiting()
+    ctx.data.stage = "checks"
+    ctx.data.checks = preflight.start_checks(ctx)
+    _wait_go_checks(ctx)
+
+
+def _wait_go_checks(ctx: FlightContext) -> bool:
+    """WAIT_GO's checks: True once they passed (then "waiting for the go" is said, once)."""
+    d = ctx.data
+    if d.stage != "checks":
+        return True
+    if not preflight.checks_passed(ctx, d.checks):
+        return False
+    d.checks, d.stage = None, "waiting"
     how = "mav-sat start --arm, or fly --arm" if ctx.swarm is not None else \
         "fly --arm: there is no swarm link for a team command"
     log.info("vehicle %d: waiting for the go (%s)", ctx.cfg.sysid, how)
-    ctx.transition(Phase.WAIT_GO, "on the ground, no go")
-    ctx.start_waiting()
+    return True
 
 
 def wait_for_operator(ctx: FlightContext) -> None:
-    """Into WAIT_HANDOVER: airborne in a mode the controller did not command (a pilot's, the
-    autopilot's failsafe, or left from before a restart); no mode is commanded, said once."""
+    """Into WAIT_HANDOVER: armed in a mode the controller did not command (a pilot's, the
+    autopilot's failsafe, or left from before a restart), airborne or on the ground; no mode is
+    commanded, said once."""
     s = ctx.link.state
     want = "GUIDED" if ctx.link.flavour == "ardupilot" else "OFFBOARD"
-    log.warning("vehicle %d is airborne in %s: waiting for the operator to switch it to %s", ctx.cfg.sysid,
-                s.mode, want)
+    if s.in_air():
+        log.warning("vehicle %d is airborne in %s: waiting for the operator to switch it to %s", ctx.cfg.sysid,
+                    s.mode, want)
+        why = f"airborne in {s.mode}: waiting for {want}"
+    else:
+        log.warning("vehicle %d is armed on the ground in %s, not by this controller: it is not armed, taken off "
+                    "or commanded; waiting for the operator to switch it to %s once airborne, or for it to "
+                    "disarm (autopilots disarm a landed vehicle by themselves)", ctx.cfg.sysid, s.mode, want)
+        why = f"armed on the ground in {s.mode}, not ours"
     if ctx.recorder is not None:
-        ctx.recorder.log_event("failsafe", f"airborne in {s.mode}: waiting for {want}", t_s=None,
-                               agent_id=ctx.cfg.agent)
+        ctx.recorder.log_event("failsafe", why, t_s=None, agent_id=ctx.cfg.agent)
     ctx.modes.stop()
-    ctx.setpoints.enabled = True  # only the hold at the current position goes out (ignored outside OFFBOARD)
-    ctx.transition(Phase.WAIT_HANDOVER, f"airborne in {s.mode}, not ours")
+    ctx.setpoints.enabled = s.in_air()  # airborne: only the hold at the current position (ignored outside OFFBOARD)
+    ctx.transition(Phase.WAIT_HANDOVER, why if not s.in_air() else f"airborne in {s.mode}, not ours")
     ctx.start_waiting()
 
 
@@ -343,36 +430,45 @@ def _signal_while_waiting(ctx: FlightContext) -> bool:
 
 
 def wait_go(ctx: FlightContext) -> None:
-    """WAIT_GO, one tick: a signal ends it (nothing armed, nothing commanded); the go leads to the
-    arming; a vehicle someone else took off meanwhile is judged as at the start."""
+    """WAIT_GO, one tick: a signal ends it (nothing armed, nothing commanded); the checks first;
+    the go leads to the arming; a vehicle someone else armed (or took off) meanwhile is judged
+    as at the start (never ours)."""
     s = ctx.link.state
     if _signal_while_waiting(ctx):
         return
-    if ctx.go_by or (s.armed and s.in_air()):  # the go, or someone else took off meanwhile
+    if not _wait_go_checks(ctx):
+        return
+    if ctx.go_by or s.armed:  # the go, or someone else armed it meanwhile
         waited = ctx.stop_waiting()
-        if ctx.go_by:
+        if ctx.go_by and not s.armed:
             log.info("vehicle %d: the go (%s) after %.1f s", ctx.cfg.sysid, ctx.go_by, waited)
         take_control(ctx)
 
 
 def wait_handover(ctx: FlightContext) -> None:
-    """WAIT_HANDOVER, one tick: a signal ends it; landed or disarmed under someone else, DONE (exit
-    3); the operator's OFFBOARD / GUIDED continues to the start cell; meanwhile the hold at the
-    current position streams (PX4 refuses a switch to OFFBOARD without a setpoint stream above
-    2 Hz; outside OFFBOARD / GUIDED both ignore it, see
+    """WAIT_HANDOVER, one tick: a signal ends it; disarmed under someone else, DONE (exit 3: left
+    on the ground, never re-armed); armed on the ground, nothing is sent (it may take off under
+    the pilot, or disarm); airborne, the operator's OFFBOARD / GUIDED continues to the start cell,
+    and meanwhile the hold at the current position streams (PX4 refuses a switch to OFFBOARD
+    without a setpoint stream above 2 Hz; outside OFFBOARD / GUIDED both ignore it, see
     :meth:`~mav_sat.onboard.controller.setpoints.SetpointStream.hold_here`)."""
     s = ctx.link.state
     if _signal_while_waiting(ctx):
         return
-    if not (s.armed and s.in_air()):
+    if not s.armed or (ctx.data.stage == "airborne" and not s.in_air()):
         ctx.stop_waiting()
         ctx.setpoints.enabled = False
         log.warning("vehicle %d: landed or disarmed (mode %s) while it belonged to someone else: left on the "
                     "ground, never re-armed", ctx.cfg.sysid, s.mode)
         ctx.end_with(f"landed in {s.mode} under someone else")
         return
+    if not s.in_air():  # armed on the ground, not ours: nothing goes out (a setpoint could lift it)
+        ctx.setpoints.enabled = False
+        return
+    ctx.data.stage = "airborne"
     if s.offboard_active():
         ctx.stop_waiting()
         handed_over(ctx)
         return
+    ctx.setpoints.enabled = True
     ctx.setpoints.hold_here(ctx.io.ap_now())

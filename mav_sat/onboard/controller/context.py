@@ -59,8 +59,15 @@ class PhaseData:
         touchdown_wall_s: when the landed state first said on the ground (wall s), or None.
         landing_sent: LAND / RTL went out at least once.
         since_ap_s, since_wall_s: entry into HOLD (autopilot s, wall s).
-        healthy: CONNECTING: the first HEARTBEAT came (the link is open).
+        healthy: CONNECTING: the link is open (the pump reads it from then on).
+        connected: CONNECTING: the first HEARTBEAT came.
         next_request_wall_s: CONNECTING: the next telemetry request (wall s).
+        request: the request to the autopilot under way (``link.requests.Pending``), or None;
+            cancelled by the transition out of the phase.
+        checks: the pre-flight checks under way (``preflight.Checks``), or None.
+        stage: what the phase is at (ARMING: "checks", "arm", "disarm", "takeoff"; WAIT_GO:
+            "checks", "waiting"; EMERGENCY: "" before its first tick).
+        sent_before: EMERGENCY: copies sent by its earlier requests.
     """
 
     deadline_wall_s: float = math.inf
@@ -75,7 +82,12 @@ class PhaseData:
     since_ap_s: float = -math.inf
     since_wall_s: float = -math.inf
     healthy: bool = False
+    connected: bool = False
     next_request_wall_s: float = -math.inf
+    request: Any = None
+    checks: Any = None
+    stage: str = ""
+    sent_before: int = 0
 
 
 @dataclass
@@ -135,6 +147,8 @@ class FlightContext:
     start_slot: tuple[float, float] | None = None
     #: the separation guard on every setpoint (``controller.deconflict``), or None
     deconflict: Any = None
+    #: the exception that sent the machine to EMERGENCY (raised again once it is DONE), or None
+    error: BaseException | None = None
 
     # -- the parts ---------------------------------------------------------------------------
     @property
@@ -185,6 +199,9 @@ class FlightContext:
         if new == old:
             return
         check_transition(old, new)
+        for pending in (self.data.request, self.data.checks):
+            if pending is not None and not getattr(pending, "done", False):
+                pending.cancel()  # the phase moved on: nothing more is sent for it
         self.phase = new
         self.data = PhaseData()
         self.transitions[f"{old.name}->{new.name}"] += 1

@@ -8,9 +8,10 @@ only there descends. The flight home may take ``distance / return_speed_m_s + RE
 of wall time (arrived within 0.5 m); if it is not home by then the autopilot's own RTL takes
 over (at the RTL altitude the pre-flight check found at the layer) instead of a landing where
 it is, through the layers below. A new signal on the way home still lands where it is (the
-operator's second stop). Then (LANDING) LAND is commanded and the HEARTBEAT read:
-it is sent again only while the mode is not LAND yet (every ``LAND_REPEAT_WALL_S``), never
-blindly. The wait ends when the vehicle disarms (autopilots disarm a few seconds after
+operator's second stop). Then (LANDING) LAND is requested (acknowledged, or repeated with the
+confirmation field, ``link.requests``) and the HEARTBEAT read: it is requested again only while
+the mode is not LAND yet (every ``LAND_REPEAT_WALL_S``, once the last request is answered or
+gave up), never blindly. The wait ends when the vehicle disarms (autopilots disarm a few seconds after
 touchdown), 5 s after the touchdown if it does not, when the link is lost (the airborne
 checks: ``controller.reactions``), when someone else changes the mode (then the controller
 stops commanding), or after ``timeout_s``: the autopilot then finishes on its own.
@@ -140,12 +141,18 @@ def landing(ctx: FlightContext) -> None:
         ctx.finish("landed")
         return
     in_land = s.custom_mode in land_modes and s.heartbeat_wall_s is not None and s.heartbeat_wall_s > d.last_cmd_wall_s
+    if d.request is not None:  # LAND / RTL under way: acknowledged, refused or unanswered after its repeats
+        if not d.request.done:
+            return
+        if d.request.error is not None:
+            log.warning("vehicle %d: %s; asking again while the mode is not %s", ctx.cfg.sysid, d.request.error,
+                        d.land_what.upper())
+        else:  # accepted: from now on only its modes
+            ctx.modes.expect(ctx.link.flavour, d.land_what, wall)
+        d.request = None
     if d.touchdown_wall_s is None and not in_land and wall - d.last_cmd_wall_s >= LAND_REPEAT_WALL_S:
-        if d.land_what == RTL:
-            ctx.link.return_to_launch()
-        else:
-            ctx.link.land()
+        d.request = ctx.link.request_rtl() if d.land_what == RTL else ctx.link.request_land()
         ctx.stats["land_commands"] += 1
-        ctx.modes.expect(ctx.link.flavour, d.land_what, wall)
+        ctx.modes.expect_also(ctx.link.flavour, d.land_what, wall)  # the mode flown until it is accepted
         ctx.setpoints.enabled = False  # the autopilot lands: no setpoint may pull it elsewhere
         d.last_cmd_wall_s, d.landing_sent = wall, True

@@ -27,11 +27,11 @@ each its own module:
 
 Safety: the controller stops commanding (and exits non-zero) when the mode changes without
 its command or when it leaves the vehicle to a failsafe; any exception in the loop ends with
-RTL or LAND (``failsafe``) before it propagates; a signal ends every wait (connect, take-off,
-return) and the vehicle is landed if it flies.
+RTL or LAND (``failsafe``, phase EMERGENCY, ticked like every other) before it propagates;
+a signal ends every wait (connect, take-off, return) and the vehicle is landed if it flies.
 
 This module builds the parts and the context, runs the machine (:meth:`FlightController.run`),
-commands RTL or LAND on an exception, and writes the summary.
+enters EMERGENCY on an exception, and writes the summary.
 """
 
 from __future__ import annotations
@@ -54,7 +54,6 @@ from mav_sat.onboard.controller.deconflict import Deconflict
 from mav_sat.onboard.controller.episode import EpisodeClock
 from mav_sat.onboard.controller.failsafe import Failsafe
 from mav_sat.onboard.controller.lattice import LatticeCell
-from mav_sat.onboard.controller.modewatch import LAND, RTL, expected_modes
 from mav_sat.onboard.controller.phase import COMMANDING, Phase
 from mav_sat.onboard.controller.protocol import PEER_POINT_COV
 from mav_sat.onboard.controller.pump import IoPump
@@ -72,12 +71,6 @@ log = logging.getLogger(__name__)
 # the callers that import them from the loop (tools/bench_latency.py, tests).
 __all__ = ["AT_START_TOL_M", "FlightController", "PEER_POINT_COV", "Phase", "parse_origin", "placement_for_home"]
 
-#: The emergency RTL / LAND on an exception is sent again this often (wall s) until confirmed ...
-EMERGENCY_REPEAT_S = 1.0
-#: ... for at most this long (wall s).
-EMERGENCY_CONFIRM_S = 5.0
-MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND = 20, 21
-MAV_RESULT_ACCEPTED = 0
 #: A pause of the loop this long (wall s) while commanding is logged: no setpoint went out in it,
 #: and PX4 leaves offboard after COM_OF_LOSS_T (1 s by default) without one.
 LOOP_PAUSE_WARN_S = 0.5
@@ -248,43 +241,31 @@ class FlightController:
             self._step_wall_s = None
 
     def _emergency(self, exc: BaseException) -> None:
-        """On an exception: command RTL or LAND (``failsafe``) if the vehicle is armed and we
-        still command it, again every ``EMERGENCY_REPEAT_S`` until it is acknowledged (COMMAND_ACK
-        ACCEPTED) or a HEARTBEAT since shows the mode (or disarmed), for at most
-        ``EMERGENCY_CONFIRM_S`` (wall s); never raises (the original error goes on)."""
+        """On an exception: if the vehicle is armed and we still command it, phase EMERGENCY
+        (``reactions.emergency``: RTL or LAND requested until acknowledged or seen, bounded),
+        ticked until DONE; never raises (the original error goes on)."""
         ctx = self.ctx
         s = ctx.link.state
-        if not (s.armed and ctx.setpoints.enabled and ctx.phase in COMMANDING):
+        commanding = ctx.setpoints.enabled or ctx.phase in (Phase.ARMING, Phase.TAKING_OFF)
+        if not (s.armed and commanding and ctx.phase in COMMANDING):
             return  # not ours to command (connecting, waiting for the go or for the operator's hand-over)
-        rtl = ctx.cfg.failsafe == "rtl"
         log.error("vehicle %d: %s: %r; commanding %s", ctx.cfg.sysid, type(exc).__name__, exc,
                   ctx.cfg.failsafe.upper())
-        ctx.setpoints.enabled = False
-        cmd_id = MAV_CMD_NAV_RETURN_TO_LAUNCH if rtl else MAV_CMD_NAV_LAND
-        modes = expected_modes(ctx.link.flavour, RTL if rtl else LAND)
-        s.ack.pop(cmd_id, None)
-        first = time.monotonic()
-        next_send = first
+        ctx.error = exc
+        broken: list[BaseException] = []
+
+        def pump(timeout_s: float) -> None:  # a link that fails to read must not stop the request going out
+            if broken:
+                return
+            try:
+                self.pump(timeout_s)
+            except Exception as exc3:  # noqa: BLE001 - logged; the requests were sent already
+                broken.append(exc3)
+                log.error("vehicle %d: reading the links failed in the emergency: %r", ctx.cfg.sysid, exc3)
         try:
-            while True:
-                now = time.monotonic()
-                seen = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > first
-                if s.ack.get(cmd_id) == MAV_RESULT_ACCEPTED or (seen and (s.custom_mode in modes or not s.armed)):
-                    log.info("vehicle %d: %s confirmed by the autopilot", ctx.cfg.sysid, ctx.cfg.failsafe.upper())
-                    return
-                if now - first >= EMERGENCY_CONFIRM_S:
-                    log.error("vehicle %d: %s not confirmed within %.0f s (%d sent); the autopilot's own failsafe "
-                              "must take over", ctx.cfg.sysid, ctx.cfg.failsafe.upper(), EMERGENCY_CONFIRM_S,
-                              ctx.stats["emergency_commands"])
-                    return
-                if now >= next_send:
-                    if rtl:
-                        ctx.link.return_to_launch()
-                    else:
-                        ctx.link.land()
-                    ctx.stats["emergency_commands"] += 1
-                    next_send = now + EMERGENCY_REPEAT_S
-                ctx.link.poll(0.05)
+            ctx.transition(Phase.EMERGENCY, f"{type(exc).__name__}: {ctx.cfg.failsafe.upper()}")
+            while ctx.phase == Phase.EMERGENCY:
+                machine.tick(ctx, pump)
         except Exception as exc2:  # noqa: BLE001 - the original error must propagate
             log.error("vehicle %d: could not command %s: %r", ctx.cfg.sysid, ctx.cfg.failsafe.upper(), exc2)
 

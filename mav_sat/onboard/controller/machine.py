@@ -1,7 +1,8 @@
 """The flight state machine's tick: pump the I/O once, run the same checks in every phase where
 the vehicle can be airborne, then the phase's own handler (:data:`HANDLERS`). Nothing in a
-tick waits longer than the pump's timeout, apart from the link's own bounded request / answer
-exchanges (connect, arm, take-off, offboard, parameters).
+tick waits longer than the pump's timeout: a request to the autopilot (connect, parameters,
+arm, take-off, offboard, LAND, the emergency's RTL / LAND) is started by a handler and looked
+at on later ticks; the pump's poll advances it (``mav_sat.onboard.link.requests``).
 
 One tick (:func:`tick`)::
 
@@ -97,6 +98,7 @@ HANDLERS: dict[Phase, Callable[[FlightContext], None]] = {
     Phase.FAILSAFE: reactions.failsafe,
     Phase.RETURNING: landing.returning,
     Phase.LANDING: landing.landing,
+    Phase.EMERGENCY: reactions.emergency,
     Phase.DONE: done,
 }
 
@@ -128,8 +130,8 @@ def tick(ctx: FlightContext, pump: Callable[[float], None], pump_timeout_s: floa
         if ctx.phase in AIRBORNE:
             _on_signal(ctx)
         HANDLERS[ctx.phase](ctx)
-    except LinkStopped as exc:  # the link's own wait ended by a signal: only before the vehicle is ours
-        if ctx.phase in AIRBORNE:
+    except LinkStopped as exc:  # a link's blocking wait (tools' links) ended by a signal
+        if ctx.phase in AIRBORNE or ctx.phase == Phase.EMERGENCY:
             raise
         why = ctx.stop_requested or "stopped"
         where = "while connecting" if ctx.phase == Phase.CONNECTING else "before arming"

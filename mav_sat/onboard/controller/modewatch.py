@@ -71,9 +71,20 @@ class ModeWatch:
     since_wall_s: float = math.inf
     changed_to: str = ""
 
-    def expect(self, flavour: str | None, what: str, wall_s: float) -> None:
-        """The controller just commanded ``what`` (TAKEOFF, OFFBOARD, RTL, LAND)."""
-        self.what, self.modes, self.since_wall_s = what, expected_modes(flavour, what), wall_s
+    def expect(self, flavour: str | None, what: str, wall_s: float, also: str = "") -> None:
+        """The controller just commanded ``what`` (TAKEOFF, OFFBOARD, RTL, LAND); ``also``: a
+        second one requested and not yet answered (its modes are allowed too meanwhile)."""
+        modes = expected_modes(flavour, what) | (expected_modes(flavour, also) if also else frozenset())
+        self.what, self.modes, self.since_wall_s = (f"{what} / {also}" if also else what), modes, wall_s
+
+    def expect_also(self, flavour: str | None, what: str, wall_s: float) -> None:
+        """``what`` was requested and is not yet answered: its modes are allowed beside the ones
+        watched already (a request unacknowledged for a while must not read as a pilot's change)."""
+        if not self.modes:
+            self.expect(flavour, what, wall_s)
+            return
+        self.what, self.modes = f"{self.what} / {what}", self.modes | expected_modes(flavour, what)
+        self.since_wall_s = wall_s
 
     def stop(self) -> None:
         """Nothing to watch any more (landed, or the vehicle was left to someone else)."""

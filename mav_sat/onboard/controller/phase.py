@@ -20,6 +20,11 @@ once per tick (``controller.machine``). The heartbeat-loss failsafe is part of t
     TO_START / READY / EPISODE ──signal, steps reached, all done──▶ RETURNING ──home──▶ LANDING ──▶ DONE
     TAKING_OFF ──signal──▶ LANDING (where it is)
     waiting, arming ──signal──▶ DONE (nothing armed, or disarmed on the ground)
+    commanding ──an exception──▶ EMERGENCY (RTL / LAND, acknowledged or repeated, bounded) ──▶ DONE
+
+Nothing in a phase waits: a request to the autopilot (connect, parameters, arm, take-off,
+offboard, LAND, the emergency's RTL / LAND) is started by one tick and looked at by the
+next ones (``mav_sat.onboard.link.requests``); a transition cancels the phase's open request.
 
 Standard library only.
 """
@@ -46,6 +51,7 @@ class Phase(str, Enum):
     FAILSAFE = "failsafe"  #: the autopilot flies its failsafe (RTL or LAND); we only repeat it
     RETURNING = "returning"  #: flying home in this agent's layer
     LANDING = "landing"  #: LAND (or the autopilot's RTL) commanded: waiting for the touchdown
+    EMERGENCY = "emergency"  #: an exception while commanding: RTL or LAND, acknowledged or repeated
     DONE = "done"  #: nothing more to command: the loop ends
 
 
@@ -55,16 +61,17 @@ P = Phase
 TRANSITIONS: dict[Phase, frozenset[Phase]] = {
     P.CONNECTING: frozenset({P.WAIT_GO, P.ARMING, P.WAIT_HANDOVER, P.TO_START, P.DONE}),
     P.WAIT_GO: frozenset({P.ARMING, P.WAIT_HANDOVER, P.TO_START, P.DONE}),
-    P.ARMING: frozenset({P.TAKING_OFF, P.DONE}),
-    P.TAKING_OFF: frozenset({P.TO_START, P.HOLD, P.LANDING, P.DONE}),
+    P.ARMING: frozenset({P.TAKING_OFF, P.EMERGENCY, P.DONE}),
+    P.TAKING_OFF: frozenset({P.TO_START, P.HOLD, P.LANDING, P.EMERGENCY, P.DONE}),
     P.WAIT_HANDOVER: frozenset({P.TO_START, P.DONE}),
-    P.TO_START: frozenset({P.READY, P.EPISODE, P.HOLD, P.RETURNING, P.LANDING, P.DONE}),
-    P.READY: frozenset({P.EPISODE, P.HOLD, P.RETURNING, P.LANDING, P.DONE}),
-    P.EPISODE: frozenset({P.TO_START, P.HOLD, P.RETURNING, P.LANDING, P.DONE}),
-    P.HOLD: frozenset({P.TAKING_OFF, P.TO_START, P.EPISODE, P.RETURNING, P.FAILSAFE, P.DONE}),
-    P.FAILSAFE: frozenset({P.WAIT_HANDOVER, P.TO_START, P.DONE}),
-    P.RETURNING: frozenset({P.LANDING, P.HOLD, P.DONE}),
-    P.LANDING: frozenset({P.DONE}),
+    P.TO_START: frozenset({P.READY, P.EPISODE, P.HOLD, P.RETURNING, P.LANDING, P.EMERGENCY, P.DONE}),
+    P.READY: frozenset({P.EPISODE, P.HOLD, P.RETURNING, P.LANDING, P.EMERGENCY, P.DONE}),
+    P.EPISODE: frozenset({P.TO_START, P.HOLD, P.RETURNING, P.LANDING, P.EMERGENCY, P.DONE}),
+    P.HOLD: frozenset({P.TAKING_OFF, P.TO_START, P.EPISODE, P.RETURNING, P.FAILSAFE, P.EMERGENCY, P.DONE}),
+    P.FAILSAFE: frozenset({P.WAIT_HANDOVER, P.TO_START, P.EMERGENCY, P.DONE}),
+    P.RETURNING: frozenset({P.LANDING, P.HOLD, P.EMERGENCY, P.DONE}),
+    P.LANDING: frozenset({P.EMERGENCY, P.DONE}),
+    P.EMERGENCY: frozenset({P.DONE}),
     P.DONE: frozenset(),
 }
 
@@ -95,18 +102,22 @@ def transition_table_markdown() -> str:
     for p in Phase:
         to = ", ".join(q.name for q in Phase if q in TRANSITIONS[p]) or "(terminal)"
         doc = {
-            P.CONNECTING: "open the link, wait for a healthy vehicle with a home, place the area, open the swarm",
+            P.CONNECTING: ("open the link, the first HEARTBEAT, a healthy vehicle with a home, place the area, "
+                           "open the swarm"),
             P.WAIT_GO: "on the ground: the pre-flight checks, \"waiting for the go\"; never arms",
-            P.ARMING: "the pre-flight checks again, then arm (asked again while the autopilot refuses)",
-            P.TAKING_OFF: "the autopilot's take-off to this agent's layer; then OFFBOARD / GUIDED",
-            P.WAIT_HANDOVER: "airborne in a mode not ours: a hold setpoint streams, no mode commanded",
+            P.ARMING: ("the pre-flight checks again, then arm (asked again while the autopilot refuses), "
+                       "take-off requested"),
+            P.TAKING_OFF: "the autopilot's take-off to this agent's layer; then OFFBOARD / GUIDED requested",
+            P.WAIT_HANDOVER: ("armed in a mode not ours (airborne or on the ground): nothing commanded; "
+                              "airborne, a hold setpoint streams"),
             P.TO_START: "fly to the start cell",
             P.READY: "at the start cell: the next episode starts from it",
             P.EPISODE: "one decision per step on the autopilot's clock",
             P.HOLD: "heartbeat lost: hold the current position",
             P.FAILSAFE: "RTL or LAND commanded, repeated until the HEARTBEAT shows it",
             P.RETURNING: "fly home in this agent's layer",
-            P.LANDING: "LAND (or RTL) commanded, wait for the touchdown and disarm",
+            P.LANDING: "LAND (or RTL) requested, acknowledged or asked again; wait for the touchdown and disarm",
+            P.EMERGENCY: "an exception while commanding: RTL or LAND requested until acknowledged or seen, 5 s at most",
             P.DONE: "nothing more is commanded; the controller exits",
         }[p]
         airborne = " (airborne checks)" if p in AIRBORNE else ""

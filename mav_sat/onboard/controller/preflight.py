@@ -1,7 +1,9 @@
 """Checks before arming: each a pure function over what the link knows (or the autopilot's
 parameters) that returns "" when it passes and otherwise one line that names the fix;
-:func:`run_checks` runs them all from ``connect.arm`` and raises
-:class:`~mav_sat.errors.PreflightRefused` (exit 5) with every refusal, before any arming.
+:func:`start_checks` begins them (the parameters are asked for: a request the link answers on
+later ticks) and :func:`checks_passed` looks at them on each tick (``connect``: before waiting
+for the go, and again at arming), raising :class:`~mav_sat.errors.PreflightRefused` (exit 5)
+with every refusal, before any arming; :func:`run_checks` is the blocking form.
 
 ==============================  ================================================================
 check                           refuses when
@@ -43,17 +45,20 @@ The companion failsafe, from the firmwares' sources:
 Both autopilots return at the current altitude when above their RTL altitude, so an RTL
 altitude at the layer keeps the layer; above it two vehicles could meet in one.
 
-Imports: ``mav_sat.errors``, ``mav_sat.onboard.link.state`` (types only) and the standard
-library; the impure glue (:func:`run_checks`) reads the controller it is given.
+Imports: ``mav_sat.errors``, ``mav_sat.onboard.link.state`` (types only),
+``mav_sat.onboard.link.requests`` and the standard library; the impure glue (:func:`start_checks`,
+:func:`checks_passed`, :func:`run_checks`) reads the controller it is given.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import time
 from typing import TYPE_CHECKING
 
 from mav_sat.errors import PreflightRefused
+from mav_sat.onboard.link.requests import Pending, Sequence
 from mav_sat.onboard.link.state import VehicleState
 
 if TYPE_CHECKING:
@@ -61,8 +66,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["check_companion_failsafe", "check_home", "check_position", "check_rtl_altitude", "failsafe_params",
-           "home_distance_m", "param_names", "run_checks", "MAX_COMPANION_LOSS_S", "RTL_ALT_TOL_M"]
+__all__ = ["Checks", "checks_passed", "start_checks", "check_companion_failsafe", "check_home", "check_position",
+           "check_rtl_altitude", "failsafe_params", "home_distance_m", "param_names", "run_checks",
+           "MAX_COMPANION_LOSS_S", "RTL_ALT_TOL_M"]
 
 PX4, ARDUPILOT = "px4", "ardupilot"
 #: Longest acceptable delay (s) before the autopilot acts on a lost companion.
@@ -211,30 +217,68 @@ def check_rtl_altitude(flavour: str, params: dict[str, float], layer_alt_m: floa
             + "; or fly with --set-failsafe-params")
 
 
-def run_checks(ctl: FlightContext) -> None:
-    """Every check, before arming; raises PreflightRefused naming every failed one (one line).
+class Checks:
+    """The pre-flight checks under way: the refusals found from what the link knows, and the
+    request for the parameters (None when a refusal is known already: no PARAM_SET for a vehicle
+    refused anyway)."""
 
-    With ``set_failsafe_params`` the parameters are first set to :func:`failsafe_params`."""
+    def __init__(self, problems: list[str], params: Pending | None) -> None:
+        self.problems, self.params = problems, params
+
+    def cancel(self) -> None:
+        if self.params is not None and not self.params.done:
+            self.params.cancel()
+
+
+def start_checks(ctl: FlightContext) -> Checks:
+    """Begin every check (see the module docstring); with ``set_failsafe_params`` the parameters
+    are set to :func:`failsafe_params` first. Never waits."""
     cfg, link = ctl.cfg, ctl.link
     flavour = link.flavour or PX4
-    layer = cfg.flight_altitude_m
     problems = []
     if ctl.placement is not None:
         problems.append(check_home(ctl.placement.home_area_m, ctl.sc.area_x_m, ctl.sc.area_y_m,
                                    cfg.max_home_distance_m, cfg.area_origin))
     problems.append(check_position(link.state))
-    if not any(problems):  # parameters only for a vehicle that could fly: no PARAM_SET for a refused one
-        if cfg.set_failsafe_params:
-            want = failsafe_params(flavour, layer, link.companion_sysid)
-            log.info("vehicle %d: setting %s (--set-failsafe-params)", cfg.sysid, _set_hint(want))
-            link.set_params(want, PARAM_TIMEOUT_S)
-        params = link.read_params(param_names(flavour), PARAM_TIMEOUT_S)
+    problems = [p for p in problems if p]
+    if problems:  # parameters only for a vehicle that could fly: no PARAM_SET for a refused one
+        return Checks(problems, None)
+    steps = []
+    if cfg.set_failsafe_params:
+        want = failsafe_params(flavour, cfg.flight_altitude_m, link.companion_sysid)
+        log.info("vehicle %d: setting %s (--set-failsafe-params)", cfg.sysid, _set_hint(want))
+        steps.append(lambda _: link.request_set_params(want, PARAM_TIMEOUT_S))
+    steps.append(lambda _: link.request_params(param_names(flavour), PARAM_TIMEOUT_S))
+    return Checks([], Sequence("pre-flight parameters", steps))
+
+
+def checks_passed(ctl: FlightContext, checks: Checks) -> bool:
+    """False while the parameters are still asked for; True once every check passed. Raises
+    PreflightRefused naming every failed one (one line), or the parameter request's LinkError."""
+    cfg, link = ctl.cfg, ctl.link
+    problems = list(checks.problems)
+    if not problems and checks.params is not None:
+        req = checks.params
+        req.service(time.monotonic())
+        if not req.done:
+            return False
+        params = dict(req.result())
+        flavour = link.flavour or PX4
         log.info("vehicle %d: autopilot parameters %s", cfg.sysid, _set_hint(params))
         team = cfg.swarm_url is not None and ctl.sc.n_agents > 1
         problems.append(check_companion_failsafe(flavour, params, link.companion_sysid, team))
-        problems.append(check_rtl_altitude(flavour, params, layer))
+        problems.append(check_rtl_altitude(flavour, params, cfg.flight_altitude_m))
     problems = [p for p in problems if p]
     if problems:
         ctl.stats["preflight_refusals"] += 1
         raise PreflightRefused(f"vehicle {cfg.sysid}: not armed, pre-flight check refused: {' | '.join(problems)}")
     log.info("vehicle %d: pre-flight checks passed", cfg.sysid)
+    return True
+
+
+def run_checks(ctl: FlightContext) -> None:
+    """Every check, the blocking form (tools and tests): polls the link until the parameters are
+    in; raises PreflightRefused naming every failed one (one line)."""
+    checks = start_checks(ctl)
+    while not checks_passed(ctl, checks):
+        ctl.link.poll(0.02)

@@ -21,6 +21,11 @@ event                      reaction
                            (phase WAIT_HANDOVER), never commanding a mode; on the ground, the
                            vehicle is left to its failsafe: phase DONE, exit non-zero
 ``recovered_staying_safe`` phase DONE: the vehicle is left to its failsafe (exit non-zero)
+an exception               (while commanding an armed vehicle) phase EMERGENCY (:func:`emergency`):
+                           RTL or LAND (``failsafe``) requested, acknowledged or repeated with
+                           the confirmation field, again while unconfirmed, until COMMAND_ACK
+                           ACCEPTED or a HEARTBEAT since shows the mode (or disarmed), for at most
+                           ``EMERGENCY_CONFIRM_S``; then DONE and the exception goes on
 =========================  ==================================================================
 
 Every event is logged, recorded (when recording) and counted (``Failsafe.events``, ``stats``).
@@ -43,10 +48,13 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["check_link", "failsafe", "hold", "link_lost", "repeat_failsafe_command"]
+__all__ = ["EMERGENCY_CONFIRM_S", "check_link", "emergency", "failsafe", "hold", "link_lost",
+           "repeat_failsafe_command"]
 
 #: Wall time between two repeats of the failsafe command (s).
 FAILSAFE_REPEAT_WALL_S = 1.0
+#: The emergency RTL / LAND is requested until confirmed for at most this long (wall s).
+EMERGENCY_CONFIRM_S = 5.0
 
 
 def link_lost(ctx: FlightContext) -> bool:
@@ -182,3 +190,39 @@ def repeat_failsafe_command(ctx: FlightContext) -> None:
     else:
         ctx.link.land()
     ctx.modes.expect(ctx.link.flavour, RTL if ctx.cfg.failsafe == "rtl" else LAND, wall)
+
+
+def emergency(ctx: FlightContext) -> None:
+    """EMERGENCY, one tick: request the configured failsafe (RTL or LAND) and look at it; done
+    (DONE) once the autopilot acknowledged it (COMMAND_ACK ACCEPTED) or a HEARTBEAT since the
+    first request shows its mode or the vehicle disarmed, or after ``EMERGENCY_CONFIRM_S`` (the
+    autopilot's own failsafe must then take over). A request refused or unanswered after its
+    repeats is made again (the summary's ``emergency_commands`` counts the copies sent)."""
+    d, s = ctx.data, ctx.link.state
+    wall = time.monotonic()
+    rtl = ctx.cfg.failsafe == "rtl"
+    name = ctx.cfg.failsafe.upper()
+    if d.stage == "":
+        d.stage = "requested"
+        d.since_wall_s, d.deadline_wall_s = wall, wall + EMERGENCY_CONFIRM_S
+        ctx.setpoints.enabled = False
+    seen = s.heartbeat_wall_s is not None and s.heartbeat_wall_s > d.since_wall_s
+    acked = d.request is not None and d.request.ok
+    if acked or (seen and (s.custom_mode in expected_modes(ctx.link.flavour, RTL if rtl else LAND) or not s.armed)):
+        how = "acknowledged" if acked else ("its mode seen" if s.armed else "disarmed")
+        log.info("vehicle %d: %s confirmed by the autopilot (%s)", ctx.cfg.sysid, name, how)
+        ctx.finish(f"emergency {name} confirmed ({how})")
+        return
+    if wall >= d.deadline_wall_s:
+        log.error("vehicle %d: %s not confirmed within %.0f s (%d sent); the autopilot's own failsafe "
+                  "must take over", ctx.cfg.sysid, name, EMERGENCY_CONFIRM_S, ctx.stats["emergency_commands"])
+        ctx.finish(f"emergency {name} not confirmed")
+        return
+    if d.request is not None and d.request.done:  # refused, or unanswered after its repeats: again
+        log.warning("vehicle %d: %s: %s; asking again", ctx.cfg.sysid, name, d.request.error)
+        d.sent_before += d.request.sends
+        d.request = None
+    if d.request is None:
+        d.request = ctx.link.request_rtl() if rtl else ctx.link.request_land()
+        ctx.modes.expect(ctx.link.flavour, RTL if rtl else LAND, wall)
+    ctx.stats["emergency_commands"] = d.sent_before + d.request.sends

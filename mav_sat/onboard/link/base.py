@@ -33,6 +33,13 @@ on real firmware; see docs/deploy.md).
 The state and the event types (:class:`VehicleState`, :class:`Scan`, :class:`Announcement`)
 live in :mod:`mav_sat.onboard.link.state`; this module re-exports them.
 
+Requests (connect, arm, take-off, modes, offboard, RTL, LAND, parameters) never wait: each
+``request_*`` returns a :class:`~mav_sat.onboard.link.requests.Pending` that the link advances
+at every :meth:`VehicleLink.poll` (COMMAND_ACK matched by command id, repeated with the
+confirmation field one higher, bounded: :mod:`mav_sat.onboard.link.requests`) and the caller
+looks at on a later tick. The blocking methods of the same names (``connect``, ``arm``, ...)
+are :meth:`VehicleLink.wait` over them, for tools and tests.
+
 Scans on a separate ranging link get the autopilot link's clock mapping, pose and yaw
 (:meth:`VehicleLink.map_scans_with`, :mod:`mav_sat.onboard.link.scan_clock`).
 
@@ -67,6 +74,7 @@ from mav_sat.onboard.link.modes import (
     PX4_RTL,
     mode_name,
 )
+from mav_sat.onboard.link.requests import CommandRequest, Pending, answered, failed
 from mav_sat.onboard.link.scan_clock import ScanClock
 from mav_sat.onboard.link.state import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -106,6 +114,7 @@ __all__ = [
     "mode_name",
     "APM_BRAKE", "APM_GUIDED", "APM_LAND", "APM_LOITER", "APM_RTL", "APM_STABILIZE",
     "PX4_HOLD", "PX4_LAND", "PX4_OFFBOARD", "PX4_POSCTL", "PX4_RTL",
+    "Pending", "answered",
 ]
 
 
@@ -185,6 +194,9 @@ class VehicleLink(abc.ABC):
         #: Called in every long wait (connect, wait_healthy): True ends it with LinkStopped.
         self.should_stop: Callable[[], bool] = lambda: False
         self._heartbeat_due_wall = -math.inf
+        #: requests under way, advanced at every poll (``_service_requests``)
+        self.requests: list[Pending] = []
+        self._acks: list[tuple[int, int]] = []  # (command, result) read in this poll
 
     def map_scans_with(self, autopilot: VehicleState, clock: str = "autopilot") -> None:
         """This link carries a ranging sensor apart from the autopilot: map its scans' times
@@ -195,8 +207,56 @@ class VehicleLink(abc.ABC):
 
     # -- lifecycle -------------------------------------------------------------------------
     @abc.abstractmethod
+    def request_connect(self, timeout_s: float) -> Pending:
+        """Open the link; the request is done at the autopilot's first HEARTBEAT (fails with
+        :class:`NoHeartbeat` after ``timeout_s`` wall s, naming what to check)."""
+
     def connect(self, timeout_s: float) -> None:
         """Open the link and wait for the autopilot's HEARTBEAT (raises LinkError)."""
+        self.wait(self.request_connect(timeout_s))
+
+    # -- requests ----------------------------------------------------------------------------
+    def track(self, req: Pending) -> Pending:
+        """Keep ``req`` among the requests the link advances at every poll; an open command
+        request of the same command id is superseded (its answer would be this one's)."""
+        if isinstance(req, CommandRequest):
+            for old in self.requests:
+                if isinstance(old, CommandRequest) and old.command == req.command and not old.done:
+                    old.fail(LinkError(f"{old.what}: superseded by a new request of command {req.command}"))
+        if not req.done:
+            self.requests.append(req)
+        return req
+
+    def _service_requests(self, now_wall_s: float | None = None) -> None:
+        """Deliver the COMMAND_ACKs that came, then advance every open request (resend,
+        give up); forget the finished ones. Called at the end of every poll."""
+        now = time.monotonic() if now_wall_s is None else now_wall_s
+        acks, self._acks = self._acks, []
+        for cmd, result in acks:
+            for req in self._open_commands(cmd):
+                req.on_ack(result, now)
+        for req in list(self.requests):
+            req.service(now)
+        self.requests = [r for r in self.requests if not r.done]
+
+    def _open_commands(self, cmd: int) -> list[CommandRequest]:
+        """The open command requests of command id ``cmd`` (the steps of a sequence are tracked
+        themselves)."""
+        return [r for r in self.requests if isinstance(r, CommandRequest) and r.command == cmd and not r.done]
+
+    def wait(self, req: Pending, bound_s: float = 120.0) -> Any:
+        """Poll until ``req`` is done (requests bound themselves; ``bound_s`` wall s is only a
+        guard) and return its value or raise its error: the blocking form, for tools and tests.
+        Raises LinkStopped when ``should_stop`` says so."""
+        self.track(req)
+        deadline = time.monotonic() + bound_s
+        while not req.done:
+            if self.should_stop():
+                raise LinkStopped(f"stopped while waiting for {req.what}")
+            if time.monotonic() >= deadline:
+                raise LinkError(f"{req.what}: no answer within {bound_s:.0f} s")
+            self.poll(0.02)
+        return req.result()
 
     @abc.abstractmethod
     def close(self) -> None:
@@ -248,29 +308,72 @@ class VehicleLink(abc.ABC):
             missing.append("HOME_POSITION")
         return missing
 
-    # -- commands --------------------------------------------------------------------------
+    # -- commands ----------------------------------------------------------------------------
     @abc.abstractmethod
-    def arm(self, timeout_s: float = 5.0) -> None:
-        """Arm (raises LinkError when refused or not acknowledged)."""
+    def request_arm(self) -> Pending:
+        """Arm (ArduCopter: GUIDED first); the state says armed once it is accepted. Fails with
+        :class:`CommandRefused` or, unanswered, :class:`LinkError`."""
 
-    def disarm(self, timeout_s: float = 5.0) -> None:
-        """Disarm a vehicle on the ground (never forced: an autopilot refuses it in the air);
-        raises LinkError when refused. Backends override."""
-        raise LinkError(f"the {type(self).__name__} backend cannot disarm")
-
-    @abc.abstractmethod
-    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
-        """Take off to ``altitude_m`` above home (returns once accepted, not once there)."""
+    def request_disarm(self) -> Pending:
+        """Disarm a vehicle on the ground (never forced: an autopilot refuses it in the air)."""
+        return failed("disarming", LinkError(f"the {type(self).__name__} backend cannot disarm"))
 
     @abc.abstractmethod
-    def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
-                              timeout_s: float = 5.0) -> None:
+    def request_takeoff(self, altitude_m: float) -> Pending:
+        """Take off to ``altitude_m`` above home (done once accepted, not once there)."""
+
+    @abc.abstractmethod
+    def request_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float) -> Pending:
         """Stream a first (geodetic) setpoint, then switch to PX4 OFFBOARD / ArduPilot GUIDED."""
 
     @abc.abstractmethod
-    def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
-        """As :meth:`start_offboard_global` with a local NED setpoint (relative to the EKF
+    def request_offboard(self, north_m: float, east_m: float, down_m: float) -> Pending:
+        """As :meth:`request_offboard_global` with a local NED setpoint (relative to the EKF
         origin); for tools and tests."""
+
+    def request_mode(self, px4_main: int, px4_sub: int, apm_mode: int) -> Pending:
+        """Switch flight mode (MAV_CMD_DO_SET_MODE, custom mode); backends override."""
+        return failed("mode", LinkError(f"the {type(self).__name__} backend cannot set modes"))
+
+    @abc.abstractmethod
+    def request_rtl(self) -> Pending:
+        """RTL, acknowledged (or repeated, bounded): the emergency's command."""
+
+    @abc.abstractmethod
+    def request_land(self) -> Pending:
+        """LAND here, acknowledged (or repeated, bounded)."""
+
+    def request_params(self, names: tuple[str, ...], timeout_s: float = 3.0) -> Pending:
+        """The autopilot's values of ``names`` (a dict), asked again for the missing ones until
+        ``timeout_s`` wall s; a name the autopilot does not answer for is left out."""
+        return failed("parameters", LinkError(f"the {type(self).__name__} backend cannot read parameters"))
+
+    def request_set_params(self, values: dict[str, float], timeout_s: float = 3.0) -> Pending:
+        """Set parameters (repeated until the autopilot shows each value; fails naming those not
+        confirmed within ``timeout_s``)."""
+        return failed("parameters", LinkError(f"the {type(self).__name__} backend cannot set parameters"))
+
+    # the blocking forms (tools, tests): wait over the requests
+    def arm(self, timeout_s: float = 5.0) -> None:
+        """Arm (raises LinkError when refused or not acknowledged)."""
+        self.wait(self.request_arm())
+
+    def disarm(self, timeout_s: float = 5.0) -> None:
+        """Disarm a vehicle on the ground; raises LinkError when refused."""
+        self.wait(self.request_disarm())
+
+    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
+        """Take off to ``altitude_m`` above home (returns once accepted, not once there)."""
+        self.wait(self.request_takeoff(altitude_m))
+
+    def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
+                              timeout_s: float = 5.0) -> None:
+        """Stream a first (geodetic) setpoint, then switch to PX4 OFFBOARD / ArduPilot GUIDED."""
+        self.wait(self.request_offboard_global(lat_deg, lon_deg, rel_alt_m))
+
+    def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
+        """As :meth:`start_offboard_global` with a local NED setpoint; for tools and tests."""
+        self.wait(self.request_offboard(north_m, east_m, down_m))
 
     @abc.abstractmethod
     def send_position_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
@@ -300,8 +403,8 @@ class VehicleLink(abc.ABC):
         """Send one companion HEARTBEAT (type ONBOARD_CONTROLLER, autopilot INVALID)."""
 
     def set_mode(self, px4_main: int, px4_sub: int, apm_mode: int, timeout_s: float = 3.0) -> None:
-        """Switch flight mode (raises LinkError when refused); backends override."""
-        raise LinkError(f"the {type(self).__name__} backend cannot set modes")
+        """Switch flight mode (raises LinkError when refused)."""
+        self.wait(self.request_mode(px4_main, px4_sub, apm_mode))
 
     # -- parameters ------------------------------------------------------------------------
     @property
@@ -310,15 +413,12 @@ class VehicleLink(abc.ABC):
         return self.state.sysid
 
     def read_params(self, names: tuple[str, ...], timeout_s: float = 3.0) -> dict[str, float]:
-        """The autopilot's values of ``names`` (PARAM_REQUEST_READ, asked again for the missing
-        ones until ``timeout_s`` wall s); a name the autopilot does not answer for is left out.
-        Raises LinkStopped on a signal; backends override."""
-        raise LinkError(f"the {type(self).__name__} backend cannot read parameters")
+        """The blocking :meth:`request_params`. Raises LinkStopped on a signal."""
+        return dict(self.wait(self.request_params(names, timeout_s)))
 
     def set_params(self, values: dict[str, float], timeout_s: float = 3.0) -> None:
-        """Set parameters (PARAM_SET, repeated until PARAM_VALUE shows the value; raises
-        LinkError naming those not confirmed within ``timeout_s``); backends override."""
-        raise LinkError(f"the {type(self).__name__} backend cannot set parameters")
+        """The blocking :meth:`request_set_params`."""
+        self.wait(self.request_set_params(values, timeout_s))
 
     @abc.abstractmethod
     def hold(self) -> None:
@@ -401,6 +501,8 @@ class VehicleLink(abc.ABC):
             s.landed_state = int(msg.landed_state)
         elif mtype == "COMMAND_ACK":
             s.ack[int(msg.command)] = int(msg.result)
+            if self.requests:  # delivered to the request of that command id at the end of the poll
+                self._acks.append((int(msg.command), int(msg.result)))
         elif mtype == "PARAM_VALUE":
             name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
             value = decode_param_value(float(msg.param_value), int(msg.param_type), s.flavour == PX4)

@@ -1,7 +1,11 @@
 """The mavsdk backend of :class:`~mav_sat.onboard.link.base.VehicleLink` (the ``mavsdk`` extra, 4.x).
 
-mavsdk's asyncio API runs on its own event loop in a background thread; the controller's
-synchronous loop calls into it with bounded waits (``run_coroutine_threadsafe(...).result``).
+mavsdk's asyncio API runs on its own event loop in a background thread. Every request (connect,
+arm, take-off, modes, offboard, RTL, LAND, parameters) runs its awaitable on that loop
+(``run_coroutine_threadsafe``) and returns a :class:`~mav_sat.onboard.link.requests.Pending` over
+the future (:class:`_Future`): each ``poll`` looks whether it is done, bounded in wall time; the
+controller's loop never waits on it. mavsdk repeats an unacknowledged command itself (its
+command sender: 4 copies 0.5 s apart, then TIMEOUT, which fails the request with its reason).
 Commands go through the Action plugin (arm, disarm, takeoff with ``set_takeoff_altitude``,
 land, return_to_launch, hold; ArduCopter is switched to GUIDED before arming, as by the
 pymavlink link, with DO_SET_MODE through MavlinkDirect's ``send_command``) and setpoints
@@ -54,6 +58,7 @@ from mav_sat.onboard.link.base import (
     Scan,
     VehicleLink,
 )
+from mav_sat.onboard.link.requests import Pending, Sequence, answered
 from mav_sat.onboard.link.validate import connection_for
 
 log = logging.getLogger(__name__)
@@ -139,6 +144,11 @@ class MavsdkLink(VehicleLink):
             fut.cancel()
             raise LinkError(f"mavsdk call timed out after {timeout_s} s on {self.url}") from exc
 
+    def _request(self, coro: Any, what: str, bound_s: float) -> Pending:
+        """Run ``coro`` on mavsdk's loop; the request is done with its value or error, or fails
+        after ``bound_s`` wall s (the coroutine is then cancelled)."""
+        return self.track(_Future(what, asyncio.run_coroutine_threadsafe(coro, self._loop), bound_s, self.url))
+
     def _fire(self, coro: Any, what: str) -> None:
         fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
 
@@ -166,7 +176,7 @@ class MavsdkLink(VehicleLink):
                 pass
 
     # -- lifecycle -------------------------------------------------------------------------
-    def connect(self, timeout_s: float) -> None:
+    def request_connect(self, timeout_s: float) -> Pending:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
@@ -195,12 +205,12 @@ class MavsdkLink(VehicleLink):
             for name in SUBSCRIBED:
                 self._tasks.append(asyncio.ensure_future(self._subscribe(self.direct, name)))
 
-        self._call(setup(), timeout_s + 5.0)
-        deadline = time.monotonic() + timeout_s
-        while self.state.heartbeat_wall_s is None:
-            if time.monotonic() >= deadline:
-                raise NoHeartbeat(f"no HEARTBEAT from system {self.state.sysid} on {self.url} within {timeout_s} s")
-            self.poll(0.1)
+        def heartbeat(_: Any) -> Pending:
+            return _FirstHeartbeat(self, timeout_s)
+        return self.track(Sequence("connecting", [lambda _: self._request(setup(), "connecting", timeout_s + 5.0),
+                                                  heartbeat]))
+
+    def _connected(self) -> None:
         fl = self.state.flavour
         if self.flavour is not None and fl is not None and fl != self.flavour:
             raise LinkError(f"vehicle on {self.url} is a {fl} autopilot, configured for {self.flavour}")
@@ -235,6 +245,7 @@ class MavsdkLink(VehicleLink):
         try:
             first = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
         except queue.Empty:
+            self._service_requests()
             return events
         try:
             os.read(self._rfd, 65536)
@@ -250,6 +261,7 @@ class MavsdkLink(VehicleLink):
             ev = self._accept(m)
             if ev is not None:
                 events.append(ev)
+        self._service_requests()
         return events
 
     # -- telemetry and commands ------------------------------------------------------------
@@ -264,7 +276,8 @@ class MavsdkLink(VehicleLink):
         """mavsdk sends the companion's HEARTBEAT once a second itself (ONBOARD_CONTROLLER, see
         the module docstring)."""
 
-    def _action(self, coro: Any, what: str, timeout_s: float) -> None:
+    def _action(self, coro: Any, what: str, bound_s: float = 10.0) -> Pending:
+        """An Action-plugin call as a request; its ActionError becomes :class:`CommandRefused`."""
         from mavsdk.asyncio.plugins.action import ActionError
 
         async def run() -> None:
@@ -276,13 +289,13 @@ class MavsdkLink(VehicleLink):
                 name = str(getattr(res, "name", res))
                 raise CommandRefused(f"{what} refused by system {self.state.sysid}: {exc}", what, name,
                                      name in RETRIABLE_ACTION_RESULTS) from exc
-        self._call(run(), timeout_s)
+        return self._request(run(), what, bound_s)
 
     @property
     def companion_sysid(self) -> int:
         return int(self._own_sysid)
 
-    def read_params(self, names: tuple[str, ...], timeout_s: float = 3.0) -> dict[str, float]:
+    def request_params(self, names: tuple[str, ...], timeout_s: float = 3.0) -> Pending:
         """Through mavsdk's Param plugin (it decodes each firmware's integer encoding itself):
         each name as a float, else as an integer; one that answers neither is left out."""
         from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
@@ -300,20 +313,21 @@ class MavsdkLink(VehicleLink):
                     except ParamError:
                         continue
             return out
+            self.state.params.update(out)
+            return out
         # mavsdk asks each parameter for ~2.5 s before it gives up
-        found = self._call(read(), max(timeout_s, 6.0 * len(names)))
-        self.state.params.update(found)
-        return found
+        return self._request(read(), "parameters", max(timeout_s, 6.0 * len(names)))
 
-    def set_params(self, values: dict[str, float], timeout_s: float = 3.0) -> None:
+    def request_set_params(self, values: dict[str, float], timeout_s: float = 3.0) -> Pending:
         from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 
         unknown = tuple(n for n in values if n not in self._param_kinds)
-        if unknown:
-            self.read_params(unknown, timeout_s)
-        absent = [n for n in values if n not in self._param_kinds]
-        if absent:
-            raise LinkError(f"system {self.state.sysid} has no parameter(s) {', '.join(absent)}")
+
+        def write_all(_: Any) -> Pending:
+            absent = [n for n in values if n not in self._param_kinds]
+            if absent:
+                raise LinkError(f"system {self.state.sysid} has no parameter(s) {', '.join(absent)}")
+            return self._request(write(), "setting parameters", max(timeout_s, 6.0 * len(values)))
         param = ParamAsync(self._system)
 
         async def write() -> None:
@@ -325,26 +339,32 @@ class MavsdkLink(VehicleLink):
                         await param.set_param_float(n, float(v))
                 except ParamError as exc:
                     raise LinkError(f"system {self.state.sysid} refused {n} = {v:g}: {exc}") from exc
-        self._call(write(), max(timeout_s, 6.0 * len(values)))
-        self.state.params.update(values)
+            self.state.params.update(values)
+        return self.track(Sequence("setting parameters", [
+            lambda _: self.request_params(unknown, timeout_s) if unknown else None, write_all]))
 
-    def arm(self, timeout_s: float = 5.0) -> None:
+    def request_arm(self) -> Pending:
         """Arm; ArduCopter first goes to GUIDED, as the pymavlink link does (its throttle checks
         are skipped only for MAVLink arming in GUIDED: never arm it in a manual-throttle mode)."""
-        if not self.state.armed:
-            if self.flavour == ARDUPILOT:
-                self.set_mode(4, 3, APM_GUIDED, timeout_s)
-            self._action(self.action.arm(), "arming", timeout_s)
+        if self.state.armed:
+            return answered("arming", lambda: None)
+
+        def armed(_: Any) -> None:
             self.state.armed = True  # from the acknowledgement on (the next HEARTBEAT says it again)
+        return self.track(Sequence("arming", [
+            lambda _: self.request_mode(4, 3, APM_GUIDED) if self.flavour == ARDUPILOT else None,
+            lambda _: self._action(self.action.arm(), "arming"), armed]))
 
-    def disarm(self, timeout_s: float = 5.0) -> None:
-        self._action(self.action.disarm(), "disarming", timeout_s)
-        self.state.armed = False
+    def request_disarm(self) -> Pending:
+        def disarmed(_: Any) -> None:
+            self.state.armed = False
+        return self.track(Sequence("disarming", [lambda _: self._action(self.action.disarm(), "disarming"),
+                                                 disarmed]))
 
-    def set_mode(self, px4_main: int, px4_sub: int, apm_mode: int, timeout_s: float = 3.0) -> None:
+    def request_mode(self, px4_main: int, px4_sub: int, apm_mode: int) -> Pending:
         """MAV_CMD_DO_SET_MODE (custom mode) through MavlinkDirect's ``send_command``, which
         re-sends until the COMMAND_ACK (mavsdk's Action plugin has no mode of ArduPilot's own);
-        a result other than ACCEPTED raises :class:`CommandRefused`."""
+        a result other than ACCEPTED fails it with :class:`CommandRefused`."""
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
 
         if self.flavour == ARDUPILOT:
@@ -356,36 +376,36 @@ class MavsdkLink(VehicleLink):
                   "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
         msg = MavlinkMessage("COMMAND_LONG", self.state.sysid or 1, COMPANION_COMPONENT_ID, self.state.sysid, 1,
                              json.dumps(fields))
+        what = f"mode {apm_mode if self.flavour == ARDUPILOT else (px4_main, px4_sub)}"
 
-        async def run() -> Any:
-            return await self.direct.send_command(msg)
-        ack = self._call(run(), timeout_s)
-        try:
-            result = int(json.loads(ack.fields_json).get("result", -1))
-        except (AttributeError, TypeError, ValueError):
-            result = -1
-        if result != 0:
-            what = f"mode {apm_mode if self.flavour == ARDUPILOT else (px4_main, px4_sub)}"
-            raise CommandRefused(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result}", what, result,
-                                 result in (1, 2, 4))
+        async def run() -> None:
+            ack = await self.direct.send_command(msg)
+            try:
+                result = int(json.loads(ack.fields_json).get("result", -1))
+            except (AttributeError, TypeError, ValueError):
+                result = -1
+            if result != 0:
+                raise CommandRefused(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result}", what,
+                                     result, result in (1, 2, 4))
+        return self._request(run(), what, 10.0)
 
-    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
+    def request_takeoff(self, altitude_m: float) -> Pending:
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"takeoff altitude must be > 0 m, got {altitude_m!r}")
-        self._action(self.action.set_takeoff_altitude(float(altitude_m)), "set takeoff altitude", timeout_s)
-        self._action(self.action.takeoff(), "takeoff", timeout_s)
+        return self.track(Sequence("takeoff", [
+            lambda _: self._action(self.action.set_takeoff_altitude(float(altitude_m)), "set takeoff altitude"),
+            lambda _: self._action(self.action.takeoff(), "takeoff")]))
 
-    def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
-                              timeout_s: float = 5.0) -> None:
+    def request_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float) -> Pending:
         target = _global(lat_deg, lon_deg, rel_alt_m, self._held_yaw())
-        self._start_offboard(self.offboard.set_position_global(target), timeout_s)
+        return self._request_offboard(self.offboard.set_position_global(target))
 
-    def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
+    def request_offboard(self, north_m: float, east_m: float, down_m: float) -> Pending:
         from mavsdk.asyncio.plugins.offboard import PositionNedYaw
 
-        self._start_offboard(self.offboard.set_position_ned(PositionNedYaw(north_m, east_m, down_m, 0.0)), timeout_s)
+        return self._request_offboard(self.offboard.set_position_ned(PositionNedYaw(north_m, east_m, down_m, 0.0)))
 
-    def _start_offboard(self, first_setpoint: Any, timeout_s: float) -> None:
+    def _request_offboard(self, first_setpoint: Any) -> Pending:
         from mavsdk.asyncio.plugins.offboard import OffboardError
 
         async def run() -> None:
@@ -394,7 +414,13 @@ class MavsdkLink(VehicleLink):
                 await self.offboard.start()
             except OffboardError as exc:
                 raise LinkError(f"offboard refused by system {self.state.sysid}: {exc}") from exc
-        self._call(run(), timeout_s)
+        return self._request(run(), "offboard", 10.0)
+
+    def request_rtl(self) -> Pending:
+        return self._action(self.action.return_to_launch(), "RTL")
+
+    def request_land(self) -> Pending:
+        return self._action(self.action.land(), "LAND")
 
     def send_position_ned(self, north_m: float, east_m: float, down_m: float) -> None:
         from mavsdk.asyncio.plugins.offboard import PositionNedYaw
@@ -425,3 +451,62 @@ class MavsdkLink(VehicleLink):
 
     def land(self) -> None:
         self._fire(self.action.land(), "land")
+
+
+class _Future(Pending):
+    """A coroutine running on mavsdk's loop: done with its value or its error (a LinkError; any
+    other exception wrapped in one), or failed after ``bound_s`` wall s (then cancelled)."""
+
+    def __init__(self, what: str, fut: concurrent.futures.Future[Any], bound_s: float, url: str) -> None:
+        super().__init__(what)
+        self.fut, self.bound_s, self.url = fut, bound_s, url
+        self.deadline_wall_s = time.monotonic() + bound_s
+        self.sends = 1
+
+    def service(self, now_wall_s: float) -> None:
+        if self.done:
+            return
+        if self.fut.done():
+            if self.fut.cancelled():
+                self.fail(LinkError(f"{self.what}: the mavsdk call was cancelled on {self.url}"))
+                return
+            exc = self.fut.exception()
+            if exc is None:
+                self.finish(self.fut.result())
+            elif isinstance(exc, LinkError):
+                self.fail(exc)
+            elif isinstance(exc, TIMEOUTS):
+                self.fail(LinkError(f"{self.what}: mavsdk timed out on {self.url}: {exc!r}"))
+            else:
+                self.fail(LinkError(f"{self.what} failed on {self.url}: {exc!r}"))
+        elif now_wall_s >= self.deadline_wall_s:
+            self.fut.cancel()
+            self.fail(LinkError(f"{self.what}: no answer from mavsdk within {self.bound_s:g} s on {self.url}"))
+
+
+    def cancel(self) -> None:
+        self.fut.cancel()
+        super().cancel()
+
+
+class _FirstHeartbeat(Pending):
+    """Done at the autopilot's first HEARTBEAT through MavlinkDirect; NoHeartbeat after the timeout."""
+
+    def __init__(self, link: MavsdkLink, timeout_s: float) -> None:
+        super().__init__("the first HEARTBEAT")
+        self.link, self.timeout_s = link, timeout_s
+        self.deadline_wall_s = time.monotonic() + timeout_s
+
+    def service(self, now_wall_s: float) -> None:
+        if self.done:
+            return
+        s = self.link.state
+        if s.heartbeat_wall_s is not None:
+            try:
+                self.link._connected()
+            except LinkError as exc:
+                self.fail(exc)
+                return
+            self.finish()
+        elif now_wall_s >= self.deadline_wall_s:
+            self.fail(NoHeartbeat(f"no HEARTBEAT from system {s.sysid} on {self.link.url} within {self.timeout_s} s"))

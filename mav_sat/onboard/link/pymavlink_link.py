@@ -6,8 +6,10 @@ PX4 SITL's offboard link; ``udpout:host:port``, ``tcp:host:port``, a serial devi
 checked and translated by :func:`~mav_sat.onboard.link.validate.connection_for`. Every message
 leaves through pymavlink's generated ``*_send`` methods; nothing here packs bytes.
 
-Commands are COMMAND_LONG, re-sent every 0.5 s until a COMMAND_ACK for that command comes
-or the timeout passes. Setpoints are SET_POSITION_TARGET_GLOBAL_INT in
+Commands are requests under MAVLink's command protocol (:mod:`mav_sat.onboard.link.requests`):
+a COMMAND_LONG, matched by the COMMAND_ACK of its command id, sent again with the confirmation
+field one higher when none came within a second, five copies at most; every ``poll`` advances
+them, nothing waits. Setpoints are SET_POSITION_TARGET_GLOBAL_INT in
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6) with type_mask 0x0DF8 (position only) or 0x0DC0
 (position + velocity feed-forward): geodetic, so the autopilot's EKF origin never matters.
 Mode changes are MAV_CMD_DO_SET_MODE with ``param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` and
@@ -41,11 +43,11 @@ from mav_sat.onboard.link.base import (
     Announcement,
     CommandRefused,
     LinkError,
-    LinkStopped,
     NoHeartbeat,
     Scan,
     VehicleLink,
 )
+from mav_sat.onboard.link.requests import CommandRequest, Pending, Sequence, answered
 from mav_sat.onboard.link.state import encode_param_value
 from mav_sat.onboard.link.validate import connection_for, parse_connection
 
@@ -212,25 +214,12 @@ class PymavlinkLink(VehicleLink):
 
         mav.send = locked_send
 
-    def connect(self, timeout_s: float) -> None:
+    def request_connect(self, timeout_s: float) -> Pending:
         self.open()
-        deadline = time.monotonic() + timeout_s
-        while self.state.heartbeat_wall_s is None:
-            if self.should_stop():
-                raise LinkStopped(f"stopped while waiting for the first HEARTBEAT on {self.url}")
-            if time.monotonic() >= deadline:
-                who = f"system {self.state.sysid}" if self.state.sysid else "any autopilot"
-                others = sorted(self.state.other_autopilots)
-                if others:
-                    raise NoHeartbeat(
-                        f"no HEARTBEAT from {who} on {self.url} within {timeout_s} s, but autopilot "
-                        f"system(s) {others} are there: set the controller's autopilot_sysid to "
-                        f"{others[0]} (--autopilot-sysid {others[0]}; -1 takes the first one heard), "
-                        f"or the autopilot's MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot) to {self.state.sysid}")
-                raise NoHeartbeat(f"no HEARTBEAT from {who} component 1 on "
-                                f"{self.url} within {timeout_s} s; is the autopilot (sitl) running, "
-                                "and is the port / signing key right?")
-            self.poll(0.1)
+        return self.track(_Connect(self, timeout_s))
+
+    def _connected(self) -> None:
+        """The first HEARTBEAT came: speak as the vehicle's companion, check the flavour."""
         if self._own_source_system and self.source_system != self.state.sysid:
             self.source_system = self.state.sysid  # learnt from its HEARTBEAT: speak as its companion
             self.conn.mav.srcSystem = self.state.sysid
@@ -241,6 +230,19 @@ class PymavlinkLink(VehicleLink):
         if self.flavour is None:
             self.flavour = fl or PX4
         log.info("connected to system %d (%s) on %s", self.state.sysid, self.flavour, self.url)
+
+    def _no_heartbeat(self, timeout_s: float) -> NoHeartbeat:
+        who = f"system {self.state.sysid}" if self.state.sysid else "any autopilot"
+        others = sorted(self.state.other_autopilots)
+        if others:
+            return NoHeartbeat(
+                f"no HEARTBEAT from {who} on {self.url} within {timeout_s} s, but autopilot "
+                f"system(s) {others} are there: set the controller's autopilot_sysid to "
+                f"{others[0]} (--autopilot-sysid {others[0]}; -1 takes the first one heard), "
+                f"or the autopilot's MAV_SYS_ID (PX4) / SYSID_THISMAV (ArduPilot) to {self.state.sysid}")
+        return NoHeartbeat(f"no HEARTBEAT from {who} component 1 on "
+                           f"{self.url} within {timeout_s} s; is the autopilot (sitl) running, "
+                           "and is the port / signing key right?")
 
     def close(self) -> None:
         if self.conn is not None:
@@ -275,40 +277,41 @@ class PymavlinkLink(VehicleLink):
 
         with self.send_lock:
             read_messages(self.conn, handle, self.state.dropped, url=self.url)
+        self._service_requests()
         return events
 
     # -- sending ---------------------------------------------------------------------------
     def _boot_ms(self) -> int:
         return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
 
-    def _command(self, cmd: int, *params: float) -> None:
+    def _command(self, cmd: int, *params: float, confirmation: int = 0) -> None:
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        self.conn.mav.command_long_send(self.state.sysid, 1, cmd, 0, *p)
+        self.conn.mav.command_long_send(self.state.sysid, 1, cmd, confirmation, *p)
         self.sent["COMMAND_LONG"] += 1
 
-    def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
-        """COMMAND_LONG until acknowledged; returns MAV_RESULT (raises LinkError on timeout)."""
-        self.state.ack.pop(cmd, None)
-        deadline = time.monotonic() + timeout_s
-        next_send = 0.0
-        while True:
-            now = time.monotonic()
-            if cmd in self.state.ack:
-                return self.state.ack[cmd]
-            if now >= deadline:
-                raise LinkError(f"no COMMAND_ACK for command {cmd} from system {self.state.sysid} "
-                                f"within {timeout_s} s")
-            if now >= next_send:
-                self._command(cmd, *params)
-                next_send = now + 0.5
-            self.poll(0.02)
+    def request_command(self, what: str, cmd: int, *params: float,
+                        on_refusal: Callable[[Any, float], bool | None] | None = None,
+                        max_sends: int | None = None) -> CommandRequest:
+        """``cmd`` under the command protocol (:class:`~mav_sat.onboard.link.requests.CommandRequest`);
+        a refusal fails it with :class:`CommandRefused`, silence with :class:`LinkError`."""
+        sysid = self.state.sysid
 
-    def _checked(self, what: str, cmd: int, *params: float, timeout_s: float) -> None:
-        result = self.command(cmd, *params, timeout_s=timeout_s)
-        if result != MAV_RESULT_ACCEPTED:
-            raise CommandRefused(f"{what} refused by system {self.state.sysid}: MAV_RESULT {result} "
-                                 f"({MAV_RESULT_NAMES.get(result, 'unknown')})", what, result,
-                                 result in RETRIABLE_RESULTS)
+        def refused(result: int, message: str) -> Exception:
+            return CommandRefused(f"{message} by system {sysid}", what, result, result in RETRIABLE_RESULTS)
+
+        def no_answer(message: str) -> Exception:
+            return LinkError(f"{message} from system {sysid}: is the link up?")
+        kw = {} if max_sends is None else {"max_sends": max_sends}
+        req = CommandRequest(what, cmd, lambda conf: self._command(cmd, *params, confirmation=conf), refused,
+                             no_answer, on_refusal, **kw)
+        self.track(req)
+        return req
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
+        """COMMAND_LONG until acknowledged; returns the MAV_RESULT (raises LinkError when none came)."""
+        req = self.request_command(f"command {cmd}", cmd, *params, on_refusal=lambda r, now: True)
+        self.wait(req)
+        return req.results[-1]
 
     def _send_timesync(self) -> None:
         """TIMESYNC request (tc1 0, ts1 our monotonic ns), once a second while the autopilot
@@ -333,139 +336,94 @@ class PymavlinkLink(VehicleLink):
         self._command(MAV_CMD_REQUEST_MESSAGE, MESSAGE_IDS["HOME_POSITION"])
         self._command(MAV_CMD_REQUEST_MESSAGE, MESSAGE_IDS["GPS_GLOBAL_ORIGIN"])
 
-    def set_mode(self, px4_main: int, px4_sub: int, apm_mode: int, timeout_s: float = 3.0) -> None:
+    def request_mode(self, px4_main: int, px4_sub: int, apm_mode: int, max_sends: int | None = None) -> CommandRequest:
         if self.flavour == ARDUPILOT:
-            self._checked(f"mode {apm_mode}", MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, apm_mode,
-                          timeout_s=timeout_s)
-        else:
-            self._checked(f"mode {px4_main}/{px4_sub}", MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED,
-                          px4_main, px4_sub, timeout_s=timeout_s)
+            return self.request_command(f"mode {apm_mode}", MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, apm_mode,
+                                        max_sends=max_sends)
+        return self.request_command(f"mode {px4_main}/{px4_sub}", MAV_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED,
+                                    px4_main, px4_sub, max_sends=max_sends)
 
     @property
     def companion_sysid(self) -> int:
         return int(self.source_system)
 
-    def read_params(self, names: tuple[str, ...], timeout_s: float = 3.0) -> dict[str, float]:
-        s = self.state
-        for n in names:
-            s.params.pop(n, None)
-        deadline = time.monotonic() + timeout_s
-        next_send = 0.0
-        while True:
-            missing = [n for n in names if n not in s.params]
-            now = time.monotonic()
-            if not missing or now >= deadline:
-                return {n: s.params[n] for n in names if n in s.params}
-            if self.should_stop():
-                raise LinkStopped("stopped while reading parameters")
-            if now >= next_send:
-                for n in missing:
-                    self.conn.mav.param_request_read_send(s.sysid, 1, n.encode("ascii"), -1)
-                    self.sent["PARAM_REQUEST_READ"] += 1
-                next_send = now + 0.5
-            self.poll(0.02)
+    def request_params(self, names: tuple[str, ...], timeout_s: float = 3.0) -> Pending:
+        return self.track(_ParamRead(self, names, timeout_s))
 
-    def set_params(self, values: dict[str, float], timeout_s: float = 3.0) -> None:
-        s = self.state
-        unknown = [n for n in values if n not in s.param_types]
-        if unknown:
-            self.read_params(tuple(unknown), timeout_s)
-        absent = [n for n in values if n not in s.param_types]
-        if absent:
-            raise LinkError(f"system {s.sysid} has no parameter(s) {', '.join(absent)} (no PARAM_VALUE for them)")
-        deadline = time.monotonic() + timeout_s
-        next_send = 0.0
-        while True:
-            todo = {n: v for n, v in values.items() if not math.isclose(s.params.get(n, math.nan), v,
-                                                                         rel_tol=1e-6, abs_tol=1e-6)}
-            now = time.monotonic()
-            if not todo:
-                return
-            if now >= deadline:
-                left = ", ".join(f"{n} = {v:g}" for n, v in todo.items())
-                raise LinkError(f"system {s.sysid} did not confirm {left} within {timeout_s} s (PARAM_SET)")
-            if now >= next_send:
-                for n, v in todo.items():
-                    t = s.param_types[n]
-                    self.conn.mav.param_set_send(s.sysid, 1, n.encode("ascii"),
-                                                 encode_param_value(v, t, self.flavour == PX4), t)
-                    self.sent["PARAM_SET"] += 1
-                next_send = now + 0.5
-            self.poll(0.02)
+    def request_set_params(self, values: dict[str, float], timeout_s: float = 3.0) -> Pending:
+        return self.track(_ParamSet(self, values, timeout_s))
 
-    def arm(self, timeout_s: float = 5.0) -> None:
+    def _guided_first(self) -> Pending | None:
+        """ArduCopter: GUIDED, unless it is in GUIDED already (None: nothing to ask)."""
+        if self.flavour == ARDUPILOT and self.state.custom_mode != APM_GUIDED:
+            return self.request_mode(4, 3, APM_GUIDED)
+        return None
+
+    def request_arm(self) -> Pending:
         """Arm; ArduCopter first goes to GUIDED (its throttle checks are skipped only for
         MAVLink arming in GUIDED: never arm it in a manual-throttle mode). The state says
-        armed from the acknowledgement on."""
+        armed from the acknowledgement on (the next HEARTBEAT, up to 1 s later, says it
+        again): a signal in that second must still land the vehicle, not leave it climbing."""
         if self.state.armed:
-            return
-        if self.flavour == ARDUPILOT:
-            self.set_mode(4, 3, APM_GUIDED, timeout_s)
-        self._checked("arming", MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout_s=timeout_s)
-        # armed from its acknowledgement on (the next HEARTBEAT, up to 1 s later, says it
-        # again): a signal in that second must still land the vehicle, not leave it climbing
-        self.state.armed = True
+            return answered("arming", lambda: None)
 
-    def disarm(self, timeout_s: float = 5.0) -> None:
-        self._checked("disarming", MAV_CMD_COMPONENT_ARM_DISARM, 0.0, timeout_s=timeout_s)
-        self.state.armed = False
+        def armed(_: Any) -> None:
+            self.state.armed = True
+        return self.track(Sequence("arming", [
+            lambda _: self.request_mode(4, 3, APM_GUIDED) if self.flavour == ARDUPILOT else None,
+            lambda _: self.request_command("arming", MAV_CMD_COMPONENT_ARM_DISARM, 1.0),
+            armed]))
 
-    def takeoff(self, altitude_m: float, timeout_s: float = 5.0) -> None:
+    def request_disarm(self) -> Pending:
+        def disarmed(_: Any) -> None:
+            self.state.armed = False
+        return self.track(Sequence("disarming", [
+            lambda _: self.request_command("disarming", MAV_CMD_COMPONENT_ARM_DISARM, 0.0), disarmed]))
+
+    def request_takeoff(self, altitude_m: float) -> Pending:
+        """NAV_TAKEOFF (ArduCopter: in GUIDED, param7 above home; PX4: param7 AMSL). A refusal
+        while the vehicle climbs or flies already is the answer to a repeat whose first copy was
+        accepted (its acknowledgement lost): taken as accepted, looked at for up to 1 s."""
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"takeoff altitude must be > 0 m, got {altitude_m!r}")
+
+        def climbing(req: Any, now: float) -> bool | None:
+            s = self.state
+            if s.landed_state in (2, 3) or (s.geodetic is not None and s.geodetic[3] > 0.3):
+                return True
+            return False if now - req.refused_wall_s < 1.0 else None
         if self.flavour == ARDUPILOT:
-            if self.state.custom_mode != APM_GUIDED:
-                self.set_mode(4, 3, APM_GUIDED, timeout_s)
-            result = self.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m, timeout_s=timeout_s)
-            if result != MAV_RESULT_ACCEPTED and not self._taking_off():
-                raise LinkError(f"takeoff refused by system {self.state.sysid}: MAV_RESULT {result}")
-            return
+            return self.track(Sequence("takeoff", [
+                lambda _: self._guided_first(),
+                lambda _: self.request_command("takeoff", MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m,
+                                               on_refusal=climbing)]))
         home = self.state.home or self.state.geodetic
         if home is None:
             raise LinkError("PX4 takeoff needs the home altitude (no HOME_POSITION yet)")
-        result = self.command(MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
-                              home[2] + altitude_m, timeout_s=timeout_s)
-        if result != MAV_RESULT_ACCEPTED and not self._taking_off():
-            raise LinkError(f"takeoff refused by system {self.state.sysid}: MAV_RESULT {result}")
+        return self.request_command("takeoff", MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
+                                    home[2] + altitude_m, on_refusal=climbing)
 
-    def _taking_off(self, wait_s: float = 1.0) -> bool:
-        """Whether the vehicle is climbing or in the air: a command re-sent after a lost
-        acknowledgement is refused although the first copy was accepted."""
-        deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline:
-            if self.state.landed_state in (2, 3) or (self.state.geodetic is not None and self.state.geodetic[3] > 0.3):
-                return True
-            self.poll(0.05)
-        return False
+    def request_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float) -> Pending:
+        return self._request_offboard(lambda: self.send_position_global(lat_deg, lon_deg, rel_alt_m))
 
-    def start_offboard_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
-                              timeout_s: float = 5.0) -> None:
-        self._start_offboard(lambda: self.send_position_global(lat_deg, lon_deg, rel_alt_m), timeout_s)
+    def request_offboard(self, north_m: float, east_m: float, down_m: float) -> Pending:
+        return self._request_offboard(lambda: self.send_position_ned(north_m, east_m, down_m))
 
-    def start_offboard(self, north_m: float, east_m: float, down_m: float, timeout_s: float = 5.0) -> None:
-        self._start_offboard(lambda: self.send_position_ned(north_m, east_m, down_m), timeout_s)
-
-    def _start_offboard(self, send: Callable[[], None], timeout_s: float) -> None:
+    def _request_offboard(self, send: Callable[[], None]) -> Pending:
         """ArduCopter: GUIDED (if not already), then the first target. PX4: stream the target
-        (> 2 Hz) for 0.6 s, then OFFBOARD, streaming on until it is accepted."""
+        (> 2 Hz) for 0.6 s, then OFFBOARD, streaming on until it is accepted (:class:`_Offboard`)."""
         if self.flavour == ARDUPILOT:
-            if self.state.custom_mode != APM_GUIDED:
-                self.set_mode(6, 0, APM_GUIDED, timeout_s)
-            send()
-            return
-        t_end = time.monotonic() + 0.6
-        while time.monotonic() < t_end:
-            send()
-            self.poll(0.05)
-        deadline = time.monotonic() + timeout_s
-        while True:
-            send()
-            try:
-                self.set_mode(6, 0, APM_GUIDED, timeout_s=1.0)
-                return
-            except LinkError:
-                if time.monotonic() >= deadline:
-                    raise
+            return self.track(Sequence("offboard", [lambda _: self._guided_first(),
+                                                    lambda _: answered("first target", send)]))
+        return self.track(_Offboard(self, send))
+
+    def request_rtl(self) -> Pending:
+        return self.request_command("RTL", MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def request_land(self) -> Pending:
+        if self.flavour == ARDUPILOT:
+            return self.request_command("LAND", MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0)
+        return self.request_command("LAND", MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
 
     def send_position_global(self, lat_deg: float, lon_deg: float, rel_alt_m: float,
                              vel_ned_m_s: tuple[float, float, float] | None = None) -> None:
@@ -497,3 +455,154 @@ class PymavlinkLink(VehicleLink):
             self._command(MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0)
         else:
             self._command(MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+
+
+class _Connect(Pending):
+    """Done at the autopilot's first HEARTBEAT (read by the polls); NoHeartbeat after the timeout."""
+
+    def __init__(self, link: PymavlinkLink, timeout_s: float) -> None:
+        super().__init__("the first HEARTBEAT")
+        self.link, self.timeout_s = link, timeout_s
+        self.deadline_wall_s = time.monotonic() + timeout_s
+
+    def service(self, now_wall_s: float) -> None:
+        if self.done:
+            return
+        if self.link.state.heartbeat_wall_s is not None:
+            try:
+                self.link._connected()
+            except LinkError as exc:
+                self.fail(exc)
+                return
+            self.finish()
+        elif now_wall_s >= self.deadline_wall_s:
+            self.fail(self.link._no_heartbeat(self.timeout_s))
+
+
+#: PARAM_REQUEST_READ / PARAM_SET are sent again this often while unanswered (wall s).
+PARAM_RESEND_S = 0.5
+
+
+class _ParamRead(Pending):
+    """PARAM_REQUEST_READ for each name, again for the missing ones every PARAM_RESEND_S, until
+    all came or ``timeout_s``: then done with those that came (the others left out)."""
+
+    def __init__(self, link: PymavlinkLink, names: tuple[str, ...], timeout_s: float) -> None:
+        super().__init__("parameters " + ", ".join(names))
+        self.link, self.names = link, tuple(names)
+        for n in self.names:
+            link.state.params.pop(n, None)
+        self.deadline_wall_s = time.monotonic() + timeout_s
+        self.next_wall_s = -math.inf
+        self.service(time.monotonic())
+
+    def service(self, now_wall_s: float) -> None:
+        if self.done:
+            return
+        s = self.link.state
+        missing = [n for n in self.names if n not in s.params]
+        if not missing or now_wall_s >= self.deadline_wall_s:
+            self.finish({n: s.params[n] for n in self.names if n in s.params})
+            return
+        if now_wall_s >= self.next_wall_s:
+            for n in missing:
+                self.link.conn.mav.param_request_read_send(s.sysid, 1, n.encode("ascii"), -1)
+                self.link.sent["PARAM_REQUEST_READ"] += 1
+            self.sends += 1
+            self.next_wall_s = now_wall_s + PARAM_RESEND_S
+
+
+class _ParamSet(Pending):
+    """PARAM_SET (its type read first when unknown), again every PARAM_RESEND_S until PARAM_VALUE
+    shows each value; fails naming those not confirmed within ``timeout_s``."""
+
+    def __init__(self, link: PymavlinkLink, values: dict[str, float], timeout_s: float) -> None:
+        super().__init__("setting " + ", ".join(values))
+        self.link, self.values, self.timeout_s = link, dict(values), timeout_s
+        unknown = tuple(n for n in values if n not in link.state.param_types)
+        self.reading: Pending | None = _ParamRead(link, unknown, timeout_s) if unknown else None
+        self.deadline_wall_s = math.inf
+        self.next_wall_s = -math.inf
+        self.service(time.monotonic())
+
+    def service(self, now_wall_s: float) -> None:
+        if self.done:
+            return
+        s = self.link.state
+        if self.reading is not None:
+            self.reading.service(now_wall_s)
+            if not self.reading.done:
+                return
+            self.reading = None
+            absent = [n for n in self.values if n not in s.param_types]
+            if absent:
+                self.fail(LinkError(f"system {s.sysid} has no parameter(s) {', '.join(absent)} (no PARAM_VALUE "
+                                    "for them)"))
+                return
+        if self.deadline_wall_s == math.inf:
+            self.deadline_wall_s = now_wall_s + self.timeout_s
+        todo = {n: v for n, v in self.values.items()
+                if not math.isclose(s.params.get(n, math.nan), v, rel_tol=1e-6, abs_tol=1e-6)}
+        if not todo:
+            self.finish()
+            return
+        if now_wall_s >= self.deadline_wall_s:
+            left = ", ".join(f"{n} = {v:g}" for n, v in todo.items())
+            self.fail(LinkError(f"system {s.sysid} did not confirm {left} within {self.timeout_s} s (PARAM_SET)"))
+            return
+        if now_wall_s >= self.next_wall_s:
+            for n, v in todo.items():
+                t = s.param_types[n]
+                self.link.conn.mav.param_set_send(s.sysid, 1, n.encode("ascii"),
+                                                  encode_param_value(v, t, self.link.flavour == PX4), t)
+                self.link.sent["PARAM_SET"] += 1
+            self.sends += 1
+            self.next_wall_s = now_wall_s + PARAM_RESEND_S
+
+
+#: PX4 wants a setpoint stream (> 2 Hz) before OFFBOARD: this long of it first (wall s) ...
+OFFBOARD_PRESTREAM_S = 0.6
+#: ... at this period (wall s); the switch is asked again until this bound (wall s).
+OFFBOARD_STREAM_PERIOD_S = 0.05
+OFFBOARD_BOUND_S = 5.0
+
+
+class _Offboard(Pending):
+    """PX4 offboard start: the target streams every OFFBOARD_STREAM_PERIOD_S from the first poll
+    on; after OFFBOARD_PRESTREAM_S the switch to OFFBOARD (two copies a try) is asked, again
+    after a refusal or silence, until OFFBOARD_BOUND_S; the stream goes on meanwhile."""
+
+    def __init__(self, link: PymavlinkLink, send: Callable[[], None]) -> None:
+        super().__init__("offboard")
+        self.link, self.send = link, send
+        now = time.monotonic()
+        self.switch_wall_s = now + OFFBOARD_PRESTREAM_S
+        self.deadline_wall_s = now + OFFBOARD_PRESTREAM_S + OFFBOARD_BOUND_S
+        self.next_send_wall_s = -math.inf
+        self.mode: CommandRequest | None = None
+        self.service(now)
+
+    def service(self, now_wall_s: float) -> None:
+        if self.done:
+            return
+        if now_wall_s >= self.next_send_wall_s:
+            self.send()
+            self.next_send_wall_s = now_wall_s + OFFBOARD_STREAM_PERIOD_S
+        if now_wall_s < self.switch_wall_s:
+            return
+        if self.mode is not None and self.mode.done:
+            if self.mode.error is None:
+                self.finish()
+                return
+            if now_wall_s >= self.deadline_wall_s:
+                self.fail(self.mode.error)
+                return
+            self.mode = None
+        if self.mode is None:
+            self.mode = self.link.request_mode(6, 0, APM_GUIDED, max_sends=2)
+            self.sends += 1
+
+    def cancel(self) -> None:
+        if self.mode is not None:
+            self.mode.cancel()
+        super().cancel()
