@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 M_SET_MESSAGE_INTERVAL = 511
 M_DO_SET_MODE = 176
 M_NAV_LAND = 21
+M_ARM_DISARM = 400
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 #: Wait this long on the ground after a landing before the next flight (s).
 REARM_PAUSE_S = 5.0
@@ -161,6 +162,11 @@ class Gcs:
         sysid, px4 = self.inst.sysid, self.inst.kind == "px4-sih"
         self._todo.put(lambda c: c.mav.command_long_send(
             sysid, 1, M_DO_SET_MODE, 0, 1, px4_main if px4 else apm_mode, px4_sub if px4 else 0, 0, 0, 0, 0))
+
+    def arm(self) -> None:
+        """The pilot arms (MAV_CMD_COMPONENT_ARM_DISARM 1), on the ground."""
+        sysid = self.inst.sysid
+        self._todo.put(lambda c: c.mav.command_long_send(sysid, 1, M_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
 
     def land(self) -> None:
         sysid = self.inst.sysid

@@ -208,6 +208,47 @@ def test_a_vehicle_that_lands_under_the_pilot_is_left_on_the_ground_even_with_th
     assert ctl.phase == Phase.DONE and ctl.exit_code == 3 and link.mode_commands() == []
 
 
+@pytest.mark.parametrize("flavour, mode", [("px4", PX4_RTL), ("px4", PX4_POSCTL), ("ardupilot", APM_RTL),
+                                           ("ardupilot", APM_GUIDED)])
+def test_a_restart_that_finds_its_vehicle_armed_on_the_ground_never_arms_takes_off_or_commands_it(
+        policy, caplog, flavour, mode):
+    """Issue 22, the regression: a restarted ``fly --arm`` found the vehicle armed but landed (an
+    RTL that had just touched down, before the autopilot's own disarm: PX4 COM_DISARM_LAND 2 s,
+    ArduCopter disarms on touchdown in RTL / LAND and after DISARM_DELAY elsewhere) and, as
+    ``in_air()`` was false, took the arming path: the arm "succeeded" at once and NAV_TAKEOFF went
+    out. Now an armed vehicle is never ours whatever the go: WAIT_HANDOVER, nothing sent (no
+    setpoint either: one could lift it), and when the autopilot disarms it, DONE, exit 3 (left
+    on the ground). Even GUIDED on the ground is not a hand-over: that is for an airborne vehicle."""
+    ctl, link = _controller(policy, flavour=flavour, arm=True)
+    _put(ctl, link, 25.0, 25.0, 0.0, LANDED, True, mode)
+    with caplog.at_level("WARNING"):
+        ctl.take_control()
+        for i in range(20):
+            _put(ctl, link, 25.0, 25.0, 0.0, LANDED, True, mode, 100.0 + 0.2 * i)
+            ctl.step()
+    assert "is armed on the ground in" in caplog.text and "not by this controller" in caplog.text
+    assert ctl.phase == Phase.WAIT_HANDOVER and link.commands == [] and link.sent_global == []
+    _put(ctl, link, 25.0, 25.0, 0.0, LANDED, False, mode, 105.0)  # the autopilot's own disarm
+    ctl.step()
+    assert ctl.phase == Phase.DONE and ctl.exit_code == 3 and link.commands == [] and link.sent_global == []
+    assert ctl.summary()["armed_by"] == ""
+
+
+def test_a_vehicle_armed_on_the_ground_that_the_pilot_flies_can_then_be_handed_over(policy):
+    """Found armed on the ground (not ours), then taken off by the pilot: in the air the usual
+    hand-over holds (OFFBOARD selected by the operator: the controller flies on)."""
+    ctl, link = _controller(policy, arm=True)
+    _put(ctl, link, 25.0, 25.0, 0.0, LANDED, True, PX4_POSCTL)
+    ctl.take_control()
+    ctl.step()
+    _put(ctl, link, 25.0, 25.0, 8.0, IN_AIR, True, PX4_POSCTL, 101.0)
+    ctl.step()
+    assert ctl.phase == Phase.WAIT_HANDOVER and link.sent_global  # the hold streams in the air
+    _put(ctl, link, 25.0, 25.0, 8.0, IN_AIR, True, PX4_OFFBOARD, 102.0)
+    ctl.step()
+    assert ctl.phase == Phase.TO_START and link.mode_commands() == []
+
+
 def test_baro_drift_on_the_ground_is_not_airborne_where_the_landed_state_comes():
     s = VehicleState(sysid=1)
     s.geodetic = (47.4, 8.5, 400.8, 0.8)  # 0.8 m "above home" on the ground

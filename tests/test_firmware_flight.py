@@ -323,3 +323,43 @@ def test_a_pilots_override_then_the_same_command_again_keeps_the_pilots_mode(aut
     print(f"\n{autopilot.kind}: after the restart 25 s in the pilot's mode {pilot_mode}: {len(later)} HEARTBEATs, "
           f"all armed in that mode, arm events {len(gcs.seen.arm_events())}; waited for the operator "
           f"{summary['waited_for_operator_s']:.1f} s")
+
+
+def test_a_restart_that_finds_the_vehicle_armed_on_the_ground_never_takes_it(autopilot, gcs, start_fly):
+    """Issue 22: a restarted ``fly --arm`` that finds its vehicle armed but landed (here the pilot
+    armed it on the ground: what a restart sees in the seconds between an RTL's touchdown and the
+    autopilot's own disarm) once took the arming path and sent NAV_TAKEOFF. Now it waits, sends
+    nothing, and when the autopilot disarms the vehicle by itself (PX4: COM_DISARM_PRFLT, 10 s by
+    default, armed without a take-off; ArduCopter: DISARM_DELAY, 10 s, landed with the throttle
+    low) it exits 3, the vehicle never airborne and armed once (the pilot's). The controller is
+    started on a cut relay and the link mended once the pilot has armed, so that it connects
+    within the autopilot's disarm delay on a loaded host (its start-up takes seconds)."""
+    relay = Relay(autopilot, 24800)
+    try:
+        relay.cut()
+        fly = start_fly(*fly_args(relay.url))
+        assert fly.wait_said("connecting to the autopilot", 180.0), f"never started:\n{fly.tail()}"
+        gcs.set_mode(4, 3, APM_LOITER)  # PX4 HOLD, ArduCopter LOITER: modes the pilot arms in
+        deadline = time.monotonic() + 60.0
+        while not gcs.seen.armed() and time.monotonic() < deadline:  # refused for a moment after a landing
+            gcs.arm()
+            gcs.wait(lambda s: s.armed(), 3.0)
+        assert gcs.seen.armed(), f"the pilot could not arm it: {gcs.seen.texts[-5:]}"
+        t_armed = time.monotonic()
+        relay.mend()
+        said = fly.wait_said("is armed on the ground in", 30.0)
+        code = fly.wait(60.0)
+        t_end = time.monotonic()
+        assert said, f"did not say it waits (the disarm came first?):\n{fly.tail()}"
+        assert code == 3, f"expected exit 3 (left on the ground), got {code}:\n{fly.tail()}"
+        assert any("left on the ground, never re-armed" in ln for ln in fly.lines), fly.tail()
+        top = max((alt for t, _, _, alt in gcs.seen.positions if t > t_armed), default=0.0)
+        assert top < 1.0, f"it climbed to {top:.1f} m"
+        assert len(gcs.seen.arm_events()) == 1 and not gcs.seen.armed(), "armed again"
+        t_disarm = next(t for t, armed, _ in gcs.seen.heartbeats if t > t_armed and not armed)
+        print(f"\n{autopilot.kind}: armed on the ground by the pilot; the restarted controller waited and sent "
+              f"nothing; the autopilot disarmed it {t_disarm - t_armed:.1f} s after the arming; controller exit 3 "
+              f"{t_end - t_armed:.1f} s after it; highest altitude {top:.2f} m, arm events "
+              f"{len(gcs.seen.arm_events())}")
+    finally:
+        relay.close()

@@ -219,3 +219,31 @@ def test_the_mavsdk_backend_arms_ardupilot_in_guided(world):
     code, s = _finish(fly, 180.0)
     assert code == 0 and s["steps_flown"] == 2 and s["armed_by"] == "fly --arm", (s, log.read_text()[-1500:])
     assert s["arm_refusals"] == 0, s
+
+
+@pytest.mark.parametrize("persona", ["px4", "ardupilot"])
+def test_a_restart_that_finds_the_vehicle_armed_on_the_ground_sends_nothing_and_exits_3_once_disarmed(
+        world, persona):
+    """Issue 22's regression on the fake: the vehicle armed on the ground by someone else (a
+    pilot; or an RTL just landed, before the autopilot's own disarm) and ``fly --arm`` started:
+    it says so, arms nothing, takes nothing off, sends no setpoint; the persona disarms it by
+    itself (PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY: set to 30 s here so that the
+    controller's start-up on a loaded host comes first) and the controller exits 3."""
+    w = world(persona, 43600 if persona == "px4" else 43700)
+    assert w.watch(lambda g: bool(g.heartbeats), 30.0), "no HEARTBEAT from the sitl"
+    name, mode = (b"COM_DISARM_PRFLT", None) if persona == "px4" else (b"DISARM_DELAY", APM_GUIDED)
+    w.gcs.mav.param_set_send(1, 1, name, 30.0, 9)
+    w.gcs.wait("PARAM_VALUE", lambda m: m.param_id == name.decode() and m.param_value == 30.0, 10)
+    if mode is not None:
+        w.set_mode((4, 3), mode)  # ArduCopter arms from MAVLink in GUIDED only (the fake's stick is not low)
+    assert w.gcs.command(1, 400, 1, timeout_s=10) == 0  # the pilot arms it
+    assert w.watch(lambda g: g.armed(), 10.0)
+    fly, log = w.fly("--swarm", "none", "--start", "now", "--arm")
+    assert _said(log, "is armed on the ground in", 60.0, fly, w), log.read_text()[-1500:]
+    code, s = _finish(fly, 60.0)
+    assert code == 3, (code, s, log.read_text()[-1500:])
+    assert "left on the ground, never re-armed" in log.read_text()
+    assert s["armed_by"] == "" and w.arm_events() == 1 and not w.armed()
+    assert max((a for _, a in w.alts), default=0.0) < 0.5
+    veh = w.close()["vehicles"][0]
+    assert veh["accepted_setpoints"] == 0, veh

@@ -15,7 +15,8 @@ higher, at most ``MAX_SENDS`` times, and then fails with "no COMMAND_ACK ... aft
 result IN_PROGRESS (5) is an answer that is not final: the request waits on, without repeating,
 for up to ``IN_PROGRESS_TIMEOUT_S``. Neither firmware treats a copy with ``confirmation`` > 0
 differently (PX4 copies it into its ``vehicle_command``, ``mavlink_receiver.cpp``, and acts on
-every copy; ArduPilot does not read it): a repeat of a command whose first copy was accepted but
+every copy; ArduPilot turns a COMMAND_LONG into a COMMAND_INT, which has no such field,
+in GCS_MAVLINK::handle_command_long): a repeat of a command whose first copy was accepted but
 whose acknowledgement was lost is acted on again, so the requests that are not idempotent say
 how they tell (a take-off refused because the vehicle is climbing already).
 
