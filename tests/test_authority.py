@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 import pytest
+from link_doubles import ImmediateRequests
 
 from mav_sat.onboard.controller import ControllerConfig
 from mav_sat.onboard.controller.loop import FlightController, placement_for_home
@@ -18,7 +19,6 @@ from mav_sat.onboard.link.modes import APM_GUIDED, APM_LOITER, APM_RTL, PX4_OFFB
 from mav_sat.onboard.link.state import VehicleState
 from mav_sat.onboard.start import START, TeamCommand
 from mav_sat.policy import load_policy
-from link_doubles import ImmediateRequests
 
 N4 = Path(__file__).resolve().parent.parent / "policies" / "n4_d.npz"
 LANDED, IN_AIR = 1, 2  # MAV_LANDED_STATE

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from link_doubles import ImmediateRequests
 
 from mav_sat.onboard.controller import ControllerConfig, DecisionMaker, Failsafe, LatticeCell, load_toml, snap
 from mav_sat.onboard.controller.episode import EpisodeClock, decision_time_s, step_at
@@ -24,7 +25,6 @@ from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.geofence import Geofence
 from mav_sat.onboard.swarm import PeerTable, icao_address, merge_points, report_key
 from mav_sat.policy import PolicyError, load_policy
-from link_doubles import ImmediateRequests
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = ROOT / "policies" / "n4_d.npz"

@@ -13,6 +13,7 @@ from collections import deque
 from pathlib import Path
 
 import pytest
+from link_doubles import ImmediateRequests
 
 from mav_sat.onboard.controller import ControllerConfig, machine
 from mav_sat.onboard.controller.loop import FlightController, placement_for_home
@@ -27,7 +28,6 @@ from mav_sat.onboard.controller.phase import (
 from mav_sat.onboard.link.modes import PX4_LAND, PX4_OFFBOARD, PX4_POSCTL, PX4_RTL, PX4_TAKEOFF
 from mav_sat.onboard.link.state import VehicleState
 from mav_sat.policy import load_policy
-from link_doubles import ImmediateRequests
 
 ROOT = Path(__file__).resolve().parent.parent
 N4 = ROOT / "policies" / "n4_d.npz"
@@ -529,7 +529,7 @@ def _fly(ctx, link, wall, ticks=3000, step_s=0.1):
             break
         n = [0]
 
-        def pump(timeout_s):
+        def pump(timeout_s, n=n):
             n[0] += 1
             link.advance()
         t += step_s

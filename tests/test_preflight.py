@@ -9,12 +9,12 @@ import math
 import struct
 
 import pytest
+from link_doubles import ImmediateRequests
 
 from mav_sat.errors import PreflightRefused
 from mav_sat.onboard.controller import preflight as pf
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.link.state import VehicleState, decode_param_value, encode_param_value
-from link_doubles import ImmediateRequests
 
 AREA = (50.0, 50.0)
 

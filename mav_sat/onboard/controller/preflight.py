@@ -55,7 +55,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from mav_sat.errors import PreflightRefused
 from mav_sat.onboard.link.requests import Pending, Sequence
@@ -243,7 +244,7 @@ def start_checks(ctl: FlightContext) -> Checks:
     problems = [p for p in problems if p]
     if problems:  # parameters only for a vehicle that could fly: no PARAM_SET for a refused one
         return Checks(problems, None)
-    steps = []
+    steps: list[Callable[[Any], Pending | None]] = []
     if cfg.set_failsafe_params:
         want = failsafe_params(flavour, cfg.flight_altitude_m, link.companion_sysid)
         log.info("vehicle %d: setting %s (--set-failsafe-params)", cfg.sysid, _set_hint(want))

@@ -233,8 +233,8 @@ class VehicleLink(abc.ABC):
         now = time.monotonic() if now_wall_s is None else now_wall_s
         acks, self._acks = self._acks, []
         for cmd, result in acks:
-            for req in self._open_commands(cmd):
-                req.on_ack(result, now)
+            for cmd_req in self._open_commands(cmd):
+                cmd_req.on_ack(result, now)
         for req in list(self.requests):
             req.service(now)
         self.requests = [r for r in self.requests if not r.done]
