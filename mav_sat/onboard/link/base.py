@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from mav_sat.onboard.link.errors import CommandRefused, LinkError, LinkStopped, NoHeartbeat
 from mav_sat.onboard.link.modes import (
     APM_BRAKE,
     APM_GUIDED,
@@ -74,7 +75,7 @@ from mav_sat.onboard.link.modes import (
     PX4_RTL,
     mode_name,
 )
-from mav_sat.onboard.link.requests import CommandRequest, Pending, answered, failed
+from mav_sat.onboard.link.requests import Pending, RequestQueue, answered, failed
 from mav_sat.onboard.link.scan_clock import ScanClock
 from mav_sat.onboard.link.state import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -134,37 +135,7 @@ TELEMETRY_RATES_HZ: dict[str, float] = {
 
 
 
-class LinkStopped(Exception):
-    """A wait of the link (connect, wait_healthy) was ended by ``should_stop`` (a signal)."""
-
-
-class LinkError(RuntimeError):
-    """The link cannot do what was asked (no vehicle, command denied, timeout); the message
-    says what was expected, what came, and what to check."""
-
-
-class NoHeartbeat(LinkError):
-    """No HEARTBEAT of the expected autopilot came within the connect timeout: there is no
-    vehicle on the link (``mav-sat fly`` exits 4, mav_sat.errors.ExitCode.NO_VEHICLE)."""
-
-
-class CommandRefused(LinkError):
-    """The autopilot answered a command with a refusal.
-
-    Attributes:
-        what: the command ("arming", "takeoff", ...).
-        result: the MAV_RESULT (pymavlink) or the backend's result name (mavsdk).
-        retriable: a refusal that may pass later (MAV_RESULT TEMPORARILY_REJECTED, DENIED or
-            FAILED: PX4 refuses arming for a few seconds after boot and after a landing while
-            its pre-flight checks run; ArduPilot's failing pre-arm checks give FAILED).
-    """
-
-    def __init__(self, message: str, what: str, result: int | str, retriable: bool) -> None:
-        super().__init__(message)
-        self.what, self.result, self.retriable = what, result, retriable
-
-
-class VehicleLink(abc.ABC):
+class VehicleLink(RequestQueue, abc.ABC):
     """One companion computer's link to its autopilot (see module docstring).
 
     Args:
@@ -194,9 +165,7 @@ class VehicleLink(abc.ABC):
         #: Called in every long wait (connect, wait_healthy): True ends it with LinkStopped.
         self.should_stop: Callable[[], bool] = lambda: False
         self._heartbeat_due_wall = -math.inf
-        #: requests under way, advanced at every poll (``_service_requests``)
-        self.requests: list[Pending] = []
-        self._acks: list[tuple[int, int]] = []  # (command, result) read in this poll
+        RequestQueue.__init__(self)
 
     def map_scans_with(self, autopilot: VehicleState, clock: str = "autopilot") -> None:
         """This link carries a ranging sensor apart from the autopilot: map its scans' times
@@ -214,49 +183,6 @@ class VehicleLink(abc.ABC):
     def connect(self, timeout_s: float) -> None:
         """Open the link and wait for the autopilot's HEARTBEAT (raises LinkError)."""
         self.wait(self.request_connect(timeout_s))
-
-    # -- requests ----------------------------------------------------------------------------
-    def track(self, req: Pending) -> Pending:
-        """Keep ``req`` among the requests the link advances at every poll; an open command
-        request of the same command id is superseded (its answer would be this one's)."""
-        if isinstance(req, CommandRequest):
-            for old in self.requests:
-                if isinstance(old, CommandRequest) and old.command == req.command and not old.done:
-                    old.fail(LinkError(f"{old.what}: superseded by a new request of command {req.command}"))
-        if not req.done:
-            self.requests.append(req)
-        return req
-
-    def _service_requests(self, now_wall_s: float | None = None) -> None:
-        """Deliver the COMMAND_ACKs that came, then advance every open request (resend,
-        give up); forget the finished ones. Called at the end of every poll."""
-        now = time.monotonic() if now_wall_s is None else now_wall_s
-        acks, self._acks = self._acks, []
-        for cmd, result in acks:
-            for cmd_req in self._open_commands(cmd):
-                cmd_req.on_ack(result, now)
-        for req in list(self.requests):
-            req.service(now)
-        self.requests = [r for r in self.requests if not r.done]
-
-    def _open_commands(self, cmd: int) -> list[CommandRequest]:
-        """The open command requests of command id ``cmd`` (the steps of a sequence are tracked
-        themselves)."""
-        return [r for r in self.requests if isinstance(r, CommandRequest) and r.command == cmd and not r.done]
-
-    def wait(self, req: Pending, bound_s: float = 120.0) -> Any:
-        """Poll until ``req`` is done (requests bound themselves; ``bound_s`` wall s is only a
-        guard) and return its value or raise its error: the blocking form, for tools and tests.
-        Raises LinkStopped when ``should_stop`` says so."""
-        self.track(req)
-        deadline = time.monotonic() + bound_s
-        while not req.done:
-            if self.should_stop():
-                raise LinkStopped(f"stopped while waiting for {req.what}")
-            if time.monotonic() >= deadline:
-                raise LinkError(f"{req.what}: no answer within {bound_s:.0f} s")
-            self.poll(0.02)
-        return req.result()
 
     @abc.abstractmethod
     def close(self) -> None:

@@ -3,7 +3,7 @@
 mavsdk's asyncio API runs on its own event loop in a background thread. Every request (connect,
 arm, take-off, modes, offboard, RTL, LAND, parameters) runs its awaitable on that loop
 (``run_coroutine_threadsafe``) and returns a :class:`~mav_sat.onboard.link.requests.Pending` over
-the future (:class:`_Future`): each ``poll`` looks whether it is done, bounded in wall time; the
+the future (``mavsdk_requests.Future``): each ``poll`` looks whether it is done, bounded in wall time; the
 controller's loop never waits on it. mavsdk repeats an unacknowledged command itself (its
 command sender: 4 copies 0.5 s apart, then TIMEOUT, which fails the request with its reason).
 Commands go through the Action plugin (arm, disarm, takeoff with ``set_takeoff_altitude``,
@@ -44,7 +44,6 @@ import math
 import os
 import queue
 import threading
-import time
 from typing import Any
 
 from mav_sat.onboard.link.base import (
@@ -58,6 +57,7 @@ from mav_sat.onboard.link.base import (
     Scan,
     VehicleLink,
 )
+from mav_sat.onboard.link.mavsdk_requests import FirstHeartbeat, Future
 from mav_sat.onboard.link.requests import Pending, Sequence, answered
 from mav_sat.onboard.link.validate import connection_for
 
@@ -147,7 +147,7 @@ class MavsdkLink(VehicleLink):
     def _request(self, coro: Any, what: str, bound_s: float) -> Pending:
         """Run ``coro`` on mavsdk's loop; the request is done with its value or error, or fails
         after ``bound_s`` wall s (the coroutine is then cancelled)."""
-        return self.track(_Future(what, asyncio.run_coroutine_threadsafe(coro, self._loop), bound_s, self.url))
+        return self.track(Future(what, asyncio.run_coroutine_threadsafe(coro, self._loop), bound_s, self.url))
 
     def _fire(self, coro: Any, what: str) -> None:
         fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
@@ -206,7 +206,7 @@ class MavsdkLink(VehicleLink):
                 self._tasks.append(asyncio.ensure_future(self._subscribe(self.direct, name)))
 
         def heartbeat(_: Any) -> Pending:
-            return _FirstHeartbeat(self, timeout_s)
+            return FirstHeartbeat(self, timeout_s)
         return self.track(Sequence("connecting", [lambda _: self._request(setup(), "connecting", timeout_s + 5.0),
                                                   heartbeat]))
 
@@ -452,61 +452,3 @@ class MavsdkLink(VehicleLink):
     def land(self) -> None:
         self._fire(self.action.land(), "land")
 
-
-class _Future(Pending):
-    """A coroutine running on mavsdk's loop: done with its value or its error (a LinkError; any
-    other exception wrapped in one), or failed after ``bound_s`` wall s (then cancelled)."""
-
-    def __init__(self, what: str, fut: concurrent.futures.Future[Any], bound_s: float, url: str) -> None:
-        super().__init__(what)
-        self.fut, self.bound_s, self.url = fut, bound_s, url
-        self.deadline_wall_s = time.monotonic() + bound_s
-        self.sends = 1
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        if self.fut.done():
-            if self.fut.cancelled():
-                self.fail(LinkError(f"{self.what}: the mavsdk call was cancelled on {self.url}"))
-                return
-            exc = self.fut.exception()
-            if exc is None:
-                self.finish(self.fut.result())
-            elif isinstance(exc, LinkError):
-                self.fail(exc)
-            elif isinstance(exc, TIMEOUTS):
-                self.fail(LinkError(f"{self.what}: mavsdk timed out on {self.url}: {exc!r}"))
-            else:
-                self.fail(LinkError(f"{self.what} failed on {self.url}: {exc!r}"))
-        elif now_wall_s >= self.deadline_wall_s:
-            self.fut.cancel()
-            self.fail(LinkError(f"{self.what}: no answer from mavsdk within {self.bound_s:g} s on {self.url}"))
-
-
-    def cancel(self) -> None:
-        self.fut.cancel()
-        super().cancel()
-
-
-class _FirstHeartbeat(Pending):
-    """Done at the autopilot's first HEARTBEAT through MavlinkDirect; NoHeartbeat after the timeout."""
-
-    def __init__(self, link: MavsdkLink, timeout_s: float) -> None:
-        super().__init__("the first HEARTBEAT")
-        self.link, self.timeout_s = link, timeout_s
-        self.deadline_wall_s = time.monotonic() + timeout_s
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        s = self.link.state
-        if s.heartbeat_wall_s is not None:
-            try:
-                self.link._connected()
-            except LinkError as exc:
-                self.fail(exc)
-                return
-            self.finish()
-        elif now_wall_s >= self.deadline_wall_s:
-            self.fail(NoHeartbeat(f"no HEARTBEAT from system {s.sysid} on {self.link.url} within {self.timeout_s} s"))

@@ -47,8 +47,8 @@ from mav_sat.onboard.link.base import (
     Scan,
     VehicleLink,
 )
+from mav_sat.onboard.link.pymavlink_requests import Connect, Offboard, ParamRead, ParamSet
 from mav_sat.onboard.link.requests import CommandRequest, Pending, Sequence, answered
-from mav_sat.onboard.link.state import encode_param_value
 from mav_sat.onboard.link.validate import connection_for, parse_connection
 
 log = logging.getLogger(__name__)
@@ -216,7 +216,7 @@ class PymavlinkLink(VehicleLink):
 
     def request_connect(self, timeout_s: float) -> Pending:
         self.open()
-        return self.track(_Connect(self, timeout_s))
+        return self.track(Connect(self, timeout_s))
 
     def _connected(self) -> None:
         """The first HEARTBEAT came: speak as the vehicle's companion, check the flavour."""
@@ -348,10 +348,10 @@ class PymavlinkLink(VehicleLink):
         return int(self.source_system)
 
     def request_params(self, names: tuple[str, ...], timeout_s: float = 3.0) -> Pending:
-        return self.track(_ParamRead(self, names, timeout_s))
+        return self.track(ParamRead(self, names, timeout_s))
 
     def request_set_params(self, values: dict[str, float], timeout_s: float = 3.0) -> Pending:
-        return self.track(_ParamSet(self, values, timeout_s))
+        return self.track(ParamSet(self, values, timeout_s))
 
     def _guided_first(self) -> Pending | None:
         """ArduCopter: GUIDED, unless it is in GUIDED already (None: nothing to ask)."""
@@ -411,11 +411,11 @@ class PymavlinkLink(VehicleLink):
 
     def _request_offboard(self, send: Callable[[], None]) -> Pending:
         """ArduCopter: GUIDED (if not already), then the first target. PX4: stream the target
-        (> 2 Hz) for 0.6 s, then OFFBOARD, streaming on until it is accepted (:class:`_Offboard`)."""
+        (> 2 Hz) for 0.6 s, then OFFBOARD, streaming on until it is accepted (``pymavlink_requests.Offboard``)."""
         if self.flavour == ARDUPILOT:
             return self.track(Sequence("offboard", [lambda _: self._guided_first(),
                                                     lambda _: answered("first target", send)]))
-        return self.track(_Offboard(self, send))
+        return self.track(Offboard(self, send))
 
     def request_rtl(self) -> Pending:
         return self.request_command("RTL", MAV_CMD_NAV_RETURN_TO_LAUNCH)
@@ -456,153 +456,3 @@ class PymavlinkLink(VehicleLink):
         else:
             self._command(MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
 
-
-class _Connect(Pending):
-    """Done at the autopilot's first HEARTBEAT (read by the polls); NoHeartbeat after the timeout."""
-
-    def __init__(self, link: PymavlinkLink, timeout_s: float) -> None:
-        super().__init__("the first HEARTBEAT")
-        self.link, self.timeout_s = link, timeout_s
-        self.deadline_wall_s = time.monotonic() + timeout_s
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        if self.link.state.heartbeat_wall_s is not None:
-            try:
-                self.link._connected()
-            except LinkError as exc:
-                self.fail(exc)
-                return
-            self.finish()
-        elif now_wall_s >= self.deadline_wall_s:
-            self.fail(self.link._no_heartbeat(self.timeout_s))
-
-
-#: PARAM_REQUEST_READ / PARAM_SET are sent again this often while unanswered (wall s).
-PARAM_RESEND_S = 0.5
-
-
-class _ParamRead(Pending):
-    """PARAM_REQUEST_READ for each name, again for the missing ones every PARAM_RESEND_S, until
-    all came or ``timeout_s``: then done with those that came (the others left out)."""
-
-    def __init__(self, link: PymavlinkLink, names: tuple[str, ...], timeout_s: float) -> None:
-        super().__init__("parameters " + ", ".join(names))
-        self.link, self.names = link, tuple(names)
-        for n in self.names:
-            link.state.params.pop(n, None)
-        self.deadline_wall_s = time.monotonic() + timeout_s
-        self.next_wall_s = -math.inf
-        self.service(time.monotonic())
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        s = self.link.state
-        missing = [n for n in self.names if n not in s.params]
-        if not missing or now_wall_s >= self.deadline_wall_s:
-            self.finish({n: s.params[n] for n in self.names if n in s.params})
-            return
-        if now_wall_s >= self.next_wall_s:
-            for n in missing:
-                self.link.conn.mav.param_request_read_send(s.sysid, 1, n.encode("ascii"), -1)
-                self.link.sent["PARAM_REQUEST_READ"] += 1
-            self.sends += 1
-            self.next_wall_s = now_wall_s + PARAM_RESEND_S
-
-
-class _ParamSet(Pending):
-    """PARAM_SET (its type read first when unknown), again every PARAM_RESEND_S until PARAM_VALUE
-    shows each value; fails naming those not confirmed within ``timeout_s``."""
-
-    def __init__(self, link: PymavlinkLink, values: dict[str, float], timeout_s: float) -> None:
-        super().__init__("setting " + ", ".join(values))
-        self.link, self.values, self.timeout_s = link, dict(values), timeout_s
-        unknown = tuple(n for n in values if n not in link.state.param_types)
-        self.reading: Pending | None = _ParamRead(link, unknown, timeout_s) if unknown else None
-        self.deadline_wall_s = math.inf
-        self.next_wall_s = -math.inf
-        self.service(time.monotonic())
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        s = self.link.state
-        if self.reading is not None:
-            self.reading.service(now_wall_s)
-            if not self.reading.done:
-                return
-            self.reading = None
-            absent = [n for n in self.values if n not in s.param_types]
-            if absent:
-                self.fail(LinkError(f"system {s.sysid} has no parameter(s) {', '.join(absent)} (no PARAM_VALUE "
-                                    "for them)"))
-                return
-        if self.deadline_wall_s == math.inf:
-            self.deadline_wall_s = now_wall_s + self.timeout_s
-        todo = {n: v for n, v in self.values.items()
-                if not math.isclose(s.params.get(n, math.nan), v, rel_tol=1e-6, abs_tol=1e-6)}
-        if not todo:
-            self.finish()
-            return
-        if now_wall_s >= self.deadline_wall_s:
-            left = ", ".join(f"{n} = {v:g}" for n, v in todo.items())
-            self.fail(LinkError(f"system {s.sysid} did not confirm {left} within {self.timeout_s} s (PARAM_SET)"))
-            return
-        if now_wall_s >= self.next_wall_s:
-            for n, v in todo.items():
-                t = s.param_types[n]
-                self.link.conn.mav.param_set_send(s.sysid, 1, n.encode("ascii"),
-                                                  encode_param_value(v, t, self.link.flavour == PX4), t)
-                self.link.sent["PARAM_SET"] += 1
-            self.sends += 1
-            self.next_wall_s = now_wall_s + PARAM_RESEND_S
-
-
-#: PX4 wants a setpoint stream (> 2 Hz) before OFFBOARD: this long of it first (wall s) ...
-OFFBOARD_PRESTREAM_S = 0.6
-#: ... at this period (wall s); the switch is asked again until this bound (wall s).
-OFFBOARD_STREAM_PERIOD_S = 0.05
-OFFBOARD_BOUND_S = 5.0
-
-
-class _Offboard(Pending):
-    """PX4 offboard start: the target streams every OFFBOARD_STREAM_PERIOD_S from the first poll
-    on; after OFFBOARD_PRESTREAM_S the switch to OFFBOARD (two copies a try) is asked, again
-    after a refusal or silence, until OFFBOARD_BOUND_S; the stream goes on meanwhile."""
-
-    def __init__(self, link: PymavlinkLink, send: Callable[[], None]) -> None:
-        super().__init__("offboard")
-        self.link, self.send = link, send
-        now = time.monotonic()
-        self.switch_wall_s = now + OFFBOARD_PRESTREAM_S
-        self.deadline_wall_s = now + OFFBOARD_PRESTREAM_S + OFFBOARD_BOUND_S
-        self.next_send_wall_s = -math.inf
-        self.mode: CommandRequest | None = None
-        self.service(now)
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        if now_wall_s >= self.next_send_wall_s:
-            self.send()
-            self.next_send_wall_s = now_wall_s + OFFBOARD_STREAM_PERIOD_S
-        if now_wall_s < self.switch_wall_s:
-            return
-        if self.mode is not None and self.mode.done:
-            if self.mode.error is None:
-                self.finish()
-                return
-            if now_wall_s >= self.deadline_wall_s:
-                self.fail(self.mode.error)
-                return
-            self.mode = None
-        if self.mode is None:
-            self.mode = self.link.request_mode(6, 0, APM_GUIDED, max_sends=2)
-            self.sends += 1
-
-    def cancel(self) -> None:
-        if self.mode is not None:
-            self.mode.cancel()
-        super().cancel()

@@ -20,7 +20,11 @@ in GCS_MAVLINK::handle_command_long): a repeat of a command whose first copy was
 whose acknowledgement was lost is acted on again, so the requests that are not idempotent say
 how they tell (a take-off refused because the vehicle is climbing already).
 
-Imports: the standard library only (the backends bring the MAVLink library).
+:class:`RequestQueue` is the part of every link that keeps its open requests, hands each
+COMMAND_ACK to the request of its command id and advances them at every poll.
+
+Imports: the standard library and ``mav_sat.onboard.link.errors`` (the backends bring the
+MAVLink library).
 """
 
 from __future__ import annotations
@@ -30,8 +34,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from mav_sat.onboard.link.errors import LinkError, LinkStopped
+
 __all__ = ["ACK_TIMEOUT_S", "IN_PROGRESS_TIMEOUT_S", "MAX_SENDS", "MAV_RESULT_NAMES", "Pending", "CommandRequest",
-           "Sequence", "answered", "failed", "Cancelled"]
+           "Sequence", "answered", "failed", "Cancelled", "RequestQueue"]
 
 #: A copy not acknowledged within this (wall s) is sent again ...
 ACK_TIMEOUT_S = 1.0
@@ -236,3 +242,59 @@ class Sequence(Pending):
                 return
             self.current = None
             self._advance(cur.value)
+
+
+class RequestQueue:
+    """The requests a link has under way (a mixin of ``VehicleLink``): ``poll`` reads, hands each
+    COMMAND_ACK over (``_acks``, filled while reading) and calls :meth:`_service_requests`.
+    Subclasses provide ``poll(timeout_s)`` and ``should_stop()``."""
+
+    def __init__(self) -> None:
+        #: requests under way, advanced at every poll (``_service_requests``)
+        self.requests: list[Pending] = []
+        self._acks: list[tuple[int, int]] = []  # (command, result) read in this poll
+
+    poll: Callable[[float], Any]
+    should_stop: Callable[[], bool]
+
+    def track(self, req: Pending) -> Pending:
+        """Keep ``req`` among the requests the link advances at every poll; an open command
+        request of the same command id is superseded (its answer would be this one's)."""
+        if isinstance(req, CommandRequest):
+            for old in self.requests:
+                if isinstance(old, CommandRequest) and old.command == req.command and not old.done:
+                    old.fail(LinkError(f"{old.what}: superseded by a new request of command {req.command}"))
+        if not req.done:
+            self.requests.append(req)
+        return req
+
+    def _service_requests(self, now_wall_s: float | None = None) -> None:
+        """Deliver the COMMAND_ACKs that came, then advance every open request (resend,
+        give up); forget the finished ones. Called at the end of every poll."""
+        now = time.monotonic() if now_wall_s is None else now_wall_s
+        acks, self._acks = self._acks, []
+        for cmd, result in acks:
+            for cmd_req in self._open_commands(cmd):
+                cmd_req.on_ack(result, now)
+        for req in list(self.requests):
+            req.service(now)
+        self.requests = [r for r in self.requests if not r.done]
+
+    def _open_commands(self, cmd: int) -> list[CommandRequest]:
+        """The open command requests of command id ``cmd`` (the steps of a sequence are tracked
+        themselves)."""
+        return [r for r in self.requests if isinstance(r, CommandRequest) and r.command == cmd and not r.done]
+
+    def wait(self, req: Pending, bound_s: float = 120.0) -> Any:
+        """Poll until ``req`` is done (requests bound themselves; ``bound_s`` wall s is only a
+        guard) and return its value or raise its error: the blocking form, for tools and tests.
+        Raises LinkStopped when ``should_stop`` says so."""
+        self.track(req)
+        deadline = time.monotonic() + bound_s
+        while not req.done:
+            if self.should_stop():
+                raise LinkStopped(f"stopped while waiting for {req.what}")
+            if time.monotonic() >= deadline:
+                raise LinkError(f"{req.what}: no answer within {bound_s:.0f} s")
+            self.poll(0.02)
+        return req.result()
