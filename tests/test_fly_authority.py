@@ -221,29 +221,81 @@ def test_the_mavsdk_backend_arms_ardupilot_in_guided(world):
     assert s["arm_refusals"] == 0, s
 
 
+class _Gate:
+    """A UDP relay between the sitl's offboard link (it sends to ``port``) and a controller
+    listening on ``to_port``, closed until :meth:`open`: the controller starts (seconds on a
+    loaded host) and connects only when the test lets it. Bytes only."""
+
+    def __init__(self, port: int, to_port: int) -> None:
+        import socket
+        import threading
+
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.a.bind(("127.0.0.1", port))
+        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.b.bind(("127.0.0.1", 0))
+        self.to = ("127.0.0.1", to_port)
+        self.sitl = None
+        self.passing = threading.Event()
+        self.stopped = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        while not self.stopped.is_set():
+            ready, _, _ = select.select([self.a, self.b], [], [], 0.1)
+            for sock in ready:
+                data, addr = sock.recvfrom(65536)
+                if not self.passing.is_set():
+                    continue
+                if sock is self.a:
+                    self.sitl = addr
+                    self.b.sendto(data, self.to)
+                elif self.sitl is not None:
+                    self.a.sendto(data, self.sitl)
+
+    def open(self) -> None:
+        self.passing.set()
+
+    def close(self) -> None:
+        self.stopped.set()
+        self.thread.join(2.0)
+        self.a.close()
+        self.b.close()
+
+
 @pytest.mark.parametrize("persona", ["px4", "ardupilot"])
 def test_a_restart_that_finds_the_vehicle_armed_on_the_ground_sends_nothing_and_exits_3_once_disarmed(
         world, persona):
     """Issue 22's regression on the fake: the vehicle armed on the ground by someone else (a
     pilot; or an RTL just landed, before the autopilot's own disarm) and ``fly --arm`` started:
     it says so, arms nothing, takes nothing off, sends no setpoint; the persona disarms it by
-    itself (PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY: set to 30 s here so that the
-    controller's start-up on a loaded host comes first) and the controller exits 3."""
+    itself (PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY, 10 s) and the controller exits 3. The
+    controller starts behind a closed gate, opened once the pilot has armed, so that it connects
+    within the disarm delay however slowly it starts."""
+    from mav_sat.sitl.testing import free_udp_port
+
     w = world(persona, 43600 if persona == "px4" else 43700)
     assert w.watch(lambda g: bool(g.heartbeats), 30.0), "no HEARTBEAT from the sitl"
-    name, mode = (b"COM_DISARM_PRFLT", None) if persona == "px4" else (b"DISARM_DELAY", APM_GUIDED)
-    w.gcs.mav.param_set_send(1, 1, name, 30.0, 9)
-    w.gcs.wait("PARAM_VALUE", lambda m: m.param_id == name.decode() and m.param_value == 30.0, 10)
-    if mode is not None:
-        w.set_mode((4, 3), mode)  # ArduCopter arms from MAVLink in GUIDED only (the fake's stick is not low)
-    assert w.gcs.command(1, 400, 1, timeout_s=10) == 0  # the pilot arms it
-    assert w.watch(lambda g: g.armed(), 10.0)
-    fly, log = w.fly("--swarm", "none", "--start", "now", "--arm")
-    assert _said(log, "is armed on the ground in", 60.0, fly, w), log.read_text()[-1500:]
-    code, s = _finish(fly, 60.0)
+    gate = _Gate(w.p.offboard_base, free_udp_port())
+    try:
+        fly, log = w.fly("--swarm", "none", "--start", "now", "--arm", "--autopilot", f"udpin:127.0.0.1:{gate.to[1]}")
+        assert _said(log, "connecting to the autopilot", 120.0, fly, w), log.read_text()[-1500:]
+        if persona == "ardupilot":
+            w.set_mode((4, 3), APM_GUIDED)  # ArduCopter arms from MAVLink in GUIDED only (the fake's stick is not low)
+        assert w.gcs.command(1, 400, 1, timeout_s=10) == 0  # the pilot arms it
+        assert w.watch(lambda g: g.armed(), 10.0)
+        gate.open()
+        assert _said(log, "is armed on the ground in", 30.0, fly, w), log.read_text()[-1500:]
+        code, s = _finish(fly, 60.0)
+    finally:
+        gate.close()
     assert code == 3, (code, s, log.read_text()[-1500:])
     assert "left on the ground, never re-armed" in log.read_text()
-    assert s["armed_by"] == "" and w.arm_events() == 1 and not w.armed()
+    assert w.watch(lambda g: not g.armed(), 10.0), "still armed"  # the HEARTBEATs since the exit
+    assert s["armed_by"] == "" and w.arm_events() == 1
     assert max((a for _, a in w.alts), default=0.0) < 0.5
     veh = w.close()["vehicles"][0]
     assert veh["accepted_setpoints"] == 0, veh
