@@ -545,11 +545,12 @@ def _fly(ctx, link, wall, ticks=3000, step_s=0.1):
     return pumps
 
 
-@pytest.mark.parametrize("delay", [0, 3, 8])
-def test_answers_that_come_ticks_later_fly_the_same_flight_and_no_tick_waits(policy, wall, no_waiting, delay):
-    """Every answer comes ``delay`` ticks after its copy (8 ticks: 0.8 s, under the repeat
-    timeout): the same phases in the same order, one pump per tick, each command sent once
-    (confirmation 0) and nothing sent for it again."""
+@pytest.mark.parametrize("delay, sends", [(0, 1), (3, 1), (8, 1), (15, 2)])
+def test_answers_that_come_ticks_later_fly_the_same_flight_and_no_tick_waits(policy, wall, no_waiting, delay, sends):
+    """Every answer comes ``delay`` ticks after its copy: the same phases in the same order, one
+    pump per tick. Under the repeat timeout (8 ticks: 0.8 s) each command goes once
+    (confirmation 0); at 1.5 s a second copy (confirmation 1) goes after 1 s, and the first
+    copy's late answer completes it (matched by its command id)."""
     ctx, _, _ = _ctx(policy, Phase.CONNECTING, arm=True, steps=2)
     link = _LaterLink(delay=delay)
     ctx.link = ctx.io.link = ctx.setpoints.link = link
@@ -560,7 +561,7 @@ def test_answers_that_come_ticks_later_fly_the_same_flight_and_no_tick_waits(pol
     pumps = _fly(ctx, link, wall)
     assert ctx.phase == Phase.DONE and ctx.stats["steps_flown"] == 2, ctx.transitions
     assert set(pumps) == {1}
-    assert link.copies == [("arm", 0), ("takeoff", 0), ("offboard", 0), ("land", 0)]
+    assert link.copies == [(what, c) for what in ("arm", "takeoff", "offboard", "land") for c in range(sends)]
     assert list(ctx.transitions) == ["CONNECTING->ARMING", "ARMING->TAKING_OFF", "TAKING_OFF->TO_START",
                                      "TO_START->READY", "READY->EPISODE", "EPISODE->RETURNING",
                                      "RETURNING->LANDING", "LANDING->DONE"]
