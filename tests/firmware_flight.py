@@ -85,6 +85,8 @@ class Gcs:
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._timeout_s = timeout_s
+        #: the system id whose companion HEARTBEAT (ONBOARD_CONTROLLER) this ground station plays, 1 Hz; 0: none
+        self.companion_of = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -106,7 +108,7 @@ class Gcs:
             if conn is None:
                 return
             sysid = self.inst.sysid
-            next_req = 0.0
+            next_req = next_hb = 0.0
             while not self._stop.is_set():
                 now = time.monotonic()
                 if now >= next_req:  # ArduPilot streams nothing unasked; ask again until it does
@@ -115,6 +117,11 @@ class Gcs:
                     next_req = now + (10.0 if self.seen.positions else 2.0)
                 while not self._todo.empty():
                     self._todo.get_nowait()(conn)
+                if self.companion_of and now >= next_hb:  # a companion's HEARTBEAT, from its system
+                    conn.mav.srcSystem, conn.mav.srcComponent = self.companion_of, 191
+                    conn.mav.heartbeat_send(18, 8, 0, 0, 4)
+                    conn.mav.srcSystem, conn.mav.srcComponent = 245, 190
+                    next_hb = now + 1.0
                 msg = conn.recv_match(blocking=True, timeout=0.1)
                 if msg is None or msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != sysid:
                     continue

@@ -333,10 +333,15 @@ def test_a_restart_that_finds_the_vehicle_armed_on_the_ground_never_takes_it(aut
     default, armed without a take-off; ArduCopter: DISARM_DELAY, 10 s, landed with the throttle
     low) it exits 3, the vehicle never airborne and armed once (the pilot's). The controller is
     started on a cut relay and the link mended once the pilot has armed, so that it connects
-    within the autopilot's disarm delay on a loaded host (its start-up takes seconds)."""
+    within the autopilot's disarm delay on a loaded host (its start-up takes seconds). ArduCopter
+    refuses arming while its GCS failsafe is on ("Arm: GCS failsafe on": no HEARTBEAT from
+    SYSID_MYGCS, the companion's system, for FS_GCS_TIMEOUT), so meanwhile the test's ground
+    station plays the companion's HEARTBEAT, as a companion running before the restart did."""
     relay = Relay(autopilot, 24800)
     try:
         relay.cut()
+        if autopilot.kind == "arducopter":
+            gcs.companion_of = autopilot.sysid
         fly = start_fly(*fly_args(relay.url))
         assert fly.wait_said("connecting to the autopilot", 180.0), f"never started:\n{fly.tail()}"
         gcs.set_mode(4, 3, APM_LOITER)  # PX4 HOLD, ArduCopter LOITER: modes the pilot arms in
@@ -348,6 +353,7 @@ def test_a_restart_that_finds_the_vehicle_armed_on_the_ground_never_takes_it(aut
         t_armed = time.monotonic()
         relay.mend()
         said = fly.wait_said("is armed on the ground in", 30.0)
+        gcs.companion_of = 0  # the controller's own HEARTBEAT from now on
         code = fly.wait(60.0)
         t_end = time.monotonic()
         assert said, f"did not say it waits (the disarm came first?):\n{fly.tail()}"
