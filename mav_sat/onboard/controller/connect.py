@@ -5,7 +5,7 @@ The handlers of the phases CONNECTING, WAIT_GO, ARMING, TAKING_OFF and WAIT_HAND
 flight state machine (``controller.phase``), each one tick over the
 :class:`~mav_sat.onboard.controller.context.FlightContext` (the I/O was pumped by the tick).
 
-CONNECTING (:func:`connecting`): connect (the link's bounded wait for the first HEARTBEAT), ask
+CONNECTING (:func:`connecting`): connect (the link's request, done at the first HEARTBEAT), ask
 for the telemetry the controller needs, then tick by tick wait (bounded by ``healthy_timeout_s``)
 for a healthy vehicle with a home, open the ranging link, place the area on Earth
 (:func:`area_placement`), open the swarm link, then :func:`take_control` decides what the
@@ -37,6 +37,11 @@ airborne in any other mode            phase WAIT_HANDOVER: no mode is commanded 
                                       controller waits for the operator to select OFFBOARD /
                                       GUIDED, then continues; landed or disarmed meanwhile: left
                                       on the ground (exit 3); a signal ends it (exit 0)
+armed on the ground, not by us        phase WAIT_HANDOVER, go or not: nothing is sent (a setpoint
+                                      could lift it); disarmed by the autopilot (PX4
+                                      COM_DISARM_LAND / COM_DISARM_PRFLT, ArduCopter at touchdown
+                                      in LAND / RTL or after DISARM_DELAY): left there (exit 3);
+                                      taken off by the pilot: the airborne rule above
 after a failsafe (``rearm`` False)    never armed: on the ground it is left there
 ====================================  ===========================================================
 
