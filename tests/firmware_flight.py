@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 M_SET_MESSAGE_INTERVAL = 511
 M_DO_SET_MODE = 176
 M_NAV_LAND = 21
+M_ARM_DISARM = 400
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 #: Wait this long on the ground after a landing before the next flight (s).
 REARM_PAUSE_S = 5.0
@@ -84,6 +85,8 @@ class Gcs:
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self._timeout_s = timeout_s
+        #: the system id whose companion HEARTBEAT (ONBOARD_CONTROLLER) this ground station plays, 1 Hz; 0: none
+        self.companion_of = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -105,7 +108,7 @@ class Gcs:
             if conn is None:
                 return
             sysid = self.inst.sysid
-            next_req = 0.0
+            next_req = next_hb = 0.0
             while not self._stop.is_set():
                 now = time.monotonic()
                 if now >= next_req:  # ArduPilot streams nothing unasked; ask again until it does
@@ -114,6 +117,11 @@ class Gcs:
                     next_req = now + (10.0 if self.seen.positions else 2.0)
                 while not self._todo.empty():
                     self._todo.get_nowait()(conn)
+                if self.companion_of and now >= next_hb:  # a companion's HEARTBEAT, from its system
+                    conn.mav.srcSystem, conn.mav.srcComponent = self.companion_of, 191
+                    conn.mav.heartbeat_send(18, 8, 0, 0, 4)
+                    conn.mav.srcSystem, conn.mav.srcComponent = 245, 190
+                    next_hb = now + 1.0
                 msg = conn.recv_match(blocking=True, timeout=0.1)
                 if msg is None or msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != sysid:
                     continue
@@ -161,6 +169,11 @@ class Gcs:
         sysid, px4 = self.inst.sysid, self.inst.kind == "px4-sih"
         self._todo.put(lambda c: c.mav.command_long_send(
             sysid, 1, M_DO_SET_MODE, 0, 1, px4_main if px4 else apm_mode, px4_sub if px4 else 0, 0, 0, 0, 0))
+
+    def arm(self) -> None:
+        """The pilot arms (MAV_CMD_COMPONENT_ARM_DISARM 1), on the ground."""
+        sysid = self.inst.sysid
+        self._todo.put(lambda c: c.mav.command_long_send(sysid, 1, M_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
 
     def land(self) -> None:
         sysid = self.inst.sysid
