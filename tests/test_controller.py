@@ -90,6 +90,21 @@ def test_lattice_resnaps_when_far_from_its_cell():
     assert lat.at_decision((math.nan, 1.0)) == (30.0, 20.0)  # a bad position changes nothing
 
 
+def test_lattice_keeps_its_cell_on_the_separation_guards_detour_resnap_cost_agent_0_its_path():
+    """Regression (issue 27, fake mission of 4 vehicles on 6 episodes): agent 0, flown round a
+    lower-priority peer by the separation guard, came 9.5 m from its commanded cell and re-took
+    its lattice cell from where the detour had taken it (6-7 resnaps a mission, 0 without the
+    separation): the team's path left the policy's and F fell 4 points. On a detour the cell
+    stays the commanded one, counted apart; off a detour the far vehicle still resnaps."""
+    lat = LatticeCell((25.0, 25.0), resnap_dist_m=6.0)
+    lat.reset((25.0, 25.0))
+    lat.command((19.0, 28.0))
+    assert lat.at_decision((28.4, 26.2), resnap=False) == (19.0, 28.0)
+    assert (lat.resnaps, lat.kept_deflected, lat.late) == (0, 1, 1)
+    assert lat.at_decision((28.4, 26.2)) == (28.0, 26.0)
+    assert (lat.resnaps, lat.kept_deflected) == (1, 1)
+
+
 # -- episode clock -------------------------------------------------------------------------
 def test_decision_k_is_in_step_k_even_when_float_time_lands_just_below_it():
     # 100 + (k - 1) * 0.1 lands a hair below the exact time for 120 of these k: the 1e-9 in

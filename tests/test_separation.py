@@ -150,6 +150,7 @@ def test_setpoints_shared_over_a_real_swarm_link_deflect_the_lower_priority_vehi
         point = d1(30.0, 30.0, 12.0)
         assert math.dist(point, (30.0, 30.0)) >= SEP  # the hysteresis covers the geodetic round trip's cm
         assert stats1["separation_deflections"] == 1 and stats0["separation_deflections"] == 0
+        assert d1.deflected_at_s == 50.0 and d0.deflected_at_s == -math.inf  # the lattice keeps d1's cell
         assert d1.summary()["min_peer_horizontal_m"] == pytest.approx(2.0, abs=0.02)
     finally:
         for c in (s0, s1, link0, link1):

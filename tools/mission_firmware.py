@@ -49,7 +49,8 @@ KEEP = ("autopilot", "speed_factor", "speedup", "episodes", "episodes_flown", "s
 
 def _controllers(res: dict[str, Any]) -> list[dict[str, Any]]:
     keys = ("arrival_error_m", "late_arrivals", "resnaps", "scan_waits_timed_out", "report_waits_timed_out",
-            "mean_decision_lag_ms", "steps_flown", "tracker_births")
+            "mean_decision_lag_ms", "steps_flown", "tracker_births", "resnaps_kept_on_detour", "stale_peer_reports",
+            "separation_deflections", "min_peer_horizontal_m")
     return [{k: (c or {}).get(k) for k in keys} for c in res.get("controllers", [])]
 
 

@@ -57,6 +57,8 @@ class Deconflict:
         self._deflected_to: tuple[float, float] | None = None
         self._shared: tuple[float, float] | None = None
         self._shared_at_s = -math.inf
+        #: autopilot time (s) of the last send whose point was not the plan (-inf: none yet)
+        self.deflected_at_s = -math.inf
 
     def __call__(self, x_m: float, y_m: float, altitude_m: float) -> tuple[float, float]:
         """The point to fly for the plan ``(x_m, y_m)`` (area frame, m); shares it."""
@@ -70,6 +72,8 @@ class Deconflict:
         if r.deflected and (self._deflected_to is None or math.dist(r.point, self._deflected_to) > SAME_M):
             self.stats["separation_deflections"] += 1
         self._deflected_to = r.point if r.deflected else None
+        if r.deflected:
+            self.deflected_at_s = now_s
         if not r.resolved:
             self.stats["separation_unresolved"] += 1
         self._flown = r.point

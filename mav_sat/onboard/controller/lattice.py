@@ -9,7 +9,9 @@ moves. Onboard the vehicle only approximates it, so the controller keeps the cel
 * an arrival that is late or short (farther than ``arrival_tol_m`` from the cell at the
   decision) is counted, and the cell is kept: the vehicle is on its way there;
 * a vehicle farther than ``resnap_dist_m`` (after a hold, a failsafe, a restart) re-takes the
-  nearest lattice point of where it actually is (counted as a resnap).
+  nearest lattice point of where it actually is (counted as a resnap), unless the separation
+  guard has just flown it off its plan (``resnap=False``: counted in ``kept_deflected``): that
+  vehicle is on a detour round a peer, not lost, and the paper's state stays its commanded cell.
 
 Area frame (m). numpy-free: plain floats. Imports only ``mav_sat.onboard.geofence``.
 """
@@ -52,6 +54,8 @@ class LatticeCell:
         cell: current cell (x_m, y_m), or None before :meth:`reset`.
         late: decisions at which the vehicle had not yet arrived (kept the cell).
         resnaps: decisions at which the cell was re-taken from the actual position.
+        kept_deflected: decisions farther than ``resnap_dist_m`` at which the cell was kept,
+            since the vehicle was on the separation guard's detour.
     """
 
     anchor_m: tuple[float, float]
@@ -61,13 +65,15 @@ class LatticeCell:
     cell: tuple[float, float] | None = None
     late: int = 0
     resnaps: int = 0
+    kept_deflected: int = 0
 
     def reset(self, cell_m: tuple[float, float]) -> None:
         """Start from ``cell_m`` (snapped to the lattice)."""
         self.cell = snap(cell_m[0], cell_m[1], self.anchor_m, self.spacing_m)
 
-    def at_decision(self, actual_m: tuple[float, float] | None) -> tuple[float, float]:
-        """The cell to use as the state now, given the vehicle's actual position."""
+    def at_decision(self, actual_m: tuple[float, float] | None, resnap: bool = True) -> tuple[float, float]:
+        """The cell to use as the state now, given the vehicle's actual position; ``resnap``
+        False keeps the cell however far the vehicle is (it is on a detour)."""
         if self.cell is None:
             if actual_m is None or not all(math.isfinite(v) for v in actual_m):
                 self.cell = snap(*self.anchor_m, self.anchor_m, self.spacing_m)
@@ -77,9 +83,12 @@ class LatticeCell:
             return self.cell
         if actual_m is not None and all(math.isfinite(v) for v in actual_m):
             d = math.hypot(actual_m[0] - self.cell[0], actual_m[1] - self.cell[1])
-            if d > self.resnap_dist_m:
+            if d > self.resnap_dist_m and resnap:
                 self.resnaps += 1
                 self.reset(actual_m)
+            elif d > self.resnap_dist_m:
+                self.kept_deflected += 1
+                self.late += 1
             elif d > self.arrival_tol_m:
                 self.late += 1
         return self.cell

@@ -56,6 +56,9 @@ SCAN_MAX_AGE_S = 0.25
 SHARE_PERIOD_S = 0.2
 #: The per-decision times put in the recording (one scalar series each, under the agent's decisions).
 TIMING_RECORDED = ("start_late_s", "scan_wait_s", "peer_wait_s", "late_s", "compute_ms")
+#: A vehicle the separation guard deflected within this many decision steps keeps its lattice
+#: cell at a decision however far it is (no resnap: it is on a detour round a peer).
+DETOUR_KEEPS_CELL_STEPS = 2.0
 #: ``start = "now"``: the episode starts this long after the vehicle is at the start cell (s).
 START_NOW_DELAY_S = 0.0
 
@@ -275,7 +278,11 @@ def decide(ctl: FlightContext, key: int, now: float) -> None:
         if clock.k_next > 1:  # how far the vehicle (as the autopilot reports it) is from where it was sent
             ctl.arrival_errors_m.append(math.hypot(actual[0] - tx, actual[1] - ty))
         actual = (actual[0] + ctl.lattice.cell[0] - tx, actual[1] + ctl.lattice.cell[1] - ty)
-    cell = ctl.lattice.at_decision(actual)
+    # a vehicle the separation guard flew off its plan since the previous decision is on a
+    # detour round a peer: it keeps its commanded cell, however far it is (lattice.py)
+    dec = ctl.deconflict
+    on_detour = dec is not None and now - dec.deflected_at_s <= DETOUR_KEEPS_CELL_STEPS * clock.dt_s
+    cell = ctl.lattice.at_decision(actual, resnap=not on_detour)
     peers = list(ctl.peers.fresh_positions(now).values())  # where they are: for the separation
     # where the policy's state puts them: the cells they sent for this decision (on real firmware
     # a vehicle is about one decision behind its cell and never exactly on it; a peer 0.2 m off a
