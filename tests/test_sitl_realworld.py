@@ -74,6 +74,7 @@ def test_ardupilot_guided_is_offboard_and_another_component_is_not_the_autopilot
 @pytest.mark.parametrize("argv, says", [
     (["--firmware", "px4-sih", "--instances", "1,x"], "--instances must be comma-separated numbers"),
     (["--firmware", "px4-sih", "--instances", "10", "--vehicles", "1"], "the ground station's 14550 for 10"),
+    (["--firmware", "px4-sih", "--instances", "12,52", "--vehicles", "2"], "two instances 40 apart"),
     (["--firmware", "arducopter", "--instances", "1,2", "--vehicles", "3"], "3 vehicles need 3 instance numbers"),
     (["--firmware", "arducopter", "--instances", "1", "--vehicles", "1", "--fault", "offboard:loss=0.1"],
      "only the ranging and swarm links"),

@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "3 m moves every second; PX4 SIH none; docs/deploy.md section 6)")
     p.add_argument("--instance-base", type=int, default=1,
                    help="real firmware: first autopilot instance number (PX4 lock files /tmp/px4_lock-N are shared "
-                   "by every namespace; the tests use 5-9; PX4 teams need instances 0..9 or 11..39)")
+                   "by every namespace; the tests use 5-9; PX4 teams need no instance 10 and no two 40 apart, e.g. 0..9, 11..39, 51..58)")
     p.add_argument("--backend", default="pymavlink", choices=("pymavlink", "mavsdk"),
                    help="MAVLink library of the controllers' autopilot links")
     p.add_argument("--faults", default="", metavar="SPEC",
@@ -139,10 +139,11 @@ def _run_firmware(args: argparse.Namespace) -> int:
     if args.instance_base < 0:
         raise UsageError(f"--instance-base must be >= 0, got {args.instance_base}")
     team = range(args.instance_base, args.instance_base + args.vehicles)
-    if args.firmware == "px4-sih" and any(i == 10 or i >= 40 for i in team):
+    if args.firmware == "px4-sih" and any(i == 10 or i - 40 in team for i in team):
         raise UsageError(f"--instance-base {args.instance_base} with {args.vehicles} vehicles: PX4 instance i sends "
-                         "its companion link to UDP 14540 + i, the ground station's 14550 for 10 and PX4's own "
-                         "14580 + j from 40; PX4 teams need instances 0..9 or 11..39")
+                         "its companion link to UDP 14540 + i, the ground station's 14550 for 10 and instance "
+                         "i - 40's own 14580 + (i - 40); PX4 teams need no instance 10 and no two 40 apart, e.g. "
+                         "0..9, 11..39 or 51..58")
     for name in ("signing_key", "controller_signing_key", "port_base"):
         if getattr(args, name):
             raise UsageError(f"--{name.replace('_', '-')} is not supported on real firmware yet")

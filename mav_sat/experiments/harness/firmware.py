@@ -90,7 +90,8 @@ class Px4SihFirmware:
         """The offboard/API link: PX4 sends to UDP 14540 + i (and listens on 14580 + i). Above
         instance 9 PX4's own start script (``etc/init.d-posix/px4-rc.mavlink``) would send every
         instance to 14549; :meth:`argv_env` starts those from a copy of ``etc`` without that line,
-        so a team on instances 11..39 has a port each (10 would be the ground station's 14550)."""
+        so a team on instances 11..39 or 51..58 has a port each (10 would be the ground station's 14550,
+        and instance i + 40 the port 14580 + i instance i listens on)."""
         return f"udpin:0.0.0.0:{14540 + instance}"
 
     @staticmethod

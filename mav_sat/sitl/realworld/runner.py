@@ -156,10 +156,10 @@ class Autopilots:
             raise ValueError(f"--speedup must be > 0, got {self.speed_factor}")
         if len(set(self.instances)) != len(self.instances) or any(i < 0 for i in self.instances):
             raise ValueError(f"--instances must be distinct numbers >= 0, got {self.instances}")
-        if self.stack == "px4-sih" and any(i == 10 or i >= 40 for i in self.instances):
+        if self.stack == "px4-sih" and any(i == 10 or i - 40 in self.instances for i in self.instances):
             raise ValueError(f"PX4 instances {self.instances}: instance i sends its companion link to UDP 14540 + i, "
-                             "which is the ground station's 14550 for 10 and PX4's own 14580 + j from 40: use "
-                             "0..9 or 11..39")
+                             "which is the ground station's 14550 for 10 and instance i - 40's own 14580 + (i - 40): "
+                             "use a team without 10 and without two instances 40 apart, e.g. 0..9, 11..39 or 51..58")
 
 
 class RealWorld:

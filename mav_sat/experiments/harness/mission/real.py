@@ -11,7 +11,7 @@ run's, and nothing inside can reach another address) and starts in it:
   ``area_origin``; PX4's lock files ``/tmp/px4_lock-N`` are shared across namespaces, so the
   instance numbers are an option (default 1..N: away from a developer's 0 and, up to N = 4, from
   the tests' 5-9; PX4's start script would send every instance above 9 to one companion port,
-  14549, so those start from a copy of its ``etc`` without that line: a team takes 0..9 or 11..39);
+  14549, so those start from a copy of its ``etc`` without that line: a team takes no 10 and no two instances 40 apart, e.g. 0..9, 11..39, 51..58);
 * the world around them (``python -m mav_sat.sitl.realworld``: rogue drones, each companion's LiDAR
   returns on its ranging link, the swarm relay, team starts, truth from the autopilots' reports);
 * N controllers (``mav-sat fly``), each on its autopilot's companion link, its ranging link
@@ -285,9 +285,10 @@ def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
     params = stack_params(cfg.stack, cfg.autopilot_params)
     per_vehicle = [vehicle_params(cfg.stack, i, FLIGHT_ALT_M + i * cfg.alt_layer_m, cfg.autopilot_params)
                    for i in range(n)]
-    if cfg.stack == "px4-sih" and any(i == 10 or i >= 40 for i in instances):
+    if cfg.stack == "px4-sih" and any(i == 10 or i - 40 in instances for i in instances):
         raise ValueError(f"PX4 instances {instances}: instance i sends its companion link to UDP 14540 + i, the "
-                         "ground station's 14550 for 10 and PX4's own 14580 + j from 40: use 0..9 or 11..39 "
+                         "ground station's 14550 for 10 and instance i - 40's own 14580 + (i - 40): use a team "
+                         "without 10 and without two instances 40 apart, e.g. 0..9, 11..39 or 51..58 "
                          "(--instance-base)")
     policy = load_policy(cfg.policy, expect_scenario=Scenario(n_agents=n))
     sc = policy.scenario
