@@ -184,6 +184,29 @@ def test_reports_complete_fallback_and_dead_peer():
     assert t.reports_complete(report_key(0, 5), 7.0)
 
 
+def test_a_report_a_few_wall_ms_late_at_a_sped_up_sitl_leaves_its_peer_waited_for():
+    """Regression (issue 27): at a sitl 5x sped up, 0.1 s of report_wait_s is 20 wall ms; a
+    peer whose report took 30 ms (0.15 s of autopilot time) counted as slow, so the team decided
+    without it: 141-157 of 180 decisions of three controllers took agent 0's previous report
+    and its lagging position for its cell (a fake mission under chrt -f 10, F ratio 0.894 against
+    0.956 / 0.964 of runs without). A peer is slow only once it is also later than
+    report_wait_wall_s of wall time after this controller began to wait for it."""
+    from mav_sat.onboard.controller.protocol import slow_peers
+
+    t = PeerTable(own_sysid=1, n_agents=3, stale_s=2.0)
+    clock = EpisodeClock(1.0, 30)
+    clock.begin(0, 100.0, 99.0)
+    k1, k2 = report_key(0, 1), report_key(0, 2)
+    assert clock.looked_wall(k1, 500.000) == 500.000 and clock.looked_wall(k1, 500.2) == 500.000
+    t.mark(2, k1, 100.15, wall_s=500.030)  # 0.15 s of autopilot time, 30 ms of wall time late
+    t.mark(3, k1, 100.02, wall_s=500.004)
+    assert slow_peers(t, clock, 0.1) == {2}  # autopilot time alone: slow (the rule before)
+    assert slow_peers(t, clock, 0.1, 0.05) == set()
+    clock.looked_wall(k2, 501.000)
+    t.mark(2, k2, 101.4, wall_s=501.080)  # late in both: not waited for
+    assert slow_peers(t, clock, 0.1, 0.05) == {2}
+
+
 def test_copies_of_a_report_add_up_and_parts_whose_marker_was_lost_join_no_later_report():
     """A report goes out 3 times back to back over a lossy radio: whatever of each copy came
     adds up (a copy with nothing left but its marker empties nothing), a late copy does not

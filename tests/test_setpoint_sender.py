@@ -138,11 +138,12 @@ def test_setpoints_go_out_while_the_recorder_blocks_the_loop(policy):
 
 def test_a_peer_that_never_reports_delays_a_decision_by_report_wait_only_and_never_the_stream(policy):
     """A peer that reported once and then never again: the decision waits ``report_wait_s`` of
-    autopilot time for it (not more), and every loop iteration of the wait streams the setpoint."""
+    autopilot time for it (not more), and every loop iteration of the wait streams the setpoint.
+    (``report_wait_wall_s`` 0: this test moves the autopilot's clock, not the wall's.)"""
     from mav_sat.onboard.swarm import report_key
 
     link = _Link()
-    ctl = _controller(policy, link, report_wait_s=0.1, setpoint_period_s=0.02)
+    ctl = _controller(policy, link, report_wait_s=0.1, report_wait_wall_s=0.0, setpoint_period_s=0.02)
     try:
         ctl.setpoints.close()  # the loop's own sends only: counted per step below
         _at(ctl, link, 25.0, 25.0, 10.0, 99.0)

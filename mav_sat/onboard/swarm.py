@@ -98,6 +98,7 @@ class Peer:
         pos_time_s: own autopilot time when it came (s).
         report_time_s: own autopilot time of its last MS_RPT marker (s), or None.
         report_key: the decision key of that marker.
+        report_wall_s: wall time (``time.monotonic()``) that marker came, or None.
         pending: ``(icao, x_m, y_m, time_s, wall_s)`` reports since its last marker.
         reports: marker key -> ICAO address -> the ``(x_m, y_m)`` it reported for that decision.
         pending_cell: the lattice cell ``(x_m, y_m, wall_s)`` sent since its last marker, or None.
@@ -111,6 +112,7 @@ class Peer:
     pos_time_s: float = -math.inf
     report_time_s: float | None = None
     report_key: int | None = None
+    report_wall_s: float | None = None
     pending: list[tuple[int, float, float, float, float]] = field(default_factory=list)
     reports: dict[int, dict[int, tuple[float, float]]] = field(default_factory=dict)
     pending_cell: tuple[float, float, float] | None = None
@@ -197,6 +199,7 @@ class PeerTable:
         if new and (p.report_key is None or key > p.report_key):  # not a late copy of an old one
             p.report_time_s = now_s
             p.report_key = key
+            p.report_wall_s = wall
         for old in [k for k in p.reports if k < key - 5]:
             del p.reports[old]
         for old in [k for k in p.cells if k < key - 5]:

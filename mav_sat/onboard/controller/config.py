@@ -124,6 +124,12 @@ class ControllerConfig:
         report_wait_s: A decision waits at most this long after its time for the peers'
             reports of that time (s); a peer whose report is not in by then counts with its
             report of the previous decision.
+        report_wait_wall_s: A decision waits for missing peers' reports at least this long in
+            wall time as well (s), counted from when this controller first looked at the
+            decision: a sped-up sitl turns a report's few wall milliseconds on its way into
+            autopilot time (at x5, 0.1 s of report_wait_s is 20 ms, which two loaded cores
+            miss), so a peer would count as slow and its previous report would stand in; at
+            speed 1 the autopilot-time wait is the longer one.
         report_copies: Send each decision's report (tracks, cell, marker) this many times back
             to back, so that one lost datagram seldom loses a peer's report: with 20 % loss on
             the way into and out of a mesh hub (36 % a datagram), a peer's marker and cell both
@@ -205,6 +211,7 @@ class ControllerConfig:
     setpoint_sender: bool = True
     scan_wait_s: float = 0.04
     report_wait_s: float = 0.1
+    report_wait_wall_s: float = 0.05
     report_copies: int = 3
     arrival_tol_m: float = 0.5
     resnap_dist_m: float = 6.0
@@ -248,7 +255,8 @@ class ControllerConfig:
         need(isinstance(self.autopilot_sysid, int) and -1 <= self.autopilot_sysid <= 255,
              f"autopilot_sysid must be an integer in -1..255, got {self.autopilot_sysid!r}")
         for name in ("altitude_m", "alt_min_m", "alt_max_m", "fence_margin_m", "setpoint_period_s",
-                     "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
+                     "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "report_wait_wall_s",
+                     "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
                      "heartbeat_timeout_wall_s", "failsafe_delay_s", "connect_timeout_s",
                      "healthy_timeout_s", "alt_layer_m", "min_peer_distance_m", "horizontal_separation_m",

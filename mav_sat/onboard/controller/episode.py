@@ -51,6 +51,8 @@ class EpisodeClock:
         reported: this decision's own detections went to the swarm already.
         finished: episodes flown to their end (a late repeat of their EP_START is ignored).
         times: per decision, its lateness, waits and compute time.
+        looked_wall_s: decision key -> wall time (``time.monotonic()``) this controller first
+            looked at it (the start of its waits; the last few decisions).
     """
 
     dt_s: float
@@ -61,6 +63,15 @@ class EpisodeClock:
     reported: bool = False
     finished: set[int] = field(default_factory=set)
     times: DecisionTimes = field(default_factory=DecisionTimes)
+    looked_wall_s: dict[int, float] = field(default_factory=dict)
+
+    def looked_wall(self, key: int, wall_s: float) -> float:
+        """The wall time decision ``key`` was first looked at (``wall_s`` if now)."""
+        if key not in self.looked_wall_s:
+            for old in [k for k in self.looked_wall_s if k < key - 5]:
+                del self.looked_wall_s[old]
+            self.looked_wall_s[key] = wall_s
+        return self.looked_wall_s[key]
 
     def decision_time_s(self, k: int | None = None) -> float:
         """Autopilot time (s) of decision ``k`` (default: the next one) of this episode."""

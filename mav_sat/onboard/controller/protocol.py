@@ -17,8 +17,9 @@ autopilot's clock, once its inputs are in or their waits ran out.
   the nearest lattice point of where it is.
 * ``EP_END e`` ends episode ``e``; ``EP_END -1``: all episodes done.
 * At ``t_k``: wait (at most ``scan_wait_s``) for the ranging scan of that time, send the own
-  detections to the swarm once, wait (at most ``report_wait_s``) for every reporting peer's
-  reports of decision ``k`` (a peer that is always later than that is not waited for), then
+  detections to the swarm once, wait for every reporting peer's reports of decision ``k`` until
+  ``report_wait_s`` after ``t_k`` and ``report_wait_wall_s`` of wall time have both passed (a
+  peer whose last report was later than both is not waited for), then
   decide (:class:`~mav_sat.onboard.controller.decision.DecisionMaker`), send the setpoint at
   once, and only then record and refine the own tracks with the peers' points.
 * After decision ``horizon_steps``, the episode ends at ``t0 + horizon_steps * dt_s``.
@@ -209,6 +210,8 @@ def episode_step(ctl: FlightContext) -> None:
         return
     key = report_key(clock.episode or 0, clock.k_next)
     clock.times.looked(key, t_dec, now)
+    wall = time.monotonic()
+    looked_wall = clock.looked_wall(key, wall)
     if not clock.reported:
         scan_in = not ctl.use_ranging or ctl.last_scan_s >= t_dec - 1e-6
         if not scan_in and now < t_dec + cfg.scan_wait_s:
@@ -224,9 +227,9 @@ def episode_step(ctl: FlightContext) -> None:
                                    None if cell is None else (cell[0], cell[1], cfg.flight_altitude_m),
                                    copies=cfg.report_copies)
         clock.reported = True
-    if ctl.swarm is not None and not ctl.peers.reports_complete(key, now, slow_peers(ctl.peers, clock,
-                                                                                       cfg.report_wait_s)):
-        if now < t_dec + cfg.report_wait_s:
+    if ctl.swarm is not None and not ctl.peers.reports_complete(
+            key, now, slow_peers(ctl.peers, clock, cfg.report_wait_s, cfg.report_wait_wall_s)):
+        if now < t_dec + cfg.report_wait_s or wall - looked_wall < cfg.report_wait_wall_s:
             return
         ctl.stats["report_waits_timed_out"] += 1
         log.debug("k=%d: reports missing from %s", clock.k_next,
@@ -234,16 +237,24 @@ def episode_step(ctl: FlightContext) -> None:
     decide(ctl, key, now)
 
 
-def slow_peers(peers: PeerTable, clock: EpisodeClock, report_wait_s: float) -> set[int]:
-    """Peers whose last report came later after its decision time than a decision may wait
-    (``report_wait_s``, s; a slow or delayed link): waiting for them would only make every
-    decision late, so their previous report stands in at once."""
+def slow_peers(peers: PeerTable, clock: EpisodeClock, report_wait_s: float,
+               report_wait_wall_s: float = 0.0) -> set[int]:
+    """Peers whose last report came later than a decision may wait: more than ``report_wait_s``
+    of autopilot time after its decision time and more than ``report_wait_wall_s`` of wall time
+    after this controller began to wait for it (a slow or delayed link; a report that came
+    before this controller looked at its decision was on time). Waiting for them would only
+    make every decision late, so their previous report stands in at once."""
     slow = set()
     for s, p in peers.peers.items():
         if p.report_key is None or p.report_time_s is None or p.report_key // 1000 != clock.episode:
             continue
-        if p.report_time_s - clock.decision_time_s(p.report_key % 1000) > report_wait_s:
-            slow.add(s)
+        if p.report_time_s - clock.decision_time_s(p.report_key % 1000) <= report_wait_s:
+            continue
+        looked = clock.looked_wall_s.get(p.report_key)
+        if report_wait_wall_s > 0.0 and (looked is None or p.report_wall_s is None
+                                         or p.report_wall_s - looked <= report_wait_wall_s):
+            continue
+        slow.add(s)
     return slow
 
 
