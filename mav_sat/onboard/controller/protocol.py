@@ -17,8 +17,9 @@ autopilot's clock, once its inputs are in or their waits ran out.
   the nearest lattice point of where it is.
 * ``EP_END e`` ends episode ``e``; ``EP_END -1``: all episodes done.
 * At ``t_k``: wait (at most ``scan_wait_s``) for the ranging scan of that time, send the own
-  detections to the swarm once, wait (at most ``report_wait_s``) for every reporting peer's
-  reports of decision ``k`` (a peer that is always later than that is not waited for), then
+  detections to the swarm once, wait for every reporting peer's reports of decision ``k`` until
+  ``report_wait_s`` after ``t_k`` and ``report_wait_wall_s`` of wall time have both passed (a
+  peer whose last report was later than both is not waited for), then
   decide (:class:`~mav_sat.onboard.controller.decision.DecisionMaker`), send the setpoint at
   once, and only then record and refine the own tracks with the peers' points.
 * After decision ``horizon_steps``, the episode ends at ``t0 + horizon_steps * dt_s``.
@@ -56,6 +57,9 @@ SCAN_MAX_AGE_S = 0.25
 SHARE_PERIOD_S = 0.2
 #: The per-decision times put in the recording (one scalar series each, under the agent's decisions).
 TIMING_RECORDED = ("start_late_s", "scan_wait_s", "peer_wait_s", "late_s", "compute_ms")
+#: A vehicle the separation guard deflected within this many decision steps keeps its lattice
+#: cell at a decision however far it is (no resnap: it is on a detour round a peer).
+DETOUR_KEEPS_CELL_STEPS = 2.0
 #: ``start = "now"``: the episode starts this long after the vehicle is at the start cell (s).
 START_NOW_DELAY_S = 0.0
 
@@ -206,6 +210,8 @@ def episode_step(ctl: FlightContext) -> None:
         return
     key = report_key(clock.episode or 0, clock.k_next)
     clock.times.looked(key, t_dec, now)
+    wall = time.monotonic()
+    looked_wall = clock.looked_wall(key, wall)
     if not clock.reported:
         scan_in = not ctl.use_ranging or ctl.last_scan_s >= t_dec - 1e-6
         if not scan_in and now < t_dec + cfg.scan_wait_s:
@@ -221,9 +227,9 @@ def episode_step(ctl: FlightContext) -> None:
                                    None if cell is None else (cell[0], cell[1], cfg.flight_altitude_m),
                                    copies=cfg.report_copies)
         clock.reported = True
-    if ctl.swarm is not None and not ctl.peers.reports_complete(key, now, slow_peers(ctl.peers, clock,
-                                                                                       cfg.report_wait_s)):
-        if now < t_dec + cfg.report_wait_s:
+    if ctl.swarm is not None and not ctl.peers.reports_complete(
+            key, now, slow_peers(ctl.peers, clock, cfg.report_wait_s, cfg.report_wait_wall_s)):
+        if now < t_dec + cfg.report_wait_s or wall - looked_wall < cfg.report_wait_wall_s:
             return
         ctl.stats["report_waits_timed_out"] += 1
         log.debug("k=%d: reports missing from %s", clock.k_next,
@@ -231,16 +237,24 @@ def episode_step(ctl: FlightContext) -> None:
     decide(ctl, key, now)
 
 
-def slow_peers(peers: PeerTable, clock: EpisodeClock, report_wait_s: float) -> set[int]:
-    """Peers whose last report came later after its decision time than a decision may wait
-    (``report_wait_s``, s; a slow or delayed link): waiting for them would only make every
-    decision late, so their previous report stands in at once."""
+def slow_peers(peers: PeerTable, clock: EpisodeClock, report_wait_s: float,
+               report_wait_wall_s: float = 0.0) -> set[int]:
+    """Peers whose last report came later than a decision may wait: more than ``report_wait_s``
+    of autopilot time after its decision time and more than ``report_wait_wall_s`` of wall time
+    after this controller began to wait for it (a slow or delayed link; a report that came
+    before this controller looked at its decision was on time). Waiting for them would only
+    make every decision late, so their previous report stands in at once."""
     slow = set()
     for s, p in peers.peers.items():
         if p.report_key is None or p.report_time_s is None or p.report_key // 1000 != clock.episode:
             continue
-        if p.report_time_s - clock.decision_time_s(p.report_key % 1000) > report_wait_s:
-            slow.add(s)
+        if p.report_time_s - clock.decision_time_s(p.report_key % 1000) <= report_wait_s:
+            continue
+        looked = clock.looked_wall_s.get(p.report_key)
+        if report_wait_wall_s > 0.0 and (looked is None or p.report_wall_s is None
+                                         or p.report_wall_s - looked <= report_wait_wall_s):
+            continue
+        slow.add(s)
     return slow
 
 
@@ -275,7 +289,11 @@ def decide(ctl: FlightContext, key: int, now: float) -> None:
         if clock.k_next > 1:  # how far the vehicle (as the autopilot reports it) is from where it was sent
             ctl.arrival_errors_m.append(math.hypot(actual[0] - tx, actual[1] - ty))
         actual = (actual[0] + ctl.lattice.cell[0] - tx, actual[1] + ctl.lattice.cell[1] - ty)
-    cell = ctl.lattice.at_decision(actual)
+    # a vehicle the separation guard flew off its plan since the previous decision is on a
+    # detour round a peer: it keeps its commanded cell, however far it is (lattice.py)
+    dec = ctl.deconflict
+    on_detour = dec is not None and now - dec.deflected_at_s <= DETOUR_KEEPS_CELL_STEPS * clock.dt_s
+    cell = ctl.lattice.at_decision(actual, resnap=not on_detour)
     peers = list(ctl.peers.fresh_positions(now).values())  # where they are: for the separation
     # where the policy's state puts them: the cells they sent for this decision (on real firmware
     # a vehicle is about one decision behind its cell and never exactly on it; a peer 0.2 m off a
