@@ -209,3 +209,44 @@ def test_a_firmware_mission_gives_every_vehicle_its_own_rtl_layer_and_a_return_o
         assert pf.check_companion_failsafe(flavour, p, i + 1, team=True) == ""
         assert pf.check_rtl_altitude(flavour, p, 10.0 + 3.0 * i) == ""
     assert vehicle_params(stack, 0, 10.0, ((rtl, 5.0),))[rtl] == 5.0  # a user's value wins
+
+
+class _LateLink(_Link):
+    """A link whose position is there but stale, made fresh after ``fresh_after`` polls (never: None)."""
+
+    def __init__(self, flavour, params, fresh_after):
+        super().__init__(flavour, params)
+        self.state.geodetic_time_s = self.state.ned_time_s = self.state.time_s - 2.9
+        self.fresh_after, self.polls = fresh_after, 0
+
+    def poll(self, timeout_s):
+        self.polls += 1
+        if self.fresh_after is not None and self.polls >= self.fresh_after:
+            self.state.geodetic_time_s = self.state.ned_time_s = self.state.time_s
+
+
+PX4_OK = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 3.0, "RTL_RETURN_ALT": 20.0, "RTL_DESCEND_ALT": 20.0}
+
+
+def test_a_stale_position_is_waited_for_and_the_checks_pass_once_it_is_fresh():
+    link = _LateLink("px4", PX4_OK, fresh_after=3)
+    checks = pf.start_checks(_Ctl(link, altitude_m=20.0))
+    assert checks.params is None and link.calls == []  # nothing asked while the position is stale
+    pf.run_checks(_Ctl(link, altitude_m=20.0))
+    assert link.polls >= 3 and link.calls == ["read"]
+
+
+def test_a_position_that_stays_stale_is_refused_after_the_bound(monkeypatch):
+    monkeypatch.setattr(pf, "POSITION_WAIT_WALL_S", 0.05)
+    link = _LateLink("px4", PX4_OK, fresh_after=None)
+    with pytest.raises(PreflightRefused, match="GLOBAL_POSITION_INT is 2.9 s old"):
+        pf.run_checks(_Ctl(link, altitude_m=20.0))
+    assert link.polls >= 1 and link.calls == []
+
+
+def test_a_missing_position_is_refused_at_once():
+    link = _LateLink("px4", PX4_OK, fresh_after=1)
+    link.state.geodetic = None
+    with pytest.raises(PreflightRefused, match="no GLOBAL_POSITION_INT with a GPS fix"):
+        pf.run_checks(_Ctl(link, altitude_m=20.0))
+    assert link.polls == 0

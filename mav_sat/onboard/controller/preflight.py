@@ -12,8 +12,8 @@ check                           refuses when
                                 (home to the area rectangle's nearest point): a mistyped
                                 ``--area-origin`` would send the vehicle kilometres away
 :func:`check_position`          no GLOBAL_POSITION_INT with a fix, no LOCAL_POSITION_NED (the
-                                EKF has no position), either stale, no HOME_POSITION, or home
-                                more than ``HOME_MISMATCH_MAX_M`` from a vehicle on the ground
+                                EKF has no position) or no HOME_POSITION (at once); either
+                                stale for ``POSITION_WAIT_WALL_S`` after the checks began
 :func:`check_companion_failsafe`  the autopilot's own failsafe for a lost companion is not set:
                                 PX4 COM_OF_LOSS_T (offboard loss delay) > ``MAX_COMPANION_LOSS_S``
                                 or COM_OBL_RC_ACT not Return (3) / Land (4, a lone vehicle);
@@ -80,6 +80,10 @@ RTL_ALT_TOL_M = 0.5
 POSITION_MAX_AGE_S = 2.0
 #: Wall s to wait for the parameters.
 PARAM_TIMEOUT_S = 5.0
+#: Wall s a stale position may take to become fresh before the check refuses: a position that
+#: exists but is late (a busy companion reads its link late, a sitl at a speed-up streams in bursts)
+#: is waited for, one that stays stale is refused.
+POSITION_WAIT_WALL_S = 5.0
 
 PX4_OBL_ACTIONS = {0: "Position mode", 1: "Altitude mode", 2: "Stabilized", 3: "Return", 4: "Land",
                    5: "Hold", 6: "Terminate", 7: "Disarm"}
@@ -223,8 +227,12 @@ class Checks:
     request for the parameters (None when a refusal is known already: no PARAM_SET for a vehicle
     refused anyway)."""
 
-    def __init__(self, problems: list[str], params: Pending | None) -> None:
+    def __init__(self, problems: list[str], params: Pending | None, position_wait_until_wall_s: float = 0.0,
+                 start_params: Callable[[], Pending] | None = None) -> None:
         self.problems, self.params = problems, params
+        #: While the position is present but stale: the wall time after which it is refused, and
+        #: how the parameters are then asked for (None once they are).
+        self.position_wait_until_wall_s, self.start_params = position_wait_until_wall_s, start_params
 
     def cancel(self) -> None:
         if self.params is not None and not self.params.done:
@@ -240,17 +248,32 @@ def start_checks(ctl: FlightContext) -> Checks:
     if ctl.placement is not None:
         problems.append(check_home(ctl.placement.home_area_m, ctl.sc.area_x_m, ctl.sc.area_y_m,
                                    cfg.max_home_distance_m, cfg.area_origin))
-    problems.append(check_position(link.state))
+    position = check_position(link.state)
+    stale = bool(position) and _position_only_stale(link.state)
+    if position and not stale:
+        problems.append(position)
     problems = [p for p in problems if p]
     if problems:  # parameters only for a vehicle that could fly: no PARAM_SET for a refused one
         return Checks(problems, None)
-    steps: list[Callable[[Any], Pending | None]] = []
-    if cfg.set_failsafe_params:
-        want = failsafe_params(flavour, cfg.flight_altitude_m, link.companion_sysid)
-        log.info("vehicle %d: setting %s (--set-failsafe-params)", cfg.sysid, _set_hint(want))
-        steps.append(lambda _: link.request_set_params(want, PARAM_TIMEOUT_S))
-    steps.append(lambda _: link.request_params(param_names(flavour), PARAM_TIMEOUT_S))
-    return Checks([], Sequence("pre-flight parameters", steps))
+
+    def start_params() -> Pending:
+        steps: list[Callable[[Any], Pending | None]] = []
+        if cfg.set_failsafe_params:
+            want = failsafe_params(flavour, cfg.flight_altitude_m, link.companion_sysid)
+            log.info("vehicle %d: setting %s (--set-failsafe-params)", cfg.sysid, _set_hint(want))
+            steps.append(lambda _: link.request_set_params(want, PARAM_TIMEOUT_S))
+        steps.append(lambda _: link.request_params(param_names(flavour), PARAM_TIMEOUT_S))
+        return Sequence("pre-flight parameters", steps)
+
+    if stale:
+        log.info("vehicle %d: %s; waiting up to %g s for a fresh one", cfg.sysid, position, POSITION_WAIT_WALL_S)
+        return Checks([], None, time.monotonic() + POSITION_WAIT_WALL_S, start_params)
+    return Checks([], start_params())
+
+
+def _position_only_stale(state: VehicleState) -> bool:
+    """Every position message is there (only their age can fail :func:`check_position`)."""
+    return state.geodetic is not None and state.ned is not None and state.home is not None
 
 
 def checks_passed(ctl: FlightContext, checks: Checks) -> bool:
@@ -258,6 +281,14 @@ def checks_passed(ctl: FlightContext, checks: Checks) -> bool:
     PreflightRefused naming every failed one (one line), or the parameter request's LinkError."""
     cfg, link = ctl.cfg, ctl.link
     problems = list(checks.problems)
+    if not problems and checks.start_params is not None:  # a stale position: wait, bounded
+        position = check_position(link.state)
+        if position:
+            if time.monotonic() < checks.position_wait_until_wall_s:
+                return False
+            problems.append(position)
+        else:
+            checks.params, checks.start_params = checks.start_params(), None
     if not problems and checks.params is not None:
         req = checks.params
         req.service(time.monotonic())
