@@ -155,6 +155,48 @@ def field_docs(cls: type) -> dict[str, str]:
     return {k: plain_text(v) for k, v in out.items()}
 
 
+def _kind(typ: Any) -> tuple[str, Any]:
+    """What option a field of type ``typ`` becomes: (kind, value type); kind "" for none.
+
+    Kinds: ``choice`` (``Literal[...]``), ``bool``, ``scalar`` (int, float, str), ``optional``
+    (``int | None`` and the like: not given is None), ``list`` (``tuple[str, ...]``: a repeatable
+    option)."""
+    if typing.get_origin(typ) is typing.Literal:
+        return "choice", type(typing.get_args(typ)[0])
+    if typ is bool:
+        return "bool", bool
+    if typ in (int, float, str):
+        return "scalar", typ
+    args = typing.get_args(typ)
+    if len(args) == 2 and type(None) in args:
+        inner = next(a for a in args if a is not type(None))
+        return ("optional", inner) if inner in (int, float, str) else ("", None)
+    if typing.get_origin(typ) is tuple and args == (str, ...):
+        return "list", str
+    return "", None
+
+
+def _option_fields(cls: type, include: typing.Iterable[str] | None,
+                   exclude: typing.Iterable[str]) -> list[tuple[dataclasses.Field[Any], str, Any]]:
+    """The fields of ``cls`` that become options, each with its kind and value type (:func:`_kind`)."""
+    hints = typing.get_type_hints(cls)
+    wanted = set(include) if include is not None else None
+    skipped = set(exclude)
+    out = []
+    for f in dataclasses.fields(cls):
+        if wanted is not None and f.name not in wanted or f.name in skipped:
+            continue
+        kind, typ = _kind(hints[f.name])
+        if kind:
+            out.append((f, kind, typ))
+    return out
+
+
+def option_name(field_name: str) -> str:
+    """``area_origin`` -> ``--area-origin``."""
+    return "--" + field_name.replace("_", "-")
+
+
 def add_dataclass_options(
     parser: argparse.ArgumentParser | argparse._ArgumentGroup,
     cls: type,
@@ -162,6 +204,8 @@ def add_dataclass_options(
     exclude: typing.Iterable[str] = (),
     triples: dict[str, str] | None = None,
     choices: dict[str, typing.Sequence[str]] | None = None,
+    required: typing.Iterable[str] = (),
+    metavars: dict[str, str] | None = None,
 ) -> list[str]:
     """Add ``--field-name`` options for the scalar fields of dataclass ``cls``.
 
@@ -170,47 +214,76 @@ def add_dataclass_options(
     empty means). A field typed ``Literal[...]`` takes only those values (``choices`` gives
     them for a ``str`` field whose values are known elsewhere); the help lists them.
     ``triples`` maps ``str`` fields that hold three comma-separated numbers to their metavar
-    (``{"area_origin": "LAT LON ALT"}``): those take :class:`NumberTriple` values. Returns
-    the field names added.
+    (``{"area_origin": "LAT LON ALT"}``): those take :class:`NumberTriple` values. A field
+    typed ``X | None`` (default None: its help says what that means) takes an X; one typed
+    ``tuple[str, ...]`` is a repeatable option. ``required`` names the options that must be
+    given, ``metavars`` the value's name of some (default: the field's name in capitals).
+    Returns the field names added; :func:`argv_from_dataclass` is the reverse.
     """
     triples = triples or {}
     choices = choices or {}
+    metavars = metavars or {}
+    must = set(required)
     docs = field_docs(cls)
-    hints = typing.get_type_hints(cls)
     added = []
-    wanted = set(include) if include is not None else None
-    for f in dataclasses.fields(cls):
-        if wanted is not None and f.name not in wanted or f.name in set(exclude):
-            continue
-        typ = hints[f.name]
+    for f, kind, typ in _option_fields(cls, include, exclude):
         default = f.default if f.default is not dataclasses.MISSING else None
-        opt = "--" + f.name.replace("_", "-")
+        opt = option_name(f.name)
         help_text = docs.get(f.name, "")
-        if default not in (None, ""):
+        if default not in (None, "", ()) and f.name not in must:
             help_text += f" (default: {_shown(default)})"
-        help_text = help_text.replace("%", "%%")
-        values = tuple(typing.get_args(typ)) if typing.get_origin(typ) is typing.Literal else None
+        kw: dict[str, Any] = {"dest": f.name, "default": None, "help": help_text.replace("%", "%%")}
+        if f.name in must:
+            kw["required"] = True
+        values = tuple(typing.get_args(typing.get_type_hints(cls)[f.name])) if kind == "choice" else None
         if f.name in choices:
             values = tuple(choices[f.name])
         if values is not None:
             shown = [v for v in values if v != ""]  # "" (the default: see the help) is not typed
-            parser.add_argument(opt, dest=f.name, type=type(values[0]), default=None, choices=values,
-                                metavar="{" + ",".join(map(str, shown)) + "}", help=help_text)
+            parser.add_argument(opt, type=type(values[0]), choices=values,
+                                metavar=metavars.get(f.name, "{" + ",".join(map(str, shown)) + "}"), **kw)
         elif f.name in triples:
-            parser.add_argument(opt, dest=f.name, default=None, action=NumberTriple,
-                                metavar=triples[f.name], help=help_text)
-        elif typ is bool:
-            parser.add_argument(opt, dest=f.name, default=None,
-                                action=argparse.BooleanOptionalAction, help=help_text)
-        elif typ in (int, float, str):
-            parser.add_argument(opt, dest=f.name, type=typ, default=None,
-                                metavar=f.name.upper(), help=help_text)
+            parser.add_argument(opt, action=NumberTriple, metavar=triples[f.name], **kw)
+        elif kind == "bool":
+            parser.add_argument(opt, action=argparse.BooleanOptionalAction, **kw)
         else:
-            continue
+            parser.add_argument(opt, type=typ, action="append" if kind == "list" else "store",
+                                metavar=metavars.get(f.name, f.name.upper()), **kw)
         added.append(f.name)
     return added
 
 
+def argv_from_dataclass(obj: Any, include: typing.Iterable[str] | None = None,
+                        exclude: typing.Iterable[str] = (), all_fields: bool = False) -> list[str]:
+    """The options of :func:`add_dataclass_options` that give ``obj``'s values (the reverse:
+    parsing them back and :func:`overrides_from_args` gives the same dataclass).
+
+    Only the values that differ from the field's default are written unless ``all_fields``
+    (then every one but an empty default: not giving the option is how a number triple says empty);
+    each value is one ``--name=value`` token (so a value that starts with ``-`` is never taken
+    for an option; a float as ``repr``, which reads back to the same number), a bool
+    ``--name`` / ``--no-name``, a ``tuple[str, ...]`` one token an item. ``ValueError`` for a
+    value no option can give (None where the default is not None)."""
+    out: list[str] = []
+    for f, kind, _typ in _option_fields(type(obj), include, exclude):
+        value = getattr(obj, f.name)
+        default = f.default if f.default is not dataclasses.MISSING else dataclasses.MISSING
+        if value == default and (not all_fields or default in ("", None, ())):
+            continue
+        opt = option_name(f.name)
+        if kind == "bool":
+            out.append(opt if value else "--no-" + opt[2:])
+        elif kind == "list":
+            out += [f"{opt}={item}" for item in value]
+        elif value is None:
+            if default is not None:
+                raise ValueError(f"{opt}: no option gives None (the default is {default!r})")
+        else:
+            out.append(f"{opt}={value!r}" if isinstance(value, float) else f"{opt}={value}")
+    return out
+
+
 def overrides_from_args(args: argparse.Namespace, names: typing.Iterable[str]) -> dict[str, Any]:
-    """The options among ``names`` that the user actually gave."""
-    return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+    """The options among ``names`` that the user actually gave (a repeatable one as a tuple)."""
+    given = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+    return {n: tuple(v) if isinstance(v, list) else v for n, v in given.items()}

@@ -7,7 +7,8 @@ one-line ``ValueError``::
     need(0 < self.alpha0 <= 1, f"alpha0 must be in (0, 1], got {self.alpha0!r}")
     # ValueError: invalid TrainConfig: alpha0 must be in (0, 1], got 2.0
 
-:func:`lat_lon_in_range` is the one latitude/longitude bound check, for origins given by a
+:func:`parse_lat_lon_alt` reads an origin's ``LAT,LON,ALT`` text, :func:`lat_lon_in_range` is the one
+latitude/longitude bound check, for origins given by a
 user and for positions that come in MAVLink messages (degE7 values divided by 1e7).
 
 Standard library only: the learning core, the onboard controller and the sitl all import it.
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-__all__ = ["requirement", "lat_lon_in_range"]
+__all__ = ["requirement", "lat_lon_in_range", "parse_lat_lon_alt"]
 
 
 def requirement(context: str = "") -> Callable[[bool, str], None]:
@@ -42,3 +43,14 @@ def lat_lon_in_range(lat_deg: float, lon_deg: float, max_abs_lat_deg: float = 90
     from the poles, where its east scale ``cos(lat)`` vanishes.
     """
     return abs(lat_deg) <= max_abs_lat_deg and abs(lon_deg) <= 180.0
+
+
+def parse_lat_lon_alt(text: str, name: str = "--area-origin") -> tuple[float, float, float]:
+    """``"LAT,LON,ALT"`` (deg, deg, m) -> three floats, the one reader of a geodetic origin's text
+    (the controller's ``area_origin``, the sitl's ``--area-origin``; each checks the ranges
+    its own way); ``ValueError`` naming ``name`` for anything but three numbers."""
+    try:
+        lat, lon, alt = (float(p) for p in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"{name} must be LAT,LON,ALT (deg, deg, m), got {text!r}") from None
+    return lat, lon, alt

@@ -16,8 +16,13 @@ import re
 from dataclasses import dataclass, field, fields
 from typing import Literal
 
-from mav_sat._util.validate import lat_lon_in_range, requirement
+from mav_sat._util.validate import lat_lon_in_range, parse_lat_lon_alt, requirement
 
+#: The SitlConfig fields the world around real autopilots uses (``python -m mav_sat.sitl.realworld``).
+WORLD_FIELDS = ("vehicles", "seed", "episodes", "episodes_file", "targets", "truth", "flight_alt_m", "ready_tol_m",
+                "exit_when_done", "duration_s", "host", "swarm_port_base", "swarm_hub_port", "area_origin",
+                "home_spread_m", "alt_layer_m", "horizontal_separation_m", "physics_dt_s", "ranging_rate_hz",
+                "range_noise_m", "range_dropout", "range_false_rate", "fault_seed", "json")
 #: Link kinds that faults can be applied to.
 LINK_KINDS = ("offboard", "gcs", "swarm", "ranging")
 PERSONAS = ("px4", "ardupilot")
@@ -307,11 +312,7 @@ class SitlConfig:
 # -- parsing of structured options ----------------------------------------------------------
 def parse_area_origin(text: str) -> tuple[float, float, float]:
     """``"LAT,LON,ALT"`` -> (lat_deg, lon_deg, alt_m), validated."""
-    parts = text.split(",")
-    try:
-        lat, lon, alt = (float(p) for p in parts)
-    except ValueError:
-        raise ValueError(f"--area-origin must be LAT,LON,ALT (degrees, degrees, metres), got {text!r}") from None
+    lat, lon, alt = parse_lat_lon_alt(text, "--area-origin")
     if not (lat_lon_in_range(lat, lon, max_abs_lat_deg=85.0) and -500.0 <= alt <= 9000.0):
         raise ValueError(f"--area-origin {text!r}: need |lat| <= 85, |lon| <= 180, alt in [-500, 9000] m")
     return lat, lon, alt
@@ -355,3 +356,32 @@ def parse_blackout(text: str) -> tuple[int, float, float]:
     if not m or float(m.group(3)) < float(m.group(2)):
         raise ValueError(f"--sensor-blackout must be VEHICLE@START-END with START <= END (seconds), got {text!r}")
     return int(m.group(1)), float(m.group(2)), float(m.group(3))
+
+
+# -- the reverse: a configuration as the command line that gives it ------------------------------
+def _number(value: float) -> str:
+    """A number as the structured options read it back exactly: no exponent (their patterns
+    take digits and a point), the shortest digits that give the same float."""
+    from decimal import Decimal
+
+    return format(Decimal(repr(float(value))), "f")
+
+
+def fault_text(kind: str, vehicle: int | None, spec: FaultSpec) -> str:
+    """One ``--fault`` value, the reverse of :func:`parse_fault`."""
+    keys = ",".join(f"{f.name}={getattr(spec, f.name)!r}" for f in fields(spec) if getattr(spec, f.name))
+    return f"{kind}{'' if vehicle is None else f'@{vehicle}'}:{keys}"
+
+
+def sitl_argv(cfg: SitlConfig, world: bool = False) -> list[str]:
+    """The options of ``python -m mav_sat.sitl`` that give ``cfg`` (the reverse of its
+    ``config_from_args``: values that differ from the defaults), or with ``world`` those of
+    ``python -m mav_sat.sitl.realworld`` (its ``WORLD_FIELDS``, faults and sensor blackouts)."""
+    from mav_sat._util.cli_options import argv_from_dataclass
+
+    out = argv_from_dataclass(cfg, include=WORLD_FIELDS if world else None)
+    if not world:
+        out += argv_from_dataclass(cfg.limits)
+        out += [f"--kill-heartbeat={i}@{_number(t)}" for i, t in cfg.kill_heartbeat]
+    out += [f"--fault={fault_text(*f)}" for f in cfg.faults]
+    return out + [f"--sensor-blackout={i}@{_number(a)}-{_number(b)}" for i, a, b in cfg.sensor_blackouts]

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from mav_sat._util.validate import requirement
+from mav_sat._util.validate import parse_lat_lon_alt, requirement
 from mav_sat.onboard.frames import GeodeticOrigin
 from mav_sat.onboard.link.validate import connection_for, parse_connection
 
@@ -363,11 +363,7 @@ class ControllerConfig:
 def parse_area_origin(text: str) -> GeodeticOrigin:
     """``"LAT,LON,ALT"`` (deg, deg, m AMSL) -> :class:`GeodeticOrigin`, which checks the
     ranges; ``ValueError`` for anything else."""
-    try:
-        lat, lon, alt = (float(p) for p in str(text).split(","))
-    except ValueError:
-        raise ValueError(f"area_origin must be LAT,LON,ALT (deg, deg, m), got {text!r}") from None
-    return GeodeticOrigin(lat, lon, alt)
+    return GeodeticOrigin(*parse_lat_lon_alt(text, "area_origin"))
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -68,6 +68,7 @@ import time
 from typing import TYPE_CHECKING
 
 import mav_sat.onboard.controller.preflight as preflight
+from mav_sat.onboard.controller.config import parse_area_origin
 from mav_sat.onboard.controller.modewatch import OFFBOARD, TAKEOFF
 from mav_sat.onboard.controller.phase import Phase
 from mav_sat.onboard.frames import AreaPlacement, GeodeticOrigin, earth_radii_m
@@ -79,7 +80,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["area_placement", "arming", "connecting", "handed_over", "home_of", "parse_origin", "placement_for_home",
+__all__ = ["area_placement", "arming", "connecting", "handed_over", "home_of", "placement_for_home",
            "take_control", "taking_off", "wait_go", "wait_handover"]
 
 #: Reached the flight altitude when within this (m).
@@ -88,16 +89,6 @@ TAKEOFF_ALT_TOL_M = 0.5
 ARM_RETRY_PERIOD_S = 1.5
 #: While connecting, ask for the telemetry again this often until it comes (wall s).
 TELEMETRY_REQUEST_PERIOD_S = 2.0
-
-
-def parse_origin(text: str) -> GeodeticOrigin:
-    """``"LAT,LON,ALT"`` (deg, deg, m) -> :class:`GeodeticOrigin` (which checks the ranges)."""
-    parts = text.split(",")
-    try:
-        lat, lon, alt = (float(p) for p in parts)
-    except ValueError:
-        raise ValueError(f"--area-origin must be LAT,LON,ALT (deg, deg, m), got {text!r}") from None
-    return GeodeticOrigin(lat, lon, alt)
 
 
 def placement_for_home(home_lat_deg: float, home_lon_deg: float, home_amsl_m: float,
@@ -129,7 +120,7 @@ def area_placement(area_origin: str, home: tuple[float, float, float],
     """The area on Earth: its corner at ``area_origin`` (``"LAT,LON,ALT"``) with home where it
     falls, or (``area_origin`` empty) home at the agents' start ``start_m`` (area frame, m)."""
     if area_origin:
-        origin = parse_origin(area_origin)
+        origin = parse_area_origin(area_origin)
         hx, hy, _ = AreaPlacement(origin).geodetic_to_area(home[0], home[1], home[2])
         return AreaPlacement(origin, home_area_m=(float(hx), float(hy)))
     return placement_for_home(home[0], home[1], home[2], start_m)

@@ -47,7 +47,7 @@ import numpy as np
 from mav_sat.errors import ExitCode
 from mav_sat.onboard.controller import connect, landing, machine, protocol
 from mav_sat.onboard.controller.config import ControllerConfig
-from mav_sat.onboard.controller.connect import parse_origin, placement_for_home
+from mav_sat.onboard.controller.connect import placement_for_home
 from mav_sat.onboard.controller.context import AT_START_TOL_M, FlightContext
 from mav_sat.onboard.controller.decision import DecisionMaker
 from mav_sat.onboard.controller.deconflict import Deconflict
@@ -68,9 +68,9 @@ from mav_sat.policy import Policy
 
 log = logging.getLogger(__name__)
 
-# PEER_POINT_COV, parse_origin and placement_for_home live in their parts; named here for
+# PEER_POINT_COV and placement_for_home live in their parts; named here for
 # the callers that import them from the loop (tools/bench_latency.py, tests).
-__all__ = ["AT_START_TOL_M", "FlightController", "PEER_POINT_COV", "Phase", "parse_origin", "placement_for_home"]
+__all__ = ["AT_START_TOL_M", "FlightController", "PEER_POINT_COV", "Phase", "placement_for_home"]
 
 #: The emergency RTL / LAND on an exception is sent again this often (wall s) until confirmed ...
 EMERGENCY_REPEAT_S = 1.0

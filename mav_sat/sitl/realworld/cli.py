@@ -23,16 +23,11 @@ from mav_sat.errors import UsageError, run_command, user_values
 from mav_sat.learning.episodes import load_episodes_file, sample_episodes
 from mav_sat.learning.scenario import Scenario
 from mav_sat.sitl.__main__ import record_and_stop_on_signals
-from mav_sat.sitl.config import SitlConfig, parse_blackout, parse_fault
+from mav_sat.sitl.config import WORLD_FIELDS, SitlConfig, parse_blackout, parse_fault
 from mav_sat.viz.options import add_recording_args
 
 log = logging.getLogger("mav_sat.sitl.realworld")
 
-#: The SitlConfig fields the world around real autopilots uses.
-WORLD_FIELDS = ("vehicles", "seed", "episodes", "episodes_file", "targets", "truth", "flight_alt_m", "ready_tol_m",
-                "exit_when_done", "duration_s", "host", "swarm_port_base", "swarm_hub_port", "area_origin",
-                "home_spread_m", "alt_layer_m", "horizontal_separation_m", "physics_dt_s", "ranging_rate_hz",
-                "range_noise_m", "range_dropout", "range_false_rate", "fault_seed", "json")
 STACK_PERSONA: dict[str, Literal["px4", "ardupilot"]] = {"px4-sih": "px4", "arducopter": "ardupilot"}
 
 
