@@ -138,14 +138,13 @@ def test_a_controller_flies_a_policy_of_its_own_scenario_and_refuses_another_tea
 
 
 def test_the_mission_tells_the_sitl_the_policys_scenario():
-    from mav_sat.experiments.harness.mission.fake import _sitl_scenario_args
+    from mav_sat.experiments.harness.mission.fake import sitl_scenario_argv
 
-    paper = Scenario()
-    assert _sitl_scenario_args(paper, paper) == []
+    assert sitl_scenario_argv(Scenario()) == []
     # targets from all sides need no option: the episodes file holds the targets
-    assert _sitl_scenario_args(load_policy(BEYOND / "n8_m4.npz").scenario, paper) == []
+    assert sitl_scenario_argv(load_policy(BEYOND / "n8_m4.npz").scenario) == []
     area = load_policy(BEYOND / "n8_m4_area100.npz").scenario
-    assert _sitl_scenario_args(area, paper) == ["--area-x-m", "100.0", "--area-y-m", "100.0", "--horizon-steps", "60"]
+    assert sitl_scenario_argv(area) == ["--area-x-m=100.0", "--area-y-m=100.0", "--horizon-steps=60"]
 
 
 @pytest.mark.slow

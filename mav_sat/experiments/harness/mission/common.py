@@ -22,7 +22,10 @@ ROOT = Path(__file__).resolve().parents[4]
 
 @dataclass(frozen=True)
 class Faults:
-    """Faults of a mission (see module docstring)."""
+    """Faults of a mission: range noise (m), loss, delay (ms), duplication and corruption of the
+    links' datagrams, missed and false returns, and ``kill`` (agent, episode): the fake's
+    controller killed and restarted (``mission.fake``). Each backend applies them to its links
+    (``mission.runner.faults_world_fields``)."""
 
     noise_m: float = 0.0
     loss: float = 0.0
@@ -32,21 +35,6 @@ class Faults:
     dropout: float = 0.0
     false_rate: float = 0.0
     kill: tuple[int, int] | None = None
-
-    def sitl_args(self) -> list[str]:
-        out: list[str] = []
-        if self.noise_m:
-            out += ["--range-noise-m", str(self.noise_m)]
-        if self.dropout:
-            out += ["--range-dropout", str(self.dropout)]
-        if self.false_rate:
-            out += ["--range-false-rate", str(self.false_rate)]
-        spec = ",".join(f"{k}={v}" for k, v in (("loss", self.loss), ("delay_ms", self.delay_ms),
-                                                 ("dup", self.dup), ("corrupt", self.corrupt)) if v)
-        if spec:
-            for kind in ("offboard", "ranging", "swarm"):
-                out += ["--fault", f"{kind}:{spec}"]
-        return out
 
 
 def parse_faults(text: str) -> Faults:

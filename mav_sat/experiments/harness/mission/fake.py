@@ -1,12 +1,12 @@
-"""The mission runner: the sitl plus N controller processes, episodes flown, ground truth
-scored against the learning simulator.
+"""The fake's backend of the mission runner (``mission.runner``): the sitl is the vehicles and the world.
 
 ``run_mission(MissionConfig(...))`` starts ``python -m mav_sat.sitl`` and one ``mav-sat fly``
-process per vehicle (each its own process, as on real companion computers), waits for every
-episode to be flown (bounded), stops everything it started (by PID: SIGTERM, a bounded
-wait, SIGKILL), and returns the sitl's ground-truth F per episode beside the simulator's
-F for the same episodes and policy (``mav_sat.learning.training.evaluate_policy``). The episodes are
-written to an episodes file that both sides read, so they are the same by construction.
+process per vehicle (each its own process, as on real companion computers) through
+:func:`mav_sat.experiments.harness.mission.runner.run`, and returns the sitl's ground-truth F per
+episode beside the simulator's F for the same episodes and policy
+(``mav_sat.learning.training.evaluate_policy``). What is the fake's alone: the ports (a block
+of 50 from ``port_base``), signing, the persona, the controllers' backend, a controller killed
+and restarted, and the sitl's own counts.
 
 Safety figures come from the sitl, not from the code they check: ``outside_area_samples`` is
 the number of physics ticks (summed over vehicles) a vehicle's TRUE position was outside the
@@ -25,10 +25,7 @@ OFFBOARD / GUIDED when the setpoints stopped): the runner then plays the operato
 back, switching it to OFFBOARD / GUIDED on the sitl's ground-station link once the controller
 says it waits for that (:func:`_hand_back`); ``restarted`` records whether it did.
 
-The runner also gives the go: every controller it starts gets ``--arm`` (the sitl's team
-command carries no arm order).
-
-Imports: the standard library, numpy and ``mav_sat`` (never ``sitl``: it is a process here).
+Imports: the standard library and ``mav_sat`` (of the sitl its configuration only: it is a process here).
 """
 
 from __future__ import annotations
@@ -37,29 +34,19 @@ import logging
 import math
 import signal
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from mav_sat.experiments.harness.mission.common import (
-    Faults,
-    _Proc,
-    _record_sim_and_p1,
-    _truth_current_episode,
-    _truth_episodes,
-    _truth_started,
-    parse_faults,
-)
+from mav_sat.experiments.harness.mission.common import Faults, _Proc, _truth_current_episode, parse_faults
+from mav_sat.experiments.harness.mission.runner import Backend, During, Mission, faults_world_fields, run
+from mav_sat.sitl.config import SitlConfig, sitl_argv
 
 log = logging.getLogger(__name__)
 
-#: The sitl's default --area-origin (mav_sat.sitl.config.SitlConfig.area_origin; not imported: the sitl is
-#: a process here).
-SITL_AREA_ORIGIN = "47.397742,8.545594,488.0"
+#: The sitl's default --area-origin (SitlConfig.area_origin).
+SITL_AREA_ORIGIN = SitlConfig.area_origin
 
 __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
 
@@ -67,6 +54,9 @@ __all__ = ["MissionConfig", "Faults", "parse_faults", "run_mission"]
 #: world waits for every vehicle to be ready; one that will never be, e.g. dropped out of
 #: offboard, would hold the mission until its deadline).
 STALL_S = 300.0
+#: The scenario fields the sitl is told where the policy's differ from the paper's (the targets
+#: come from the episodes file).
+SCENARIO_FIELDS = ("area_x_m", "area_y_m", "dt_s", "horizon_steps", "detection_radius_m", "target_speed_m_s")
 
 
 @dataclass(frozen=True)
@@ -129,14 +119,16 @@ def _ports(base: int, n: int) -> dict[str, int]:
             "hub": base + 29, "swarm": base + 30}
 
 
-def _sitl_scenario_args(sc: Any, paper: Any) -> list[str]:
+def sitl_scenario_argv(sc: Any) -> list[str]:
     """The sitl's scenario options where the policy's scenario is not the paper's (area, horizon, ...),
-    so the world scores the scenario the controllers fly (the targets come from the episodes file)."""
-    out: list[str] = []
-    for k in ("area_x_m", "area_y_m", "dt_s", "horizon_steps", "detection_radius_m", "target_speed_m_s"):
-        if getattr(sc, k) != getattr(paper, k):
-            out += ["--" + k.replace("_", "-"), str(getattr(sc, k))]
-    return out
+    so the world scores the scenario the controllers fly."""
+    from mav_sat._util.cli_options import argv_from_dataclass
+
+    return argv_from_dataclass(sc, include=SCENARIO_FIELDS)
+
+
+def _resolved(path: str) -> str:
+    return str(Path(path).resolve()) if path else ""
 
 
 #: The operator's hand-back waits at most this long (wall s) for the restarted controller.
@@ -180,206 +172,112 @@ def _hand_back(log_path: Path, offset: int, gcs_port: int, sysid: int, autopilot
     return said("handed over by the operator")
 
 
+class FakeBackend(Backend):
+    """The sitl as vehicles and world, on a block of ports; a controller killed and restarted."""
+
+    world_name = "sitl"
+    stall_s = STALL_S
+    world_up_s = 120.0
+
+    def __init__(self, cfg: MissionConfig) -> None:
+        super().__init__(cfg)
+        self.cfg: MissionConfig = cfg
+        self.ports = _ports(cfg.port_base, cfg.vehicles)
+        self.restarted: list[dict[str, Any]] = []
+        self.killed = False
+
+    def load_policy(self) -> Any:
+        from mav_sat.policy import PolicyError, load_policy
+
+        cfg = self.cfg
+        if cfg.autopilot not in ("px4", "ardupilot"):
+            raise ValueError(f"--autopilot must be px4 or ardupilot, got {cfg.autopilot!r}")
+        if not (cfg.speedup > 0 and math.isfinite(cfg.speedup)):
+            raise ValueError(f"--speedup must be > 0, got {cfg.speedup}")
+        policy = load_policy(cfg.policy)
+        if policy.scenario.n_agents != cfg.vehicles:
+            raise PolicyError(f"policy file {cfg.policy} was trained for another scenario (policy != expected: "
+                              f"n_agents: {policy.scenario.n_agents} != {cfg.vehicles})")
+        return policy
+
+    def deadline_s(self, scenario: Any, n_episodes: int) -> float:
+        # three times an episode's wall time at the requested speed-up, which a busy host may not reach
+        t_ep_wall = (scenario.horizon_steps * scenario.dt_s + 15.0) / self.cfg.speedup + 5.0
+        return 60.0 + 3.0 * n_episodes * t_ep_wall
+
+    def land_wait_s(self) -> float:
+        return 3.0 * (30.0 / self.cfg.speedup + 15.0)
+
+    def world_argv(self, m: Mission) -> list[str]:
+        cfg, p = self.cfg, self.ports
+        sep = {} if cfg.horizontal_separation_m is None else {"horizontal_separation_m": float(cfg.horizontal_separation_m)}
+        world = SitlConfig(
+            vehicles=cfg.vehicles, persona=cfg.autopilot, speedup=cfg.speedup,  # type: ignore[arg-type]
+            episodes_file=str(m.episodes_file), truth=str(m.truth), targets=m.scenario.n_targets, json=True,
+            offboard_port_base=p["offboard"], autopilot_port_base=p["autopilot"], gcs_port=p["gcs"],
+            gcs_local_port=p["gcs_local"], swarm_hub_port=p["hub"], swarm_port_base=p["swarm"],
+            signing_key=_resolved(cfg.signing_key), **sep,
+            **faults_world_fields(cfg.faults, ("offboard", "ranging", "swarm")))
+        return [sys.executable, "-m", "mav_sat.sitl", *sitl_argv(world), *sitl_scenario_argv(m.scenario),
+                *cfg.extra_sitl_args]
+
+    def _area_origin(self) -> str:
+        """The sitl's area origin, which the team shares (its default unless the sitl is told another)."""
+        extra = list(self.cfg.extra_sitl_args)
+        return extra[extra.index("--area-origin") + 1] if "--area-origin" in extra[:-1] else SITL_AREA_ORIGIN
+
+    def controller(self, m: Mission, i: int) -> dict[str, Any]:
+        cfg = self.cfg
+        key = cfg.signing_key if cfg.controller_signing_key is None else cfg.controller_signing_key
+        sep = {} if cfg.horizontal_separation_m is None else {"horizontal_separation_m": float(cfg.horizontal_separation_m)}
+        return {"backend": cfg.backend, "flavour": cfg.autopilot, "offboard_port_base": self.ports["offboard"],
+                "swarm_port_base": self.ports["swarm"], "area_origin": self._area_origin(),
+                "signing_key": _resolved(key), **sep}
+
+    def during(self, m: Mission, done: list[dict[str, Any]]) -> During:
+        """``kill=AGENT@EPISODE``: SIGKILL that controller a third into the episode, restart it and
+        hand its vehicle back as the operator (the hang bound does not count the wait for that)."""
+        if self.cfg.faults.kill is None or self.killed or len(done) >= len(m.episodes):
+            return ""
+        agent, ep = self.cfg.faults.kill
+        cur = _truth_current_episode(m.truth)
+        if cur is None or cur[0] != ep or cur[1] < m.scenario.horizon_steps // 3:
+            return ""
+        log.info("killing controller %d in episode %d step %d", agent, *cur)
+        m.ctls[agent].stop(signal.SIGKILL)
+        log_path = m.work / f"fly{agent}.log"
+        log_at = log_path.stat().st_size
+        self.restarted.append({"agent": agent, "killed_in": list(cur), "summary_before": None, "handed_back": False})
+        time.sleep(min(2.0, 3.0 / self.cfg.speedup + 0.3))
+        c = m.start_controller(agent, f"fly{agent}b", [])
+        self.killed = True
+        waited = time.monotonic()
+        self.restarted[-1]["handed_back"] = _hand_back(log_path, log_at, self.ports["gcs"], agent + 1,
+                                                       self.cfg.autopilot, self.cfg.signing_key, c)
+        m.deadline += time.monotonic() - waited
+        m.grew_at = time.monotonic()
+        return ""
+
+    def head(self) -> dict[str, Any]:
+        cfg = self.cfg
+        return {"vehicles": cfg.vehicles, "policy": str(cfg.policy), "autopilot": cfg.autopilot,
+                "backend": cfg.backend, "speedup": cfg.speedup}
+
+    def figures(self, m: Mission, world: dict[str, Any], controllers: list[dict[str, Any] | None]) -> dict[str, Any]:
+        rejected: dict[str, int] = {}
+        for v in world.get("vehicles", []):
+            for k, n in v.get("rejected", {}).items():
+                rejected[k] = rejected.get(k, 0) + n
+        return {
+            # the sitl's truth: the smallest horizontal distance between two airborne vehicles
+            "min_horizontal_m": world.get("min_horizontal_m"), "min_horizontal_at": world.get("min_horizontal_at"),
+            "min_horizontal_by_state_m": world.get("min_horizontal_by_state_m"),
+            # the controllers' own count of setpoints their last gate refused (zero by construction)
+            "setpoints_outside_fence": sum((s or {}).get("setpoints_outside_fence", 0) for s in controllers),
+            "sitl_rejected": rejected, "sitl_signature_rejected": world.get("signature_rejected"),
+            "sitl_vehicles": world.get("vehicles"), "restarted": self.restarted}
+
+
 def run_mission(cfg: MissionConfig) -> dict[str, Any]:
-    """Fly the mission; returns the result (see module docstring)."""
-    from mav_sat.learning.episodes import resolve_episodes, save_episodes_file
-    from mav_sat.learning.scenario import Scenario
-    from mav_sat.learning.training import evaluate_policy
-    from mav_sat.policy import PolicyError, load_policy
-
-    if cfg.autopilot not in ("px4", "ardupilot"):
-        raise ValueError(f"--autopilot must be px4 or ardupilot, got {cfg.autopilot!r}")
-    if not (cfg.speedup > 0 and math.isfinite(cfg.speedup)):
-        raise ValueError(f"--speedup must be > 0, got {cfg.speedup}")
-    policy = load_policy(cfg.policy)
-    sc = policy.scenario
-    if sc.n_agents != cfg.vehicles:
-        raise PolicyError(f"policy file {cfg.policy} was trained for another scenario (policy != expected: "
-                          f"n_agents: {sc.n_agents} != {cfg.vehicles})")
-    episodes = resolve_episodes(sc, cfg.episodes, cfg.seed, cfg.episodes_file)
-    sim_f = evaluate_policy(policy, episodes)
-    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_mission_")).resolve()
-    work.mkdir(parents=True, exist_ok=True)
-    ep_file = work / "episodes.json"
-    save_episodes_file(ep_file, episodes)
-    truth = work / "truth.jsonl"
-    p = _ports(cfg.port_base, cfg.vehicles)
-    sitl_cmd = [sys.executable, "-m", "mav_sat.sitl", "--vehicles", str(cfg.vehicles), "--persona", cfg.autopilot,
-                "--speedup", str(cfg.speedup), "--episodes-file", str(ep_file), "--truth", str(truth),
-                "--targets", str(sc.n_targets), "--json", *_sitl_scenario_args(sc, Scenario()),
-                "--offboard-port-base", str(p["offboard"]), "--autopilot-port-base", str(p["autopilot"]),
-                "--gcs-port", str(p["gcs"]), "--gcs-local-port", str(p["gcs_local"]),
-                "--swarm-hub-port", str(p["hub"]), "--swarm-port-base", str(p["swarm"]),
-                *cfg.faults.sitl_args(), *cfg.extra_sitl_args]
-    if cfg.signing_key:
-        sitl_cmd += ["--signing-key", str(Path(cfg.signing_key).resolve())]
-    sep_args: list[str] = []
-    if cfg.horizontal_separation_m is not None:  # the world's start slots and the controllers' guard agree
-        sep_args = ["--horizontal-separation-m", repr(float(cfg.horizontal_separation_m))]
-        sitl_cmd += sep_args
-    ctl_key = cfg.signing_key if cfg.controller_signing_key is None else cfg.controller_signing_key
-    ctl_key = str(Path(ctl_key).resolve()) if ctl_key else ""
-    policy_path = str(Path(cfg.policy).resolve())
-
-    rec_parts: list[Path] = []
-    rec_args: dict[str, list[str]] = {}
-    rid = ""
-    if cfg.record:
-        from mav_sat.viz import RecordingOptions
-
-        # Each process saves its own part under one recording id; the runner merges them. The
-        # runner sends the only layout (flight + simulator + P1), so no part carries one.
-        parts_dir = work / "rrd"
-        base = RecordingOptions(save_path=Path(cfg.record), headless=True, blueprint=False)
-        sitl_part = base.for_part("sitl", parts_dir)
-        rid = sitl_part.recording_id or ""
-        base = RecordingOptions(save_path=Path(cfg.record), headless=True, recording_id=rid, blueprint=False)
-        sitl_cmd += sitl_part.cli_args()
-        rec_parts = [parts_dir / "sitl.rrd"]
-        for i in range(cfg.vehicles):
-            rec_args[f"uav_{i}"] = base.for_part(f"uav_{i}", parts_dir).cli_args()
-            rec_parts.append(parts_dir / f"uav_{i}.rrd")
-
-    # a team places the area at one geodetic corner: the sitl's (its default unless overridden)
-    origin_args: list[str] = []
-    if "--area-origin" not in cfg.extra_fly_args:
-        sitl_args = list(cfg.extra_sitl_args)
-        origin = (sitl_args[sitl_args.index("--area-origin") + 1] if "--area-origin" in sitl_args[:-1]
-                  else SITL_AREA_ORIGIN)
-        origin_args = ["--area-origin", origin]
-
-    def fly_cmd(i: int) -> list[str]:
-        c = [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", policy_path, "--agent", str(i),
-             "--backend", cfg.backend, "--flavour", cfg.autopilot, "--vehicles", str(cfg.vehicles),
-             "--targets", str(sc.n_targets), "--offboard-port-base", str(p["offboard"]),
-             "--swarm-port-base", str(p["swarm"]), "--json", *origin_args,
-             "--arm",  # the runner is the operator: it gives the go (the sitl's team command carries none)
-             *sep_args, *cfg.extra_fly_args]
-        if ctl_key:
-            c += ["--signing-key", ctl_key]
-        return c + rec_args.get(f"uav_{i}", [])
-
-    n_ep = len(episodes)
-    # A bound that only stops a hung mission (the loop ends when the episodes are flown): three
-    # times an episode's wall time at the requested speed-up, which a busy host may not reach.
-    t_ep_wall = (sc.horizon_steps * sc.dt_s + 15.0) / cfg.speedup + 5.0
-    deadline = time.monotonic() + 60.0 + 3.0 * n_ep * t_ep_wall
-    stalled = False
-    procs: list[_Proc] = []
-    ctls: list[_Proc] = []
-    restarted: list[dict[str, Any]] = []
-    wall0 = time.monotonic()
-    sitl = _Proc("sitl", sitl_cmd, work / "sitl.out", work / "sitl.log")
-    procs.append(sitl)
-    try:
-        # running (its truth header is written once its sockets are bound and its loop starts) or
-        # gone, however slowly a busy host starts the process: a bounded wait, not a fixed sleep
-        up_deadline = time.monotonic() + 120.0
-        while sitl.alive() and time.monotonic() < up_deadline and not _truth_started(truth):
-            time.sleep(0.05)
-        if not sitl.alive():  # e.g. a port already taken: say so instead of waiting for nothing
-            sitl.stop()
-            tail = (work / "sitl.log").read_text(errors="replace")[-800:]
-            raise RuntimeError(f"the sitl exited at once (code {sitl.proc.returncode}): {tail}")
-        for i in range(cfg.vehicles):
-            c = _Proc(f"fly{i}", fly_cmd(i), work / f"fly{i}.out", work / f"fly{i}.log",
-                      prefix=[a.replace("{agent}", str(i)) for a in cfg.controller_prefix] or None)
-            ctls.append(c)
-            procs.append(c)
-        killed = False
-        truth_size, grew_at = -1, time.monotonic()
-        while time.monotonic() < deadline:
-            done = _truth_episodes(truth)
-            if len(done) >= n_ep:
-                break
-            if not sitl.alive():
-                break
-            size = truth.stat().st_size if truth.exists() else 0
-            if size != truth_size:
-                truth_size, grew_at = size, time.monotonic()
-            elif time.monotonic() - grew_at > STALL_S:  # e.g. a vehicle left offboard: never ready
-                stalled = True
-                log.warning("the mission stalled: no ground truth for %.0f s after %d episode(s)", STALL_S,
-                            len(done))
-                break
-            if cfg.faults.kill is not None and not killed:
-                agent, ep = cfg.faults.kill
-                cur = _truth_current_episode(truth)
-                if cur is not None and cur[0] == ep and cur[1] >= sc.horizon_steps // 3:
-                    log.info("killing controller %d in episode %d step %d", agent, *cur)
-                    ctls[agent].stop(signal.SIGKILL)
-                    log_at = (work / f"fly{agent}.log").stat().st_size
-                    restarted.append({"agent": agent, "killed_in": list(cur),
-                                      "summary_before": None, "handed_back": False})
-                    time.sleep(min(2.0, 3.0 / cfg.speedup + 0.3))
-                    c = _Proc(f"fly{agent}b", fly_cmd(agent), work / f"fly{agent}b.out", work / f"fly{agent}.log")
-                    ctls[agent] = c
-                    procs.append(c)
-                    killed = True
-                    waited = time.monotonic()
-                    restarted[-1]["handed_back"] = _hand_back(work / f"fly{agent}.log", log_at, p["gcs"], agent + 1,
-                                                              cfg.autopilot, cfg.signing_key, c)
-                    # the hang bound does not count the wait for the restarted controller (its start
-                    # on a busy host) and the operator's switch
-                    deadline += time.monotonic() - waited
-                    grew_at = time.monotonic()
-            if any(not c.alive() for c in ctls):
-                log.warning("a controller exited before the mission was done: %s",
-                            [c.name for c in ctls if not c.alive()])
-                break
-            time.sleep(0.2)
-        # the controllers land and exit by themselves after the sitl's "all done"
-        land_deadline = time.monotonic() + 3.0 * (30.0 / cfg.speedup + 15.0)
-        while time.monotonic() < land_deadline and any(c.alive() for c in ctls):
-            time.sleep(0.1)
-    finally:
-        codes = {}
-        for c in reversed(procs):
-            codes[c.name] = c.stop(signal.SIGTERM, 15.0)
-    wall = time.monotonic() - wall0
-    if rec_parts and cfg.record:
-        _record_sim_and_p1(cfg, policy, episodes, truth, work / "rrd" / "zz_sim_p1.rrd", rid)
-        from mav_sat.viz import merge_recordings
-
-        merge_recordings([p for p in rec_parts if p.exists()] + [work / "rrd" / "zz_sim_p1.rrd"], cfg.record)
-    sitl_summary = sitl.last_json() or {}
-    done = _truth_episodes(truth)
-    by_ep = {d["episode"]: d["F"] for d in done}
-    per_episode: list[dict[str, Any]] = [{"episode": e, "sitl_f": by_ep.get(e), "sim_f": float(sim_f[e])}
-                                         for e in range(n_ep)]
-    flown = [r for r in per_episode if r["sitl_f"] is not None]
-    sitl_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
-    sim_mean_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
-    ctl_summaries = [c.last_json() for c in ctls]
-    # the controllers' own count of setpoints their last gate refused (zero by construction)
-    outside = sum((s or {}).get("setpoints_outside_fence", 0) for s in ctl_summaries)
-    # the sitl's truth: physics ticks a vehicle was outside the area, and exceptions raised while
-    # it handled a message (None when the sitl left no summary: a crash, not a zero)
-    outside_per_vehicle = sitl_summary.get("outside_area_samples")
-    handler_exceptions = sitl_summary.get("handler_exceptions")
-    rejected: dict[str, int] = {}
-    for v in sitl_summary.get("vehicles", []):
-        for k, n in v.get("rejected", {}).items():
-            rejected[k] = rejected.get(k, 0) + n
-    return {
-        "vehicles": cfg.vehicles, "policy": str(cfg.policy), "autopilot": cfg.autopilot,
-        "backend": cfg.backend, "speedup": cfg.speedup, "faults": cfg.faults.__dict__,
-        "episodes": n_ep, "episodes_flown": len(flown),
-        "sitl_mean_f": sitl_mean, "sim_mean_f": float(np.mean(sim_f)),
-        "sim_mean_f_flown": sim_mean_flown,
-        "ratio": (sitl_mean / sim_mean_flown) if sitl_mean is not None and sim_mean_flown else None,
-        "per_episode": per_episode,
-        "outside_area_samples": None if outside_per_vehicle is None else int(sum(outside_per_vehicle)),
-        "outside_area_samples_per_vehicle": outside_per_vehicle,
-        "outside_area_max_m": sitl_summary.get("outside_area_max_m"),
-        # the sitl's truth: the smallest horizontal distance between two airborne vehicles in the episodes
-        "min_horizontal_m": sitl_summary.get("min_horizontal_m"),
-        "min_horizontal_at": sitl_summary.get("min_horizontal_at"),
-        "min_horizontal_by_state_m": sitl_summary.get("min_horizontal_by_state_m"),
-        "handler_exceptions": handler_exceptions,
-        "setpoints_outside_fence": outside,
-        "sitl_rejected": rejected, "sitl_signature_rejected": sitl_summary.get("signature_rejected"),
-        "sitl_vehicles": sitl_summary.get("vehicles"),
-        "controllers": ctl_summaries, "restarted": restarted, "exit_codes": codes,
-        "stalled": stalled, "wall_time_s": round(wall, 2), "workdir": str(work),
-    }
+    """Fly the mission on the fake; returns the result (see module docstring)."""
+    return run(FakeBackend(cfg))

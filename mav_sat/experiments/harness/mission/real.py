@@ -1,4 +1,5 @@
-"""A mission on real firmware: N real autopilots, the world on its own, N controller processes.
+"""Real firmware's backend of the mission runner (``mission.runner``): N real autopilots, the world
+on its own, N controller processes.
 
 :func:`run_firmware_mission` makes ONE network namespace for the whole mission (the autopilots
 README's reason for namespaces: port isolation; a mission's ports cannot collide with another
@@ -26,7 +27,7 @@ closed. The result is the fake mission's (``sitl_mean_f``, ``sim_mean_f``, ``rat
 (smallest 3-D distance between two airborne vehicles, from the reports), each vehicle's decision
 arrival error p50/p99 (the controllers' own), the speed factor, wall time and host load.
 
-Imports: the standard library, numpy and ``mav_sat`` (``sitl`` only as a process).
+Imports: the standard library and ``mav_sat`` (of the sitl its configuration only: it runs as a process).
 """
 
 from __future__ import annotations
@@ -36,22 +37,14 @@ import math
 import os
 import signal
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from mav_sat.experiments.harness.mission.common import (
-    Faults,
-    _Proc,
-    _record_sim_and_p1,
-    _truth_current_episode,
-    _truth_episodes,
-    _truth_started,
-)
+from mav_sat.experiments.harness.mission.common import Faults, _truth_current_episode
+from mav_sat.experiments.harness.mission.runner import Backend, During, Mission, faults_world_fields, run
+from mav_sat.sitl.config import SitlConfig, sitl_argv
 
 log = logging.getLogger(__name__)
 
@@ -185,21 +178,6 @@ def homes_area(n: int, start: tuple[float, float], spread_m: float, area_x_m: fl
             for i in range(n)]
 
 
-def _world_fault_args(f: Faults) -> list[str]:
-    out: list[str] = []
-    if f.noise_m:
-        out += ["--range-noise-m", str(f.noise_m)]
-    if f.dropout:
-        out += ["--range-dropout", str(f.dropout)]
-    if f.false_rate:
-        out += ["--range-false-rate", str(f.false_rate)]
-    spec = ",".join(f"{k}={v}" for k, v in (("loss", f.loss), ("delay_ms", f.delay_ms), ("dup", f.dup),
-                                             ("corrupt", f.corrupt)) if v)
-    if spec:
-        out += ["--fault", f"ranging:{spec}", "--fault", f"swarm:{spec}"]
-    return out
-
-
 def _load() -> list[float]:
     try:
         return [round(x, 2) for x in os.getloadavg()]
@@ -265,214 +243,166 @@ def _wait_px4_ready(ns: Any, sysids: list[int], timeout_s: float) -> set[int]:
     return standby & position
 
 
-def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
-    """Fly the mission on real firmware; returns the result (module docstring)."""
-    from mav_sat.experiments.harness.firmware import FirmwareInstance, find_firmware
-    from mav_sat.experiments.harness.netns import NetNamespace
-    from mav_sat.learning.episodes import resolve_episodes, save_episodes_file
-    from mav_sat.learning.scenario import Scenario
-    from mav_sat.learning.training import evaluate_policy
-    from mav_sat.onboard.frames import GeodeticOrigin, area_to_geodetic
-    from mav_sat.policy import load_policy
+class FirmwareBackend(Backend):
+    """N autopilots in one network namespace, the world on its own, controllers on their links."""
 
-    fw, why = find_firmware(cfg.stack)
-    if fw is None:
-        raise RuntimeError(why)
-    if not (math.isfinite(cfg.speed_factor) and cfg.speed_factor > 0):
-        raise ValueError(f"--speedup must be > 0, got {cfg.speed_factor}")
-    n = cfg.vehicles
-    instances = [cfg.instance_base + i for i in range(n)]
-    params = stack_params(cfg.stack, cfg.autopilot_params)
-    per_vehicle = [vehicle_params(cfg.stack, i, FLIGHT_ALT_M + i * cfg.alt_layer_m, cfg.autopilot_params)
-                   for i in range(n)]
-    if cfg.stack == "px4-sih" and any(i == 10 or i >= 40 for i in instances):
-        raise ValueError(f"PX4 instances {instances}: instance i sends its companion link to UDP 14540 + i, the "
-                         "ground station's 14550 for 10 and PX4's own 14580 + j from 40: use 0..9 or 11..39 "
-                         "(--instance-base)")
-    policy = load_policy(cfg.policy, expect_scenario=Scenario(n_agents=n))
-    sc = policy.scenario
-    episodes = resolve_episodes(sc, cfg.episodes, cfg.seed, cfg.episodes_file)
-    sim_f = evaluate_policy(policy, episodes)
-    work = Path(cfg.workdir or tempfile.mkdtemp(prefix="mav_sat_fwmission_")).resolve()
-    work.mkdir(parents=True, exist_ok=True)
-    ep_file, truth = work / "episodes.json", work / "truth.jsonl"
-    save_episodes_file(ep_file, episodes)
-    origin = GeodeticOrigin(*AREA_ORIGIN)
-    homes_xy = homes_area(n, sc.agent_start_m, cfg.home_spread_m, sc.area_x_m)
-    homes = [tuple(float(v) for v in area_to_geodetic(x, y, 0.0, origin)) for x, y in homes_xy]
-    origin_arg = ",".join(repr(v) for v in AREA_ORIGIN)
-    flavour = "px4" if cfg.stack == "px4-sih" else "ardupilot"
-    load_start = _load()
+    workdir_prefix = "mav_sat_fwmission_"
+    stall_s = STALL_S
+    stall_after_first_episode = True
+    stop_timeout_s = 20.0
 
-    rec_parts: list[Path] = []
-    rec_args: dict[str, list[str]] = {}
-    rid = ""
-    world_rec: list[str] = []
-    if cfg.record:
-        from mav_sat.viz import RecordingOptions
+    def __init__(self, cfg: FirmwareMissionConfig) -> None:
+        from mav_sat.experiments.harness.netns import NetNamespace
 
-        parts_dir = work / "rrd"
-        base = RecordingOptions(save_path=Path(cfg.record), headless=True, blueprint=False)
-        world_part = base.for_part("sitl", parts_dir)
-        rid = world_part.recording_id or ""
-        base = RecordingOptions(save_path=Path(cfg.record), headless=True, recording_id=rid, blueprint=False)
-        world_rec = world_part.cli_args()
-        rec_parts = [parts_dir / "sitl.rrd"]
-        for i in range(n):
-            rec_args[f"uav_{i}"] = base.for_part(f"uav_{i}", parts_dir).cli_args()
-            rec_parts.append(parts_dir / f"uav_{i}.rrd")
+        super().__init__(cfg)
+        self.cfg: FirmwareMissionConfig = cfg
+        self.truth_label = f"truth from the {cfg.stack} autopilots' reports"
+        self.instances = [cfg.instance_base + i for i in range(cfg.vehicles)]
+        self.flavour = "px4" if cfg.stack == "px4-sih" else "ardupilot"
+        self.params = stack_params(cfg.stack, cfg.autopilot_params)
+        self.per_vehicle = [vehicle_params(cfg.stack, i, FLIGHT_ALT_M + i * cfg.alt_layer_m, cfg.autopilot_params)
+                            for i in range(cfg.vehicles)]
+        self.fw: Any = None
+        self.homes_xy: list[tuple[float, float]] = []
+        self.load_start = _load()
+        self.aps: list[Any] = []
+        self.kept: dict[str, Path] = {}
+        self.killed_at: float | None = None
+        self.first_step_wall: float | None = None
+        self.ns_factory = NetNamespace
+        self.ns: Any = None
 
-    world_cmd = [sys.executable, "-m", "mav_sat.sitl.realworld", "--firmware", cfg.stack,
-                 "--instances", ",".join(map(str, instances)), "--speedup", str(cfg.speed_factor),
-                 "--vehicles", str(n), "--targets", str(sc.n_targets), "--episodes-file", str(ep_file),
-                 "--truth", str(truth), "--json", f"--area-origin={origin_arg}",
-                 "--homes-m", " ".join(f"{x!r},{y!r}" for x, y in homes_xy), "--alt-layer-m", str(cfg.alt_layer_m),
-                 "--ready-tol-m", str(cfg.ready_tol_m), "--swarm-hub-port", str(SWARM_HUB_PORT),
-                 "--swarm-port-base", str(SWARM_PORT_BASE), "--ranging-port-base", str(RANGING_PORT_BASE),
-                 *_world_fault_args(cfg.faults), *world_rec]
-    policy_path = str(Path(cfg.policy).resolve())
+    def load_policy(self) -> Any:
+        from mav_sat.experiments.harness.firmware import find_firmware
+        from mav_sat.learning.scenario import Scenario
+        from mav_sat.policy import load_policy
 
-    def fly_cmd(i: int, inst: Any) -> list[str]:
-        return [sys.executable, "-m", "mav_sat.cli", "-v", "fly", "--policy", policy_path, "--agent", str(i),
-                "--autopilot", inst.companion_url, "--flavour", flavour,
-                "--swarm", f"udpin:127.0.0.1:{SWARM_PORT_BASE + i}",
-                "--ranging", f"udpin:127.0.0.1:{RANGING_PORT_BASE + i}",
-                "--vehicles", str(n), "--targets", str(sc.n_targets), f"--area-origin={origin_arg}",
-                "--altitude-m", str(FLIGHT_ALT_M), "--alt-layer-m", str(cfg.alt_layer_m),
-                "--resnap-dist-m", str(cfg.resnap_dist_m),
-                "--scan-wait-s", str(cfg.scan_wait_s), "--report-wait-s", str(cfg.report_wait_s), "--json",
-                "--arm",  # the runner is the operator: it gives the go (the world's team command carries none)
-                *cfg.extra_fly_args, *rec_args.get(f"uav_{i}", [])]
+        cfg = self.cfg
+        self.fw, why = find_firmware(cfg.stack)
+        if self.fw is None:
+            raise RuntimeError(why)
+        if not (math.isfinite(cfg.speed_factor) and cfg.speed_factor > 0):
+            raise ValueError(f"--speedup must be > 0, got {cfg.speed_factor}")
+        if cfg.stack == "px4-sih" and any(i == 10 or i >= 40 for i in self.instances):
+            raise ValueError(f"PX4 instances {self.instances}: instance i sends its companion link to UDP 14540 + i, "
+                             "the ground station's 14550 for 10 and PX4's own 14580 + j from 40: use 0..9 or 11..39 "
+                             "(--instance-base)")
+        return load_policy(cfg.policy, expect_scenario=Scenario(n_agents=cfg.vehicles))
 
-    n_ep = len(episodes)
-    t_ep_wall = (sc.horizon_steps * sc.dt_s + 20.0) / cfg.speed_factor
-    boot_s = 120.0 / min(1.0, cfg.speed_factor)
-    deadline = time.monotonic() + boot_s + 3.0 * n_ep * t_ep_wall + 60.0
-    wall0 = time.monotonic()
-    stalled = False
-    note = ""
-    procs: list[_Proc] = []
-    ctls: list[_Proc] = []
-    aps: list[Any] = []
-    codes: dict[str, int] = {}
-    world: _Proc | None = None
-    kept: dict[str, Path] = {}
-    killed_at: float | None = None
-    ns = NetNamespace()
-    try:
-        for i, inst_no in enumerate(instances):
-            aps.append(FirmwareInstance(fw, ns, inst_no, speedup=cfg.speed_factor, home=homes[i],  # type: ignore[arg-type]
-                                        params=per_vehicle[i], workdir=work / f"autopilot{i}",
-                                        sysid_override=i + 1).start())
-        if cfg.stack == "px4-sih":
-            ready = _wait_px4_ready(ns, [i + 1 for i in range(n)], 90.0)
+    def prepare(self, m: Mission) -> None:
+        sc = m.scenario
+        self.homes_xy = homes_area(self.cfg.vehicles, sc.agent_start_m, self.cfg.home_spread_m, sc.area_x_m)
+
+    def deadline_s(self, scenario: Any, n_episodes: int) -> float:
+        t_ep_wall = (scenario.horizon_steps * scenario.dt_s + 20.0) / self.cfg.speed_factor
+        return 120.0 / min(1.0, self.cfg.speed_factor) + 3.0 * n_episodes * t_ep_wall + 60.0
+
+    def land_wait_s(self) -> float:
+        return 120.0 / min(1.0, self.cfg.speed_factor)
+
+    def world_argv(self, m: Mission) -> list[str]:
+        cfg = self.cfg
+        world = SitlConfig(vehicles=cfg.vehicles, targets=m.scenario.n_targets, episodes_file=str(m.episodes_file),
+                           truth=str(m.truth), json=True, area_origin=_origin_text(), alt_layer_m=cfg.alt_layer_m,
+                           ready_tol_m=cfg.ready_tol_m, swarm_hub_port=SWARM_HUB_PORT, swarm_port_base=SWARM_PORT_BASE,
+                           **faults_world_fields(cfg.faults, ("ranging", "swarm")))
+        return [sys.executable, "-m", "mav_sat.sitl.realworld", "--firmware", cfg.stack,
+                "--instances", ",".join(map(str, self.instances)), f"--speedup={cfg.speed_factor!r}",
+                "--homes-m=" + " ".join(f"{x!r},{y!r}" for x, y in self.homes_xy),
+                "--ranging-port-base", str(RANGING_PORT_BASE), *sitl_argv(world, world=True)]
+
+    def controller(self, m: Mission, i: int) -> dict[str, Any]:
+        cfg = self.cfg
+        return {"autopilot": self.fw.companion_url(self.instances[i]), "flavour": self.flavour,
+                "swarm": f"udpin:127.0.0.1:{SWARM_PORT_BASE + i}", "ranging": f"udpin:127.0.0.1:{RANGING_PORT_BASE + i}",
+                "area_origin": _origin_text(), "altitude_m": FLIGHT_ALT_M, "alt_layer_m": cfg.alt_layer_m,
+                "resnap_dist_m": cfg.resnap_dist_m, "scan_wait_s": cfg.scan_wait_s, "report_wait_s": cfg.report_wait_s}
+
+    def start_vehicles(self, m: Mission) -> None:
+        """Each autopilot at its home in the namespace; PX4 refuses to arm until it reports STANDBY
+        with a position, so the controllers start only once every PX4 does (as a pilot waits)."""
+        from mav_sat.experiments.harness.firmware import FirmwareInstance
+        from mav_sat.onboard.frames import GeodeticOrigin, area_to_geodetic
+
+        origin = GeodeticOrigin(*AREA_ORIGIN)
+        homes = [tuple(float(v) for v in area_to_geodetic(x, y, 0.0, origin)) for x, y in self.homes_xy]
+        self.ns = self.ns_factory()
+        for i, inst_no in enumerate(self.instances):
+            self.aps.append(FirmwareInstance(self.fw, self.ns, inst_no, speedup=self.cfg.speed_factor,
+                                             home=homes[i], params=self.per_vehicle[i],  # type: ignore[arg-type]
+                                             workdir=m.work / f"autopilot{i}", sysid_override=i + 1).start())
+        if self.cfg.stack == "px4-sih":
+            n = self.cfg.vehicles
+            ready = _wait_px4_ready(self.ns, [i + 1 for i in range(n)], 90.0)
             if len(ready) < n:
                 raise RuntimeError(f"PX4 not ready (STANDBY with a position) within 90 s: only sysids {sorted(ready)}; "
-                                   f"{aps[0].log_tail(600)}")
-        world = _Proc("world", world_cmd, work / "world.out", work / "world.log", prefix=ns.nsenter_prefix())
-        procs.append(world)
-        up = time.monotonic() + 60.0
-        while world.alive() and time.monotonic() < up and not _truth_started(truth):
-            time.sleep(0.05)
-        if not world.alive():
-            raise RuntimeError(f"the world exited at once: {(work / 'world.log').read_text(errors='replace')[-800:]}")
-        for i, inst in enumerate(aps):
-            c = _Proc(f"fly{i}", fly_cmd(i, inst), work / f"fly{i}.out", work / f"fly{i}.log",
-                      prefix=ns.nsenter_prefix() + [a.replace("{agent}", str(i)) for a in cfg.controller_prefix])
-            ctls.append(c)
-            procs.append(c)
-        size, grew = -1, time.monotonic()
-        first_step_wall: float | None = None
-        while time.monotonic() < deadline:
-            if cfg.kill_after_s > 0:
-                if killed_at is not None:
-                    if time.monotonic() - killed_at >= cfg.kill_wait_s:
-                        break
-                    time.sleep(0.2)
-                    continue
-                if first_step_wall is None and _truth_current_episode(truth) is not None:
-                    first_step_wall = time.monotonic()
-                if first_step_wall is not None and time.monotonic() - first_step_wall >= cfg.kill_after_s:
-                    for c in ctls:
-                        if c.alive():
-                            os.kill(c.proc.pid, signal.SIGKILL)
-                    killed_at = time.monotonic()
-                    note = f"every controller SIGKILLed {cfg.kill_after_s:g} s after the first scored step"
-                    log.warning(note)
-                    continue
-            done = _truth_episodes(truth)
-            if len(done) >= n_ep:
-                break
-            if not world.alive():
-                note = "the world exited early"
-                break
-            if any(not c.alive() for c in ctls):
-                note = f"a controller exited early: {[c.name for c in ctls if not c.alive()]}"
-                log.warning(note)
-                break
-            now_size = truth.stat().st_size if truth.exists() else 0
-            if now_size != size:
-                size, grew = now_size, time.monotonic()
-            elif done and time.monotonic() - grew > STALL_S:
-                stalled = True
-                break
-            time.sleep(0.2)
-        else:
-            note = "deadline reached"
-        land_deadline = time.monotonic() + 120.0 / min(1.0, cfg.speed_factor)
-        while time.monotonic() < land_deadline and any(c.alive() for c in ctls):
-            time.sleep(0.2)
-    finally:
-        for c in reversed(procs):
-            codes[c.name] = c.stop(signal.SIGTERM, 20.0)
-        for i, inst in enumerate(aps):
+                                   f"{self.aps[0].log_tail(600)}")
+
+    def world_prefix(self) -> list[str]:
+        return list(self.ns.nsenter_prefix())
+
+    def controller_prefix(self, i: int) -> list[str]:
+        return [*self.ns.nsenter_prefix(), *super().controller_prefix(i)]
+
+    def during(self, m: Mission, done: list[dict[str, Any]]) -> During:
+        """``kill_after_s``: SIGKILL every controller at once that long after the first scored
+        step, then leave the vehicles to their autopilots' failsafe for ``kill_wait_s``."""
+        cfg = self.cfg
+        if cfg.kill_after_s <= 0:
+            return ""
+        if self.killed_at is not None:
+            return "end" if time.monotonic() - self.killed_at >= cfg.kill_wait_s else "wait"
+        if self.first_step_wall is None and _truth_current_episode(m.truth) is not None:
+            self.first_step_wall = time.monotonic()
+        if self.first_step_wall is not None and time.monotonic() - self.first_step_wall >= cfg.kill_after_s:
+            for c in m.ctls:
+                if c.alive():
+                    os.kill(c.proc.pid, signal.SIGKILL)
+            self.killed_at = time.monotonic()
+            m.note = f"every controller SIGKILLed {cfg.kill_after_s:g} s after the first scored step"
+            log.warning(m.note)
+            return "wait"
+        return ""
+
+    def close(self, m: Mission) -> None:
+        """The autopilots stopped (their work folders deleted, or their logs kept), the namespace closed."""
+        for i, inst in enumerate(self.aps):
             try:
-                inst.stop(timeout_s=10.0, keep_workdir=cfg.keep_logs is not None)
+                inst.stop(timeout_s=10.0, keep_workdir=self.cfg.keep_logs is not None)
             except Exception:  # noqa: BLE001 - stop the others too
                 log.exception("stopping autopilot %d", i)
-        ns.close()
-        if cfg.keep_logs is not None:
-            kept = _keep_autopilot_logs(aps, cfg.stack, Path(cfg.keep_logs))
-    wall = time.monotonic() - wall0
-    if rec_parts and cfg.record:
-        _record_sim_and_p1(cfg, policy, episodes, truth, work / "rrd" / "zz_sim_p1.rrd", rid,
-                           truth_label=f"truth from the {cfg.stack} autopilots' reports")
-        from mav_sat.viz import merge_recordings
+        if self.ns is not None:
+            self.ns.close()
+        if self.cfg.keep_logs is not None:
+            self.kept = _keep_autopilot_logs(self.aps, self.cfg.stack, Path(self.cfg.keep_logs))
 
-        merge_recordings([p for p in rec_parts if p.exists()] + [work / "rrd" / "zz_sim_p1.rrd"], cfg.record)
-    logs_merged: dict[str, Any] | None = None
-    if kept and cfg.record:
-        logs_merged = _merge_flight_logs(cfg.record, kept)
-    ws = (world.last_json() if world is not None else None) or {}
-    done = _truth_episodes(truth)
-    by_ep = {d["episode"]: d["F"] for d in done}
-    per_episode: list[dict[str, Any]] = [{"episode": e, "sitl_f": by_ep.get(e), "sim_f": float(sim_f[e])}
-                                         for e in range(n_ep)]
-    flown = [r for r in per_episode if r["sitl_f"] is not None]
-    flight_mean = float(np.mean([r["sitl_f"] for r in flown])) if flown else None
-    sim_flown = float(np.mean([r["sim_f"] for r in flown])) if flown else None
-    ctl = [c.last_json() for c in ctls]
-    outside = ws.get("outside_area_samples")
-    return {
-        "vehicles": n, "policy": str(cfg.policy), "autopilot": cfg.stack, "speed_factor": cfg.speed_factor,
-        "instances": instances, "autopilot_params": params, "vehicle_params": per_vehicle,
-        "homes_xy": [list(h) for h in homes_xy], "alt_layer_m": cfg.alt_layer_m,
-        "faults": cfg.faults.__dict__, "episodes": n_ep, "episodes_flown": len(flown),
-        "sitl_mean_f": flight_mean, "sim_mean_f": float(np.mean(sim_f)), "sim_mean_f_flown": sim_flown,
-        "ratio": (flight_mean / sim_flown) if flight_mean is not None and sim_flown else None,
-        "per_episode": per_episode,
-        "outside_area_samples": None if outside is None else int(sum(outside)),
-        "outside_area_samples_per_vehicle": outside, "outside_area_max_m": ws.get("outside_area_max_m"),
-        "min_separation_m": ws.get("min_separation_m"), "handler_exceptions": ws.get("handler_exceptions"),
-        "arrival_error_m": [(s or {}).get("arrival_error_m") for s in ctl],
-        "late_arrivals": [(s or {}).get("late_arrivals") for s in ctl],
-        "resnaps": [(s or {}).get("resnaps") for s in ctl],
-        "scan_waits_timed_out": [(s or {}).get("scan_waits_timed_out") for s in ctl],
-        "report_waits_timed_out": [(s or {}).get("report_waits_timed_out") for s in ctl],
-        "mean_decision_lag_ms": [(s or {}).get("mean_decision_lag_ms") for s in ctl],
-        "flight_logs": {a: str(p) for a, p in kept.items()}, "flight_logs_merged": logs_merged,
-        "world": ws, "controllers": ctl, "exit_codes": codes, "stalled": stalled, "note": note,
-        "wall_time_s": round(wall, 2), "load_start": load_start, "load_end": _load(), "workdir": str(work),
-        "killed_after_wall_s": None if killed_at is None else round(killed_at - wall0, 2),
-        "final": [v.get("final") for v in ws.get("vehicles", [])],
-    }
+    def head(self) -> dict[str, Any]:
+        cfg = self.cfg
+        return {"vehicles": cfg.vehicles, "policy": str(cfg.policy), "autopilot": cfg.stack,
+                "speed_factor": cfg.speed_factor, "instances": self.instances, "autopilot_params": self.params,
+                "vehicle_params": self.per_vehicle, "homes_xy": [list(h) for h in self.homes_xy],
+                "alt_layer_m": cfg.alt_layer_m}
+
+    def figures(self, m: Mission, world: dict[str, Any], controllers: list[dict[str, Any] | None]) -> dict[str, Any]:
+        merged = _merge_flight_logs(self.cfg.record, self.kept) if self.kept and self.cfg.record else None
+
+        def each(key: str) -> list[Any]:
+            return [(s or {}).get(key) for s in controllers]
+
+        return {
+            "min_separation_m": world.get("min_separation_m"),
+            **{k: each(k) for k in ("arrival_error_m", "late_arrivals", "resnaps", "scan_waits_timed_out",
+                                    "report_waits_timed_out", "mean_decision_lag_ms")},
+            "flight_logs": {a: str(p) for a, p in self.kept.items()}, "flight_logs_merged": merged,
+            "world": world, "note": m.note, "load_start": self.load_start, "load_end": _load(),
+            "killed_after_wall_s": None if self.killed_at is None else round(self.killed_at - m.wall0, 2),
+            "final": [v.get("final") for v in world.get("vehicles", [])]}
+
+
+def _origin_text() -> str:
+    return ",".join(repr(v) for v in AREA_ORIGIN)
+
+
+def run_firmware_mission(cfg: FirmwareMissionConfig) -> dict[str, Any]:
+    """Fly the mission on real firmware; returns the result (module docstring)."""
+    return run(FirmwareBackend(cfg))
