@@ -213,3 +213,31 @@ def test_sitl_config_round_trips_through_the_world(cfg):
 
 def test_sitl_defaults_give_no_options():
     assert sitl_argv(SitlConfig()) == [] and sitl_argv(SitlConfig(), world=True) == []
+
+
+# -- mav-sat mission: its options from MissionOptions, its config the runner's ------------------
+def test_mission_options_give_the_runners_configurations():
+    from mav_sat.commands.mission import MissionOptions, mission_config
+    from mav_sat.experiments.harness.mission import Faults, FirmwareMissionConfig, MissionConfig
+
+    assert mission_config(MissionOptions(vehicles=2, policy="p.npz"), set()) == MissionConfig(vehicles=2, policy="p.npz")
+    assert mission_config(MissionOptions(vehicles=2, policy="p.npz", firmware="px4-sih"), set()) == \
+        FirmwareMissionConfig(vehicles=2, policy="p.npz", stack="px4-sih")
+    args = parse_args(["mission", "--vehicles", "3", "--policy", "p.npz", "--episodes-file", "e.json", "--firmware",
+                       "arducopter", "--speedup", "2", "--autopilot-param", "A=1", "--autopilot-param", "B_C=-2.5",
+                       "--faults", "noise=0.5", "--instance-base", "11", "--keep-logs", "logs"])
+    given = overrides_from_args(args, args._mission_names)
+    assert mission_config(MissionOptions(**given), set(given)) == FirmwareMissionConfig(
+        vehicles=3, policy="p.npz", stack="arducopter", episodes=None, seed=None, episodes_file="e.json",
+        speed_factor=2.0, autopilot_params=(("A", 1.0), ("B_C", -2.5)), faults=Faults(noise_m=0.5),
+        instance_base=11, keep_logs="logs")
+
+
+def test_mission_speedup_help_names_each_runners_default(capsys):
+    from mav_sat.experiments.harness.mission import FirmwareMissionConfig, MissionConfig
+
+    with pytest.raises(SystemExit):
+        parse_args(["mission", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"(default: {MissionConfig.speedup:g} for the fake" in text
+    assert f"; {FirmwareMissionConfig.speed_factor:g} for real firmware" in text

@@ -206,6 +206,7 @@ def add_dataclass_options(
     choices: dict[str, typing.Sequence[str]] | None = None,
     required: typing.Iterable[str] = (),
     metavars: dict[str, str] | None = None,
+    flags: typing.Iterable[str] = (),
 ) -> list[str]:
     """Add ``--field-name`` options for the scalar fields of dataclass ``cls``.
 
@@ -217,20 +218,21 @@ def add_dataclass_options(
     (``{"area_origin": "LAT LON ALT"}``): those take :class:`NumberTriple` values. A field
     typed ``X | None`` (default None: its help says what that means) takes an X; one typed
     ``tuple[str, ...]`` is a repeatable option. ``required`` names the options that must be
-    given, ``metavars`` the value's name of some (default: the field's name in capitals).
+    given, ``metavars`` the value's name of some (default: the field's name in capitals), ``flags``
+    the bools (off by default) that are a plain ``--name`` without a ``--no-name``.
     Returns the field names added; :func:`argv_from_dataclass` is the reverse.
     """
     triples = triples or {}
     choices = choices or {}
     metavars = metavars or {}
-    must = set(required)
+    must, plain = set(required), set(flags)
     docs = field_docs(cls)
     added = []
     for f, kind, typ in _option_fields(cls, include, exclude):
         default = f.default if f.default is not dataclasses.MISSING else None
         opt = option_name(f.name)
         help_text = docs.get(f.name, "")
-        if default not in (None, "", ()) and f.name not in must:
+        if default not in (None, "", ()) and f.name not in must | plain:
             help_text += f" (default: {_shown(default)})"
         kw: dict[str, Any] = {"dest": f.name, "default": None, "help": help_text.replace("%", "%%")}
         if f.name in must:
@@ -245,7 +247,8 @@ def add_dataclass_options(
         elif f.name in triples:
             parser.add_argument(opt, action=NumberTriple, metavar=triples[f.name], **kw)
         elif kind == "bool":
-            parser.add_argument(opt, action=argparse.BooleanOptionalAction, **kw)
+            parser.add_argument(opt, action="store_true" if f.name in plain else argparse.BooleanOptionalAction,
+                                **kw)
         else:
             parser.add_argument(opt, type=typ, action="append" if kind == "list" else "store",
                                 metavar=metavars.get(f.name, f.name.upper()), **kw)

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mav_sat._util.validate import requirement
 from mav_sat.experiments.harness.mission.common import Faults, _Proc, _truth_current_episode, parse_faults
 from mav_sat.experiments.harness.mission.runner import Backend, During, Mission, faults_world_fields, run
 from mav_sat.sitl.config import SitlConfig, sitl_argv
@@ -108,13 +109,20 @@ class MissionConfig:
     """Rerun recording to write (``.rrd``): the sitl's ground truth, every controller's beliefs,
     and the simulator and P1 on the same episodes, merged into one recording."""
 
+    def __post_init__(self) -> None:  # the messages name the options of ``mav-sat mission``
+        need = requirement()
+        need(self.vehicles >= 1, f"--vehicles must be >= 1, got {self.vehicles}")
+        need(self.episodes is None or self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")
+        need(self.autopilot in ("px4", "ardupilot"), f"--autopilot must be px4 or ardupilot, got {self.autopilot!r}")
+        need(self.speedup > 0 and math.isfinite(self.speedup), f"--speedup must be > 0, got {self.speedup}")
+        need(not (self.port_base and self.vehicles > 10),
+             "--port-base layouts hold at most 10 vehicles; use the PX4 defaults (0)")
 
-def _ports(base: int, n: int) -> dict[str, int]:
+
+def _ports(base: int) -> dict[str, int]:
     if base == 0:
         return {"offboard": 14540, "autopilot": 14580, "gcs": 14550, "gcs_local": 18570, "hub": 14699,
                 "swarm": 14700}
-    if n > 10:
-        raise ValueError("--port-base layouts hold at most 10 vehicles; use the PX4 defaults (0)")
     return {"offboard": base, "autopilot": base + 10, "gcs": base + 20, "gcs_local": base + 21,
             "hub": base + 29, "swarm": base + 30}
 
@@ -182,7 +190,7 @@ class FakeBackend(Backend):
     def __init__(self, cfg: MissionConfig) -> None:
         super().__init__(cfg)
         self.cfg: MissionConfig = cfg
-        self.ports = _ports(cfg.port_base, cfg.vehicles)
+        self.ports = _ports(cfg.port_base)
         self.restarted: list[dict[str, Any]] = []
         self.killed = False
 
@@ -190,10 +198,6 @@ class FakeBackend(Backend):
         from mav_sat.policy import PolicyError, load_policy
 
         cfg = self.cfg
-        if cfg.autopilot not in ("px4", "ardupilot"):
-            raise ValueError(f"--autopilot must be px4 or ardupilot, got {cfg.autopilot!r}")
-        if not (cfg.speedup > 0 and math.isfinite(cfg.speedup)):
-            raise ValueError(f"--speedup must be > 0, got {cfg.speedup}")
         policy = load_policy(cfg.policy)
         if policy.scenario.n_agents != cfg.vehicles:
             raise PolicyError(f"policy file {cfg.policy} was trained for another scenario (policy != expected: "

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mav_sat._util.validate import requirement
 from mav_sat.experiments.harness.mission.common import Faults, _truth_current_episode
 from mav_sat.experiments.harness.mission.runner import Backend, During, Mission, faults_world_fields, run
 from mav_sat.sitl.config import SitlConfig, sitl_argv
@@ -145,6 +146,20 @@ class FirmwareMissionConfig:
     kill_after_s: float = 0.0
     kill_wait_s: float = 150.0
     controller_prefix: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:  # the messages name the options of ``mav-sat mission``
+        need = requirement()
+        need(self.stack in LATTICE_PARAMS, f"--firmware must be one of {sorted(LATTICE_PARAMS)}, got {self.stack!r}")
+        need(1 <= self.vehicles <= 10, f"--vehicles must be in 1..10 on real firmware, got {self.vehicles}")
+        need(self.episodes is None or self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")
+        need(math.isfinite(self.speed_factor) and self.speed_factor > 0, f"--speedup must be > 0, got {self.speed_factor}")
+        need(self.instance_base >= 0, f"--instance-base must be >= 0, got {self.instance_base}")
+        team = range(self.instance_base, self.instance_base + self.vehicles)
+        need(self.stack != "px4-sih" or not any(i == 10 or i >= 40 for i in team),
+             f"--instance-base {self.instance_base} with {self.vehicles} vehicles: PX4 instance i sends its companion "
+             "link to UDP 14540 + i, the ground station's 14550 for 10 and PX4's own 14580 + j from 40; PX4 teams "
+             "need instances 0..9 or 11..39")
+        need(self.faults.kill is None, "--faults kill= is the fake's only")
 
 
 def stack_params(stack: str, overrides: tuple[tuple[str, float], ...] = ()) -> dict[str, float]:
@@ -281,12 +296,6 @@ class FirmwareBackend(Backend):
         self.fw, why = find_firmware(cfg.stack)
         if self.fw is None:
             raise RuntimeError(why)
-        if not (math.isfinite(cfg.speed_factor) and cfg.speed_factor > 0):
-            raise ValueError(f"--speedup must be > 0, got {cfg.speed_factor}")
-        if cfg.stack == "px4-sih" and any(i == 10 or i >= 40 for i in self.instances):
-            raise ValueError(f"PX4 instances {self.instances}: instance i sends its companion link to UDP 14540 + i, "
-                             "the ground station's 14550 for 10 and PX4's own 14580 + j from 40: use 0..9 or 11..39 "
-                             "(--instance-base)")
         return load_policy(cfg.policy, expect_scenario=Scenario(n_agents=cfg.vehicles))
 
     def prepare(self, m: Mission) -> None:
