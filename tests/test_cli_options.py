@@ -220,7 +220,8 @@ def test_mission_options_give_the_runners_configurations():
     from mav_sat.commands.mission import MissionOptions, mission_config
     from mav_sat.experiments.harness.mission import Faults, FirmwareMissionConfig, MissionConfig
 
-    assert mission_config(MissionOptions(vehicles=2, policy="p.npz"), set()) == MissionConfig(vehicles=2, policy="p.npz")
+    assert mission_config(MissionOptions(vehicles=2, policy="p.npz"), set()) == \
+        MissionConfig(vehicles=2, policy="p.npz")
     assert mission_config(MissionOptions(vehicles=2, policy="p.npz", firmware="px4-sih"), set()) == \
         FirmwareMissionConfig(vehicles=2, policy="p.npz", stack="px4-sih")
     args = parse_args(["mission", "--vehicles", "3", "--policy", "p.npz", "--episodes-file", "e.json", "--firmware",

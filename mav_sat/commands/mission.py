@@ -98,10 +98,10 @@ def mission_config(opts: MissionOptions, given: set[str]) -> Any:
 
     if opts.episodes_file and given & {"episodes", "seed"}:
         raise UsageError("give either --episodes-file or --episodes/--seed, not both")
-    episodes = {"episodes": None, "seed": None, "episodes_file": opts.episodes_file} if opts.episodes_file else \
+    episodes: dict[str, Any] = {"episodes": None, "seed": None, "episodes_file": opts.episodes_file} if opts.episodes_file else \
         {"episodes": opts.episodes, "seed": opts.seed}
-    speed = {} if opts.speedup is None else {"speedup": opts.speedup}
-    common = {"vehicles": opts.vehicles, "policy": opts.policy, "workdir": opts.workdir, "record": opts.save}
+    speed: dict[str, Any] = {} if opts.speedup is None else {"speedup": opts.speedup}
+    common: dict[str, Any] = {"vehicles": opts.vehicles, "policy": opts.policy, "workdir": opts.workdir, "record": opts.save}
     if opts.firmware not in FIRMWARE:
         if opts.keep_logs:
             raise UsageError("--keep-logs keeps real firmware's flight logs (--firmware px4-sih|arducopter)")

@@ -214,16 +214,21 @@ class FakeBackend(Backend):
 
     def world_argv(self, m: Mission) -> list[str]:
         cfg, p = self.cfg, self.ports
-        sep = {} if cfg.horizontal_separation_m is None else {"horizontal_separation_m": float(cfg.horizontal_separation_m)}
         world = SitlConfig(
             vehicles=cfg.vehicles, persona=cfg.autopilot, speedup=cfg.speedup,  # type: ignore[arg-type]
             episodes_file=str(m.episodes_file), truth=str(m.truth), targets=m.scenario.n_targets, json=True,
             offboard_port_base=p["offboard"], autopilot_port_base=p["autopilot"], gcs_port=p["gcs"],
             gcs_local_port=p["gcs_local"], swarm_hub_port=p["hub"], swarm_port_base=p["swarm"],
-            signing_key=_resolved(cfg.signing_key), **sep,
+            signing_key=_resolved(cfg.signing_key), **self._separation(),
             **faults_world_fields(cfg.faults, ("offboard", "ranging", "swarm")))
         return [sys.executable, "-m", "mav_sat.sitl", *sitl_argv(world), *sitl_scenario_argv(m.scenario),
                 *cfg.extra_sitl_args]
+
+    def _separation(self) -> dict[str, Any]:
+        """The team's horizontal separation, the same for the world's start slots and the
+        controllers' guard (none: both defaults, which agree)."""
+        sep = self.cfg.horizontal_separation_m
+        return {} if sep is None else {"horizontal_separation_m": float(sep)}
 
     def _area_origin(self) -> str:
         """The sitl's area origin, which the team shares (its default unless the sitl is told another)."""
@@ -233,10 +238,9 @@ class FakeBackend(Backend):
     def controller(self, m: Mission, i: int) -> dict[str, Any]:
         cfg = self.cfg
         key = cfg.signing_key if cfg.controller_signing_key is None else cfg.controller_signing_key
-        sep = {} if cfg.horizontal_separation_m is None else {"horizontal_separation_m": float(cfg.horizontal_separation_m)}
         return {"backend": cfg.backend, "flavour": cfg.autopilot, "offboard_port_base": self.ports["offboard"],
                 "swarm_port_base": self.ports["swarm"], "area_origin": self._area_origin(),
-                "signing_key": _resolved(key), **sep}
+                "signing_key": _resolved(key), **self._separation()}
 
     def during(self, m: Mission, done: list[dict[str, Any]]) -> During:
         """``kill=AGENT@EPISODE``: SIGKILL that controller a third into the episode, restart it and

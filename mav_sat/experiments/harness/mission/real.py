@@ -152,7 +152,8 @@ class FirmwareMissionConfig:
         need(self.stack in LATTICE_PARAMS, f"--firmware must be one of {sorted(LATTICE_PARAMS)}, got {self.stack!r}")
         need(1 <= self.vehicles <= 10, f"--vehicles must be in 1..10 on real firmware, got {self.vehicles}")
         need(self.episodes is None or self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")
-        need(math.isfinite(self.speed_factor) and self.speed_factor > 0, f"--speedup must be > 0, got {self.speed_factor}")
+        need(math.isfinite(self.speed_factor) and self.speed_factor > 0,
+             f"--speedup must be > 0, got {self.speed_factor}")
         need(self.instance_base >= 0, f"--instance-base must be >= 0, got {self.instance_base}")
         team = range(self.instance_base, self.instance_base + self.vehicles)
         need(self.stack != "px4-sih" or not any(i == 10 or i >= 40 for i in team),
@@ -323,7 +324,8 @@ class FirmwareBackend(Backend):
     def controller(self, m: Mission, i: int) -> dict[str, Any]:
         cfg = self.cfg
         return {"autopilot": self.fw.companion_url(self.instances[i]), "flavour": self.flavour,
-                "swarm": f"udpin:127.0.0.1:{SWARM_PORT_BASE + i}", "ranging": f"udpin:127.0.0.1:{RANGING_PORT_BASE + i}",
+                "swarm": f"udpin:127.0.0.1:{SWARM_PORT_BASE + i}",
+                "ranging": f"udpin:127.0.0.1:{RANGING_PORT_BASE + i}",
                 "area_origin": _origin_text(), "altitude_m": FLIGHT_ALT_M, "alt_layer_m": cfg.alt_layer_m,
                 "resnap_dist_m": cfg.resnap_dist_m, "scan_wait_s": cfg.scan_wait_s, "report_wait_s": cfg.report_wait_s}
 

@@ -39,7 +39,13 @@ from typing import Any, Literal
 import numpy as np
 
 from mav_sat._util.cli_options import argv_from_dataclass
-from mav_sat.experiments.harness.mission.common import Faults, _Proc, _record_sim_and_p1, _truth_episodes, _truth_started
+from mav_sat.experiments.harness.mission.common import (
+    Faults,
+    _Proc,
+    _record_sim_and_p1,
+    _truth_episodes,
+    _truth_started,
+)
 
 log = logging.getLogger(__name__)
 
