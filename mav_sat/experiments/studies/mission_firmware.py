@@ -77,6 +77,19 @@ def summary_lines(doc: dict[str, Any]) -> list[str]:
     return [_run_line(name, row, doc["config"]["fake_speedup"]) for name, row in doc["figures"]["runs"].items()]
 
 
+def _fly(name: str, a: argparse.Namespace, ep_file: str, workdir: str) -> dict[str, Any]:
+    """One of ``RUNS`` on the episodes file."""
+    if name == "fake":
+        res = run_mission(MissionConfig(vehicles=a.vehicles, policy=a.policy, episodes=None, seed=None,
+                                        episodes_file=ep_file, speedup=a.fake_speedup, workdir=workdir,
+                                        port_base=37000))
+        return {**res, "speed_factor": None}
+    return run_firmware_mission(FirmwareMissionConfig(
+        vehicles=a.vehicles, policy=a.policy, stack=name.split("+")[0], episodes=None, seed=None,
+        episodes_file=ep_file, speed_factor=a.speedup, instance_base=a.instance_base,
+        faults=FAULTS if name.endswith("+faults") else Faults(), workdir=workdir))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="missions on PX4 SIH and ArduCopter beside the fake",
                                  formatter_class=HelpFormatter)
@@ -114,17 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         load = [round(x, 2) for x in os.getloadavg()]
         wd = str(work / name.replace("+", "_"))
-        if name == "fake":
-            res = run_mission(MissionConfig(vehicles=a.vehicles, policy=a.policy, episodes=None, seed=None,
-                                            episodes_file=str(ep_file), speedup=a.fake_speedup, workdir=wd,
-                                            port_base=37000))
-            res["speed_factor"] = None
-        else:
-            stack = name.split("+")[0]
-            res = run_firmware_mission(FirmwareMissionConfig(
-                vehicles=a.vehicles, policy=a.policy, stack=stack, episodes=None, seed=None,
-                episodes_file=str(ep_file), speed_factor=a.speedup, instance_base=a.instance_base,
-                faults=FAULTS if name.endswith("+faults") else Faults(), workdir=wd))
+        res = _fly(name, a, str(ep_file), wd)
         row = {k: res.get(k) for k in KEEP}
         row.update(load_before=load, load_after=[round(x, 2) for x in os.getloadavg()],
                    controllers=_controllers(res), workdir=wd)
