@@ -98,15 +98,16 @@ def mission_config(opts: MissionOptions, given: set[str]) -> Any:
 
     if opts.episodes_file and given & {"episodes", "seed"}:
         raise UsageError("give either --episodes-file or --episodes/--seed, not both")
-    episodes: dict[str, Any] = {"episodes": None, "seed": None, "episodes_file": opts.episodes_file} if opts.episodes_file else \
-        {"episodes": opts.episodes, "seed": opts.seed}
+    common: dict[str, Any] = {"vehicles": opts.vehicles, "policy": opts.policy, "workdir": opts.workdir,
+                              "record": opts.save, "episodes": None, "seed": None, "episodes_file": opts.episodes_file}
+    if not opts.episodes_file:
+        common.update(episodes=opts.episodes, seed=opts.seed, episodes_file=None)
     speed: dict[str, Any] = {} if opts.speedup is None else {"speedup": opts.speedup}
-    common: dict[str, Any] = {"vehicles": opts.vehicles, "policy": opts.policy, "workdir": opts.workdir, "record": opts.save}
     if opts.firmware not in FIRMWARE:
         if opts.keep_logs:
             raise UsageError("--keep-logs keeps real firmware's flight logs (--firmware px4-sih|arducopter)")
         with user_values():
-            return MissionConfig(**common, **episodes, **speed, autopilot=opts.firmware, backend=opts.backend,
+            return MissionConfig(**common, **speed, autopilot=opts.firmware, backend=opts.backend,
                                  faults=parse_faults(opts.faults), port_base=opts.port_base,
                                  signing_key=opts.signing_key, controller_signing_key=opts.controller_signing_key)
     for name in ("signing_key", "controller_signing_key", "port_base"):
@@ -115,7 +116,7 @@ def mission_config(opts: MissionOptions, given: set[str]) -> Any:
     if opts.backend != "pymavlink":
         raise UsageError("real firmware missions fly the pymavlink backend")
     with user_values():
-        return FirmwareMissionConfig(**common, **episodes, stack=opts.firmware, instance_base=opts.instance_base,
+        return FirmwareMissionConfig(**common, stack=opts.firmware, instance_base=opts.instance_base,
                                      speed_factor=speed.get("speedup", FirmwareMissionConfig.speed_factor),
                                      autopilot_params=_autopilot_params(opts.autopilot_param),
                                      faults=parse_faults(opts.faults), keep_logs=opts.keep_logs)
@@ -169,14 +170,20 @@ def run(args: argparse.Namespace) -> int:
     return 0 if res["episodes_flown"] == res["episodes"] else int(ExitCode.INCOMPLETE)
 
 
+def _f_lines(res: dict[str, Any], what: str) -> list[str]:
+    """F per episode and the means: the world's truth (``what``) beside the simulator's."""
+    out = [f"  episode {r['episode']:3d}: {what} F = {r['sitl_f']}, simulator F = {r['sim_f']:.0f}"
+           for r in res["per_episode"]]
+    if res["sitl_mean_f"] is not None:
+        out.append(f"  mean F: {what} {res['sitl_mean_f']:.2f}, simulator {res['sim_mean_f_flown']:.2f} "
+                   f"(ratio {res['ratio']:.3f})")
+    return out
+
+
 def _fake_lines(res: dict[str, Any]) -> list[str]:
     out = [f"mission: N={res['vehicles']} {res['autopilot']}/{res['backend']} x{res['speedup']}: "
            f"{res['episodes_flown']}/{res['episodes']} episodes flown"]
-    out += [f"  episode {r['episode']:3d}: sitl F = {r['sitl_f']}, simulator F = {r['sim_f']:.0f}"
-            for r in res["per_episode"]]
-    if res["sitl_mean_f"] is not None:
-        out.append(f"  mean F: sitl {res['sitl_mean_f']:.2f}, simulator {res['sim_mean_f_flown']:.2f} "
-                   f"(ratio {res['ratio']:.3f})")
+    out += _f_lines(res, "sitl")
     out.append(f"  sitl truth: physics ticks with a vehicle outside the area {res['outside_area_samples']} "
                f"(farthest {res['outside_area_max_m']} m); sitl handler exceptions {res['handler_exceptions']}; "
                f"setpoints the controllers refused at the fence {res['setpoints_outside_fence']}")
@@ -189,11 +196,7 @@ def _firmware_lines(res: dict[str, Any]) -> list[str]:
     out = [f"mission: N={res['vehicles']} on {res['autopilot']} x{res['speed_factor']}: "
            f"{res['episodes_flown']}/{res['episodes']} episodes flown in {res['wall_time_s']:.0f} s wall "
            f"(load {res['load_start']} -> {res['load_end']})"]
-    out += [f"  episode {r['episode']:3d}: flight F = {r['sitl_f']}, simulator F = {r['sim_f']:.0f}"
-            for r in res["per_episode"]]
-    if res["sitl_mean_f"] is not None:
-        out.append(f"  mean F: flight {res['sitl_mean_f']:.2f}, simulator {res['sim_mean_f_flown']:.2f} "
-                   f"(ratio {res['ratio']:.3f})")
+    out += _f_lines(res, "flight")
     out.append(f"  autopilots' reports: {res['outside_area_samples']} positions outside the area (farthest "
                f"{res['outside_area_max_m']} m); min separation {res['min_separation_m']} m")
     arr = ", ".join(f"{a['p50']:.2f}/{a['p99']:.2f}" if a and a.get("p50") is not None else "-"

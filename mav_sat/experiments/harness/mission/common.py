@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from mav_sat._util.validate import requirement
+
 #: The repository: the child processes run there (``python -m mav_sat.sitl``). Every path handed to
 #: them is made absolute first, so relative paths mean the caller's working folder.
 ROOT = Path(__file__).resolve().parents[4]
@@ -35,6 +37,37 @@ class Faults:
     dropout: float = 0.0
     false_rate: float = 0.0
     kill: tuple[int, int] | None = None
+
+
+@dataclass(frozen=True)
+class MissionTeam:
+    """What every mission flies, whatever the backend: a team, its policy and its episodes, and
+    the checks both backends share (their messages name the options of ``mav-sat mission``).
+
+    Attributes:
+        vehicles: number of vehicles N (the policy's team size).
+        policy: policy file.
+        episodes: number of episodes sampled from ``seed`` (or None with ``episodes_file``).
+        seed: seed of the sampled episodes.
+        episodes_file: episodes file instead.
+    """
+
+    vehicles: int
+    policy: str
+    episodes: int | None = 5
+    seed: int | None = 12345
+    episodes_file: str | None = None
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second (each backend's own field)."""
+        raise NotImplementedError
+
+    def __post_init__(self) -> None:
+        need = requirement()
+        need(self.vehicles >= 1, f"--vehicles must be >= 1, got {self.vehicles}")
+        need(self.episodes is None or self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")
+        need(self.speed > 0 and math.isfinite(self.speed), f"--speedup must be > 0, got {self.speed}")
 
 
 def parse_faults(text: str) -> Faults:

@@ -31,7 +31,6 @@ Imports: the standard library and ``mav_sat`` (of the sitl its configuration onl
 from __future__ import annotations
 
 import logging
-import math
 import signal
 import sys
 import time
@@ -40,7 +39,13 @@ from pathlib import Path
 from typing import Any
 
 from mav_sat._util.validate import requirement
-from mav_sat.experiments.harness.mission.common import Faults, _Proc, _truth_current_episode, parse_faults
+from mav_sat.experiments.harness.mission.common import (
+    Faults,
+    MissionTeam,
+    _Proc,
+    _truth_current_episode,
+    parse_faults,
+)
 from mav_sat.experiments.harness.mission.runner import Backend, During, Mission, faults_world_fields, run
 from mav_sat.sitl.config import SitlConfig, sitl_argv
 
@@ -61,7 +66,7 @@ SCENARIO_FIELDS = ("area_x_m", "area_y_m", "dt_s", "horizon_steps", "detection_r
 
 
 @dataclass(frozen=True)
-class MissionConfig:
+class MissionConfig(MissionTeam):
     """One mission.
 
     Attributes:
@@ -85,11 +90,6 @@ class MissionConfig:
             and to every controller (None: both defaults, which agree; 0: off).
     """
 
-    vehicles: int
-    policy: str
-    episodes: int | None = 5
-    seed: int | None = 12345
-    episodes_file: str | None = None
     speedup: float = 5.0
     autopilot: str = "px4"
     backend: str = "pymavlink"
@@ -109,12 +109,14 @@ class MissionConfig:
     """Rerun recording to write (``.rrd``): the sitl's ground truth, every controller's beliefs,
     and the simulator and P1 on the same episodes, merged into one recording."""
 
+    @property
+    def speed(self) -> float:
+        return self.speedup
+
     def __post_init__(self) -> None:  # the messages name the options of ``mav-sat mission``
+        super().__post_init__()
         need = requirement()
-        need(self.vehicles >= 1, f"--vehicles must be >= 1, got {self.vehicles}")
-        need(self.episodes is None or self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")
         need(self.autopilot in ("px4", "ardupilot"), f"--autopilot must be px4 or ardupilot, got {self.autopilot!r}")
-        need(self.speedup > 0 and math.isfinite(self.speedup), f"--speedup must be > 0, got {self.speedup}")
         need(not (self.port_base and self.vehicles > 10),
              "--port-base layouts hold at most 10 vehicles; use the PX4 defaults (0)")
 

@@ -33,7 +33,6 @@ Imports: the standard library and ``mav_sat`` (of the sitl its configuration onl
 from __future__ import annotations
 
 import logging
-import math
 import os
 import signal
 import sys
@@ -43,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from mav_sat._util.validate import requirement
-from mav_sat.experiments.harness.mission.common import Faults, _truth_current_episode
+from mav_sat.experiments.harness.mission.common import Faults, MissionTeam, _truth_current_episode
 from mav_sat.experiments.harness.mission.runner import Backend, During, Mission, faults_world_fields, run
 from mav_sat.sitl.config import SitlConfig, sitl_argv
 
@@ -76,7 +75,7 @@ LATTICE_PARAMS: dict[str, tuple[tuple[str, float], ...]] = {
 
 
 @dataclass(frozen=True)
-class FirmwareMissionConfig:
+class FirmwareMissionConfig(MissionTeam):
     """One mission on real firmware.
 
     Attributes:
@@ -123,12 +122,7 @@ class FirmwareMissionConfig:
             ``{agent}`` in it becomes the agent's index.
     """
 
-    vehicles: int
-    policy: str
-    stack: str
-    episodes: int | None = 5
-    seed: int | None = 12345
-    episodes_file: str | None = None
+    stack: str = field(kw_only=True)
     speed_factor: float = 1.0
     instance_base: int = 1
     home_spread_m: float = 5.0
@@ -147,13 +141,15 @@ class FirmwareMissionConfig:
     kill_wait_s: float = 150.0
     controller_prefix: tuple[str, ...] = ()
 
+    @property
+    def speed(self) -> float:
+        return self.speed_factor
+
     def __post_init__(self) -> None:  # the messages name the options of ``mav-sat mission``
         need = requirement()
         need(self.stack in LATTICE_PARAMS, f"--firmware must be one of {sorted(LATTICE_PARAMS)}, got {self.stack!r}")
         need(1 <= self.vehicles <= 10, f"--vehicles must be in 1..10 on real firmware, got {self.vehicles}")
-        need(self.episodes is None or self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")
-        need(math.isfinite(self.speed_factor) and self.speed_factor > 0,
-             f"--speedup must be > 0, got {self.speed_factor}")
+        super().__post_init__()
         need(self.instance_base >= 0, f"--instance-base must be >= 0, got {self.instance_base}")
         team = range(self.instance_base, self.instance_base + self.vehicles)
         need(self.stack != "px4-sih" or not any(i == 10 or i >= 40 for i in team),
