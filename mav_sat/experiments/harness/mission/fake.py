@@ -67,14 +67,9 @@ SCENARIO_FIELDS = ("area_x_m", "area_y_m", "dt_s", "horizon_steps", "detection_r
 
 @dataclass(frozen=True)
 class MissionConfig(MissionTeam):
-    """One mission.
+    """One mission on the fake: the team and its episodes (:class:`MissionTeam`), and
 
     Attributes:
-        vehicles: number of vehicles N (the policy's team size).
-        policy: policy file.
-        episodes: number of episodes sampled from ``seed`` (or None with ``episodes_file``).
-        seed: seed of the sampled episodes.
-        episodes_file: episodes file instead.
         speedup: sitl speed-up (simulated s per wall s).
         autopilot: sitl persona, px4 or ardupilot.
         backend: controllers' link backend, pymavlink or mavsdk.

@@ -78,11 +78,10 @@ LATTICE_PARAMS: dict[str, tuple[tuple[str, float], ...]] = {
 class FirmwareMissionConfig(MissionTeam):
     """One mission on real firmware.
 
+    The team and its episodes (:class:`MissionTeam`), and
+
     Attributes:
-        vehicles: team size N.
-        policy: policy file.
         stack: px4-sih or arducopter.
-        episodes, seed, episodes_file: the episodes (as the fake mission).
         speed_factor: the autopilots' simulation speed-up (PX4_SIM_SPEED_FACTOR, ArduCopter --speedup).
         instance_base: first instance number (PX4 lock files are per number).
         home_spread_m: distance between neighbouring homes (m).
