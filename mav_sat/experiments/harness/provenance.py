@@ -24,6 +24,7 @@ Never imports MAVLink code or the learning kernel: a result file is plain JSON d
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -106,7 +107,7 @@ class BenchmarkRun:
     tree: TreeState
     started_utc: str
     load_start: tuple[float, float, float]
-    t0_s: float = field(default_factory=time.perf_counter)
+    start_wall_s: float = field(default_factory=time.perf_counter)
 
 
 def start(name: str, argv: Sequence[str] | None = None, *, allow_dirty: bool = False,
@@ -139,7 +140,8 @@ def start(name: str, argv: Sequence[str] | None = None, *, allow_dirty: bool = F
                         load_start=os.getloadavg())
 
 
-def start_cli(name: str, args: Any, argv: Sequence[str] | None = None, root: Path = REPO_ROOT) -> BenchmarkRun:
+def start_cli(name: str, args: argparse.Namespace, argv: Sequence[str] | None = None,
+              root: Path = REPO_ROOT) -> BenchmarkRun:
     """:func:`start` for a benchmark's ``main``: ``args.allow_dirty`` from
     :func:`add_result_options`; a refusal exits with its one-line message (status 2)."""
     try:
@@ -185,7 +187,7 @@ def write_result(run: BenchmarkRun, figures: Mapping[str, Any], summary: Sequenc
         "dirty": run.tree.dirty,
         "dirty_paths": list(run.tree.dirty_paths),
         "started_utc": run.started_utc,
-        "wall_s": round(time.perf_counter() - run.t0_s, 3),
+        "wall_s": round(time.perf_counter() - run.start_wall_s, 3),
         "host": {"cores": os.cpu_count(), "cpus_available": cpus,
                  "load_avg_start": [round(x, 2) for x in run.load_start],
                  "load_avg_end": [round(x, 2) for x in load_end],

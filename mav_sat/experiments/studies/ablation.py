@@ -35,7 +35,7 @@ import math
 import re
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -45,6 +45,9 @@ from mav_sat.errors import ExitCode
 from mav_sat.experiments.harness.sweep import LocalBackend, Task, TaskOutput, default_workers, run_tasks
 from mav_sat.experiments.harness.sweep.codeversion import code_version
 from mav_sat.learning.rewards import REWARDS
+
+if TYPE_CHECKING:  # types only: a task imports the scaling study when it runs
+    from mav_sat.experiments.studies.scaling import Config as ScalingConfig
 
 EVAL_SEED = 12345
 EVAL_EPISODES = 1000
@@ -79,12 +82,12 @@ def run_task(payload: dict[str, Any]) -> TaskOutput:
     scenario = Scenario(n_agents=n, **payload["scenario"])
     trainer = Trainer(scenario, TrainConfig(reward=reward, seed=seed, eval_every=10**9, **payload["train"]),
                       TileCoderConfig(**payload["coder"]))
-    t0 = time.process_time()
+    start_cpu_s = time.process_time()
     state = trainer.run()
-    cpu = time.process_time() - t0
+    cpu_s = time.process_time() - start_cpu_s
     f = evaluate_policy(trainer.policy(state), sample_episodes(scenario, payload["eval_episodes"], EVAL_SEED))
     return TaskOutput(metrics={"variant": payload["variant"], "agents": n, "reward": reward, "seed": seed,
-                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1)})
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu_s, 1)})
 
 
 def slug(name: str) -> str:
@@ -146,7 +149,7 @@ def table_markdown(rows: list[dict[str, Any]], names: list[str], agents: list[in
     return "\n".join(lines) + "\n"
 
 
-# -- beyond the paper (issue 15): each change on the larger configurations, against P1 --------
+# -- beyond the paper: each change on the larger configurations, against P1 ---------------------
 _LN10 = math.log(10.0)
 #: The method name of the hand-written reference rows (``mav_sat.learning.heuristic``).
 HEURISTIC = "heuristic"
@@ -186,7 +189,7 @@ BEYOND_VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
     "scaled, optimistic Q init 5": ({"q_init": 5.0}, {}, "scaled"),
     "scaled + step feature, width 10 steps, 300,000 episodes": ({"episodes": 300_000}, {"step_width": 10.0}, "scaled"),
     "scaled + step feature, width 10 steps, 2^8 rows per tiling": ({}, {"step_width": 10.0, "bits": 8}, "scaled"),
-    # budget scaling (issue 15, N4 M4): decays stretched so they end where the paper's end ...
+    # budget scaling (N4 M4): decays stretched so they end where the paper's end ...
     "scaled, 300,000 episodes": ({"episodes": 300_000}, {}, "scaled"),
     "scaled, 1,000,000 episodes": ({"episodes": 1_000_000}, {}, "scaled"),
     "scaled, 3,000,000 episodes": ({"episodes": 3_000_000}, {}, "scaled"),
@@ -252,14 +255,14 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
     train_cfg, coder = configs_for(method, sc, seed=payload["seed"], eval_every=10**9, eval_episodes=20,
                                    **{k: v for k, v in tr.items() if k not in GUIDE_KEYS})
     trainer = Trainer(sc, train_cfg, dataclasses.replace(coder, **tc))
-    t0, w0 = time.process_time(), time.perf_counter()
+    start_cpu_s, start_wall_s = time.process_time(), time.perf_counter()
     if guide:  # demonstrations by the hand-written team (mav_sat.learning.guided)
         from mav_sat.learning.guided import guided_run
 
         state = guided_run(trainer, **guide)
     else:
         state = trainer.run()
-    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    cpu_s, elapsed_wall_s = time.process_time() - start_cpu_s, time.perf_counter() - start_wall_s
     policy = trainer.policy(state)
     f = evaluate_policy(policy, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED))
     if payload.get("policy_out"):
@@ -267,11 +270,11 @@ def beyond_task(payload: dict[str, Any]) -> TaskOutput:
                              "episodes_seed": SCALING_EVAL_SEED}
         save_policy(policy, Path(payload["policy_out"]))
     return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
-                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu_s, 1), "wall_s": round(elapsed_wall_s, 1),
                                "episodes": train_cfg.episodes, "policy": payload.get("policy_out")})
 
 
-def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
+def _heuristic_task(payload: dict[str, Any], cfg: ScalingConfig) -> TaskOutput:
     """The hand-written reference team (``mav_sat.learning.heuristic``, not learned) on the
     configuration's evaluation episodes; the seed draws its belief's particles."""
     from mav_sat.experiments.studies.scaling import EVAL_SEED as SCALING_EVAL_SEED
@@ -279,12 +282,12 @@ def _heuristic_task(payload: dict[str, Any], cfg: Any) -> TaskOutput:
     from mav_sat.learning.heuristic import heuristic_scores
 
     sc = cfg.scenario()
-    t0, w0 = time.process_time(), time.perf_counter()
+    start_cpu_s, start_wall_s = time.process_time(), time.perf_counter()
     f, first = heuristic_scores(sc, sample_episodes(sc, cfg.eval_episodes, SCALING_EVAL_SEED),
                                 seed=payload["seed"], **payload["train"])
-    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    cpu_s, elapsed_wall_s = time.process_time() - start_cpu_s, time.perf_counter() - start_wall_s
     return TaskOutput(metrics={"variant": payload["variant"], "config": cfg.name, "seed": payload["seed"],
-                               "mean_f": float(f.mean()), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                               "mean_f": float(f.mean()), "cpu_s": round(cpu_s, 1), "wall_s": round(elapsed_wall_s, 1),
                                "episodes": 0, "policy": None,
                                "first_detection_mean": float(first.mean()),
                                "never_detected": float((first > sc.horizon_steps).mean())})

@@ -15,26 +15,36 @@ import logging
 import math
 import sys
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from mav_sat._util.validate import parse_lat_lon_alt, requirement
+from mav_sat.onboard.controller.failsafe import FAILSAFES, RECOVERIES, FailsafeAction, Recovery
 from mav_sat.onboard.frames import GeodeticOrigin
 from mav_sat.onboard.link.validate import connection_for, parse_connection
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ControllerConfig", "load_toml", "parse_area_origin", "FAILSAFES", "RECOVERIES"]
+__all__ = ["ControllerConfig", "load_toml", "parse_area_origin", "FAILSAFES", "RECOVERIES", "Backend",
+           "Flavour", "RangingClock", "StartMode"]
 
-FAILSAFES = ("rtl", "land")
-RECOVERIES = ("resume", "stay")
-STARTS = ("team", "now")
-FLAVOURS = ("", "px4", "ardupilot")
+#: When episodes start: on the ground station's team command, or at once (a lone vehicle).
+StartMode = Literal["team", "now"]
+#: The autopilot's flavour; "" takes it from the HEARTBEAT.
+Flavour = Literal["", "px4", "ardupilot"]
+#: The MAVLink library of the autopilot link (the names :func:`mav_sat.onboard.link.open_link` takes).
+Backend = Literal["pymavlink", "mavsdk"]
+#: What a ranging scan's boot-clock time_usec counts from.
+RangingClock = Literal["autopilot", "sensor"]
+STARTS: tuple[StartMode, ...] = get_args(StartMode)
+FLAVOURS: tuple[Flavour, ...] = get_args(Flavour)
+BACKENDS: tuple[Backend, ...] = get_args(Backend)
+RANGING_CLOCKS: tuple[RangingClock, ...] = get_args(RangingClock)
 #: Ground altitudes (m AMSL) an area origin may have: the Dead Sea shore to the highest airfields.
 ORIGIN_ALT_MIN_M = -450.0
 ORIGIN_ALT_MAX_M = 6000.0
-BACKENDS = ("pymavlink", "mavsdk")
 #: Settings renamed since: old key -> new field. A TOML file may still use the old key (a
 #: DeprecationWarning says so); the command line knows only the new name.
 RENAMED = {"altitude": "altitude_m"}
@@ -103,8 +113,8 @@ class ControllerConfig:
         fence_margin_m: Keep-out distance from the area's sides (m): a lattice cell closer to a
             side than this is flown this far inside it (the policy's cell stays the paper's, boundary
             cells included), so the autopilot's overshoot stays inside the area. The default is
-            above the largest overshoot measured after a full-speed (3 m/s) stop: PX4 SIH 1.2-1.6 m,
-            ArduCopter 0.4 m (results/edge_overshoot*.json).
+            above the overshoot of a full-speed (3 m/s) stop on PX4 SIH and ArduCopter SITL
+            (docs/deploy.md, section 5, has the measurements).
         steps: Stop after this many decisions in all (0: fly until the sitl says all done or
             a signal comes).
         signing_key: MAVLink 2 signing key file (32 raw bytes or 64 hex digits); empty: no
@@ -125,15 +135,14 @@ class ControllerConfig:
             reports of that time (s); a peer whose report is not in by then counts with its
             report of the previous decision.
         report_copies: Send each decision's report (tracks, cell, marker) this many times back
-            to back, so that one lost datagram seldom loses a peer's report: with 20 % loss on
-            the way into and out of a mesh hub (36 % a datagram), a peer's marker and cell both
-            arrive 41 % of the time with 1 copy, 91 % with 3. About 50 bytes a part.
+            to back, so that one lost datagram seldom loses a peer's report (docs/deploy.md,
+            section 5, works out the odds over a lossy link).
         arrival_tol_m: The vehicle has arrived at its cell when within this distance (m).
         resnap_dist_m: Farther than this from its cell at a decision, the vehicle's lattice
             cell is re-taken as the nearest lattice point of where it is (m): after a hold, a
-            failsafe or a restart, not while it is on its way (real firmware runs about one
-            decision behind: arrival error up to 4.8 m on PX4 SIH, 4.2 m on ArduCopter and
-            5.2 m on the lagging fake, results/arrival_error*.json; two 3 m moves is 6 m).
+            failsafe or a restart, not while it is on its way: real firmware runs about one
+            decision behind its cell, so the default lies between the largest arrival errors
+            flown (docs/deploy.md, section 5) and two 3 m moves (6 m).
         merge_radius_m: Known targets closer than this are one target (m).
         detect_tentative: Count a not yet confirmed track that has a return in the latest scan
             as detected, as the simulator detects a target the moment it is in range (the
@@ -183,12 +192,12 @@ class ControllerConfig:
     autopilot: str = ""
     swarm: str = ""
     ranging: str = ""
-    ranging_clock: Literal["autopilot", "sensor"] = "autopilot"
-    backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
-    flavour: Literal["", "px4", "ardupilot"] = ""
+    ranging_clock: RangingClock = "autopilot"
+    backend: Backend = "pymavlink"
+    flavour: Flavour = ""
     area_origin: str = ""
     autopilot_sysid: int = 0
-    start: Literal["team", "now"] = "team"
+    start: StartMode = "team"
     arm: bool = False
     altitude_m: float = 10.0
     alt_layer_m: float = 2.0
@@ -213,9 +222,9 @@ class ControllerConfig:
     peer_stale_s: float = 2.0
     heartbeat_timeout_s: float = 8.0
     heartbeat_timeout_wall_s: float = 1.0
-    failsafe: Literal["rtl", "land"] = "rtl"
+    failsafe: FailsafeAction = "rtl"
     failsafe_delay_s: float = 3.0
-    on_recovery: Literal["resume", "stay"] = "stay"
+    on_recovery: Recovery = "stay"
     takeoff_timeout_s: float = 60.0
     arm_retry_s: float = 30.0
     max_home_distance_m: float = 300.0
@@ -232,14 +241,19 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         need = requirement("invalid controller configuration")
+        self._check_choices(need)
+        self._check_numbers(need)
+        self._check_links(need)
 
+    def _check_choices(self, need: Callable[[bool, str], None]) -> None:
+        """The agent index, the choice fields, the report copies and the autopilot's sysid."""
         need(isinstance(self.agent, int) and 0 <= self.agent <= 254,
              f"agent must be an integer in 0..254, got {self.agent!r}")
         need(self.backend in BACKENDS, f"backend must be pymavlink or mavsdk, got {self.backend!r}")
         need(self.flavour in FLAVOURS, f"flavour must be px4, ardupilot or empty, got {self.flavour!r}")
         need(self.failsafe in FAILSAFES, f"failsafe must be one of {FAILSAFES}, got {self.failsafe!r}")
         need(self.on_recovery in RECOVERIES, f"on_recovery must be one of {RECOVERIES}, got {self.on_recovery!r}")
-        need(self.ranging_clock in ("autopilot", "sensor"),
+        need(self.ranging_clock in RANGING_CLOCKS,
              f"ranging_clock must be autopilot or sensor, got {self.ranging_clock!r}")
         need(self.start in STARTS, f"start must be one of {STARTS}, got {self.start!r}")
         need(isinstance(self.report_copies, int) and not isinstance(self.report_copies, bool)
@@ -247,6 +261,9 @@ class ControllerConfig:
              f"report_copies must be an integer in 1..10, got {self.report_copies!r}")
         need(isinstance(self.autopilot_sysid, int) and -1 <= self.autopilot_sysid <= 255,
              f"autopilot_sysid must be an integer in -1..255, got {self.autopilot_sysid!r}")
+
+    def _check_numbers(self, need: Callable[[bool, str], None]) -> None:
+        """Distances, times and speeds: finite and not negative; the altitudes inside the geofence band."""
         for name in ("altitude_m", "alt_min_m", "alt_max_m", "fence_margin_m", "setpoint_period_s",
                      "setpoint_wall_period_s", "scan_wait_s", "report_wait_s", "arrival_tol_m",
                      "resnap_dist_m", "merge_radius_m", "peer_stale_s", "heartbeat_timeout_s",
@@ -271,6 +288,9 @@ class ControllerConfig:
         need(self.resnap_dist_m >= self.arrival_tol_m,
              f"resnap_dist_m {self.resnap_dist_m} must be >= arrival_tol_m {self.arrival_tol_m}")
         need(isinstance(self.steps, int) and self.steps >= 0, f"steps must be an integer >= 0, got {self.steps!r}")
+
+    def _check_links(self, need: Callable[[bool, str], None]) -> None:
+        """Ports, connection strings and the area origin, checked before anything is opened."""
         for name in ("offboard_port_base", "swarm_port_base"):
             p = getattr(self, name)
             need(isinstance(p, int) and 1024 <= p + self.agent <= 65535, f"{name} {p} + agent is not a port")

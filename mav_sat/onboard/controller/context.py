@@ -17,7 +17,7 @@ import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mav_sat.onboard.controller.config import ControllerConfig
 from mav_sat.onboard.controller.decision import DecisionMaker
@@ -33,6 +33,10 @@ from mav_sat.onboard.link.base import VehicleLink
 from mav_sat.onboard.start import TeamCommand
 from mav_sat.onboard.swarm import PeerTable, SwarmLink
 from mav_sat.onboard.tracker import Tracker
+from mav_sat.policy import Policy
+
+if TYPE_CHECKING:
+    from mav_sat.learning.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +63,15 @@ class PhaseData:
         touchdown_wall_s: when the landed state first said on the ground (wall s), or None.
         landing_sent: LAND / RTL went out at least once.
         since_ap_s, since_wall_s: entry into HOLD (autopilot s, wall s).
-        healthy: CONNECTING: the first HEARTBEAT came (the link is open).
+        healthy: CONNECTING: the link is open (the pump reads it from then on).
+        connected: CONNECTING: the first HEARTBEAT came.
         next_request_wall_s: CONNECTING: the next telemetry request (wall s).
+        request: the request to the autopilot under way (``link.requests.Pending``), or None;
+            cancelled by the transition out of the phase.
+        checks: the pre-flight checks under way (``preflight.Checks``), or None.
+        stage: what the phase is at (ARMING: "checks", "arm", "disarm", "takeoff"; WAIT_GO:
+            "checks", "waiting"; EMERGENCY: "" before its first tick).
+        sent_before: EMERGENCY: copies sent by its earlier requests.
     """
 
     deadline_wall_s: float = math.inf
@@ -75,7 +86,12 @@ class PhaseData:
     since_ap_s: float = -math.inf
     since_wall_s: float = -math.inf
     healthy: bool = False
+    connected: bool = False
     next_request_wall_s: float = -math.inf
+    request: Any = None
+    checks: Any = None
+    stage: str = ""
+    sent_before: int = 0
 
 
 @dataclass
@@ -83,7 +99,7 @@ class FlightContext:
     """One flight's parts and state (see the module docstring)."""
 
     cfg: ControllerConfig
-    policy: Any
+    policy: Policy
     link: VehicleLink
     ranging_link: VehicleLink | None
     recorder: Any
@@ -135,10 +151,12 @@ class FlightContext:
     start_slot: tuple[float, float] | None = None
     #: the separation guard on every setpoint (``controller.deconflict``), or None
     deconflict: Any = None
+    #: the exception that sent the machine to EMERGENCY (raised again once it is DONE), or None
+    error: BaseException | None = None
 
     # -- the parts ---------------------------------------------------------------------------
     @property
-    def sc(self) -> Any:
+    def sc(self) -> Scenario:
         return self.policy.scenario
 
     @property
@@ -185,6 +203,9 @@ class FlightContext:
         if new == old:
             return
         check_transition(old, new)
+        for pending in (self.data.request, self.data.checks):
+            if pending is not None and not getattr(pending, "done", False):
+                pending.cancel()  # the phase moved on: nothing more is sent for it
         self.phase = new
         self.data = PhaseData()
         self.transitions[f"{old.name}->{new.name}"] += 1
@@ -212,17 +233,17 @@ class FlightContext:
     def stop_waiting(self) -> float:
         """Add the wait that ends now to ``waited_s``; returns it (wall s)."""
         key = "waited_for_go_s" if self.phase == Phase.WAIT_GO else "waited_for_operator_s"
-        waited = time.monotonic() - self.wait_since_wall_s
-        self.waited_s[key] += waited
+        waited_wall_s = time.monotonic() - self.wait_since_wall_s
+        self.waited_s[key] += waited_wall_s
         self.wait_since_wall_s = math.inf
-        return waited
+        return waited_wall_s
 
     def waited(self, key: str, phase: Phase) -> float:
         """Wall time spent in ``phase`` so far (s), the current stay included."""
-        now = 0.0
+        current_wall_s = 0.0
         if self.phase == phase and math.isfinite(self.wait_since_wall_s):
-            now = time.monotonic() - self.wait_since_wall_s
-        return self.waited_s[key] + now
+            current_wall_s = time.monotonic() - self.wait_since_wall_s
+        return self.waited_s[key] + current_wall_s
 
     def check_mode(self) -> bool:
         """An uncommanded flight mode: stop commanding for good, say so. Returns whether."""
