@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from mav_sat._util.validate import requirement
+
 #: The repository: the child processes run there (``python -m mav_sat.sitl``). Every path handed to
 #: them is made absolute first, so relative paths mean the caller's working folder.
 ROOT = Path(__file__).resolve().parents[4]
@@ -22,7 +24,10 @@ ROOT = Path(__file__).resolve().parents[4]
 
 @dataclass(frozen=True)
 class Faults:
-    """Faults of a mission (see module docstring)."""
+    """Faults of a mission: range noise (m), loss, delay (ms), duplication and corruption of the
+    links' datagrams, missed and false returns, and ``kill`` (agent, episode): the fake's
+    controller killed and restarted (``mission.fake``). Each backend applies them to its links
+    (``mission.runner.faults_world_fields``)."""
 
     noise_m: float = 0.0
     loss: float = 0.0
@@ -33,20 +38,36 @@ class Faults:
     false_rate: float = 0.0
     kill: tuple[int, int] | None = None
 
-    def sitl_args(self) -> list[str]:
-        out: list[str] = []
-        if self.noise_m:
-            out += ["--range-noise-m", str(self.noise_m)]
-        if self.dropout:
-            out += ["--range-dropout", str(self.dropout)]
-        if self.false_rate:
-            out += ["--range-false-rate", str(self.false_rate)]
-        spec = ",".join(f"{k}={v}" for k, v in (("loss", self.loss), ("delay_ms", self.delay_ms),
-                                                 ("dup", self.dup), ("corrupt", self.corrupt)) if v)
-        if spec:
-            for kind in ("offboard", "ranging", "swarm"):
-                out += ["--fault", f"{kind}:{spec}"]
-        return out
+
+@dataclass(frozen=True)
+class MissionTeam:
+    """What every mission flies, whatever the backend: a team, its policy and its episodes, and
+    the checks both backends share (their messages name the options of ``mav-sat mission``).
+
+    Attributes:
+        vehicles: number of vehicles N (the policy's team size).
+        policy: policy file.
+        episodes: number of episodes sampled from ``seed`` (or None with ``episodes_file``).
+        seed: seed of the sampled episodes.
+        episodes_file: episodes file instead.
+    """
+
+    vehicles: int
+    policy: str
+    episodes: int | None = 5
+    seed: int | None = 12345
+    episodes_file: str | None = None
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second (each backend's own field)."""
+        raise NotImplementedError
+
+    def __post_init__(self) -> None:
+        need = requirement()
+        need(self.vehicles >= 1, f"--vehicles must be >= 1, got {self.vehicles}")
+        need(self.episodes is None or self.episodes >= 1, f"--episodes must be >= 1, got {self.episodes}")
+        need(self.speed > 0 and math.isfinite(self.speed), f"--speedup must be > 0, got {self.speed}")
 
 
 def parse_faults(text: str) -> Faults:
