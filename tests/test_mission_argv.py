@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 import mav_sat.sitl.__main__ as sitl_main
 import mav_sat.sitl.realworld.cli as world_cli
 from mav_sat._util.cli_options import attach_negative_values, overrides_from_args
@@ -93,3 +95,15 @@ def test_the_firmware_missions_children_get_what_they_got():
                "--altitude-m", "10.0", "--alt-layer-m", "3.0", "--resnap-dist-m", "5.0", "--scan-wait-s", "0.15",
                "--report-wait-s", "0.25", "--json", "--arm"]
         assert _fly(_controller(real, m, i, 2)) == _fly(old)
+
+
+@pytest.mark.parametrize("base, n, ok", [(51, 4, True), (11, 4, True), (38, 4, True), (8, 4, False), (10, 1, False)])
+def test_a_px4_team_takes_no_instance_10(base, n, ok):
+    """PX4 instance i sends its companion link to UDP 14540 + i: 10 is the ground station's 14550."""
+    policy = str(ROOT / "policies" / "n4_d.npz")
+    make = lambda: FirmwareMissionConfig(vehicles=n, policy=policy, stack="px4-sih", instance_base=base)  # noqa: E731
+    if ok:
+        assert make().instance_base == base
+    else:
+        with pytest.raises(Exception, match="PX4 teams need no instance 10"):
+            make()
