@@ -22,7 +22,7 @@ import contextlib
 import os
 import signal
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import pytest
@@ -61,11 +61,29 @@ def instance_numbers(environ: Mapping[str, str] = os.environ) -> tuple[int, ...]
 
 class InstancePool:
     """Instance numbers handed out and taken back, so that no two autopilots of this process hold
-    one at once (a module's shared autopilot beside a test's own)."""
+    one at once (a module's shared autopilot beside a test's own).
 
-    def __init__(self, numbers: tuple[int, ...]) -> None:
-        self.numbers = numbers
-        self.free = list(numbers)
+    The numbers are read on the first :meth:`take`, not at import: a run of tests that start no
+    firmware (``pytest -n 3 tests/test_start.py``) needs none, and a worker whose share is too small
+    fails the firmware tests it runs, each in one line, instead of every worker failing to import
+    this conftest and the run ending in "no tests ran"."""
+
+    def __init__(self, numbers: Callable[[], tuple[int, ...]]) -> None:
+        self._numbers = numbers
+        self._free: list[int] | None = None
+
+    @property
+    def numbers(self) -> tuple[int, ...]:
+        try:
+            return self._numbers()
+        except pytest.UsageError as e:
+            pytest.fail(str(e), pytrace=False)
+
+    @property
+    def free(self) -> list[int]:
+        if self._free is None:
+            self._free = list(self.numbers)
+        return self._free
 
     @contextlib.contextmanager
     def take(self, n: int = 1) -> Iterator[list[int]]:
@@ -88,7 +106,7 @@ class InstancePool:
 
 
 #: This process's instance numbers (:func:`instance_numbers`).
-instances = InstancePool(instance_numbers())
+instances = InstancePool(instance_numbers)
 
 
 def missing_reason() -> str:
