@@ -114,7 +114,10 @@ def cpu_lanes(config: pytest.Config, items: list[pytest.Item]) -> None:
     and ArduCopter each used about a tenth of a core in flight, measured), fill the other workers
     and every worker whose lane is done."""
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
-    if getattr(config.option, "dist", "no") != "loadgroup" or workers < 2:
+    # in a worker, where the collection runs, pytest-xdist has set ``dist`` to "no" and kept
+    # "loadgroup" as an option of its own (xdist/remote.py setup_config)
+    loadgroup = getattr(config.option, "loadgroup", False) or getattr(config.option, "dist", "no") == "loadgroup"
+    if not loadgroup or workers < 2:
         return
     lanes = max(1, min(os.cpu_count() or 1, workers - 1))
     n = 0

@@ -38,3 +38,18 @@ def test_xdist_with_a_named_file_and_too_few_firmware_numbers_still_runs_its_tes
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     last = out.stdout.splitlines()[-1]
     assert re.match(r"\d+ passed in ", last) and "failed" not in last and "error" not in last, out.stdout[-2000:]
+
+
+@pytest.mark.slow
+def test_cpu_lanes_keep_the_busy_tests_on_one_worker_per_core(tmp_path):
+    # the lanes were never applied: pytest-xdist's workers, where the collection runs, see
+    # ``dist == "no"`` (they keep "loadgroup" as an option of its own), so every test went anywhere
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST_", "MAV_SAT_"))}
+    env.update(HOME=str(tmp_path))
+    out = subprocess.run([sys.executable, "-m", "pytest", "-v", "-p", "no:cacheprovider", "-n", "3", "--dist",
+                          "loadgroup", "tests/test_start.py"], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    ran = re.findall(r"^\[(gw\d+)\] .*PASSED tests/test_start.py::", out.stdout, flags=re.M)
+    assert len(ran) >= 4, out.stdout[-2000:]
+    assert len(set(ran)) == min(os.cpu_count() or 1, 2), (set(ran), out.stdout[-2000:])  # 3 workers, 2 lanes
