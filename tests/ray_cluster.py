@@ -180,6 +180,8 @@ class LocalCluster:
         self.nodes: list[Node] = []
         self.worker_python: Path | None = None
         self._netns: str | None = None
+        self._hidden: dict[str, Path | None] = {}
+        self._replaced = 0
 
     def env(self, base: dict[str, str] | None = None) -> dict[str, str]:
         """``base`` (default: :func:`clean_env`) with this cluster's HOME and token."""
@@ -233,13 +235,34 @@ class LocalCluster:
             argv = ["unshare", "--mount", "--propagation", "private", "sh", "-c",
                     'mount -t tmpfs tmpfs "$0" && exec "$@"', str(hide), *argv]
         node = self._start(name, self.command(argv))
+        self._hidden[name] = hide
         self.wait_for_nodes(sum(n.proc.poll() is None for n in self.nodes))
         return node
 
-    def wait_for_nodes(self, n: int) -> None:
-        """Until the GCS lists ``n`` alive nodes. Asked by a probe process inside the namespace
-        with Ray's GCS client (not public API; a readiness probe only, so that this process
-        never becomes a driver of the cluster)."""
+    def workers(self) -> list[Node]:
+        """The worker nodes whose ``ray start`` still runs."""
+        return [n for n in self.nodes if n.name != "head" and n.proc.poll() is None]
+
+    def replace_dead_workers(self) -> list[Node]:
+        """A new worker node (same CPUs and hidden directory, a new name) for each one whose
+        ``ray start`` has exited (a test killed its raylet), then until the GCS lists exactly the
+        running nodes as alive, so that the next test of a shared cluster finds it as the first
+        one did. Returns the new nodes."""
+        dead = [n for n in self.nodes if n.name != "head" and n.proc.poll() is not None]
+        new = []
+        for node in dead:
+            node.stop()
+            self.nodes.remove(node)
+            self._replaced += 1
+            new.append(self.add_worker(f"{node.name[:2]}r{self._replaced}", hide=self._hidden.get(node.name)))
+        self.wait_for_nodes(len(self.nodes), exact=True)
+        return new
+
+    def wait_for_nodes(self, n: int, exact: bool = False) -> None:
+        """Until the GCS lists ``n`` alive nodes (with ``exact``, no more either: a node whose
+        raylet was killed is listed alive until the GCS's health checks miss it). Asked by a probe
+        process inside the namespace with Ray's GCS client (not public API; a readiness probe only,
+        so that this process never becomes a driver of the cluster)."""
         probe = (
             "import sys, time\n"
             "from ray._raylet import GcsClient\n"
@@ -248,7 +271,8 @@ class LocalCluster:
             "while time.monotonic() < deadline:\n"
             "    try:\n"
             f"        info = GcsClient(address='{self.address}').get_all_node_info(timeout=5)\n"
-            f"        if sum(i.state == GcsNodeInfo.ALIVE for i in info.values()) >= {n}:\n"
+            f"        alive = sum(i.state == GcsNodeInfo.ALIVE for i in info.values())\n"
+            f"        if alive {'==' if exact else '>='} {n}:\n"
             "            sys.exit(0)\n"
             "    except Exception:\n"
             "        pass\n"

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -209,42 +207,6 @@ def test_sweep_command_trains_every_cell_and_resumes(tmp_path: Path, capsys: pyt
     assert main(argv) == 0
     s2 = json.loads(capsys.readouterr().out)
     assert s2["ran"] == 0 and s2["skipped"] == 8 and s2["cells"] == s["cells"]
-
-
-@pytest.mark.cluster
-def test_local_and_ray_give_identical_weights(tmp_path: Path) -> None:
-    """A local Ray instance (started by the backend, shut down by it when the driver ends),
-    pinned to loopback: the driver runs in a network namespace whose only interface is lo, with a
-    HOME of its own, where Ray's ``ray.init()`` writes the token it makes (never ``~/.ray``)."""
-    pytest.importorskip("ray")
-    from ray_cluster import loopback_only, namespaces_missing
-
-    if (why := namespaces_missing()) is not None:
-        pytest.skip(f"pinning Ray to loopback needs a network namespace: {why}")
-
-    grid = tiny_grid(agents=(2,), rewards=("G", "D"), runs=2, base_seed=11)
-    local = run_tasks(grid.train_tasks(), tmp_path / "local", LocalBackend(2), progress=False)
-    assert local.ok
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
-    env["RAY_USAGE_STATS_ENABLED"] = "0"
-    env["HOME"] = str(tmp_path / "home")
-    if "PYTHONPATH" in env:
-        env["PYTHONPATH"] = os.pathsep.join(str(Path(p).resolve()) for p in env["PYTHONPATH"].split(os.pathsep))
-    argv = ["-v", "sweep", "--agents", "2", "--reward", "G,D", "--runs", "2", "--episodes", "200", "--seed", "11",
-            "--eval-episodes", "20", *TINY, "--executor", "ray", "--workers", "2", "--out", str(tmp_path / "ray"),
-            "--no-progress", "--json"]
-    r = subprocess.run(loopback_only([sys.executable, "-m", "mav_sat.cli", *argv]), cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "ray: 1 node(s) with CPUs checked (127.0.0.1)" in r.stderr
-    a, b = _weights(tmp_path / "local", grid), _weights(tmp_path / "ray", grid)
-    assert a.keys() == b.keys() and len(a) == 4
-    for k in a:
-        assert np.array_equal(a[k], b[k]), k
-        assert a[k].tobytes() == b[k].tobytes()
-    assert json.loads(result_path(tmp_path / "ray", k).read_text())["run"]["backend"] == "ray"
-    # different seeds do give different weights (the comparison is not vacuous)
-    assert not np.array_equal(a[grid.train_key(2, "D", 0)], a[grid.train_key(2, "D", 1)])
 
 
 def test_node_check_names_every_difference_in_one_line() -> None:

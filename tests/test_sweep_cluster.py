@@ -25,12 +25,20 @@ from typing import Any
 import psutil
 import pytest
 
-from mav_sat.experiments.harness.sweep import Grid, LocalBackend, Task, file_path, parse_overrides, run_tasks
+from mav_sat.experiments.harness.sweep import (
+    Grid,
+    LocalBackend,
+    Task,
+    file_path,
+    parse_overrides,
+    result_path,
+    run_tasks,
+)
 from mav_sat.policy import load_policy
 
 pytest.importorskip("ray")
 
-from ray_cluster import LocalCluster, Node, namespaces_missing  # noqa: E402 (after the importorskip)
+from ray_cluster import LocalCluster, Node, loopback_only, namespaces_missing  # noqa: E402 (after the importorskip)
 
 pytestmark = [pytest.mark.integration, pytest.mark.cluster, pytest.mark.timeout(900)]
 SWEEP = ["--agents", "2", "--reward", "G,D", "--runs", "2", "--episodes", "300", "--seed", "3",
@@ -49,7 +57,9 @@ def weights(out: Path, tasks: list[Task]) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def cluster() -> Iterator[LocalCluster]:
+def shared_cluster() -> Iterator[LocalCluster]:
+    """The one cluster of every test here (each test gets it through :func:`cluster`); its HOME
+    and token are its own (:class:`LocalCluster`), so it needs nothing an earlier run left."""
     if (why := namespaces_missing()) is not None:
         pytest.skip(f"a loopback-only cluster needs network and mount namespaces: {why}")
     c = LocalCluster()
@@ -62,12 +72,25 @@ def cluster() -> Iterator[LocalCluster]:
         c.stop()
 
 
+@pytest.fixture
+def cluster(shared_cluster: LocalCluster) -> LocalCluster:
+    """The shared cluster as the first test found it: a head and two worker nodes alive (a worker
+    that an earlier test killed is replaced), so that every test passes alone and in any order."""
+    shared_cluster.replace_dead_workers()
+    assert len(shared_cluster.workers()) == 2
+    return shared_cluster
+
+
 @pytest.fixture(scope="module")
 def local_weights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
+    """The grid trained once by the local backend: what every Ray run here must reproduce."""
     out = tmp_path_factory.mktemp("local")
     rep = run_tasks(grid().train_tasks(), out, LocalBackend(2), progress=False)
     assert rep.ok
-    return weights(out, grid().train_tasks())
+    w = weights(out, grid().train_tasks())
+    # different seeds give different weights, so the comparisons with it are not vacuous
+    assert w[grid().train_key(2, "D", 0)] != w[grid().train_key(2, "D", 1)]
+    return w
 
 
 def driver(cluster: LocalCluster, argv: list[str], timeout_s: float = 600) -> subprocess.CompletedProcess[str]:
@@ -118,8 +141,32 @@ def test_two_node_sweep_ships_code_and_matches_local(cluster: LocalCluster, loca
                           capture_output=True, text=True, timeout=300)
     assert seen.returncode == 0, seen.stderr[-2000:]
     assert json.loads(seen.stdout.strip().splitlines()[-1]) == [["127.0.0.1", []], ["127.0.0.1", []]]
-    shipped = {p.resolve() for p in cluster.root.glob("w*/session_2*/runtime_resources/py_modules_files/*/mav_sat")}
+    shipped = {p.resolve() for n in cluster.workers()
+               for p in (cluster.root / n.name).glob("session_2*/runtime_resources/py_modules_files/*/mav_sat")}
     assert len(shipped) == 2, shipped
+
+
+def test_a_local_ray_instance_gives_the_local_backends_weights(tmp_path: Path, local_weights: dict[str, bytes]) -> None:
+    """``--executor ray`` without ``--address``: the backend starts a local Ray instance (the one
+    path the cluster above cannot take) and shuts it down when the driver ends. Pinned to
+    loopback: the driver runs in a network namespace whose only interface is lo, with a HOME of
+    its own, where Ray's ``ray.init()`` writes the token it makes (never ``~/.ray``)."""
+    if (why := namespaces_missing()) is not None:
+        pytest.skip(f"pinning Ray to loopback needs a network namespace: {why}")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    env["HOME"] = str(tmp_path / "home")
+    if "PYTHONPATH" in env:
+        env["PYTHONPATH"] = os.pathsep.join(str(Path(p).resolve()) for p in env["PYTHONPATH"].split(os.pathsep))
+    out = tmp_path / "ray"
+    argv = ["-v", "sweep", *SWEEP, "--executor", "ray", "--workers", "2", "--out", str(out), "--no-progress", "--json"]
+    r = subprocess.run(loopback_only([sys.executable, "-m", "mav_sat.cli", *argv]), cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "ray: 1 node(s) with CPUs checked (127.0.0.1)" in r.stderr
+    tasks = grid().train_tasks()
+    assert weights(out, tasks) == local_weights
+    assert {json.loads(result_path(out, t.key).read_text())["run"]["backend"] for t in tasks} == {"ray"}
 
 
 def _running_task(node: Node) -> bool:
