@@ -67,11 +67,21 @@ def _check_flown(res: dict) -> None:
         assert c is not None and c["setpoints_outside_fence"] == 0 and c["steps_flown"] > 0, c
 
 
+@pytest.fixture(scope="module")
+def signed_one_vehicle(tmp_path_factory, n1_policy) -> dict:
+    """One signed one-vehicle mission (the sitl and the controller keyed alike), shared by the tests
+    that read it: the exact counts of a one-vehicle flight and the signed mission's flight. At x2.5,
+    not x10, so that a busy host's stall of the controller's process is 4 times less simulated time
+    (x10 failed once under load: 23 of 30 decisions)."""
+    tmp = tmp_path_factory.mktemp("signed_one_vehicle")
+    key = tmp / "key.hex"
+    key.write_text(bytes(range(32)).hex())
+    return _mission(tmp, vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=2.5, signing_key=str(key))
+
+
 @pytest.mark.slow
-def test_one_vehicle_px4_pymavlink(tmp_path, n1_policy):
-    # exact counts of decisions and resnaps below: at x2.5, not x10, so that a busy host's stall of
-    # the controller's process is 4 times less simulated time (x10 failed once under load: 23 of 30)
-    res = _mission(tmp_path, vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=2.5)
+def test_one_vehicle_px4_pymavlink(signed_one_vehicle):
+    res = signed_one_vehicle
     _check_flown(res)
     c = res["controllers"][0]
     assert c["flavour"] == "px4" and c["steps_flown"] == 30 and c["stopped_by"] == "done"
@@ -137,12 +147,10 @@ def test_killed_controller_restarts_and_rejoins(tmp_path):
 
 
 @pytest.mark.slow
-def test_signed_mission_flies_and_a_wrong_key_refuses_to_arm(tmp_path, n1_policy):
+def test_signed_mission_flies_and_a_wrong_key_refuses_to_arm(tmp_path, n1_policy, signed_one_vehicle):
+    _check_flown(signed_one_vehicle)  # the sitl serves only frames signed with its key
     key = tmp_path / "key.hex"
     key.write_text(bytes(range(32)).hex())
-    res = _mission(tmp_path, vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=10.0,
-                   signing_key=str(key))
-    _check_flown(res)
     wrong = tmp_path / "wrong.hex"
     wrong.write_text(bytes(range(1, 33)).hex())
     res = _mission(tmp_path / "w", vehicles=1, policy=n1_policy, episodes=1, seed=3, speedup=10.0,
