@@ -30,7 +30,7 @@ class _Flight:
     """One sitl vehicle (persona ``persona``), a ground station on its GCS port, one ``mav-sat fly``."""
 
     def __init__(self, tmp_path: Path, persona: str, sitl_extra: list[str], fly_extra: list[str],
-                 first_port: int) -> None:
+                 first_port: int, speedup: float = 1.0) -> None:
         p = port_block(first=first_port)
         self.sitl: SitlProcess | None = None
         self.gcs = MavClient(p.gcs)
@@ -47,7 +47,7 @@ class _Flight:
                 and self.fly.poll() is None:
             time.sleep(0.1)
         streams = ["--apm-streams", "configured"] if persona == "ardupilot" else []  # positions from boot on
-        self.sitl = SitlProcess(["--vehicles", "1", "--persona", persona, "--speedup", "1",
+        self.sitl = SitlProcess(["--vehicles", "1", "--persona", persona, "--speedup", str(speedup),
                                  "--no-start-when-ready", "--autostart-delay-s", "100000", *streams, *sitl_extra],
                                 ports=p, log_path=tmp_path / "sitl.log")
         self.alts: list[tuple[float, float]] = []  # (wall, relative_alt_m) as the autopilot reports them
@@ -116,9 +116,10 @@ def flight(tmp_path):
 
 @pytest.mark.slow
 def test_arming_refused_after_boot_is_asked_again_and_the_flight_goes_on(flight):
-    """The sitl refuses arming (MAV_RESULT 1) for its first 6 s, as PX4 does while its
-    pre-flight checks run: the controller asks again (bounded) and then flies its steps."""
-    f = flight("px4", ["--arm-refuse-s", "6"], ["--steps", "2"], 42000)
+    """The sitl refuses arming (MAV_RESULT 1) for its first 24 simulated s (6 s of wall time at x4,
+    as at x1 before), as PX4 does while its pre-flight checks run: the controller asks again
+    (bounded: 30 s of wall time) and then flies its steps. No timing is asserted, so x4."""
+    f = flight("px4", ["--arm-refuse-s", "24"], ["--steps", "2"], 42000, speedup=4.0)
     code, s = f.finish(120.0)
     assert code == 0 and s["steps_flown"] == 2, (s, f.log()[-1500:])
     assert s["arm_refusals"] >= 1 and "asking again every" in f.log()
@@ -149,7 +150,8 @@ def test_sigterm_during_take_off_lands_without_finishing_the_climb(flight, perso
 
 @pytest.mark.slow
 def test_sigterm_during_the_return_still_lands(flight):
-    f = flight("px4", [], ["--steps", "6"], 42400)
+    # x4: no timing is asserted; the log shows that the signal came while the vehicle was returning
+    f = flight("px4", [], ["--steps", "6"], 42400, speedup=4.0)
     deadline = time.monotonic() + 90.0
     while time.monotonic() < deadline and "returning and landing" not in f.log() and f.fly.poll() is None:
         f.watch(lambda g: False, 0.2)
@@ -159,4 +161,5 @@ def test_sigterm_during_the_return_still_lands(flight):
         f"not landed and disarmed after SIGTERM in the return:\n{f.log()[-1500:]}"
     code, s = f.finish(30.0)
     assert code == 0 and s["steps_flown"] == 6, s
+    assert "SIGTERM on the way home: landing here" in f.log(), f.log()[-1500:]
     assert f.arm_events() <= 1  # never re-armed (the first arming may predate the watch)
