@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
 import time
 
 import pytest
@@ -63,12 +64,27 @@ def _signing_setup(inst, key_file, url):
     return code, json.loads(out.getvalue().strip().splitlines()[-1])
 
 
+#: Speed-ups of this module's autopilots: nothing here asserts a time (every wait is a wall-time bound
+#: that returns when its event comes), and both simulators are self-clocked, so a busy host slows their
+#: simulated time rather than skipping it (ArduPilot's SITL sleeps only while ahead of the target rate,
+#: SIM_Aircraft.cpp sync_frame_time; PX4's SIH in lockstep advances a fixed step per loop and waits for
+#: the controllers, sih.cpp lockstep_loop). ArduCopter's GUIDED targets never time out; PX4's offboard
+#: loss (COM_OF_LOSS_T, simulated time) comes 0.5 s of wall time after a stall at x2. Shown reliable by
+#: repeated runs beside two busy processes (README "Tests"). MAV_SAT_*_SPEEDUP overrides them.
+SPEEDUP = {"arducopter": 2.0, "px4-sih": 2.0}
+
+
+def _speedup(kind: str) -> float:
+    env = "MAV_SAT_PX4_SPEEDUP" if kind == "px4-sih" else "MAV_SAT_ARDUCOPTER_SPEEDUP"
+    return float(os.environ.get(env, SPEEDUP[kind]))
+
+
 @pytest.fixture
 def arducopter():
     """ArduCopter for the signing sequence: sysid 1, the checked parameters (firmware_flight)."""
     from firmware_flight import checked_params
 
-    yield from _start("arducopter", 1.0, sysid_override=1, params=checked_params("arducopter"))
+    yield from _start("arducopter", _speedup("arducopter"), sysid_override=1, params=checked_params("arducopter"))
 
 
 @pytest.fixture
@@ -76,7 +92,7 @@ def px4_sih():
     """PX4 SIH for the signing sequence: sysid 1, the checked parameters (firmware_flight)."""
     from firmware_flight import checked_params
 
-    yield from _start("px4-sih", 1.0, sysid_override=1, params=checked_params("px4-sih"))
+    yield from _start("px4-sih", _speedup("px4-sih"), sysid_override=1, params=checked_params("px4-sih"))
 
 
 def test_arducopter_signing_setup_sends_the_key_files_bytes_refuses_unsigned_clients_and_flies_signed(
