@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from link_doubles import ImmediateRequests
 
 from mav_sat.onboard.controller import ControllerConfig, DecisionMaker, Failsafe, LatticeCell, load_toml, snap
 from mav_sat.onboard.controller.episode import EpisodeClock, decision_time_s, step_at
@@ -88,6 +89,21 @@ def test_lattice_resnaps_when_far_from_its_cell():
     assert lat.at_decision((30.4, 19.7)) == (30.0, 20.0)
     assert lat.resnaps == 1
     assert lat.at_decision((math.nan, 1.0)) == (30.0, 20.0)  # a bad position changes nothing
+
+
+def test_lattice_keeps_its_cell_on_the_separation_guards_detour_resnap_cost_agent_0_its_path():
+    """Regression (issue 27, fake mission of 4 vehicles on 6 episodes): agent 0, flown round a
+    lower-priority peer by the separation guard, came 9.5 m from its commanded cell and re-took
+    its lattice cell from where the detour had taken it (6-7 resnaps a mission, 0 without the
+    separation): the team's path left the policy's and F fell 4 points. On a detour the cell
+    stays the commanded one, counted apart; off a detour the far vehicle still resnaps."""
+    lat = LatticeCell((25.0, 25.0), resnap_dist_m=6.0)
+    lat.reset((25.0, 25.0))
+    lat.command((19.0, 28.0))
+    assert lat.at_decision((28.4, 26.2), resnap=False) == (19.0, 28.0)
+    assert (lat.resnaps, lat.kept_deflected, lat.late) == (0, 1, 1)
+    assert lat.at_decision((28.4, 26.2)) == (28.0, 26.0)
+    assert (lat.resnaps, lat.kept_deflected) == (1, 1)
 
 
 # -- episode clock -------------------------------------------------------------------------
@@ -167,6 +183,29 @@ def test_reports_complete_fallback_and_dead_peer():
     # peer 2's controller died: after 3 * stale_s it is no longer waited for
     t.mark(3, report_key(0, 5), 7.0)
     assert t.reports_complete(report_key(0, 5), 7.0)
+
+
+def test_a_report_a_few_wall_ms_late_at_a_sped_up_sitl_leaves_its_peer_waited_for():
+    """Regression (issue 27): at a sitl 5x sped up, 0.1 s of report_wait_s is 20 wall ms; a
+    peer whose report took 30 ms (0.15 s of autopilot time) counted as slow, so the team decided
+    without it: 141-157 of 180 decisions of three controllers took agent 0's previous report
+    and its lagging position for its cell (a fake mission under chrt -f 10, F ratio 0.894 against
+    0.956 / 0.964 of runs without). A peer is slow only once it is also later than
+    report_wait_wall_s of wall time after this controller began to wait for it."""
+    from mav_sat.onboard.controller.protocol import slow_peers
+
+    t = PeerTable(own_sysid=1, n_agents=3, stale_s=2.0)
+    clock = EpisodeClock(1.0, 30)
+    clock.begin(0, 100.0, 99.0)
+    k1, k2 = report_key(0, 1), report_key(0, 2)
+    assert clock.looked_wall(k1, 500.000) == 500.000 and clock.looked_wall(k1, 500.2) == 500.000
+    t.mark(2, k1, 100.15, wall_s=500.030)  # 0.15 s of autopilot time, 30 ms of wall time late
+    t.mark(3, k1, 100.02, wall_s=500.004)
+    assert slow_peers(t, clock, 0.1) == {2}  # autopilot time alone: slow (the rule before)
+    assert slow_peers(t, clock, 0.1, 0.05) == set()
+    clock.looked_wall(k2, 501.000)
+    t.mark(2, k2, 101.4, wall_s=501.080)  # late in both: not waited for
+    assert slow_peers(t, clock, 0.1, 0.05) == {2}
 
 
 def test_copies_of_a_report_add_up_and_parts_whose_marker_was_lost_join_no_later_report():
@@ -354,7 +393,7 @@ def test_cli_help_lists_fly_and_mission():
 
 
 # -- the loop, with a fake link (no processes) ----------------------------------------------
-class _FakeLink:
+class _FakeLink(ImmediateRequests):
     """Just enough of a VehicleLink: a state the test sets, a record of what was sent."""
 
     def __init__(self):
@@ -964,34 +1003,6 @@ def test_at_the_first_decision_a_peer_whose_cell_did_not_come_is_on_the_start_ce
     assert ctl.lattice.cell == (start[0] + dx, start[1] + dy)
     # the second decision takes the peers where they are again (their cells may be anywhere)
     assert ctl.peers.state_positions(report_key(0, 2), 100.0) == hover
-
-
-def test_the_emergency_command_is_repeated_until_the_autopilot_confirms_it(policy, monkeypatch):
-    """An exception in the loop: RTL again every second (on a fake clock) until a HEARTBEAT shows
-    it, bounded; never only one unacknowledged COMMAND_LONG."""
-    from mav_sat.onboard.controller import loop
-    from mav_sat.onboard.link.modes import PX4_RTL
-
-    clock = {"t": 1000.0}
-    monkeypatch.setattr(loop.time, "monotonic", lambda: clock["t"])
-    ctl, link = _controller(policy)
-    link.state.armed, ctl.phase = True, Phase.EPISODE
-    polls = {"n": 0}
-
-    def poll(timeout_s):
-        polls["n"] += 1
-        clock["t"] += 0.25
-        if polls["n"] == 10:  # 2.5 s on: the autopilot says RTL
-            link.state.custom_mode, link.state.heartbeat_wall_s = PX4_RTL, clock["t"]
-        return []
-    link.poll = poll
-    ctl._emergency(RuntimeError("boom"))
-    assert link.commands.count("rtl") == 3 and polls["n"] == 10  # at 0, 1 and 2 s; confirmed at 2.5 s
-    ctl, link = _controller(policy)  # never confirmed: given up after EMERGENCY_CONFIRM_S
-    link.state.armed, ctl.phase = True, Phase.EPISODE
-    link.poll = lambda timeout_s: clock.__setitem__("t", clock["t"] + 0.25) or []
-    ctl._emergency(RuntimeError("boom"))
-    assert link.commands.count("rtl") == int(loop.EMERGENCY_CONFIRM_S / loop.EMERGENCY_REPEAT_S)
 
 
 def test_the_return_reaches_a_home_outside_the_area_in_its_own_layer_and_only_then_lands(policy):

@@ -98,6 +98,7 @@ class Peer:
         pos_time_s: own autopilot time when it came (s).
         report_time_s: own autopilot time of its last MS_RPT marker (s), or None.
         report_key: the decision key of that marker.
+        report_wall_s: wall time (``time.monotonic()``) that marker came, or None.
         pending: ``(icao, x_m, y_m, time_s, wall_s)`` reports since its last marker.
         reports: marker key -> ICAO address -> the ``(x_m, y_m)`` it reported for that decision.
         pending_cell: the lattice cell ``(x_m, y_m, wall_s)`` sent since its last marker, or None.
@@ -111,6 +112,7 @@ class Peer:
     pos_time_s: float = -math.inf
     report_time_s: float | None = None
     report_key: int | None = None
+    report_wall_s: float | None = None
     pending: list[tuple[int, float, float, float, float]] = field(default_factory=list)
     reports: dict[int, dict[int, tuple[float, float]]] = field(default_factory=dict)
     pending_cell: tuple[float, float, float] | None = None
@@ -165,8 +167,8 @@ class PeerTable:
         p = self.peers.get(sysid)
         if p is None or not (math.isfinite(x_m) and math.isfinite(y_m)) or (icao >> 16) != sysid:
             return False
-        wall = time.monotonic() if wall_s is None else wall_s
-        p.pending.append((icao, float(x_m), float(y_m), now_s, wall))
+        now_wall_s = time.monotonic() if wall_s is None else wall_s
+        p.pending.append((icao, float(x_m), float(y_m), now_s, now_wall_s))
         return True
 
     def add_cell(self, sysid: int, x_m: float, y_m: float, wall_s: float | None = None) -> bool:
@@ -184,19 +186,20 @@ class PeerTable:
         p = self.peers.get(sysid)
         if p is None:
             return False
-        wall = time.monotonic() if wall_s is None else wall_s
+        now_wall_s = time.monotonic() if wall_s is None else wall_s
         parts = {icao: (x, y) for icao, x, y, t, w in p.pending
-                 if now_s - t <= self.stale_s and wall - w <= REPORT_BURST_WALL_S}
+                 if now_s - t <= self.stale_s and now_wall_s - w <= REPORT_BURST_WALL_S}
         new = key not in p.reports
         p.reports.setdefault(key, {}).update(parts)
         p.pending.clear()
         if p.pending_cell is not None:
-            if wall - p.pending_cell[2] <= REPORT_BURST_WALL_S:
+            if now_wall_s - p.pending_cell[2] <= REPORT_BURST_WALL_S:
                 p.cells[key] = p.pending_cell[:2]
             p.pending_cell = None
         if new and (p.report_key is None or key > p.report_key):  # not a late copy of an old one
             p.report_time_s = now_s
             p.report_key = key
+            p.report_wall_s = wall
         for old in [k for k in p.reports if k < key - 5]:
             del p.reports[old]
         for old in [k for k in p.cells if k < key - 5]:

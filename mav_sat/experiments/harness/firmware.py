@@ -34,12 +34,14 @@ from pathlib import Path
 from typing import IO, Any
 
 from mav_sat.experiments.harness.netns import NetNamespace, stop_process
+from mav_sat.sitl.config import STACKS, Stack
 
 __all__ = ["KINDS", "TEST_INSTANCES", "ArduCopterFirmware", "FirmwareInstance", "Px4SihFirmware",
            "find_firmware"]
 
 #: The stacks this module knows, as named on the command line (``mav-sat mission --firmware px4-sih|arducopter``).
-KINDS: tuple[str, ...] = ("px4-sih", "arducopter")
+#: The real firmware this module starts.
+KINDS: tuple[Stack, ...] = STACKS
 #: Instance numbers the tests use (PX4's lock files are per number, shared by every namespace).
 TEST_INSTANCES: tuple[int, ...] = (5, 6, 7, 8, 9)
 DOCS = "docs/real-autopilots.md"
@@ -52,7 +54,7 @@ class Px4SihFirmware:
     """A PX4 SITL build with the SIH simulator: ``root/bin/px4`` and ``root/etc/``."""
 
     root: Path
-    kind: str = "px4-sih"
+    kind: Stack = "px4-sih"
 
     def argv_env(self, instance: int, workdir: Path, speedup: float, params: Mapping[str, float | int],
                  home: tuple[float, float, float] | None) -> tuple[list[str], dict[str, str], Path]:
@@ -90,7 +92,8 @@ class Px4SihFirmware:
         """The offboard/API link: PX4 sends to UDP 14540 + i (and listens on 14580 + i). Above
         instance 9 PX4's own start script (``etc/init.d-posix/px4-rc.mavlink``) would send every
         instance to 14549; :meth:`argv_env` starts those from a copy of ``etc`` without that line,
-        so a team on instances 11..39 has a port each (10 would be the ground station's 14550)."""
+        so a team on instances 11..39 or 51..58 has a port each (10 would be the ground station's 14550,
+        and instance i + 40 the port 14580 + i instance i listens on)."""
         return f"udpin:0.0.0.0:{14540 + instance}"
 
     @staticmethod
@@ -105,7 +108,7 @@ class ArduCopterFirmware:
 
     binary: Path
     defaults: Path
-    kind: str = "arducopter"
+    kind: Stack = "arducopter"
 
     def argv_env(self, instance: int, workdir: Path, speedup: float, params: Mapping[str, float | int],
                  home: tuple[float, float, float] | None) -> tuple[list[str], dict[str, str], Path]:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Final, Literal
 
 from mav_sat.onboard.link.modes import (
     APM_GUIDED,
@@ -39,11 +40,15 @@ from mav_sat.onboard.link.modes import (
     mode_name,
 )
 
-__all__ = ["ModeWatch", "TAKEOFF", "OFFBOARD", "RTL", "LAND", "expected_modes"]
+__all__ = ["ModeWatch", "Commanded", "TAKEOFF", "OFFBOARD", "RTL", "LAND", "expected_modes"]
 
 #: What the controller commanded (keys of :func:`expected_modes`).
-TAKEOFF, OFFBOARD, RTL, LAND = "takeoff", "offboard", "rtl", "land"
-_MODES = {
+Commanded = Literal["takeoff", "offboard", "rtl", "land"]
+TAKEOFF: Final = "takeoff"
+OFFBOARD: Final = "offboard"
+RTL: Final = "rtl"
+LAND: Final = "land"
+_MODES: dict[str, dict[str, tuple[int, ...]]] = {
     "px4": {TAKEOFF: (PX4_TAKEOFF, PX4_HOLD), OFFBOARD: (PX4_OFFBOARD,), RTL: (PX4_RTL, PX4_LAND),
             LAND: (PX4_LAND,)},
     ARDUPILOT: {TAKEOFF: (APM_GUIDED,), OFFBOARD: (APM_GUIDED,), RTL: (APM_RTL, APM_LAND), LAND: (APM_LAND,)},
@@ -51,7 +56,8 @@ _MODES = {
 
 
 def expected_modes(flavour: str | None, what: str) -> frozenset[int]:
-    """The custom_mode values an autopilot of ``flavour`` reports after the command ``what``."""
+    """The custom_mode values an autopilot of ``flavour`` reports after the command ``what``
+    (a :data:`Commanded`)."""
     return frozenset(_MODES[ARDUPILOT if flavour == ARDUPILOT else "px4"][what])
 
 
@@ -71,9 +77,20 @@ class ModeWatch:
     since_wall_s: float = math.inf
     changed_to: str = ""
 
-    def expect(self, flavour: str | None, what: str, wall_s: float) -> None:
-        """The controller just commanded ``what`` (TAKEOFF, OFFBOARD, RTL, LAND)."""
-        self.what, self.modes, self.since_wall_s = what, expected_modes(flavour, what), wall_s
+    def expect(self, flavour: str | None, what: str, wall_s: float, also: str = "") -> None:
+        """The controller just commanded ``what`` (TAKEOFF, OFFBOARD, RTL, LAND); ``also``: a
+        second one requested and not yet answered (its modes are allowed too meanwhile)."""
+        modes = expected_modes(flavour, what) | (expected_modes(flavour, also) if also else frozenset())
+        self.what, self.modes, self.since_wall_s = (f"{what} / {also}" if also else what), modes, wall_s
+
+    def expect_also(self, flavour: str | None, what: str, wall_s: float) -> None:
+        """``what`` was requested and is not yet answered: its modes are allowed beside the ones
+        watched already (a request unacknowledged for a while must not read as a pilot's change)."""
+        if not self.modes:
+            self.expect(flavour, what, wall_s)
+            return
+        self.what, self.modes = f"{self.what} / {what}", self.modes | expected_modes(flavour, what)
+        self.since_wall_s = wall_s
 
     def stop(self) -> None:
         """Nothing to watch any more (landed, or the vehicle was left to someone else)."""

@@ -43,7 +43,15 @@ import numpy as np
 from mav_sat.learning.episodes import Episodes
 from mav_sat.learning.scenario import Scenario, target_positions
 from mav_sat.sitl.clock import SimClock
-from mav_sat.sitl.config import RANGING_COMPID, TEAM_GCS_COMPID, TEAM_GCS_SYSID, SitlConfig, parse_area_origin
+from mav_sat.sitl.config import (
+    RANGING_COMPID,
+    STACKS,
+    TEAM_GCS_COMPID,
+    TEAM_GCS_SYSID,
+    SitlConfig,
+    Stack,
+    parse_area_origin,
+)
 from mav_sat.sitl.geodesy import AreaGeodesy
 from mav_sat.sitl.link import Link, Sender
 from mav_sat.sitl.ranging import RangingSensor
@@ -54,7 +62,6 @@ from mav_sat.sitl.world import DONE, RUNNING, SCHEDULED, TEAM_START, World
 
 log = logging.getLogger(__name__)
 
-STACKS = ("px4-sih", "arducopter")
 #: Below this altitude above home (m) a vehicle does not count for the separation (on the ground).
 SEPARATION_MIN_ALT_M = 1.0
 
@@ -143,7 +150,7 @@ class Autopilots:
         telemetry_host: the address the autopilots are reached at.
     """
 
-    stack: str
+    stack: Stack
     instances: tuple[int, ...]
     speed_factor: float = 1.0
     gcs_port: int = 14550
@@ -156,10 +163,10 @@ class Autopilots:
             raise ValueError(f"--speedup must be > 0, got {self.speed_factor}")
         if len(set(self.instances)) != len(self.instances) or any(i < 0 for i in self.instances):
             raise ValueError(f"--instances must be distinct numbers >= 0, got {self.instances}")
-        if self.stack == "px4-sih" and any(i == 10 or i >= 40 for i in self.instances):
+        if self.stack == "px4-sih" and any(i == 10 or i - 40 in self.instances for i in self.instances):
             raise ValueError(f"PX4 instances {self.instances}: instance i sends its companion link to UDP 14540 + i, "
-                             "which is the ground station's 14550 for 10 and PX4's own 14580 + j from 40: use "
-                             "0..9 or 11..39")
+                             "which is the ground station's 14550 for 10 and instance i - 40's own 14580 + (i - 40): "
+                             "use a team without 10 and without two instances 40 apart, e.g. 0..9, 11..39 or 51..58")
 
 
 class RealWorld:
@@ -243,7 +250,7 @@ class RealWorld:
     # -- the loop -----------------------------------------------------------------------
     def run(self) -> None:
         self.world.write_header()
-        self.clock.wall0 = time.monotonic()
+        self.clock.start_wall_s = time.monotonic()
         while not self.stopping:
             self.telemetry.maintain()
             due = self.clock.due_tick()
