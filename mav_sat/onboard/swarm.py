@@ -199,7 +199,7 @@ class PeerTable:
         if new and (p.report_key is None or key > p.report_key):  # not a late copy of an old one
             p.report_time_s = now_s
             p.report_key = key
-            p.report_wall_s = wall
+            p.report_wall_s = now_wall_s
         for old in [k for k in p.reports if k < key - 5]:
             del p.reports[old]
         for old in [k for k in p.cells if k < key - 5]:

@@ -12,7 +12,8 @@ run's, and nothing inside can reach another address) and starts in it:
   ``area_origin``; PX4's lock files ``/tmp/px4_lock-N`` are shared across namespaces, so the
   instance numbers are an option (default 1..N: away from a developer's 0 and, up to N = 4, from
   the tests' 5-9; PX4's start script would send every instance above 9 to one companion port,
-  14549, so those start from a copy of its ``etc`` without that line: a team takes no 10 and no two instances 40 apart, e.g. 0..9, 11..39, 51..58);
+  14549, so those start from a copy of its ``etc`` without that line: a team takes no 10 and no
+  two instances 40 apart, e.g. 0..9, 11..39, 51..58);
 * the world around them (``python -m mav_sat.sitl.realworld``: rogue drones, each companion's LiDAR
   returns on its ranging link, the swarm relay, team starts, truth from the autopilots' reports);
 * N controllers (``mav-sat fly``), each on its autopilot's companion link, its ranging link
