@@ -57,8 +57,8 @@ from mav_sat.onboard.link.base import (
     Scan,
     VehicleLink,
 )
-from mav_sat.onboard.link.mavsdk_requests import FirstHeartbeat, Future
-from mav_sat.onboard.link.requests import Pending, Sequence, answered
+from mav_sat.onboard.link.mavsdk_requests import Future
+from mav_sat.onboard.link.requests import FirstHeartbeat, Pending, Sequence, answered
 from mav_sat.onboard.link.validate import connection_for
 
 log = logging.getLogger(__name__)
@@ -215,6 +215,9 @@ class MavsdkLink(VehicleLink):
         if self.flavour is not None and fl is not None and fl != self.flavour:
             raise LinkError(f"vehicle on {self.url} is a {fl} autopilot, configured for {self.flavour}")
         self.flavour = self.flavour or fl
+
+    def _no_heartbeat(self, timeout_s: float) -> NoHeartbeat:
+        return NoHeartbeat(f"no HEARTBEAT from system {self.state.sysid} on {self.url} within {timeout_s} s")
 
     def close(self) -> None:
         if not self._thread.is_alive():

@@ -12,10 +12,10 @@ import concurrent.futures
 import time
 from typing import Any
 
-from mav_sat.onboard.link.errors import LinkError, NoHeartbeat
+from mav_sat.onboard.link.errors import LinkError
 from mav_sat.onboard.link.requests import Pending
 
-__all__ = ["Future", "FirstHeartbeat", "TIMEOUTS"]
+__all__ = ["Future", "TIMEOUTS"]
 
 #: Every timeout class a future on another loop can raise (distinct on Python 3.10).
 TIMEOUTS = (concurrent.futures.TimeoutError, asyncio.TimeoutError, TimeoutError)
@@ -55,26 +55,3 @@ class Future(Pending):
     def cancel(self) -> None:
         self.fut.cancel()
         super().cancel()
-
-
-class FirstHeartbeat(Pending):
-    """Done at the autopilot's first HEARTBEAT through MavlinkDirect; NoHeartbeat after the timeout."""
-
-    def __init__(self, link: Any, timeout_s: float) -> None:
-        super().__init__("the first HEARTBEAT")
-        self.link, self.timeout_s = link, timeout_s
-        self.deadline_wall_s = time.monotonic() + timeout_s
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        s = self.link.state
-        if s.heartbeat_wall_s is not None:
-            try:
-                self.link._connected()
-            except LinkError as exc:
-                self.fail(exc)
-                return
-            self.finish()
-        elif now_wall_s >= self.deadline_wall_s:
-            self.fail(NoHeartbeat(f"no HEARTBEAT from system {s.sysid} on {self.link.url} within {self.timeout_s} s"))

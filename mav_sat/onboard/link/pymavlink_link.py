@@ -47,8 +47,8 @@ from mav_sat.onboard.link.base import (
     Scan,
     VehicleLink,
 )
-from mav_sat.onboard.link.pymavlink_requests import Connect, Offboard, ParamRead, ParamSet
-from mav_sat.onboard.link.requests import CommandRequest, Pending, Sequence, answered
+from mav_sat.onboard.link.pymavlink_requests import Offboard, ParamRead, ParamSet
+from mav_sat.onboard.link.requests import CommandRequest, FirstHeartbeat, Pending, Sequence, answered
 from mav_sat.onboard.link.validate import connection_for, parse_connection
 
 log = logging.getLogger(__name__)
@@ -216,7 +216,7 @@ class PymavlinkLink(VehicleLink):
 
     def request_connect(self, timeout_s: float) -> Pending:
         self.open()
-        return self.track(Connect(self, timeout_s))
+        return self.track(FirstHeartbeat(self, timeout_s))
 
     def _connected(self) -> None:
         """The first HEARTBEAT came: speak as the vehicle's companion, check the flavour."""

@@ -18,29 +18,7 @@ from mav_sat.onboard.link.modes import APM_GUIDED, PX4
 from mav_sat.onboard.link.requests import CommandRequest, Pending
 from mav_sat.onboard.link.state import encode_param_value
 
-__all__ = ["Connect", "Offboard", "ParamRead", "ParamSet"]
-
-
-class Connect(Pending):
-    """Done at the autopilot's first HEARTBEAT (read by the polls); NoHeartbeat after the timeout."""
-
-    def __init__(self, link: Any, timeout_s: float) -> None:
-        super().__init__("the first HEARTBEAT")
-        self.link, self.timeout_s = link, timeout_s
-        self.deadline_wall_s = time.monotonic() + timeout_s
-
-    def service(self, now_wall_s: float) -> None:
-        if self.done:
-            return
-        if self.link.state.heartbeat_wall_s is not None:
-            try:
-                self.link._connected()
-            except LinkError as exc:
-                self.fail(exc)
-                return
-            self.finish()
-        elif now_wall_s >= self.deadline_wall_s:
-            self.fail(self.link._no_heartbeat(self.timeout_s))
+__all__ = ["Offboard", "ParamRead", "ParamSet"]
 
 
 #: PARAM_REQUEST_READ / PARAM_SET are sent again this often while unanswered (wall s).

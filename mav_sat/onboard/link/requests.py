@@ -298,3 +298,27 @@ class RequestQueue:
                 raise LinkError(f"{req.what}: no answer within {bound_s:.0f} s")
             self.poll(0.02)
         return req.result()
+
+
+class FirstHeartbeat(Pending):
+    """Done at the autopilot's first HEARTBEAT (read by the link's polls: ``state.heartbeat_wall_s``),
+    then the link's ``_connected()`` check; the link's ``_no_heartbeat(timeout_s)`` error after the
+    timeout. Both backends' connect ends with it."""
+
+    def __init__(self, link: Any, timeout_s: float) -> None:
+        super().__init__("the first HEARTBEAT")
+        self.link, self.timeout_s = link, timeout_s
+        self.deadline_wall_s = time.monotonic() + timeout_s
+
+    def service(self, now_wall_s: float) -> None:
+        if self.done:
+            return
+        if self.link.state.heartbeat_wall_s is not None:
+            try:
+                self.link._connected()
+            except LinkError as exc:
+                self.fail(exc)
+                return
+            self.finish()
+        elif now_wall_s >= self.deadline_wall_s:
+            self.fail(self.link._no_heartbeat(self.timeout_s))
